@@ -1,0 +1,137 @@
+//! The calibration file `calib.json`: what `svaf-calib fit` writes and every later stage reads.
+//!
+//! # Schema (version 1)
+//! ```json
+//! {
+//!   "schema": "svaf-calibration", "schema_version": 1,
+//!   "optics": { "wavelength_m": 5.3e-7, "relay_focal_m": 0.085, ... },
+//!   "parameters": {
+//!     "c0_m2": {"value": 0.0193, "sigma": 1e-5},
+//!     "focus_offset_d": {"value": 2.0, "sigma": 0.001},
+//!     "focus_gain_d_per_cpx": {"value": 11.9, "sigma": 0.01},
+//!     "plate_rotation_rad": {"identifiable": false},
+//!     "cp1_radius_m": {"value": 0.00625, "sigma": 1e-6},
+//!     "zernike": {"5": {"value": 0.02, "sigma": 0.001}}
+//!   },
+//!   "field_terms": {...}, "model": "...", "fit": {...}
+//! }
+//! ```
+//! Zernike keys are Noll indices; values are waves at the design wavelength. A calibration made
+//! from the nominal optics figures alone ([`Calibration::nominal`]) has every sigma `0`.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use svaf_model::OpticsConfig;
+
+/// Current schema version written by this crate.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// One fitted quantity: a value with its 1-sigma uncertainty, or a statement that the data could
+/// not identify it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Estimate {
+    /// Identified: value and 1-sigma uncertainty (same units).
+    Value { value: f64, sigma: f64 },
+    /// Not identifiable from the data; `identifiable` is always `false`.
+    NotIdentifiable { identifiable: bool },
+}
+
+impl Estimate {
+    /// The value, if identified.
+    pub fn value(&self) -> Option<f64> {
+        match self {
+            Estimate::Value { value, .. } => Some(*value),
+            Estimate::NotIdentifiable { .. } => None,
+        }
+    }
+    /// An exact value with zero uncertainty (nominal figures).
+    pub fn exact(value: f64) -> Self {
+        Estimate::Value { value, sigma: 0.0 }
+    }
+    /// Marker for a parameter the data could not identify.
+    pub fn not_identifiable() -> Self {
+        Estimate::NotIdentifiable {
+            identifiable: false,
+        }
+    }
+}
+
+/// The parameters block of `calib.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibratedParameters {
+    pub c0_m2: Estimate,
+    pub focus_offset_d: Estimate,
+    pub focus_gain_d_per_cpx: Estimate,
+    pub plate_rotation_rad: Estimate,
+    pub cp1_radius_m: Estimate,
+    /// Noll index (as a string key) to coefficient in waves at the design wavelength.
+    #[serde(default)]
+    pub zernike: BTreeMap<String, Estimate>,
+}
+
+/// Field dependence of focus (from dot grids): focus_offset_d(x, y) = offset + a*x + b*y +
+/// c*(x^2 + y^2), with (x, y) = (col, row) in sensor pixels relative to the image centre.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FieldTerms {
+    /// Dioptres per pixel along x (columns).
+    #[serde(default)]
+    pub focus_tilt_x_d_per_px: Option<Estimate>,
+    /// Dioptres per pixel along y (rows).
+    #[serde(default)]
+    pub focus_tilt_y_d_per_px: Option<Estimate>,
+    /// Field curvature, dioptres per pixel^2.
+    #[serde(default)]
+    pub field_curvature_d_per_px2: Option<Estimate>,
+    /// Sensor size the field terms refer to, (cols, rows).
+    #[serde(default)]
+    pub sensor_size_px: Option<(usize, usize)>,
+}
+
+/// The whole calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub schema: String,
+    pub schema_version: u32,
+    pub optics: OpticsConfig,
+    pub parameters: CalibratedParameters,
+    #[serde(default)]
+    pub field_terms: FieldTerms,
+    /// Name of the chosen model (e.g. "pupil-z15"), or "nominal".
+    pub model: String,
+    /// Fit statistics (chi2/dof, evidence, solver...), free-form.
+    #[serde(default)]
+    pub fit: serde_json::Value,
+}
+
+impl Calibration {
+    /// A calibration from the nominal optics figures alone: the map from the nominal gain and an
+    /// offset of `focus_offset_d`, no aberrations, every sigma zero.
+    pub fn nominal(optics: OpticsConfig, focus_offset_d: f64) -> Self {
+        Self {
+            schema: "svaf-calibration".into(),
+            schema_version: SCHEMA_VERSION,
+            optics,
+            parameters: CalibratedParameters {
+                c0_m2: Estimate::exact(optics.c0_m2),
+                focus_offset_d: Estimate::exact(focus_offset_d),
+                focus_gain_d_per_cpx: Estimate::exact(optics.nominal_focus_gain_d_per_cpx()),
+                plate_rotation_rad: Estimate::exact(0.0),
+                cp1_radius_m: Estimate::exact(optics.plate_aperture_radius_m),
+                zernike: BTreeMap::new(),
+            },
+            field_terms: FieldTerms::default(),
+            model: "nominal".into(),
+            fit: serde_json::Value::Null,
+        }
+    }
+
+    /// Focus (dioptres) at ramp `ramp_cycles_per_px` at the image centre, when the map is
+    /// identified: offset + gain * ramp.
+    pub fn focus_d(&self, ramp_cycles_per_px: f64) -> Option<f64> {
+        Some(
+            self.parameters.focus_offset_d.value()?
+                + self.parameters.focus_gain_d_per_cpx.value()? * ramp_cycles_per_px,
+        )
+    }
+}
