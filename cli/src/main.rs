@@ -4,7 +4,11 @@ use clap::{Parser, Subcommand};
 mod cmd;
 
 #[derive(Parser)]
-#[command(name = "svaf-calib", version, about = "Split-Lohmann spatially-varying autofocus toolkit")]
+#[command(
+    name = "svaf-calib",
+    version,
+    about = "Split-Lohmann spatially-varying autofocus toolkit"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

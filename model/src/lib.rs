@@ -6,3 +6,14 @@ pub mod error;
 
 pub use config::OpticsConfig;
 pub use error::ModelError;
+pub mod fft2;
+pub mod params;
+pub mod sampling;
+pub mod zernike;
+pub use params::{Frame, FrameParams, Spectrum, SystemParams, View};
+pub use sampling::SamplingSpec;
+pub mod loss;
+pub mod psf;
+pub use loss::{FrameData, LossKind};
+pub use psf::pupil::PupilPsf;
+pub use psf::PsfModel;

@@ -1,0 +1,644 @@
+//! Level 2: the scalar Fraunhofer PSF of the Split-Lohmann pupil, with its adjoint.
+//!
+//! # Forward model (optics.md sections 4 and 5)
+//! For each wavelength `lambda` of the spectrum, on the pupil grid of [`crate::sampling`]:
+//!
+//! ```text
+//! s      = lambda f0 nu / p_slm                      CP1 image shift along the ramp axis (sensor y)
+//! A(x,y) = A_stop(r) A_cp1(|(x, y - s)|) A_view(x)   soft-edged disks: clamp(1/2 + (R - d)/dx, 0, 1)
+//! W(x,y) = kappa (D_obj - offset - gain nu lambda/lambda_d) r^2 / 2       (kappa = (f_obj/f0)^2)
+//!        - (3/C0) [ (s'x - s'y)/2 (x'^2 - y'^2) - s'x^2 x' - s'y^2 y' ]   plate-rotation astig + tilt
+//!        + sum_j c_j Z_j(x/R2, y/R2) lambda_d                             static aberrations
+//!        + p ((cx - cx0) x + (cy - cy0) y) / f0                           source centre
+//! E      = DFT_fft_n( A exp(i 2 pi W / lambda) )
+//! I      = |E|^2 / (fft_n^2 sum A_stop^2)               sums to the throughput (Parseval)
+//! PSF    = sum_lambda w_lambda  Wy I Wx^T               pixel integration (see `sampling`)
+//! ```
+//! Plate axes: `(x', y') = R(-theta) (x, y)` with `theta = pi/4 - psi`; `s' = R(-theta) (0, s)`.
+//!
+//! # Adjoint
+//! With `G = d L / d PSF`: `G_I = w Wy^T G Wx`, `g_E = 2 G_I E / (fft_n^2 S0)`, `g_P = DFT^H g_E`;
+//! then `dL/dphi = Im(g_P conj(P))`, `dL/dA = Re(conj(g_P) e^{i phi})`, and every parameter's
+//! gradient is the pupil sum of those against `d phi / d theta = (2 pi / lambda) dW/d theta` and
+//! `dA / d theta` (only `cp1_radius_m` moves the amplitude). No autodiff, no finite differences.
+//!
+//! # Failure behaviour
+//! Non-physical parameters return [`ModelError::OutOfRange`]. A frame whose rays (the local pupil
+//! phase slope) land so far from the crop centre that the periodic DFT would wrap them back into
+//! the crop returns [`ModelError::Aliasing`] naming the landing distance and the limit, instead of
+//! a wrong PSF.
+
+use super::{PsfGrad, PsfModel};
+use crate::config::OpticsConfig;
+use crate::error::ModelError;
+use crate::fft2::{DftScratch, PrunedDft};
+use crate::params::{Frame, Spectrum, SystemParams, View};
+use crate::sampling::{PixelAxis, SamplingSpec};
+use crate::zernike::Zernike;
+use num_complex::Complex64;
+use std::f64::consts::{FRAC_PI_4, PI, SQRT_2};
+
+/// Margin, in sensor pixels, kept between wrapped rays and the crop edge (diffraction spread).
+const WRAP_MARGIN_PX: f64 = 2.0;
+
+/// Wavelength-dependent precomputation.
+#[derive(Debug, Clone)]
+struct Band {
+    lambda: f64,
+    weight: f64,
+    rows: PixelAxis,
+    cols: PixelAxis,
+    row_bins: Vec<usize>,
+    col_bins: Vec<usize>,
+    /// Largest allowed phase step between neighbouring pupil samples, per axis (x, y), radians.
+    max_step: [f64; 2],
+    fov_px: [f64; 2],
+}
+
+/// The level-2 (pupil, Fraunhofer) PSF model. Plan once, evaluate many.
+#[derive(Debug)]
+pub struct PupilPsf {
+    optics: OpticsConfig,
+    sampling: SamplingSpec,
+    noll: Vec<usize>,
+    dx: f64,
+    /// Pupil sample coordinates (x = column, y = row), metres, row-major pupil_n^2.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    a_stop: Vec<f64>,
+    /// Indices of samples inside the (soft) stop.
+    support: Vec<usize>,
+    /// Zernike basis on the support: basis[j * support.len() + k].
+    basis: Vec<f64>,
+    norm: f64,
+    bands: Vec<Band>,
+    dft: PrunedDft,
+}
+
+/// Intermediates of one band's forward pass.
+#[derive(Default, Clone)]
+struct BandState {
+    pupil: Vec<Complex64>,
+    field: Vec<Complex64>,
+    intensity: Vec<f64>,
+}
+
+/// Workspace of [`PupilPsf`].
+#[derive(Default)]
+pub struct PupilWorkspace {
+    bands: Vec<BandState>,
+    dft: DftScratch,
+    tmp: Vec<f64>,
+    grad_pupil: Vec<Complex64>,
+    g_field: Vec<Complex64>,
+}
+
+/// Intermediates of a forward pass, for inspection (the "trace mode").
+#[derive(Debug, Clone)]
+pub struct PupilTrace {
+    /// Pupil amplitude per band, row-major pupil_n^2.
+    pub amplitude: Vec<Vec<f64>>,
+    /// Pupil phase per band, radians.
+    pub phase_rad: Vec<Vec<f64>>,
+    /// Fine-grid intensity per band (rows x cols of the fine window).
+    pub intensity: Vec<Vec<f64>>,
+    /// Fine window shape per band (rows, cols).
+    pub fine_shape: Vec<(usize, usize)>,
+    /// The pixel-integrated PSF.
+    pub psf: Vec<f64>,
+}
+
+/// Geometry of one frame in one band.
+#[derive(Debug, Clone, Copy)]
+struct FrameGeom {
+    s: f64,
+    ct: f64,
+    st: f64,
+    spx: f64,
+    spy: f64,
+    defocus: f64, // kappa (D_obj - D_focus)
+    ramp_gain_factor: f64,
+    ux: f64, // centre offset (metres) / f0 -> slope
+    uy: f64,
+    k_phase: f64,
+}
+
+impl PupilPsf {
+    /// Plan a model for the given optics, sampling, spectrum and Zernike Noll indices.
+    ///
+    /// Errors: invalid optics figures, a sampling that aliases the intensity or whose crop does not
+    /// fit the field of view at some wavelength, an unknown Noll index.
+    pub fn new(
+        optics: OpticsConfig,
+        sampling: SamplingSpec,
+        spectrum: Spectrum,
+        noll: &[usize],
+    ) -> Result<Self, ModelError> {
+        optics.validate()?;
+        sampling.validate()?;
+        let n = sampling.pupil_n;
+        let r2 = optics.stop_radius_m;
+        let dx = 2.0 * r2 / n as f64;
+        let zern: Vec<Zernike> = noll
+            .iter()
+            .map(|&j| Zernike::new(j))
+            .collect::<Result<_, _>>()?;
+        let mut xs = Vec::with_capacity(n * n);
+        let mut ys = Vec::with_capacity(n * n);
+        let mut a_stop = Vec::with_capacity(n * n);
+        let c = (n as f64 - 1.0) / 2.0;
+        for iy in 0..n {
+            for ix in 0..n {
+                let x = (ix as f64 - c) * dx;
+                let y = (iy as f64 - c) * dx;
+                xs.push(x);
+                ys.push(y);
+                a_stop.push(soft_disk((x * x + y * y).sqrt(), r2, dx));
+            }
+        }
+        let support: Vec<usize> = (0..n * n).filter(|&i| a_stop[i] > 0.0).collect();
+        let mut basis = Vec::with_capacity(zern.len() * support.len());
+        for z in &zern {
+            for &i in &support {
+                basis.push(z.eval(xs[i] / r2, ys[i] / r2));
+            }
+        }
+        let s0: f64 = a_stop.iter().map(|a| a * a).sum();
+        let norm = 1.0 / ((sampling.fft_n * sampling.fft_n) as f64 * s0);
+        let mut bands = Vec::new();
+        for (&lambda, &weight) in spectrum.wavelengths_m.iter().zip(&spectrum.weights) {
+            let du = lambda * optics.relay_focal_m / (sampling.fft_n as f64 * dx);
+            let rows = PixelAxis::new(
+                sampling.crop_rows,
+                optics.camera_pitch_m,
+                du,
+                sampling.fft_n,
+            )?;
+            let cols = PixelAxis::new(
+                sampling.crop_cols,
+                optics.camera_pitch_m,
+                du,
+                sampling.fft_n,
+            )?;
+            let row_bins = (0..rows.n_k).map(|i| rows.bin(i, sampling.fft_n)).collect();
+            let col_bins = (0..cols.n_k).map(|i| cols.bin(i, sampling.fft_n)).collect();
+            let fov = lambda * optics.relay_focal_m / dx; // metres
+            let p = optics.camera_pitch_m;
+            let lim = |crop: usize| {
+                let allowed = fov - (0.5 * crop as f64 + WRAP_MARGIN_PX) * p;
+                2.0 * PI * allowed / fov
+            };
+            bands.push(Band {
+                lambda,
+                weight,
+                rows,
+                cols,
+                row_bins,
+                col_bins,
+                max_step: [lim(sampling.crop_cols), lim(sampling.crop_rows)],
+                fov_px: [fov / p, fov / p],
+            });
+        }
+        Ok(Self {
+            optics,
+            sampling,
+            noll: noll.to_vec(),
+            dx,
+            xs,
+            ys,
+            a_stop,
+            support,
+            basis,
+            norm,
+            bands,
+            dft: PrunedDft::new(n, sampling.fft_n),
+        })
+    }
+
+    /// The optics figures.
+    pub fn optics(&self) -> &OpticsConfig {
+        &self.optics
+    }
+    /// The sampling.
+    pub fn sampling(&self) -> &SamplingSpec {
+        &self.sampling
+    }
+    /// Pupil sample spacing, metres.
+    pub fn dx_m(&self) -> f64 {
+        self.dx
+    }
+
+    fn geom(&self, sys: &SystemParams, frame: &Frame, centre: [f64; 2], band: &Band) -> FrameGeom {
+        let o = &self.optics;
+        let lambda = band.lambda;
+        let s = o.shift_m(frame.ramp_cycles_per_px, lambda);
+        let theta = FRAC_PI_4 - sys.plate_rotation_rad;
+        let (st, ct) = theta.sin_cos();
+        let ramp_gain_factor = frame.ramp_cycles_per_px * lambda / o.wavelength_m;
+        let d_focus = sys.focus_offset_d + sys.focus_gain_d_per_cpx * ramp_gain_factor;
+        let p = o.camera_pitch_m;
+        let cx0 = (self.sampling.crop_cols as f64 - 1.0) / 2.0;
+        let cy0 = (self.sampling.crop_rows as f64 - 1.0) / 2.0;
+        FrameGeom {
+            s,
+            ct,
+            st,
+            spx: st * s,
+            spy: ct * s,
+            defocus: o.defocus_scale() * (frame.object_d - d_focus),
+            ramp_gain_factor,
+            ux: p * (centre[0] - cx0) / o.relay_focal_m,
+            uy: p * (centre[1] - cy0) / o.relay_focal_m,
+            k_phase: 2.0 * PI / lambda,
+        }
+    }
+
+    /// Amplitude at pupil sample `i` and its derivative with respect to R1.
+    #[inline]
+    fn amplitude(&self, i: usize, view: View, g: &FrameGeom, r1: f64) -> (f64, f64) {
+        let x = self.xs[i];
+        let y = self.ys[i];
+        let dy = y - g.s;
+        let d1 = (x * x + dy * dy).sqrt();
+        let t = 0.5 + (r1 - d1) / self.dx;
+        let (a1, da1) = if t <= 0.0 {
+            (0.0, 0.0)
+        } else if t >= 1.0 {
+            (1.0, 0.0)
+        } else {
+            (t, 1.0 / self.dx)
+        };
+        let av = match view {
+            View::Full => 1.0,
+            View::Left => (0.5 - x / self.dx).clamp(0.0, 1.0),
+            View::Right => (0.5 + x / self.dx).clamp(0.0, 1.0),
+        };
+        let base = self.a_stop[i] * av;
+        (base * a1, base * da1)
+    }
+
+    /// Optical path W (metres) at sample `i` (support index `k`), without the derivative terms.
+    #[inline]
+    fn path(&self, i: usize, k: usize, sys: &SystemParams, g: &FrameGeom) -> f64 {
+        let x = self.xs[i];
+        let y = self.ys[i];
+        let r2 = x * x + y * y;
+        let xp = g.ct * x + g.st * y;
+        let yp = -g.st * x + g.ct * y;
+        let a = 0.5 * (g.spx - g.spy);
+        let w_rot = -(3.0 / sys.c0_m2)
+            * (a * (xp * xp - yp * yp) - g.spx * g.spx * xp - g.spy * g.spy * yp);
+        let mut wz = 0.0;
+        let ns = self.support.len();
+        for (j, c) in sys.zernike_waves.iter().enumerate() {
+            wz += c * self.basis[j * ns + k];
+        }
+        0.5 * g.defocus * r2 + w_rot + wz * self.optics.wavelength_m + g.ux * x + g.uy * y
+    }
+
+    fn check(&self, sys: &SystemParams, frame: &Frame, centre: [f64; 2]) -> Result<(), ModelError> {
+        sys.validate(self.noll.len())?;
+        for (name, v) in [
+            ("object_d", frame.object_d),
+            ("ramp_cycles_per_px", frame.ramp_cycles_per_px),
+            ("cx_px", centre[0]),
+            ("cy_px", centre[1]),
+        ] {
+            if !v.is_finite() {
+                return Err(ModelError::OutOfRange {
+                    name: name.into(),
+                    got: v,
+                    expected: "a finite value".into(),
+                });
+            }
+        }
+        if frame.ramp_cycles_per_px.abs() > 0.5 {
+            return Err(ModelError::OutOfRange {
+                name: "ramp_cycles_per_px".into(),
+                got: frame.ramp_cycles_per_px,
+                expected: "|nu| <= 0.5 cycles per SLM pixel (the SLM's Nyquist limit)".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Forward pass that also returns every intermediate.
+    pub fn trace(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+    ) -> Result<PupilTrace, ModelError> {
+        let mut ws = PupilWorkspace::default();
+        let psf = self.forward(sys, frame, centre_px, &mut ws)?;
+        let mut amplitude = Vec::new();
+        let mut phase_rad = Vec::new();
+        for st in &ws.bands {
+            amplitude.push(st.pupil.iter().map(|p| p.norm()).collect());
+            phase_rad.push(st.pupil.iter().map(|p| p.arg()).collect());
+        }
+        Ok(PupilTrace {
+            amplitude,
+            phase_rad,
+            intensity: ws.bands.iter().map(|b| b.intensity.clone()).collect(),
+            fine_shape: self
+                .bands
+                .iter()
+                .map(|b| (b.rows.n_k, b.cols.n_k))
+                .collect(),
+            psf,
+        })
+    }
+
+    /// The unpixelated fine-grid intensity of band 0 (rows x cols of the fine window) and the
+    /// window's first signed bins; for validation against other levels.
+    pub fn fine_intensity(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+    ) -> Result<(Vec<f64>, usize, usize), ModelError> {
+        let mut ws = PupilWorkspace::default();
+        self.forward(sys, frame, centre_px, &mut ws)?;
+        Ok((
+            ws.bands[0].intensity.clone(),
+            self.bands[0].rows.n_k,
+            self.bands[0].cols.n_k,
+        ))
+    }
+
+    /// Pixel-integrate a fine intensity window of band `b`, adding `weight *` into `out`.
+    fn integrate(
+        &self,
+        b: &Band,
+        intensity: &[f64],
+        weight: f64,
+        out: &mut [f64],
+        tmp: &mut Vec<f64>,
+    ) {
+        let nkx = b.cols.n_k;
+        let rows = self.sampling.crop_rows;
+        let cols = self.sampling.crop_cols;
+        tmp.clear();
+        tmp.resize(rows * nkx, 0.0);
+        for (r, (k0, w)) in b.rows.taps.iter().enumerate() {
+            let t = &mut tmp[r * nkx..(r + 1) * nkx];
+            for (i, wi) in w.iter().enumerate() {
+                let src = &intensity[(k0 + i) * nkx..(k0 + i + 1) * nkx];
+                for (tv, sv) in t.iter_mut().zip(src) {
+                    *tv += wi * sv;
+                }
+            }
+        }
+        for r in 0..rows {
+            let t = &tmp[r * nkx..(r + 1) * nkx];
+            for (c, (k0, w)) in b.cols.taps.iter().enumerate() {
+                let mut acc = 0.0;
+                for (i, wi) in w.iter().enumerate() {
+                    acc += wi * t[k0 + i];
+                }
+                out[r * cols + c] += weight * acc;
+            }
+        }
+    }
+
+    /// Adjoint of [`PupilPsf::integrate`]: `g_fine = weight * Wy^T g Wx`.
+    fn integrate_adjoint(
+        &self,
+        b: &Band,
+        g: &[f64],
+        weight: f64,
+        g_fine: &mut [f64],
+        tmp: &mut Vec<f64>,
+    ) {
+        let nkx = b.cols.n_k;
+        let rows = self.sampling.crop_rows;
+        let cols = self.sampling.crop_cols;
+        tmp.clear();
+        tmp.resize(rows * nkx, 0.0);
+        for r in 0..rows {
+            let t = &mut tmp[r * nkx..(r + 1) * nkx];
+            for (c, (k0, w)) in b.cols.taps.iter().enumerate() {
+                let gv = weight * g[r * cols + c];
+                for (i, wi) in w.iter().enumerate() {
+                    t[k0 + i] += wi * gv;
+                }
+            }
+        }
+        g_fine.fill(0.0);
+        for (r, (k0, w)) in b.rows.taps.iter().enumerate() {
+            let t = &tmp[r * nkx..(r + 1) * nkx];
+            for (i, wi) in w.iter().enumerate() {
+                let dst = &mut g_fine[(k0 + i) * nkx..(k0 + i + 1) * nkx];
+                for (dv, tv) in dst.iter_mut().zip(t) {
+                    *dv += wi * tv;
+                }
+            }
+        }
+    }
+
+    /// Check the sampled phase for rays that would wrap into the crop.
+    fn guard(&self, b: &Band, pupil_phase: &[f64], amp: &[f64]) -> Result<(), ModelError> {
+        let n = self.sampling.pupil_n;
+        let mut max = [0.0f64; 2];
+        for iy in 0..n {
+            for ix in 0..n {
+                let i = iy * n + ix;
+                if amp[i] <= 0.0 {
+                    continue;
+                }
+                if ix + 1 < n && amp[i + 1] > 0.0 {
+                    max[0] = max[0].max((pupil_phase[i + 1] - pupil_phase[i]).abs());
+                }
+                if iy + 1 < n && amp[i + n] > 0.0 {
+                    max[1] = max[1].max((pupil_phase[i + n] - pupil_phase[i]).abs());
+                }
+            }
+        }
+        for axis in 0..2 {
+            if max[axis] > b.max_step[axis] {
+                let land = max[axis] / (2.0 * PI) * b.fov_px[axis];
+                let limit = b.max_step[axis] / (2.0 * PI) * b.fov_px[axis];
+                return Err(ModelError::Aliasing {
+                    what: format!(
+                        "ray landing distance along {} at {:.0} nm (px from crop centre)",
+                        if axis == 0 { "x" } else { "y" },
+                        b.lambda * 1e9
+                    ),
+                    got: land,
+                    expected: format!("<= {limit:.1} px, beyond which the DFT wraps rays into the crop"),
+                    hint: "reduce the defocus or source offset, or raise pupil_n (with fft_n = 2 pupil_n)"
+                        .into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Soft-edged disk: 1 inside, 0 outside, linear over one sample `dx` across the edge.
+#[inline]
+pub(crate) fn soft_disk(d: f64, radius: f64, dx: f64) -> f64 {
+    (0.5 + (radius - d) / dx).clamp(0.0, 1.0)
+}
+
+impl PsfModel for PupilPsf {
+    type Workspace = PupilWorkspace;
+
+    fn name(&self) -> &'static str {
+        "pupil"
+    }
+    fn crop(&self) -> (usize, usize) {
+        (self.sampling.crop_rows, self.sampling.crop_cols)
+    }
+    fn n_zernike(&self) -> usize {
+        self.noll.len()
+    }
+    fn noll(&self) -> &[usize] {
+        &self.noll
+    }
+
+    fn forward(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+        ws: &mut PupilWorkspace,
+    ) -> Result<Vec<f64>, ModelError> {
+        self.check(sys, frame, centre_px)?;
+        let n = self.sampling.pupil_n;
+        let (rows, cols) = self.crop();
+        let mut psf = vec![0.0; rows * cols];
+        ws.bands.resize(self.bands.len(), BandState::default());
+        let mut phase = vec![0.0; n * n];
+        let mut amp = vec![0.0; n * n];
+        for (bi, b) in self.bands.iter().enumerate() {
+            let g = self.geom(sys, frame, centre_px, b);
+            let st = &mut ws.bands[bi];
+            st.pupil.clear();
+            st.pupil.resize(n * n, Complex64::default());
+            amp.fill(0.0);
+            for (k, &i) in self.support.iter().enumerate() {
+                let (a, _) = self.amplitude(i, frame.view, &g, sys.cp1_radius_m);
+                if a <= 0.0 {
+                    continue;
+                }
+                let ph = g.k_phase * self.path(i, k, sys, &g);
+                amp[i] = a;
+                phase[i] = ph;
+                st.pupil[i] = Complex64::from_polar(a, ph);
+            }
+            self.guard(b, &phase, &amp)?;
+            let nf = b.rows.n_k * b.cols.n_k;
+            st.field.resize(nf, Complex64::default());
+            self.dft.forward(
+                &st.pupil,
+                &b.row_bins,
+                &b.col_bins,
+                &mut st.field,
+                &mut ws.dft,
+            );
+            st.intensity.clear();
+            st.intensity
+                .extend(st.field.iter().map(|e| e.norm_sqr() * self.norm));
+            self.integrate(b, &st.intensity, b.weight, &mut psf, &mut ws.tmp);
+        }
+        Ok(psf)
+    }
+
+    fn backward(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+        ws: &mut PupilWorkspace,
+        cotangent: &[f64],
+    ) -> PsfGrad {
+        let n = self.sampling.pupil_n;
+        let mut grad = sys.zeros_like();
+        let mut centre = [0.0; 2];
+        let ns = self.support.len();
+        let o = &self.optics;
+        let mut g_fine = Vec::new();
+        let mut g_phi = vec![0.0; ns];
+        for (bi, b) in self.bands.iter().enumerate() {
+            let g = self.geom(sys, frame, centre_px, b);
+            let nf = b.rows.n_k * b.cols.n_k;
+            g_fine.resize(nf, 0.0);
+            self.integrate_adjoint(b, cotangent, b.weight, &mut g_fine, &mut ws.tmp);
+            let st = &ws.bands[bi];
+            ws.g_field.clear();
+            ws.g_field.extend(
+                st.field
+                    .iter()
+                    .zip(&g_fine)
+                    .map(|(e, gi)| e * (2.0 * gi * self.norm)),
+            );
+            ws.grad_pupil.resize(n * n, Complex64::default());
+            self.dft.adjoint(
+                &ws.g_field,
+                &b.row_bins,
+                &b.col_bins,
+                &mut ws.grad_pupil,
+                &mut ws.dft,
+            );
+            let st = &ws.bands[bi];
+            let a_half = 0.5 * (g.spx - g.spy);
+            let c0 = sys.c0_m2;
+            for (k, &i) in self.support.iter().enumerate() {
+                let p = st.pupil[i];
+                let gp = ws.grad_pupil[i];
+                let (a, da_dr1) = self.amplitude(i, frame.view, &g, sys.cp1_radius_m);
+                if da_dr1 != 0.0 {
+                    // dL/dA = Re(conj(g_P) e^{i phi}); e^{i phi} = P / A when A > 0.
+                    let e = if a > 0.0 {
+                        p / a
+                    } else {
+                        Complex64::from_polar(1.0, g.k_phase * self.path(i, k, sys, &g))
+                    };
+                    grad.cp1_radius_m += (gp.conj() * e).re * da_dr1;
+                }
+                if a <= 0.0 {
+                    g_phi[k] = 0.0;
+                    continue;
+                }
+                // dL/dphi, then dL/dW = k dL/dphi.
+                let gw = (gp * p.conj()).im * g.k_phase;
+                g_phi[k] = gw;
+                let x = self.xs[i];
+                let y = self.ys[i];
+                let r2 = x * x + y * y;
+                grad.focus_offset_d += gw * (-0.5 * o.defocus_scale() * r2);
+                grad.focus_gain_d_per_cpx +=
+                    gw * (-0.5 * o.defocus_scale() * r2 * g.ramp_gain_factor);
+                let xp = g.ct * x + g.st * y;
+                let yp = -g.st * x + g.ct * y;
+                let bracket =
+                    a_half * (xp * xp - yp * yp) - g.spx * g.spx * xp - g.spy * g.spy * yp;
+                grad.c0_m2 += gw * (3.0 / (c0 * c0)) * bracket;
+                // d/dtheta of the bracket; theta = pi/4 - psi.
+                let dt1 = 0.5 * (g.spx + g.spy) * (xp * xp - yp * yp) + a_half * 4.0 * xp * yp;
+                let dt2 = -2.0 * g.spx * g.spy * xp - g.spx * g.spx * yp;
+                let dt3 = 2.0 * g.spx * g.spy * yp + g.spy * g.spy * xp;
+                let dw_dtheta = -(3.0 / c0) * (dt1 + dt2 + dt3);
+                grad.plate_rotation_rad += gw * (-dw_dtheta);
+                centre[0] += gw * o.camera_pitch_m * x / o.relay_focal_m;
+                centre[1] += gw * o.camera_pitch_m * y / o.relay_focal_m;
+            }
+            for (j, gz) in grad.zernike_waves.iter_mut().enumerate() {
+                let basis = &self.basis[j * ns..(j + 1) * ns];
+                let s: f64 = basis.iter().zip(&g_phi).map(|(b, g)| b * g).sum();
+                *gz += s * o.wavelength_m;
+            }
+        }
+        PsfGrad {
+            system: grad,
+            centre,
+        }
+    }
+}
+
+/// Power of the Split-Lohmann lens for a diagonal ramp, P2 space, dioptres (3 sqrt2 |s| / C0).
+pub fn split_lohmann_power_d(optics: &OpticsConfig, ramp_cycles_per_px: f64) -> f64 {
+    3.0 * SQRT_2 * optics.shift_m(ramp_cycles_per_px, optics.wavelength_m) / optics.c0_m2
+}
