@@ -1,6 +1,7 @@
 //! # svaf-model: the Split-Lohmann optical model
 //!
 //! Physics only, no I/O. See `shared/design/optics.md` for the conventions.
+pub mod aperture;
 pub mod config;
 pub mod error;
 

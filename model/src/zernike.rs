@@ -138,6 +138,42 @@ impl Zernike {
         acc * rho.powi(m_abs as i32)
     }
 
+    /// Radial polynomial and its derivative d/d rho.
+    pub fn radial_and_derivative(&self, rho: f64) -> (f64, f64) {
+        let mut r = 0.0;
+        let mut dr = 0.0;
+        for (k, &c) in self.coeffs.iter().enumerate() {
+            let p = (self.n - 2 * k) as i32;
+            r += c * rho.powi(p);
+            if p > 0 {
+                dr += c * p as f64 * rho.powi(p - 1);
+            }
+        }
+        (r, dr)
+    }
+
+    /// Value and gradient `(Z, dZ/dx, dZ/dy)` at unit-disk coordinates (x, y), analytically.
+    /// At the origin the gradient of the `m = 1` terms is taken as its limit.
+    pub fn value_and_grad(&self, x: f64, y: f64) -> (f64, f64, f64) {
+        let rho = (x * x + y * y).sqrt().max(1e-15);
+        let (r, dr) = self.radial_and_derivative(rho);
+        let th = y.atan2(x);
+        let ma = self.m.unsigned_abs() as f64;
+        let (t, dt) = if self.m == 0 {
+            (1.0, 0.0)
+        } else if self.m > 0 {
+            ((ma * th).cos(), -ma * (ma * th).sin())
+        } else {
+            ((ma * th).sin(), ma * (ma * th).cos())
+        };
+        let (c, s) = (x / rho, y / rho);
+        // d/dx = cos(th) d/drho - sin(th)/rho d/dth; d/dy = sin(th) d/drho + cos(th)/rho d/dth.
+        let r_over_rho = if rho > 1e-12 { r / rho } else { dr };
+        let gx = self.norm * (dr * t * c - r_over_rho * dt * s);
+        let gy = self.norm * (dr * t * s + r_over_rho * dt * c);
+        (self.norm * r * t, gx, gy)
+    }
+
     /// Value at unit-disk coordinates (x, y) (x = columns, y = rows).
     pub fn eval(&self, x: f64, y: f64) -> f64 {
         let rho = (x * x + y * y).sqrt();
@@ -214,6 +250,28 @@ mod tests {
                 let g = gram[a * terms.len() + b] / count;
                 let want = if a == b { 1.0 } else { 0.0 };
                 assert!((g - want).abs() < 2e-2, "gram[{a},{b}] = {g}");
+            }
+        }
+    }
+
+    #[test]
+    fn analytic_gradient_matches_central_differences() {
+        for j in 1..=36 {
+            let z = Zernike::new(j).unwrap();
+            for &(x, y) in &[(0.3, -0.2), (-0.7, 0.1), (0.05, 0.6), (-0.4, -0.55)] {
+                let h = 1e-6;
+                let (v, gx, gy) = z.value_and_grad(x, y);
+                assert!((v - z.eval(x, y)).abs() < 1e-12);
+                let fx = (z.eval(x + h, y) - z.eval(x - h, y)) / (2.0 * h);
+                let fy = (z.eval(x, y + h) - z.eval(x, y - h)) / (2.0 * h);
+                assert!(
+                    (gx - fx).abs() < 1e-6 * (1.0 + fx.abs()),
+                    "j={j} gx {gx} vs {fx}"
+                );
+                assert!(
+                    (gy - fy).abs() < 1e-6 * (1.0 + fy.abs()),
+                    "j={j} gy {gy} vs {fy}"
+                );
             }
         }
     }

@@ -7,6 +7,7 @@
 //! s      = lambda f0 nu / p_slm                      CP1 image shift along the ramp axis (sensor y)
 //! A(x,y) = A_stop(r) A_cp1(|(x, y - s)|) A_view(x)   soft-edged disks: clamp(1/2 + (R - d)/dx, 0, 1)
 //! W(x,y) = kappa (D_obj - offset - gain nu lambda/lambda_d) r^2 / 2       (kappa = (f_obj/f0)^2)
+//!        - kappa (D_obj - offset) s y                                      defocus walk (see below)
 //!        - (3/C0) [ (s'x - s'y)/2 (x'^2 - y'^2) - s'x^2 x' - s'y^2 y' ]   plate-rotation astig + tilt
 //!        + sum_j c_j Z_j(x/R2, y/R2) lambda_d                             static aberrations
 //!        + p ((cx - cx0) x + (cy - cy0) y) / f0                           source centre
@@ -15,6 +16,16 @@
 //! PSF    = sum_lambda w_lambda  Wy I Wx^T               pixel integration (see `sampling`)
 //! ```
 //! Plate axes: `(x', y') = R(-theta) (x, y)` with `theta = pi/4 - psi`; `s' = R(-theta) (0, s)`.
+//!
+//! ## The defocus walk
+//! `optics.md` s. 3 writes the object's defocus as `kappa (D_obj - D_rest) r^2 / 2` about the P2
+//! axis. Followed plane by plane (level 3, [`super::relay`]), that quadratic is formed in P1 and is
+//! relayed to P2 together with CP1's image, so it is centred on the shifted image at `s`:
+//! `kappa (D_obj - D_rest) |x - s|^2 / 2 = kappa (D_obj - D_rest) (r^2/2 - s y) + const`. With
+//! `D_rest = focus_offset_d` this is the level-2 form above plus the tilt `-kappa (D_obj - offset)
+//! s y`: a defocused point's blur is centred on CP1's image (the stop clips it on one side) and the
+//! in-focus image shift is `f0 (3 s^2/(sqrt2 C0) - kappa gain nu s)`, which for the physical gain
+//! is the cubic tilt of optics.md s. 2 with the opposite sign. The relay-chain test checks it.
 //!
 //! # Adjoint
 //! With `G = d L / d PSF`: `G_I = w Wy^T G Wx`, `g_E = 2 G_I E / (fft_n^2 S0)`, `g_P = DFT^H g_E`;
@@ -120,6 +131,7 @@ struct FrameGeom {
     ramp_gain_factor: f64,
     ux: f64, // centre offset (metres) / f0 -> slope
     uy: f64,
+    walk: f64, // kappa (D_obj - offset) s: the defocus-walk slope along y
     k_phase: f64,
 }
 
@@ -249,6 +261,7 @@ impl PupilPsf {
             ramp_gain_factor,
             ux: p * (centre[0] - cx0) / o.relay_focal_m,
             uy: p * (centre[1] - cy0) / o.relay_focal_m,
+            walk: o.defocus_scale() * (frame.object_d - sys.focus_offset_d) * s,
             k_phase: 2.0 * PI / lambda,
         }
     }
@@ -293,7 +306,11 @@ impl PupilPsf {
         for (j, c) in sys.zernike_waves.iter().enumerate() {
             wz += c * self.basis[j * ns + k];
         }
-        0.5 * g.defocus * r2 + w_rot + wz * self.optics.wavelength_m + g.ux * x + g.uy * y
+        0.5 * g.defocus * r2
+            + w_rot
+            + wz * self.optics.wavelength_m
+            + g.ux * x
+            + (g.uy - g.walk) * y
     }
 
     fn check(&self, sys: &SystemParams, frame: &Frame, centre: [f64; 2]) -> Result<(), ModelError> {
@@ -608,7 +625,8 @@ impl PsfModel for PupilPsf {
                 let x = self.xs[i];
                 let y = self.ys[i];
                 let r2 = x * x + y * y;
-                grad.focus_offset_d += gw * (-0.5 * o.defocus_scale() * r2);
+                grad.focus_offset_d +=
+                    gw * (-0.5 * o.defocus_scale() * r2 + o.defocus_scale() * g.s * y);
                 grad.focus_gain_d_per_cpx +=
                     gw * (-0.5 * o.defocus_scale() * r2 * g.ramp_gain_factor);
                 let xp = g.ct * x + g.st * y;

@@ -3,6 +3,7 @@
 
 use proptest::prelude::*;
 use svaf_model::loss::{frame_loss_grad, FrameData, LossKind};
+use svaf_model::psf::geometric::GeometricPsf;
 use svaf_model::psf::pupil::PupilPsf;
 use svaf_model::{
     Frame, FrameParams, OpticsConfig, PsfModel, SamplingSpec, Spectrum, SystemParams, View,
@@ -20,8 +21,8 @@ fn model(pupil_n: usize, crop: usize, spectrum: Spectrum) -> PupilPsf {
     .unwrap()
 }
 
-fn loss_at(
-    m: &PupilPsf,
+fn loss_at<M: PsfModel>(
+    m: &M,
     sys: &SystemParams,
     frame: &Frame,
     fp: &FrameParams,
@@ -35,8 +36,9 @@ fn loss_at(
 }
 
 /// Central difference of the loss along flat entry `idx` of (system ++ frame) with step `h`.
-fn fd(
-    m: &PupilPsf,
+#[allow(clippy::too_many_arguments)]
+fn fd<M: PsfModel>(
+    m: &M,
     sys: &SystemParams,
     frame: &Frame,
     fp: &FrameParams,
@@ -69,8 +71,32 @@ fn check_gradients(
     seed: u64,
     spectrum: Spectrum,
 ) {
-    let m = model(32, 16, spectrum);
-    let mut ws = Default::default();
+    let m = model(48, 16, spectrum.clone());
+    check_model_gradients(&m, &sys, frame, fp, kind, seed, 2e-6, 1.0);
+    let g = GeometricPsf::new(
+        OpticsConfig::prototype(),
+        SamplingSpec::new(48, 16),
+        spectrum,
+        &NOLL,
+    )
+    .unwrap();
+    // The geometric coverage is piecewise linear: a finite difference may straddle a kink of one
+    // ray's box. Smaller steps make that rare; the tolerance stays a little looser.
+    check_model_gradients(&g, &sys, frame, fp, kind, seed, 1e-4, 1e-2);
+}
+
+fn check_model_gradients<M: PsfModel>(
+    m: &M,
+    sys: &SystemParams,
+    frame: Frame,
+    fp: FrameParams,
+    kind: LossKind,
+    seed: u64,
+    rel_tol: f64,
+    step_scale: f64,
+) {
+    let sys = sys.clone();
+    let mut ws: M::Workspace = Default::default();
     let psf = m
         .forward(&sys, &frame, [fp.cx_px, fp.cy_px], &mut ws)
         .unwrap();
@@ -97,7 +123,7 @@ fn check_gradients(
         counts: &counts,
         weights: &weights,
     };
-    let g = frame_loss_grad(&m, &sys, &frame, &fp, &data, kind, &mut ws).unwrap();
+    let g = frame_loss_grad(m, &sys, &frame, &fp, &data, kind, &mut ws).unwrap();
     let mut flat = g.system.to_vec();
     flat.extend_from_slice(&g.frame.to_array());
     let names: Vec<String> = SystemParams::names(&NOLL)
@@ -108,7 +134,7 @@ fn check_gradients(
         let mut v = vec![sys.c0_m2 * 1e-6, 1e-6, 1e-5, 1e-6, 1e-10];
         v.extend(std::iter::repeat(1e-6).take(NOLL.len()));
         v.extend([1e-5, 1e-5, fp.amplitude * 1e-6, 1e-4]);
-        v
+        v.iter().map(|h| h * step_scale).collect()
     };
     let scale: f64 = flat
         .iter()
@@ -116,14 +142,15 @@ fn check_gradients(
         .map(|(g, h)| (g * h).abs())
         .fold(0.0, f64::max);
     for (idx, name) in names.iter().enumerate() {
-        let num = fd(&m, &sys, &frame, &fp, &data, kind, idx, steps[idx]);
+        let num = fd(m, &sys, &frame, &fp, &data, kind, idx, steps[idx]);
         let ana = flat[idx];
         // Compare in units of "loss change per step", relative to the largest such change.
         let err = ((num - ana) * steps[idx]).abs();
-        let tol = 2e-6 * scale.max(1e-12) + 1e-6 * (ana * steps[idx]).abs();
+        let tol = rel_tol * scale.max(1e-12) + 1e-6 * (ana * steps[idx]).abs();
         assert!(
             err <= tol,
-            "{name}: adjoint {ana:.9e} vs finite difference {num:.9e} ({kind:?}, {frame:?})"
+            "{} {name}: adjoint {ana:.9e} vs finite difference {num:.9e} ({kind:?}, {frame:?})",
+            m.name()
         );
     }
 }
@@ -139,7 +166,7 @@ fn random_params(rot: f64, r1_scale: f64, z: [f64; 6], offset: f64) -> SystemPar
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 6, .. ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
 
     #[test]
     fn adjoint_matches_finite_differences(
