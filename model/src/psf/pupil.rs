@@ -454,6 +454,44 @@ impl PupilPsf {
         }
     }
 
+    /// Pixelated PSF of given pupil fields (one per band, row-major `pupil_n^2`, in the same
+    /// normalisation as [`PsfModel::forward`]'s pupil), by the same DFT and pixel integration.
+    /// Used by the relay chain (level 3) to share the last propagation exactly.
+    pub fn psf_from_pupils(&self, pupils: &[Vec<Complex64>]) -> Result<Vec<f64>, ModelError> {
+        if pupils.len() != self.bands.len() {
+            return Err(ModelError::Size {
+                name: "pupil fields (one per band)".into(),
+                expected: self.bands.len(),
+                got: pupils.len(),
+            });
+        }
+        let (rows, cols) = self.crop();
+        let mut psf = vec![0.0; rows * cols];
+        let mut scratch = DftScratch::default();
+        let mut tmp = Vec::new();
+        for (b, pupil) in self.bands.iter().zip(pupils) {
+            let n2 = self.sampling.pupil_n * self.sampling.pupil_n;
+            if pupil.len() != n2 {
+                return Err(ModelError::Size {
+                    name: "pupil field".into(),
+                    expected: n2,
+                    got: pupil.len(),
+                });
+            }
+            let mut field = vec![Complex64::default(); b.rows.n_k * b.cols.n_k];
+            self.dft
+                .forward(pupil, &b.row_bins, &b.col_bins, &mut field, &mut scratch);
+            let intensity: Vec<f64> = field.iter().map(|e| e.norm_sqr() * self.norm).collect();
+            self.integrate(b, &intensity, b.weight, &mut psf, &mut tmp);
+        }
+        Ok(psf)
+    }
+
+    /// Pupil sample coordinates (x = column, y = row), metres, and the stop amplitude.
+    pub fn pupil_grid(&self) -> (&[f64], &[f64], &[f64]) {
+        (&self.xs, &self.ys, &self.a_stop)
+    }
+
     /// Check the sampled phase for rays that would wrap into the crop.
     fn guard(&self, b: &Band, pupil_phase: &[f64], amp: &[f64]) -> Result<(), ModelError> {
         let n = self.sampling.pupil_n;
