@@ -2,6 +2,7 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod plot;
 
 #[derive(Parser)]
 #[command(
@@ -16,12 +17,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    // Subcommands are added one per file in `cmd/`.
+    /// Throughput, effective f-number and aperture shape over the working range.
+    Aperture(cmd::aperture::ApertureArgs),
+    /// Render a PSF or a through-focus stack.
+    Psf(cmd::psf::PsfArgs),
+    /// Time the core kernels; one JSON object per line.
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Aperture(a) => cmd::aperture::run(a),
+        Command::Psf(a) => cmd::psf::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
+    };
     if let Err(err) = result {
         eprintln!("error: {err}");
         for cause in err.chain().skip(1) {

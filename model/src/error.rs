@@ -34,19 +34,6 @@ pub enum ModelError {
     },
 }
 
-/// Check that `value` is finite and inside `[lo, hi]`, or return [`ModelError::OutOfRange`].
-pub(crate) fn check_range(name: &str, value: f64, lo: f64, hi: f64) -> Result<(), ModelError> {
-    if value.is_finite() && value >= lo && value <= hi {
-        Ok(())
-    } else {
-        Err(ModelError::OutOfRange {
-            name: name.to_string(),
-            got: value,
-            expected: format!("a finite value in [{lo:e}, {hi:e}]"),
-        })
-    }
-}
-
 /// Check that `value` is finite and strictly positive.
 pub(crate) fn check_positive(name: &str, value: f64) -> Result<(), ModelError> {
     if value.is_finite() && value > 0.0 {

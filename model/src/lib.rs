@@ -7,6 +7,7 @@ pub mod error;
 
 pub use config::OpticsConfig;
 pub use error::ModelError;
+pub mod fastmath;
 pub mod fft2;
 pub mod params;
 pub mod sampling;

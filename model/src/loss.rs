@@ -119,3 +119,50 @@ pub fn frame_loss_grad<M: PsfModel>(
         },
     })
 }
+
+/// One observed frame: its imaging condition, nuisance parameters and data.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameObs<'a> {
+    pub frame: Frame,
+    pub params: FrameParams,
+    pub data: FrameData<'a>,
+}
+
+/// Total loss over frames and its gradient (system, and per frame), frames evaluated in
+/// parallel (rayon), each worker with its own workspace.
+pub fn batch_loss_grad<M: PsfModel>(
+    model: &M,
+    sys: &SystemParams,
+    obs: &[FrameObs<'_>],
+    kind: LossKind,
+) -> Result<(f64, SystemParams, Vec<FrameParams>), ModelError> {
+    use rayon::prelude::*;
+    let results: Vec<Result<LossGrad, ModelError>> = obs
+        .par_iter()
+        .map_init(M::Workspace::default, |ws, o| {
+            frame_loss_grad(model, sys, &o.frame, &o.params, &o.data, kind, ws)
+        })
+        .collect();
+    let mut total = 0.0;
+    let mut g = sys.zeros_like();
+    let mut frames = Vec::with_capacity(obs.len());
+    for r in results {
+        let r = r?;
+        total += r.loss;
+        add_assign(&mut g, &r.system);
+        frames.push(r.frame);
+    }
+    Ok((total, g, frames))
+}
+
+/// `a += b` for system-parameter vectors.
+pub fn add_assign(a: &mut SystemParams, b: &SystemParams) {
+    a.c0_m2 += b.c0_m2;
+    a.focus_offset_d += b.focus_offset_d;
+    a.focus_gain_d_per_cpx += b.focus_gain_d_per_cpx;
+    a.plate_rotation_rad += b.plate_rotation_rad;
+    a.cp1_radius_m += b.cp1_radius_m;
+    for (x, y) in a.zernike_waves.iter_mut().zip(&b.zernike_waves) {
+        *x += y;
+    }
+}

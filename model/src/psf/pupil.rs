@@ -42,6 +42,7 @@
 use super::{PsfGrad, PsfModel};
 use crate::config::OpticsConfig;
 use crate::error::ModelError;
+use crate::fastmath;
 use crate::fft2::{DftScratch, PrunedDft};
 use crate::params::{Frame, Spectrum, SystemParams, View};
 use crate::sampling::{PixelAxis, SamplingSpec};
@@ -79,6 +80,15 @@ pub struct PupilPsf {
     a_stop: Vec<f64>,
     /// Indices of samples inside the (soft) stop.
     support: Vec<usize>,
+    /// Support-ordered x, y, r^2 and stop amplitude (contiguous for vectorised passes).
+    sx: Vec<f64>,
+    sy: Vec<f64>,
+    sr2: Vec<f64>,
+    sa: Vec<f64>,
+    /// Support index of the right (+x) and lower (+y) neighbour of each support sample, or
+    /// `usize::MAX` at the stop's edge: the aliasing guard walks these pairs.
+    right: Vec<usize>,
+    down: Vec<usize>,
     /// Zernike basis on the support: basis[j * support.len() + k].
     basis: Vec<f64>,
     norm: f64,
@@ -92,6 +102,14 @@ struct BandState {
     pupil: Vec<Complex64>,
     field: Vec<Complex64>,
     intensity: Vec<f64>,
+    /// Support-ordered amplitude, its R1 derivative and phase.
+    amp: Vec<f64>,
+    da: Vec<f64>,
+    phase: Vec<f64>,
+    re: Vec<f64>,
+    im: Vec<f64>,
+    /// Support indices where the CP1 soft edge has a slope.
+    edge: Vec<usize>,
 }
 
 /// Workspace of [`PupilPsf`].
@@ -102,6 +120,8 @@ pub struct PupilWorkspace {
     tmp: Vec<f64>,
     grad_pupil: Vec<Complex64>,
     g_field: Vec<Complex64>,
+    zpath: Vec<f64>,
+    gw: Vec<f64>,
 }
 
 /// Intermediates of a forward pass, for inspection (the "trace mode").
@@ -169,6 +189,34 @@ impl PupilPsf {
             }
         }
         let support: Vec<usize> = (0..n * n).filter(|&i| a_stop[i] > 0.0).collect();
+        let sx: Vec<f64> = support.iter().map(|&i| xs[i]).collect();
+        let sy: Vec<f64> = support.iter().map(|&i| ys[i]).collect();
+        let sr2: Vec<f64> = sx.iter().zip(&sy).map(|(x, y)| x * x + y * y).collect();
+        let sa: Vec<f64> = support.iter().map(|&i| a_stop[i]).collect();
+        let mut slot = vec![usize::MAX; n * n];
+        for (k, &i) in support.iter().enumerate() {
+            slot[i] = k;
+        }
+        let right: Vec<usize> = support
+            .iter()
+            .map(|&i| {
+                if (i % n) + 1 < n {
+                    slot[i + 1]
+                } else {
+                    usize::MAX
+                }
+            })
+            .collect();
+        let down: Vec<usize> = support
+            .iter()
+            .map(|&i| {
+                if i + n < n * n {
+                    slot[i + n]
+                } else {
+                    usize::MAX
+                }
+            })
+            .collect();
         let mut basis = Vec::with_capacity(zern.len() * support.len());
         for z in &zern {
             for &i in &support {
@@ -220,6 +268,12 @@ impl PupilPsf {
             ys,
             a_stop,
             support,
+            sx,
+            sy,
+            sr2,
+            sa,
+            right,
+            down,
             basis,
             norm,
             bands,
@@ -266,51 +320,20 @@ impl PupilPsf {
         }
     }
 
-    /// Amplitude at pupil sample `i` and its derivative with respect to R1.
-    #[inline]
-    fn amplitude(&self, i: usize, view: View, g: &FrameGeom, r1: f64) -> (f64, f64) {
-        let x = self.xs[i];
-        let y = self.ys[i];
-        let dy = y - g.s;
-        let d1 = (x * x + dy * dy).sqrt();
-        let t = 0.5 + (r1 - d1) / self.dx;
-        let (a1, da1) = if t <= 0.0 {
-            (0.0, 0.0)
-        } else if t >= 1.0 {
-            (1.0, 0.0)
-        } else {
-            (t, 1.0 / self.dx)
-        };
-        let av = match view {
-            View::Full => 1.0,
-            View::Left => (0.5 - x / self.dx).clamp(0.0, 1.0),
-            View::Right => (0.5 + x / self.dx).clamp(0.0, 1.0),
-        };
-        let base = self.a_stop[i] * av;
-        (base * a1, base * da1)
-    }
-
-    /// Optical path W (metres) at sample `i` (support index `k`), without the derivative terms.
-    #[inline]
-    fn path(&self, i: usize, k: usize, sys: &SystemParams, g: &FrameGeom) -> f64 {
-        let x = self.xs[i];
-        let y = self.ys[i];
-        let r2 = x * x + y * y;
-        let xp = g.ct * x + g.st * y;
-        let yp = -g.st * x + g.ct * y;
-        let a = 0.5 * (g.spx - g.spy);
-        let w_rot = -(3.0 / sys.c0_m2)
-            * (a * (xp * xp - yp * yp) - g.spx * g.spx * xp - g.spy * g.spy * yp);
-        let mut wz = 0.0;
+    /// Zernike path (metres) on the support, accumulated term by term (contiguous access).
+    fn zernike_path(&self, sys: &SystemParams, out: &mut Vec<f64>) {
         let ns = self.support.len();
+        out.clear();
+        out.resize(ns, 0.0);
         for (j, c) in sys.zernike_waves.iter().enumerate() {
-            wz += c * self.basis[j * ns + k];
+            if *c == 0.0 {
+                continue;
+            }
+            let cw = c * self.optics.wavelength_m;
+            for (o, b) in out.iter_mut().zip(&self.basis[j * ns..(j + 1) * ns]) {
+                *o += cw * b;
+            }
         }
-        0.5 * g.defocus * r2
-            + w_rot
-            + wz * self.optics.wavelength_m
-            + g.ux * x
-            + (g.uy - g.walk) * y
     }
 
     fn check(&self, sys: &SystemParams, frame: &Frame, centre: [f64; 2]) -> Result<(), ModelError> {
@@ -492,22 +515,21 @@ impl PupilPsf {
         (&self.xs, &self.ys, &self.a_stop)
     }
 
-    /// Check the sampled phase for rays that would wrap into the crop.
-    fn guard(&self, b: &Band, pupil_phase: &[f64], amp: &[f64]) -> Result<(), ModelError> {
-        let n = self.sampling.pupil_n;
+    /// Check the sampled phase for rays that would wrap into the crop (support-ordered phase
+    /// and amplitude).
+    fn guard(&self, b: &Band, phase: &[f64], amp: &[f64]) -> Result<(), ModelError> {
         let mut max = [0.0f64; 2];
-        for iy in 0..n {
-            for ix in 0..n {
-                let i = iy * n + ix;
-                if amp[i] <= 0.0 {
-                    continue;
-                }
-                if ix + 1 < n && amp[i + 1] > 0.0 {
-                    max[0] = max[0].max((pupil_phase[i + 1] - pupil_phase[i]).abs());
-                }
-                if iy + 1 < n && amp[i + n] > 0.0 {
-                    max[1] = max[1].max((pupil_phase[i + n] - pupil_phase[i]).abs());
-                }
+        for k in 0..phase.len() {
+            if amp[k] <= 0.0 {
+                continue;
+            }
+            let r = self.right[k];
+            if r != usize::MAX && amp[r] > 0.0 {
+                max[0] = max[0].max((phase[r] - phase[k]).abs());
+            }
+            let d = self.down[k];
+            if d != usize::MAX && amp[d] > 0.0 {
+                max[1] = max[1].max((phase[d] - phase[k]).abs());
             }
         }
         for axis in 0..2 {
@@ -562,28 +584,70 @@ impl PsfModel for PupilPsf {
     ) -> Result<Vec<f64>, ModelError> {
         self.check(sys, frame, centre_px)?;
         let n = self.sampling.pupil_n;
+        let ns = self.support.len();
         let (rows, cols) = self.crop();
         let mut psf = vec![0.0; rows * cols];
         ws.bands.resize(self.bands.len(), BandState::default());
-        let mut phase = vec![0.0; n * n];
-        let mut amp = vec![0.0; n * n];
+        self.zernike_path(sys, &mut ws.zpath);
+        let r1 = sys.cp1_radius_m;
+        let inv_dx = 1.0 / self.dx;
         for (bi, b) in self.bands.iter().enumerate() {
             let g = self.geom(sys, frame, centre_px, b);
             let st = &mut ws.bands[bi];
-            st.pupil.clear();
-            st.pupil.resize(n * n, Complex64::default());
-            amp.fill(0.0);
-            for (k, &i) in self.support.iter().enumerate() {
-                let (a, _) = self.amplitude(i, frame.view, &g, sys.cp1_radius_m);
-                if a <= 0.0 {
-                    continue;
-                }
-                let ph = g.k_phase * self.path(i, k, sys, &g);
-                amp[i] = a;
-                phase[i] = ph;
-                st.pupil[i] = Complex64::from_polar(a, ph);
+            for v in [
+                &mut st.amp,
+                &mut st.da,
+                &mut st.phase,
+                &mut st.re,
+                &mut st.im,
+            ] {
+                v.resize(ns, 0.0);
             }
-            self.guard(b, &phase, &amp)?;
+            st.edge.clear();
+            // Amplitude: stop x shifted CP1 disk x dual-pixel half (soft edges).
+            for k in 0..ns {
+                let x = self.sx[k];
+                let dy = self.sy[k] - g.s;
+                let t = 0.5 + (r1 - (x * x + dy * dy).sqrt()) * inv_dx;
+                let av = match frame.view {
+                    View::Full => 1.0,
+                    View::Left => (0.5 - x * inv_dx).clamp(0.0, 1.0),
+                    View::Right => (0.5 + x * inv_dx).clamp(0.0, 1.0),
+                };
+                let base = self.sa[k] * av;
+                st.amp[k] = base * t.clamp(0.0, 1.0);
+                st.da[k] = 0.0;
+                if t > 0.0 && t < 1.0 && base > 0.0 {
+                    st.da[k] = base * inv_dx;
+                    st.edge.push(k);
+                }
+            }
+            // Phase: a quadratic polynomial in (x, y) plus the Zernike path.
+            let a_half = 0.5 * (g.spx - g.spy);
+            let k3 = -(3.0 / sys.c0_m2);
+            let c2 = g.ct * g.ct - g.st * g.st;
+            let s2 = 2.0 * g.st * g.ct;
+            // W = qa r^2/2 + astig * (c2 (x^2 - y^2) + 2 s2 x y) + lx x + ly y + zpath
+            let astig = k3 * a_half;
+            let lx = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st) + g.ux;
+            let ly = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct) + g.uy - g.walk;
+            for k in 0..ns {
+                let x = self.sx[k];
+                let y = self.sy[k];
+                let w = 0.5 * g.defocus * self.sr2[k]
+                    + astig * (c2 * (x * x - y * y) + 2.0 * s2 * x * y)
+                    + lx * x
+                    + ly * y
+                    + ws.zpath[k];
+                st.phase[k] = g.k_phase * w;
+            }
+            fastmath::polar_into(&st.amp, &st.phase, &mut st.re, &mut st.im);
+            // Only support entries are ever written, so the rest stays zero across calls.
+            st.pupil.resize(n * n, Complex64::default());
+            for (k, &i) in self.support.iter().enumerate() {
+                st.pupil[i] = Complex64::new(st.re[k], st.im[k]);
+            }
+            self.guard(b, &st.phase, &st.amp)?;
             let nf = b.rows.n_k * b.cols.n_k;
             st.field.resize(nf, Complex64::default());
             self.dft.forward(
@@ -614,8 +678,8 @@ impl PsfModel for PupilPsf {
         let mut centre = [0.0; 2];
         let ns = self.support.len();
         let o = &self.optics;
+        let kappa = o.defocus_scale();
         let mut g_fine = Vec::new();
-        let mut g_phi = vec![0.0; ns];
         for (bi, b) in self.bands.iter().enumerate() {
             let g = self.geom(sys, frame, centre_px, b);
             let nf = b.rows.n_k * b.cols.n_k;
@@ -638,52 +702,55 @@ impl PsfModel for PupilPsf {
                 &mut ws.dft,
             );
             let st = &ws.bands[bi];
+            // dL/dW per support sample: k Im(g_P conj(P)).
+            ws.gw.clear();
+            ws.gw.extend(self.support.iter().enumerate().map(|(k, &i)| {
+                let gp = ws.grad_pupil[i];
+                (gp.im * st.re[k] - gp.re * st.im[k]) * g.k_phase
+            }));
+            // CP1 radius: dL/dA = Re(conj(g_P) e^{i phi}) on the soft edge.
+            for &k in &st.edge {
+                let gp = ws.grad_pupil[self.support[k]];
+                let a = st.amp[k];
+                grad.cp1_radius_m += (gp.re * st.re[k] + gp.im * st.im[k]) / a * st.da[k];
+            }
+            // Moments of dL/dW: every non-Zernike parameter enters W as a quadratic polynomial.
+            let (mut m1, mut mx, mut my, mut mxx, mut myy, mut mxy) =
+                (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            for k in 0..ns {
+                let w = ws.gw[k];
+                let x = self.sx[k];
+                let y = self.sy[k];
+                m1 += w;
+                mx += w * x;
+                my += w * y;
+                mxx += w * x * x;
+                myy += w * y * y;
+                mxy += w * x * y;
+            }
+            let _ = m1;
+            let c2 = g.ct * g.ct - g.st * g.st;
+            let s2 = 2.0 * g.st * g.ct;
+            let q = c2 * (mxx - myy) + 2.0 * s2 * mxy; // sum gw (x'^2 - y'^2)
+            let xp = g.ct * mx + g.st * my; // sum gw x'
+            let yp = -g.st * mx + g.ct * my; // sum gw y'
+            let pxy = -0.5 * s2 * (mxx - myy) + c2 * mxy; // sum gw x' y'
             let a_half = 0.5 * (g.spx - g.spy);
             let c0 = sys.c0_m2;
-            for (k, &i) in self.support.iter().enumerate() {
-                let p = st.pupil[i];
-                let gp = ws.grad_pupil[i];
-                let (a, da_dr1) = self.amplitude(i, frame.view, &g, sys.cp1_radius_m);
-                if da_dr1 != 0.0 {
-                    // dL/dA = Re(conj(g_P) e^{i phi}); e^{i phi} = P / A when A > 0.
-                    let e = if a > 0.0 {
-                        p / a
-                    } else {
-                        Complex64::from_polar(1.0, g.k_phase * self.path(i, k, sys, &g))
-                    };
-                    grad.cp1_radius_m += (gp.conj() * e).re * da_dr1;
-                }
-                if a <= 0.0 {
-                    g_phi[k] = 0.0;
-                    continue;
-                }
-                // dL/dphi, then dL/dW = k dL/dphi.
-                let gw = (gp * p.conj()).im * g.k_phase;
-                g_phi[k] = gw;
-                let x = self.xs[i];
-                let y = self.ys[i];
-                let r2 = x * x + y * y;
-                grad.focus_offset_d +=
-                    gw * (-0.5 * o.defocus_scale() * r2 + o.defocus_scale() * g.s * y);
-                grad.focus_gain_d_per_cpx +=
-                    gw * (-0.5 * o.defocus_scale() * r2 * g.ramp_gain_factor);
-                let xp = g.ct * x + g.st * y;
-                let yp = -g.st * x + g.ct * y;
-                let bracket =
-                    a_half * (xp * xp - yp * yp) - g.spx * g.spx * xp - g.spy * g.spy * yp;
-                grad.c0_m2 += gw * (3.0 / (c0 * c0)) * bracket;
-                // d/dtheta of the bracket; theta = pi/4 - psi.
-                let dt1 = 0.5 * (g.spx + g.spy) * (xp * xp - yp * yp) + a_half * 4.0 * xp * yp;
-                let dt2 = -2.0 * g.spx * g.spy * xp - g.spx * g.spx * yp;
-                let dt3 = 2.0 * g.spx * g.spy * yp + g.spy * g.spy * xp;
-                let dw_dtheta = -(3.0 / c0) * (dt1 + dt2 + dt3);
-                grad.plate_rotation_rad += gw * (-dw_dtheta);
-                centre[0] += gw * o.camera_pitch_m * x / o.relay_focal_m;
-                centre[1] += gw * o.camera_pitch_m * y / o.relay_focal_m;
-            }
+            let bracket = a_half * q - g.spx * g.spx * xp - g.spy * g.spy * yp;
+            grad.c0_m2 += (3.0 / (c0 * c0)) * bracket;
+            let dt1 = 0.5 * (g.spx + g.spy) * q + 4.0 * a_half * pxy;
+            let dt2 = -2.0 * g.spx * g.spy * xp - g.spx * g.spx * yp;
+            let dt3 = 2.0 * g.spx * g.spy * yp + g.spy * g.spy * xp;
+            grad.plate_rotation_rad += (3.0 / c0) * (dt1 + dt2 + dt3);
+            let r2m = mxx + myy;
+            grad.focus_offset_d += -0.5 * kappa * r2m + kappa * g.s * my;
+            grad.focus_gain_d_per_cpx += -0.5 * kappa * r2m * g.ramp_gain_factor;
+            centre[0] += mx * o.camera_pitch_m / o.relay_focal_m;
+            centre[1] += my * o.camera_pitch_m / o.relay_focal_m;
             for (j, gz) in grad.zernike_waves.iter_mut().enumerate() {
                 let basis = &self.basis[j * ns..(j + 1) * ns];
-                let s: f64 = basis.iter().zip(&g_phi).map(|(b, g)| b * g).sum();
+                let s: f64 = basis.iter().zip(&ws.gw).map(|(b, g)| b * g).sum();
                 *gz += s * o.wavelength_m;
             }
         }

@@ -1,0 +1,220 @@
+//! File output that loses nothing: atomic writes, no overwrite without `force`, and the image and
+//! array formats the toolkit writes (16-bit PNG, 16-bit TIFF, `.npy`, JSON).
+//!
+//! Every write goes to a temporary file in the destination folder and is renamed into place, so a
+//! failure never leaves a partial file and a reader never sees one. An existing destination is an
+//! error ([`IoError::Exists`]) unless `force` is set.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Errors of file output and input; each names the path.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    #[error("{path}: already exists (pass --force to overwrite)")]
+    Exists { path: PathBuf },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: cannot encode image: {source}")]
+    Image {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("{path}: unsupported extension `{got}`, expected one of {expected}")]
+    Extension {
+        path: PathBuf,
+        got: String,
+        expected: String,
+    },
+    #[error("{path}: {what}: expected {expected}, got {got}")]
+    Invalid {
+        path: PathBuf,
+        what: String,
+        expected: String,
+        got: String,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> IoError + '_ {
+    move |source| IoError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Refuse to overwrite `path` unless `force`.
+pub fn check_writable(path: &Path, force: bool) -> Result<(), IoError> {
+    if !force && path.exists() {
+        return Err(IoError::Exists {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(())
+}
+
+/// Write `bytes` to `path` atomically (temp file in the same folder, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), IoError> {
+    check_writable(path, force)?;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let name = path
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(IoError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        });
+    }
+    Ok(())
+}
+
+/// Serialise `value` as pretty JSON and write it atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T, force: bool) -> Result<(), IoError> {
+    let mut s = serde_json::to_string_pretty(value).map_err(|e| IoError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e),
+    })?;
+    s.push('\n');
+    write_atomic(path, s.as_bytes(), force)
+}
+
+/// `.npy` bytes (little-endian f64, C order) of an array of `shape`, via `ndarray-npy`.
+pub fn npy_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
+    use ndarray_npy::WriteNpyExt;
+    let arr = ndarray::ArrayD::from_shape_vec(ndarray::IxDyn(shape), data.to_vec())
+        .expect("npy_bytes: shape does not match the data length");
+    let mut out = Vec::new();
+    arr.write_npy(&mut out)
+        .expect("writing to a Vec cannot fail");
+    out
+}
+
+/// Encode a 16-bit grey image (`rows x cols`, row-major) as PNG or TIFF by `path`'s extension.
+pub fn gray16_bytes(
+    path: &Path,
+    rows: usize,
+    cols: usize,
+    data: &[u16],
+) -> Result<Vec<u8>, IoError> {
+    let ext = extension(path);
+    let format = match ext.as_str() {
+        "png" => image::ImageFormat::Png,
+        "tif" | "tiff" => image::ImageFormat::Tiff,
+        _ => {
+            return Err(IoError::Extension {
+                path: path.to_path_buf(),
+                got: ext,
+                expected: ".png, .tif, .tiff".into(),
+            })
+        }
+    };
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+        cols as u32,
+        rows as u32,
+        data.to_vec(),
+    )
+    .ok_or_else(|| IoError::Invalid {
+        path: path.to_path_buf(),
+        what: "pixel count".into(),
+        expected: format!("{}", rows * cols),
+        got: format!("{}", data.len()),
+    })?;
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, format)
+        .map_err(|source| IoError::Image {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    Ok(buf.into_inner())
+}
+
+/// Lower-case extension of `path` ("" if none).
+pub fn extension(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+/// Write a real array as an image or `.npy` by extension: `.npy` keeps f64 values; `.png`/`.tif`
+/// store `round(value / scale)` as 16-bit (clipped to 0..65535). Returns the scale used.
+pub fn write_array(
+    path: &Path,
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+    scale: Option<f64>,
+    force: bool,
+) -> Result<f64, IoError> {
+    if extension(path) == "npy" {
+        write_atomic(path, &npy_bytes(&[rows, cols], data), force)?;
+        return Ok(1.0);
+    }
+    let max = data.iter().cloned().fold(0.0f64, f64::max);
+    let scale = scale.unwrap_or(if max > 0.0 { max / 65535.0 } else { 1.0 });
+    let q: Vec<u16> = data
+        .iter()
+        .map(|v| (v / scale).round().clamp(0.0, 65535.0) as u16)
+        .collect();
+    let bytes = gray16_bytes(path, rows, cols, &q)?;
+    write_atomic(path, &bytes, force)?;
+    Ok(scale)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_refuses_overwrite_and_leaves_no_temp() {
+        let dir = std::env::temp_dir().join(format!("svaf-io-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let p = dir.join("a.json");
+        write_atomic(&p, b"1", false).unwrap();
+        assert!(matches!(
+            write_atomic(&p, b"2", false),
+            Err(IoError::Exists { .. })
+        ));
+        assert_eq!(fs::read(&p).unwrap(), b"1");
+        write_atomic(&p, b"2", true).unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"2");
+        let names: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn npy_header_is_aligned_and_parsable() {
+        let b = npy_bytes(&[2, 3], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        let hlen = u16::from_le_bytes([b[8], b[9]]) as usize;
+        assert_eq!((10 + hlen) % 64, 0);
+        let header = std::str::from_utf8(&b[10..10 + hlen]).unwrap();
+        assert!(header.contains("'shape': (2, 3)"));
+        assert_eq!(b.len(), 10 + hlen + 48);
+        assert_eq!(
+            f64::from_le_bytes(b[10 + hlen..18 + hlen].try_into().unwrap()),
+            1.0
+        );
+    }
+}
