@@ -23,11 +23,20 @@ deterministic: regenerating it gives a byte-identical file (tests/reference/chec
 
 import json
 import math
+import os
+import platform
 import sys
 from pathlib import Path
 
-import numpy as np
-import jax
+# Reproducible bits across x86-64 hosts: XLA compiles for the host CPU, and its vector width (and so
+# the order of its float reductions) follows the CPU's instruction set; AVX-512 and AVX2 hosts give
+# last-bit differences. Cap code generation at AVX2 (every x86-64-v3 CPU) so that the golden file is
+# byte-identical wherever it is regenerated. Must be set before jax is imported.
+if platform.machine().lower() in ("x86_64", "amd64") and "xla_cpu_max_isa" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_max_isa=AVX2").strip()
+
+import numpy as np  # noqa: E402
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_platforms", "cpu")
@@ -443,6 +452,7 @@ def main(argv):
         "format": FORMAT,
         "generator": "tests/reference/jax_reference.py",
         "versions": {"jax": jax.__version__, "numpy": np.__version__},
+        "xla_cpu_max_isa": "AVX2 on x86-64 (see the top of the script)",
         "psf_layout": "row-major crop_rows x crop_cols",
         "cases": [run_case(c) for c in case_list()],
     }

@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Compare a regenerated golden file with the committed one; print a diff summary.
+
+Usage: compare_golden.py COMMITTED REGENERATED
+
+Exit 0 when the two files are byte-identical. Otherwise print, per differing field, the number of
+differing entries and the largest absolute and relative difference, and exit 1. If the environment
+sets GOLDEN_RTOL (e.g. 1e-13), a file whose structure, strings and integers are identical and whose
+floats all agree to that relative tolerance is accepted (exit 0 with a warning): an escape hatch for
+a host whose CPU rounds the last bits differently. It is not set by default.
+"""
+
+import json
+import os
+import sys
+
+
+def walk(a, b, path, out):
+    if type(a) is not type(b) and not (isinstance(a, (int, float)) and isinstance(b, (int, float))):
+        out.append((path, "type %s vs %s" % (type(a).__name__, type(b).__name__), None))
+        return
+    if isinstance(a, dict):
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                out.append((path + "." + k, "key only in %s" % ("committed" if k in a else "regenerated"), None))
+            else:
+                walk(a[k], b[k], path + "." + k, out)
+    elif isinstance(a, list):
+        if len(a) != len(b):
+            out.append((path, "length %d vs %d" % (len(a), len(b)), None))
+            return
+        if a and all(isinstance(v, float) for v in a + b):
+            n = 0
+            worst_abs = 0.0
+            worst_rel = 0.0
+            scale = max(abs(v) for v in a) or 1.0
+            for x, y in zip(a, b):
+                if x != y:
+                    n += 1
+                    worst_abs = max(worst_abs, abs(x - y))
+                    worst_rel = max(worst_rel, abs(x - y) / max(abs(x), 1e-300))
+            if n:
+                out.append(
+                    (
+                        path,
+                        "%d of %d floats differ: max abs %.3e (%.3e of the array's max), max rel %.3e"
+                        % (n, len(a), worst_abs, worst_abs / scale, worst_rel),
+                        worst_abs / scale,
+                    )
+                )
+            return
+        for i, (x, y) in enumerate(zip(a, b)):
+            walk(x, y, "%s[%d]" % (path, i), out)
+    elif isinstance(a, float) or isinstance(b, float):
+        if a != b:
+            rel = abs(a - b) / max(abs(a), 1e-300)
+            out.append((path, "%r vs %r (rel %.3e)" % (a, b, rel), rel))
+    elif a != b:
+        out.append((path, "%r vs %r" % (a, b), None))
+
+
+def main(argv):
+    committed, regenerated = argv[1], argv[2]
+    with open(committed, "rb") as f:
+        ca = f.read()
+    with open(regenerated, "rb") as f:
+        cb = f.read()
+    if ca == cb:
+        print("golden.json: regenerated file is byte-identical (%d bytes)" % len(ca))
+        return 0
+    a = json.loads(ca)
+    b = json.loads(cb)
+    # Name the cases in the paths.
+    out = []
+    walk(a, b, "$", out)
+    names = [c.get("name", "?") for c in a.get("cases", [])]
+    print("golden.json DIFFERS from the regenerated file (%d vs %d bytes); %d field(s):" % (len(ca), len(cb), len(out)))
+    for path, what, _ in out[:60]:
+        for i, nm in enumerate(names):
+            path = path.replace("$.cases[%d]" % i, "[%s]" % nm)
+        print("  %s: %s" % (path, what))
+    if len(out) > 60:
+        print("  ... and %d more" % (len(out) - 60))
+    rtol = os.environ.get("GOLDEN_RTOL")
+    if rtol is not None and out and all(r is not None and r <= float(rtol) for _, _, r in out):
+        print("WARNING: accepted under GOLDEN_RTOL=%s (floats differ only at rounding level)" % rtol)
+        return 0
+    print("Regenerate with tests/reference/check.sh --update if the script change is intended.")
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
