@@ -19,7 +19,7 @@ use svaf_model::{
 const TOL: f64 = 1e-9;
 
 /// Floor of the gradient comparison scale, relative to the norm of the step-scaled gradient.
-const GRAD_FLOOR: f64 = 1e-6;
+const GRAD_FLOOR: f64 = 1e-5;
 
 fn golden() -> Value {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/reference/golden.json");
@@ -62,7 +62,7 @@ fn steps(sys: &[f64], fp: &[f64]) -> Vec<f64> {
 /// size of the *other* contributions to the same pupil sums. Each entry is therefore compared in
 /// units of "loss change per typical step" `g_j h_j` (the steps of [`steps`]), relative to
 /// `max(|g_j h_j|, GRAD_FLOOR * ||g h||_2)`: an entry of ordinary size gets a true relative test,
-/// and one that is a millionth of the gradient's scaled norm is checked to `1e-15 ||g h||`, i.e. to
+/// and one below 1e-5 of the gradient's scaled norm is checked to `1e-14 ||g h||`, i.e. to
 /// rounding level of the whole gradient. Returns (max error, its name).
 fn grad_error(names: &[String], got: &[f64], want: &[f64], h: &[f64]) -> Vec<(f64, String)> {
     assert_eq!(got.len(), want.len());

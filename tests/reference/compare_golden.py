@@ -68,8 +68,12 @@ def main(argv):
     if ca == cb:
         print("golden.json: regenerated file is byte-identical (%d bytes)" % len(ca))
         return 0
-    a = json.loads(ca)
-    b = json.loads(cb)
+    try:
+        a = json.loads(ca)
+        b = json.loads(cb)
+    except ValueError as e:
+        print("golden.json DIFFERS from the regenerated file and one of them is not valid JSON: %s" % e)
+        return 1
     # Name the cases in the paths.
     out = []
     walk(a, b, "$", out)

@@ -31,8 +31,9 @@ from pathlib import Path
 # Reproducible bits across x86-64 hosts: XLA compiles for the host CPU, and its vector width (and so
 # the order of its float reductions) follows the CPU's instruction set; AVX-512 and AVX2 hosts give
 # last-bit differences. Cap code generation at AVX2 (every x86-64-v3 CPU) so that the golden file is
-# byte-identical wherever it is regenerated. Must be set before jax is imported.
-if platform.machine().lower() in ("x86_64", "amd64") and "xla_cpu_max_isa" not in os.environ.get("XLA_FLAGS", ""):
+# byte-identical wherever it is regenerated. Must be set before jax is imported; only when run as the
+# generator (bench_jax.py imports this module and times the host's native code).
+if __name__ == "__main__" and platform.machine().lower() in ("x86_64", "amd64") and "xla_cpu_max_isa" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_max_isa=AVX2").strip()
 
 import numpy as np  # noqa: E402
