@@ -21,6 +21,11 @@ const TOL: f64 = 1e-9;
 /// Floor of the gradient comparison scale, relative to the norm of the step-scaled gradient.
 const GRAD_FLOOR: f64 = 1e-5;
 
+/// An error above the tolerance, or NaN.
+fn fails(e: f64) -> bool {
+    e.is_nan() || e > TOL
+}
+
 fn golden() -> Value {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/reference/golden.json");
     let text = std::fs::read_to_string(&path)
@@ -49,7 +54,7 @@ fn strings(v: &Value) -> Vec<String> {
 /// amplitude * 1e-6, 1e-4 counts.
 fn steps(sys: &[f64], fp: &[f64]) -> Vec<f64> {
     let mut v = vec![sys[0] * 1e-6, 1e-6, 1e-5, 1e-6, 1e-10];
-    v.extend(std::iter::repeat(1e-6).take(sys.len() - 5));
+    v.extend(std::iter::repeat_n(1e-6, sys.len() - 5));
     v.extend([1e-5, 1e-5, fp[2] * 1e-6, 1e-4]);
     v
 }
@@ -135,7 +140,7 @@ fn level2_model_matches_the_jax_reference() {
             .sqrt();
         let ref_norm: f64 = want_psf.iter().map(|b| b * b).sum::<f64>().sqrt();
         let psf_err = diff / ref_norm;
-        if !(psf_err <= TOL) {
+        if fails(psf_err) {
             failures.push(format!("{name}: PSF relative L2 error {psf_err:.3e}"));
         }
 
@@ -156,7 +161,7 @@ fn level2_model_matches_the_jax_reference() {
             let out = &case["outputs"][key];
             let want_loss = out["loss"].as_f64().unwrap();
             let loss_err = (g.loss - want_loss).abs() / want_loss.abs();
-            if !(loss_err <= TOL) {
+            if fails(loss_err) {
                 failures.push(format!(
                     "{name} {key}: loss {} vs reference {want_loss} (relative error {loss_err:.3e})",
                     g.loss
@@ -169,7 +174,7 @@ fn level2_model_matches_the_jax_reference() {
             let errs = grad_error(&names, &got, &want, &h);
             let mut worst = (0.0f64, String::new());
             for (j, (e, n)) in errs.iter().enumerate() {
-                if !(*e <= TOL) {
+                if fails(*e) {
                     failures.push(format!(
                         "{name} {key}: d/d{n} = {:.12e} vs reference {:.12e} (error {e:.3e})",
                         got[j], want[j]
