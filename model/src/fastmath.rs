@@ -45,6 +45,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 }
 
 /// Fill `out[k] = amp[k] * exp(i phase[k])` as (re, im) pairs.
+#[inline(always)]
 pub fn polar_into(amp: &[f64], phase: &[f64], re: &mut [f64], im: &mut [f64]) {
     for (((a, p), r), i) in amp.iter().zip(phase).zip(re.iter_mut()).zip(im.iter_mut()) {
         let (s, c) = sin_cos(*p);

@@ -4,10 +4,9 @@
 One PSF, 64x64 crop, 15 Zernike terms (Noll 2..16), Poisson NLL, gradient with respect to the whole
 system vector and the frame vector, at pupil 128 / FFT 256 and pupil 256 / FFT 512. Prints one JSON
 object per line: {"kernel": "jax_loss_grad", "size": "pupil128_fft256", "median_ms": ...}.
-The Rust counterpart is `cargo run --release -p svaf-model --example bench_loss_grad`, which times
-the same case. Run both under the build lock so that no build disturbs the measurement:
-
-    flock /tmp/svaf-build.lock .venv-jax/bin/python tests/reference/bench_jax.py
+The Rust counterpart is the `svaf_loss_grad` kernel of `svaf-calib bench` (cli/src/cmd/bench.rs),
+which times the same case; `svaf-calib bench --jax-python .venv-jax/bin/python` runs both in one
+go and prints their ratio.
 """
 
 import json
@@ -23,7 +22,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-# The benchmark case; model/examples/bench_loss_grad.rs uses the same numbers.
+# The benchmark case; `jax_case` in cli/src/cmd/bench.rs uses the same numbers.
 NOLL = list(range(2, 17))
 Z = [0.05 * (1 if i % 2 == 0 else -1) / (1 + 0.2 * i) for i in range(15)]
 RAMP = 0.05

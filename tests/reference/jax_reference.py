@@ -7,6 +7,7 @@ model/src/psf/pupil.rs), vectorised with jax.numpy, float64 throughout, gradient
     s      = lambda f0 nu / p_slm                      CP1 image shift along sensor y
     A(x,y) = A_stop(r) A_cp1(|(x, y - s)|) A_view(x)   soft disks clip(1/2 + (R - d)/dx, 0, 1)
     W(x,y) = kappa (D_obj - offset - gain nu lambda/lambda_d) r^2 / 2        kappa = (f_obj/f0)^2
+           - kappa (D_obj - offset) s y            defocus walk: P1's defocus is centred on CP1's image
            - (3/C0) [ (s'x - s'y)/2 (x'^2 - y'^2) - s'x^2 x' - s'y^2 y' ]
            + lambda_d sum_j c_j Z_j(x/R2, y/R2)
            + p ((cx - cx0) x + (cy - cy0) y) / f0
@@ -217,6 +218,7 @@ class Level2:
         kappa = (o["objective_focal_m"] / f0) ** 2
         d_focus = off + gain * nu * lam / lam_d
         w_def = 0.5 * kappa * (frame["object_d"] - d_focus) * self.R2sq
+        w_walk = -kappa * (frame["object_d"] - off) * s * Y
         theta = jnp.pi / 4.0 - psi
         ct, st = jnp.cos(theta), jnp.sin(theta)
         xp = ct * X + st * Y
@@ -227,7 +229,7 @@ class Level2:
         cx0 = (self.cols - 1) / 2.0
         cy0 = (self.rows - 1) / 2.0
         w_c = p * ((cx - cx0) * X + (cy - cy0) * Y) / f0
-        path = w_def + w_rot + w_z + w_c
+        path = w_def + w_walk + w_rot + w_z + w_c
         return amp, path
 
     def psf(self, sysv, fpv, frame):

@@ -1,7 +1,7 @@
 //! `svaf-calib bench`: times the core kernels; prints one JSON object per line
 //! `{"kernel": ..., "size": ..., "median_ms": ...}` (plus extra fields).
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::time::Instant;
 use svaf_model::loss::{batch_loss_grad, FrameData, FrameObs, LossKind};
@@ -18,6 +18,72 @@ pub struct BenchArgs {
     /// Only kernels whose name contains this.
     #[arg(long, default_value = "")]
     pub filter: String,
+    /// Python of a JAX environment (e.g. `.venv-jax/bin/python` after `tests/reference/check.sh`):
+    /// also time `tests/reference/bench_jax.py` in the same run and print the ratios.
+    #[arg(long)]
+    pub jax_python: Option<std::path::PathBuf>,
+}
+
+/// The JAX-matched case of `tests/reference/bench_jax.py`: one PSF, 64x64 crop, 15 Zernike terms
+/// (Noll 2..16), Poisson NLL, loss and full gradient. Returns the median ms.
+fn jax_case(pupil_n: usize, repeats: usize) -> Result<f64> {
+    const RAMP: f64 = 0.05;
+    const DEFOCUS_D: f64 = 0.1;
+    const CROP: usize = 64;
+    let o = OpticsConfig::prototype();
+    let noll: Vec<usize> = (2..17).collect();
+    let mut sys = SystemParams::nominal(&o, 2.0, noll.len());
+    sys.c0_m2 *= 1.01;
+    sys.plate_rotation_rad = 0.02;
+    sys.cp1_radius_m *= 0.97;
+    sys.zernike_waves = (0..15)
+        .map(|i| 0.05 * if i % 2 == 0 { 1.0 } else { -1.0 } / (1.0 + 0.2 * i as f64))
+        .collect();
+    let frame = Frame {
+        object_d: 2.0 + o.nominal_focus_gain_d_per_cpx() * RAMP + DEFOCUS_D,
+        ramp_cycles_per_px: RAMP,
+        view: View::Full,
+    };
+    let fp = FrameParams {
+        cx_px: 31.8,
+        cy_px: 31.3,
+        amplitude: 5e4,
+        background: 3.0,
+    };
+    let model = PupilPsf::new(
+        o,
+        SamplingSpec::new(pupil_n, CROP),
+        Spectrum::mono(530e-9),
+        &noll,
+    )?;
+    let mut ws = Default::default();
+    let psf = model.forward(&sys, &frame, [fp.cx_px, fp.cy_px], &mut ws)?;
+    let counts: Vec<f64> = psf
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (r, c) = ((i / CROP) as f64, (i % CROP) as f64);
+            (5e4 * p + 3.0) * (1.0 + 0.1 * (0.7 * r + 0.3 * c).sin())
+        })
+        .collect();
+    let weights = vec![1.0; CROP * CROP];
+    let data = FrameData {
+        counts: &counts,
+        weights: &weights,
+    };
+    Ok(median_ms(repeats, || {
+        let g = svaf_model::loss::frame_loss_grad(
+            &model,
+            &sys,
+            &frame,
+            &fp,
+            &data,
+            LossKind::PoissonNll,
+            &mut ws,
+        )
+        .expect("benchmark case is valid");
+        std::hint::black_box(g);
+    }))
 }
 
 /// Median wall time in ms of `f` over `repeats` runs after one warm-up.
@@ -47,6 +113,43 @@ pub fn bench_noll() -> Vec<usize> {
 
 pub fn run(args: BenchArgs) -> Result<()> {
     let want = |k: &str| args.filter.is_empty() || k.contains(&args.filter);
+    if want("svaf_loss_grad") || args.jax_python.is_some() {
+        let mut ours = Vec::new();
+        for (pupil_n, reps) in [(128usize, 50usize), (256, 20)] {
+            let m = jax_case(pupil_n, reps.max(args.repeats))?;
+            let size = format!("pupil{pupil_n}_fft{}", 2 * pupil_n);
+            emit("svaf_loss_grad", &size, m, ", \"threads\": 1");
+            ours.push((size, m));
+        }
+        if let Some(py) = &args.jax_python {
+            let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../tests/reference/bench_jax.py");
+            let out = std::process::Command::new(py)
+                .arg(&script)
+                .output()
+                .with_context(|| format!("running {} {}", py.display(), script.display()))?;
+            anyhow::ensure!(
+                out.status.success(),
+                "{} failed: {}",
+                script.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+            for line in String::from_utf8_lossy(&out.stdout).lines() {
+                println!("{line}");
+                let v: serde_json::Value = serde_json::from_str(line)
+                    .with_context(|| format!("bench_jax.py printed `{line}`"))?;
+                let (Some(size), Some(jax)) = (v["size"].as_str(), v["median_ms"].as_f64()) else {
+                    continue;
+                };
+                if let Some((_, m)) = ours.iter().find(|(s, _)| s == size) {
+                    println!(
+                        "{{\"kernel\": \"ratio_svaf_over_jax\", \"size\": \"{size}\", \"ratio\": {:.3}, \"svaf_ms\": {m:.4}, \"jax_ms\": {jax:.4}}}",
+                        m / jax
+                    );
+                }
+            }
+        }
+    }
     let o = OpticsConfig::prototype();
     let noll = bench_noll();
     let mut sys = SystemParams::nominal(&o, 2.0, noll.len());

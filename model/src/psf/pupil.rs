@@ -320,8 +320,167 @@ impl PupilPsf {
         }
     }
 
+    /// Amplitude, phase and pupil field of one band on the support (the hot loops), compiled twice:
+    /// for AVX2+FMA when the processor has them (chosen at run time) and for the baseline.
+    fn fill_band(
+        &self,
+        st: &mut BandState,
+        g: &FrameGeom,
+        sys: &SystemParams,
+        frame: &Frame,
+        zpath: &[f64],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the features were detected on this processor.
+                unsafe { self.fill_band_avx2(st, g, sys, frame, zpath) };
+                return;
+            }
+        }
+        self.fill_band_impl(st, g, sys, frame, zpath)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fill_band_avx2(
+        &self,
+        st: &mut BandState,
+        g: &FrameGeom,
+        sys: &SystemParams,
+        frame: &Frame,
+        zpath: &[f64],
+    ) {
+        self.fill_band_impl(st, g, sys, frame, zpath)
+    }
+
+    #[inline(always)]
+    fn fill_band_impl(
+        &self,
+        st: &mut BandState,
+        g: &FrameGeom,
+        sys: &SystemParams,
+        frame: &Frame,
+        zpath: &[f64],
+    ) {
+        let ns = self.support.len();
+        let r1 = sys.cp1_radius_m;
+        let inv_dx = 1.0 / self.dx;
+        // Amplitude: stop x shifted CP1 disk x dual-pixel half (soft edges), branch-free so
+        // that it vectorises; the half-pupil mask is clamp(v0 + v1 x / dx, 0, 1).
+        let (v0, v1) = match frame.view {
+            View::Full => (1.0, 0.0),
+            View::Left => (0.5, -1.0),
+            View::Right => (0.5, 1.0),
+        };
+        for k in 0..ns {
+            let x = self.sx[k];
+            let dy = self.sy[k] - g.s;
+            let t = 0.5 + (r1 - (x * x + dy * dy).sqrt()) * inv_dx;
+            let base = self.sa[k] * (v0 + v1 * x * inv_dx).clamp(0.0, 1.0);
+            st.amp[k] = base * t.clamp(0.0, 1.0);
+            st.da[k] = if t > 0.0 && t < 1.0 {
+                base * inv_dx
+            } else {
+                0.0
+            };
+        }
+        st.edge.extend((0..ns).filter(|&k| st.da[k] != 0.0));
+        // Phase: a quadratic polynomial in (x, y) plus the Zernike path.
+        let a_half = 0.5 * (g.spx - g.spy);
+        let k3 = -(3.0 / sys.c0_m2);
+        let c2 = g.ct * g.ct - g.st * g.st;
+        let s2 = 2.0 * g.st * g.ct;
+        // W = qa r^2/2 + astig * (c2 (x^2 - y^2) + 2 s2 x y) + lx x + ly y + zpath
+        let astig = k3 * a_half;
+        let lx = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st) + g.ux;
+        let ly = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct) + g.uy - g.walk;
+        for k in 0..ns {
+            let x = self.sx[k];
+            let y = self.sy[k];
+            let w = 0.5 * g.defocus * self.sr2[k]
+                + astig * (c2 * (x * x - y * y) + 2.0 * s2 * x * y)
+                + lx * x
+                + ly * y
+                + zpath[k];
+            st.phase[k] = g.k_phase * w;
+        }
+        fastmath::polar_into(&st.amp, &st.phase, &mut st.re, &mut st.im);
+    }
+
+    /// `gw[k] = k_phase Im(g_P conj(P))` on the support.
+    fn phase_gradient(
+        &self,
+        grad_pupil: &[Complex64],
+        st: &BandState,
+        k_phase: f64,
+        gw: &mut Vec<f64>,
+    ) {
+        gw.clear();
+        gw.extend(self.support.iter().enumerate().map(|(k, &i)| {
+            let gp = grad_pupil[i];
+            (gp.im * st.re[k] - gp.re * st.im[k]) * k_phase
+        }));
+    }
+
+    fn moments_dispatch(&self, gw: &[f64]) -> [f64; 5] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn m(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
+                    moments(w, x, y)
+                }
+                // SAFETY: the features were detected on this processor.
+                return unsafe { m(gw, &self.sx, &self.sy) };
+            }
+        }
+        moments(gw, &self.sx, &self.sy)
+    }
+
+    /// `out[j] += lambda_d * <Z_j, gw>` for every Zernike term.
+    fn zernike_grads(&self, gw: &[f64], lambda_d: f64, out: &mut [f64]) {
+        let ns = self.support.len();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn d(a: &[f64], b: &[f64]) -> f64 {
+                    dot(a, b)
+                }
+                for (j, gz) in out.iter_mut().enumerate() {
+                    // SAFETY: the features were detected on this processor.
+                    *gz += unsafe { d(&self.basis[j * ns..(j + 1) * ns], gw) } * lambda_d;
+                }
+                return;
+            }
+        }
+        for (j, gz) in out.iter_mut().enumerate() {
+            *gz += dot(&self.basis[j * ns..(j + 1) * ns], gw) * lambda_d;
+        }
+    }
+
     /// Zernike path (metres) on the support, accumulated term by term (contiguous access).
     fn zernike_path(&self, sys: &SystemParams, out: &mut Vec<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the features were detected on this processor.
+                unsafe { self.zernike_path_avx2(sys, out) };
+                return;
+            }
+        }
+        self.zernike_path_impl(sys, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn zernike_path_avx2(&self, sys: &SystemParams, out: &mut Vec<f64>) {
+        self.zernike_path_impl(sys, out)
+    }
+
+    #[inline(always)]
+    fn zernike_path_impl(&self, sys: &SystemParams, out: &mut Vec<f64>) {
         let ns = self.support.len();
         out.clear();
         out.resize(ns, 0.0);
@@ -553,6 +712,58 @@ impl PupilPsf {
     }
 }
 
+/// Dot product with eight independent accumulators (vectorises; no fast-math needed).
+#[inline(always)]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// `[sum w x, sum w y, sum w x^2, sum w y^2, sum w x y]`, four lanes at a time.
+#[inline(always)]
+fn moments(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
+    let mut acc = [[0.0f64; 4]; 5];
+    let n4 = w.len() / 4 * 4;
+    for k in (0..n4).step_by(4) {
+        for l in 0..4 {
+            let (wi, xi, yi) = (w[k + l], x[k + l], y[k + l]);
+            let wx = wi * xi;
+            let wy = wi * yi;
+            acc[0][l] += wx;
+            acc[1][l] += wy;
+            acc[2][l] += wx * xi;
+            acc[3][l] += wy * yi;
+            acc[4][l] += wx * yi;
+        }
+    }
+    let mut out = [0.0; 5];
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = a.iter().sum();
+    }
+    for k in n4..w.len() {
+        let (wi, xi, yi) = (w[k], x[k], y[k]);
+        out[0] += wi * xi;
+        out[1] += wi * yi;
+        out[2] += wi * xi * xi;
+        out[3] += wi * yi * yi;
+        out[4] += wi * xi * yi;
+    }
+    out
+}
+
 /// Soft-edged disk: 1 inside, 0 outside, linear over one sample `dx` across the edge.
 #[inline]
 pub(crate) fn soft_disk(d: f64, radius: f64, dx: f64) -> f64 {
@@ -589,8 +800,6 @@ impl PsfModel for PupilPsf {
         let mut psf = vec![0.0; rows * cols];
         ws.bands.resize(self.bands.len(), BandState::default());
         self.zernike_path(sys, &mut ws.zpath);
-        let r1 = sys.cp1_radius_m;
-        let inv_dx = 1.0 / self.dx;
         for (bi, b) in self.bands.iter().enumerate() {
             let g = self.geom(sys, frame, centre_px, b);
             let st = &mut ws.bands[bi];
@@ -604,44 +813,7 @@ impl PsfModel for PupilPsf {
                 v.resize(ns, 0.0);
             }
             st.edge.clear();
-            // Amplitude: stop x shifted CP1 disk x dual-pixel half (soft edges).
-            for k in 0..ns {
-                let x = self.sx[k];
-                let dy = self.sy[k] - g.s;
-                let t = 0.5 + (r1 - (x * x + dy * dy).sqrt()) * inv_dx;
-                let av = match frame.view {
-                    View::Full => 1.0,
-                    View::Left => (0.5 - x * inv_dx).clamp(0.0, 1.0),
-                    View::Right => (0.5 + x * inv_dx).clamp(0.0, 1.0),
-                };
-                let base = self.sa[k] * av;
-                st.amp[k] = base * t.clamp(0.0, 1.0);
-                st.da[k] = 0.0;
-                if t > 0.0 && t < 1.0 && base > 0.0 {
-                    st.da[k] = base * inv_dx;
-                    st.edge.push(k);
-                }
-            }
-            // Phase: a quadratic polynomial in (x, y) plus the Zernike path.
-            let a_half = 0.5 * (g.spx - g.spy);
-            let k3 = -(3.0 / sys.c0_m2);
-            let c2 = g.ct * g.ct - g.st * g.st;
-            let s2 = 2.0 * g.st * g.ct;
-            // W = qa r^2/2 + astig * (c2 (x^2 - y^2) + 2 s2 x y) + lx x + ly y + zpath
-            let astig = k3 * a_half;
-            let lx = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st) + g.ux;
-            let ly = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct) + g.uy - g.walk;
-            for k in 0..ns {
-                let x = self.sx[k];
-                let y = self.sy[k];
-                let w = 0.5 * g.defocus * self.sr2[k]
-                    + astig * (c2 * (x * x - y * y) + 2.0 * s2 * x * y)
-                    + lx * x
-                    + ly * y
-                    + ws.zpath[k];
-                st.phase[k] = g.k_phase * w;
-            }
-            fastmath::polar_into(&st.amp, &st.phase, &mut st.re, &mut st.im);
+            self.fill_band(st, &g, sys, frame, &ws.zpath);
             // Only support entries are ever written, so the rest stays zero across calls.
             st.pupil.resize(n * n, Complex64::default());
             for (k, &i) in self.support.iter().enumerate() {
@@ -676,7 +848,7 @@ impl PsfModel for PupilPsf {
         let n = self.sampling.pupil_n;
         let mut grad = sys.zeros_like();
         let mut centre = [0.0; 2];
-        let ns = self.support.len();
+
         let o = &self.optics;
         let kappa = o.defocus_scale();
         let mut g_fine = Vec::new();
@@ -703,11 +875,7 @@ impl PsfModel for PupilPsf {
             );
             let st = &ws.bands[bi];
             // dL/dW per support sample: k Im(g_P conj(P)).
-            ws.gw.clear();
-            ws.gw.extend(self.support.iter().enumerate().map(|(k, &i)| {
-                let gp = ws.grad_pupil[i];
-                (gp.im * st.re[k] - gp.re * st.im[k]) * g.k_phase
-            }));
+            self.phase_gradient(&ws.grad_pupil, st, g.k_phase, &mut ws.gw);
             // CP1 radius: dL/dA = Re(conj(g_P) e^{i phi}) on the soft edge.
             for &k in &st.edge {
                 let gp = ws.grad_pupil[self.support[k]];
@@ -715,20 +883,7 @@ impl PsfModel for PupilPsf {
                 grad.cp1_radius_m += (gp.re * st.re[k] + gp.im * st.im[k]) / a * st.da[k];
             }
             // Moments of dL/dW: every non-Zernike parameter enters W as a quadratic polynomial.
-            let (mut m1, mut mx, mut my, mut mxx, mut myy, mut mxy) =
-                (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-            for k in 0..ns {
-                let w = ws.gw[k];
-                let x = self.sx[k];
-                let y = self.sy[k];
-                m1 += w;
-                mx += w * x;
-                my += w * y;
-                mxx += w * x * x;
-                myy += w * y * y;
-                mxy += w * x * y;
-            }
-            let _ = m1;
+            let [mx, my, mxx, myy, mxy] = self.moments_dispatch(&ws.gw);
             let c2 = g.ct * g.ct - g.st * g.st;
             let s2 = 2.0 * g.st * g.ct;
             let q = c2 * (mxx - myy) + 2.0 * s2 * mxy; // sum gw (x'^2 - y'^2)
@@ -748,11 +903,7 @@ impl PsfModel for PupilPsf {
             grad.focus_gain_d_per_cpx += -0.5 * kappa * r2m * g.ramp_gain_factor;
             centre[0] += mx * o.camera_pitch_m / o.relay_focal_m;
             centre[1] += my * o.camera_pitch_m / o.relay_focal_m;
-            for (j, gz) in grad.zernike_waves.iter_mut().enumerate() {
-                let basis = &self.basis[j * ns..(j + 1) * ns];
-                let s: f64 = basis.iter().zip(&ws.gw).map(|(b, g)| b * g).sum();
-                *gz += s * o.wavelength_m;
-            }
+            self.zernike_grads(&ws.gw, o.wavelength_m, &mut grad.zernike_waves);
         }
         PsfGrad {
             system: grad,
