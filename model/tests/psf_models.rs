@@ -444,3 +444,140 @@ fn aliasing_defocus_is_refused() {
         .unwrap_err();
     assert!(err.to_string().contains("cp1_radius_m"), "{err}");
 }
+
+#[test]
+fn bad_input_gets_typed_errors_naming_the_parameter() {
+    let o = OpticsConfig::prototype();
+    let mut bad = o;
+    bad.wavelength_m = 0.0;
+    let e = PupilPsf::new(bad, SamplingSpec::new(32, 16), Spectrum::mono(530e-9), &[]).unwrap_err();
+    assert!(e.to_string().contains("wavelength_m"), "{e}");
+    let e = PupilPsf::new(o, SamplingSpec::new(32, 16), Spectrum::mono(530e-9), &[0]).unwrap_err();
+    assert!(
+        matches!(e, svaf_model::ModelError::UnknownZernike { got: 0, .. }),
+        "{e}"
+    );
+    let e = PupilPsf::new(
+        o,
+        SamplingSpec {
+            pupil_n: 32,
+            fft_n: 40,
+            crop_rows: 16,
+            crop_cols: 16,
+        },
+        Spectrum::mono(530e-9),
+        &[],
+    )
+    .unwrap_err();
+    assert!(matches!(e, svaf_model::ModelError::Aliasing { .. }), "{e}");
+    assert!(Spectrum::new(vec![530e-9, -1.0], vec![1.0, 1.0]).is_err());
+    let m = model(32, 16, Spectrum::mono(530e-9));
+    let mut sys = SystemParams::nominal(&o, 2.0, NOLL.len());
+    sys.focus_gain_d_per_cpx = f64::NAN;
+    let e = m
+        .forward(
+            &sys,
+            &Frame {
+                object_d: 2.0,
+                ramp_cycles_per_px: 0.0,
+                view: View::Full,
+            },
+            [7.5, 7.5],
+            &mut Default::default(),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("focus_gain_d_per_cpx"), "{e}");
+    let sys = SystemParams::nominal(&o, 2.0, NOLL.len());
+    let e = m
+        .forward(
+            &sys,
+            &Frame {
+                object_d: f64::NAN,
+                ramp_cycles_per_px: 0.0,
+                view: View::Full,
+            },
+            [7.5, 7.5],
+            &mut Default::default(),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("object_d"), "{e}");
+    let e = m
+        .forward(
+            &sys,
+            &Frame {
+                object_d: 2.0,
+                ramp_cycles_per_px: 0.7,
+                view: View::Full,
+            },
+            [7.5, 7.5],
+            &mut Default::default(),
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("ramp_cycles_per_px"), "{e}");
+}
+
+#[test]
+fn whole_model_adjoint_dot_product() {
+    // <J v, u> = <v, J^T u> for the linearised PSF map around a point, with J v from central
+    // differences along a random direction v and J^T u from the backward pass.
+    let o = OpticsConfig::prototype();
+    let m = model(48, 16, Spectrum::mono(530e-9));
+    let mut sys = SystemParams::nominal(&o, 2.0, NOLL.len());
+    sys.zernike_waves = vec![0.05, -0.03, 0.02, 0.04, -0.02, 0.01];
+    let frame = Frame {
+        object_d: 2.2 + sys.focus_gain_d_per_cpx * 0.05,
+        ramp_cycles_per_px: 0.05,
+        view: View::Full,
+    };
+    let centre = [7.3, 8.1];
+    let u: Vec<f64> = (0..256).map(|i| ((i as f64) * 0.731).sin()).collect();
+    let mut ws = Default::default();
+    m.forward(&sys, &frame, centre, &mut ws).unwrap();
+    let g = m.backward(&sys, &frame, centre, &mut ws, &u);
+    let v: Vec<f64> = (0..sys.to_vec().len())
+        .map(|i| 1e-6 * (1.0 + (i as f64 * 1.3).cos()))
+        .collect();
+    let scale: Vec<f64> = SystemParams::names(&NOLL)
+        .iter()
+        .map(|n| {
+            if n == "c0_m2" {
+                sys.c0_m2
+            } else if n == "cp1_radius_m" {
+                1e-4
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let shifted = |sign: f64| {
+        let sv: Vec<f64> = sys
+            .to_vec()
+            .iter()
+            .zip(&v)
+            .zip(&scale)
+            .map(|((x, d), s)| x + sign * d * s)
+            .collect();
+        let s2 = SystemParams::from_slice(&sv, NOLL.len()).unwrap();
+        m.forward(&s2, &frame, centre, &mut Default::default())
+            .unwrap()
+    };
+    let (p, q) = (shifted(1.0), shifted(-1.0));
+    let jv_u: f64 = p
+        .iter()
+        .zip(&q)
+        .zip(&u)
+        .map(|((a, b), w)| (a - b) / 2.0 * w)
+        .sum();
+    let v_jtu: f64 = g
+        .system
+        .to_vec()
+        .iter()
+        .zip(&v)
+        .zip(&scale)
+        .map(|((gi, d), s)| gi * d * s)
+        .sum();
+    assert!(
+        (jv_u - v_jtu).abs() < 1e-6 * jv_u.abs().max(1e-12),
+        "{jv_u} vs {v_jtu}"
+    );
+}

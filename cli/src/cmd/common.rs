@@ -7,28 +7,28 @@ use svaf_model::OpticsConfig;
 #[derive(Args, Debug, Clone)]
 pub struct OpticsArgs {
     /// Design wavelength, nm.
-    #[arg(long, default_value_t = 530.0)]
+    #[arg(long, default_value_t = 530.0, allow_hyphen_values = true)]
     pub wavelength_nm: f64,
     /// Relay focal length f0, mm.
-    #[arg(long, default_value_t = 85.0)]
+    #[arg(long, default_value_t = 85.0, allow_hyphen_values = true)]
     pub relay_focal_mm: f64,
     /// Objective focal length, mm.
-    #[arg(long, default_value_t = 40.0)]
+    #[arg(long, default_value_t = 40.0, allow_hyphen_values = true)]
     pub objective_focal_mm: f64,
     /// Cubic constant C0, m^2.
-    #[arg(long, default_value_t = 1.9337e-2)]
+    #[arg(long, default_value_t = 1.9337e-2, allow_hyphen_values = true)]
     pub c0_m2: f64,
     /// Stop radius R2, mm.
-    #[arg(long, default_value_t = 6.25)]
+    #[arg(long, default_value_t = 6.25, allow_hyphen_values = true)]
     pub stop_radius_mm: f64,
     /// CP1 clear-aperture radius R1 (imaged into P2), mm.
-    #[arg(long, default_value_t = 6.25)]
+    #[arg(long, default_value_t = 6.25, allow_hyphen_values = true)]
     pub plate_aperture_radius_mm: f64,
     /// Sensor pixel pitch, um.
-    #[arg(long, default_value_t = 3.72)]
+    #[arg(long, default_value_t = 3.72, allow_hyphen_values = true)]
     pub pixel_pitch_um: f64,
     /// SLM pixel pitch, um.
-    #[arg(long, default_value_t = 3.74)]
+    #[arg(long, default_value_t = 3.74, allow_hyphen_values = true)]
     pub slm_pitch_um: f64,
 }
 
