@@ -581,3 +581,44 @@ fn whole_model_adjoint_dot_product() {
         "{jv_u} vs {v_jtu}"
     );
 }
+
+#[test]
+fn forward_mode_jacobian_matches_the_backward_pass() {
+    // u^T J = J^T u: every forward-mode column against the adjoint of the same cotangent.
+    let o = OpticsConfig::prototype();
+    for (view, spectrum) in [
+        (View::Full, Spectrum::mono(530e-9)),
+        (
+            View::Left,
+            Spectrum::new(vec![500e-9, 560e-9], vec![1.0, 2.0]).unwrap(),
+        ),
+    ] {
+        let m = model(48, 16, spectrum);
+        let mut sys = SystemParams::nominal(&o, 2.0, NOLL.len());
+        sys.zernike_waves = vec![0.05, -0.03, 0.02, 0.04, -0.02, 0.01];
+        sys.plate_rotation_rad = 0.04;
+        sys.cp1_radius_m *= 0.95;
+        let frame = Frame {
+            object_d: 2.15 + sys.focus_gain_d_per_cpx * 0.06,
+            ramp_cycles_per_px: 0.06,
+            view,
+        };
+        let centre = [7.3, 8.1];
+        let u: Vec<f64> = (0..256).map(|i| ((i as f64) * 0.731).sin()).collect();
+        let mut ws = Default::default();
+        let (psf, jac) = m.psf_jacobian(&sys, &frame, centre, &mut ws).unwrap();
+        let psf2 = m.forward(&sys, &frame, centre, &mut ws).unwrap();
+        assert_eq!(psf, psf2);
+        let g = m.backward(&sys, &frame, centre, &mut ws, &u);
+        let mut flat = g.system.to_vec();
+        flat.extend_from_slice(&g.centre);
+        assert_eq!(flat.len(), jac.len());
+        for (c, (col, want)) in jac.iter().zip(&flat).enumerate() {
+            let got: f64 = col.iter().zip(&u).map(|(a, b)| a * b).sum();
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs().max(1e-12) + 1e-12,
+                "column {c}: {got} vs {want}"
+            );
+        }
+    }
+}

@@ -636,6 +636,100 @@ impl PupilPsf {
         }
     }
 
+    /// Forward pass and the Jacobian of the PSF by forward mode (one pruned DFT per column):
+    /// `d psf / d theta` for every system parameter in [`SystemParams::names`] order, then
+    /// `cx_px`, `cy_px`. Each column is row-major `rows x cols`. Used by Gauss-Newton-type solvers
+    /// and the Fisher information; tested against the backward pass (`J^T u`).
+    pub fn psf_jacobian(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+        ws: &mut PupilWorkspace,
+    ) -> Result<(Vec<f64>, Vec<Vec<f64>>), ModelError> {
+        let psf = self.forward(sys, frame, centre_px, ws)?;
+        let n = self.sampling.pupil_n;
+        let ns = self.support.len();
+        let (rows, cols) = self.crop();
+        let nz = self.noll.len();
+        let ncol = crate::params::N_SYSTEM_SCALARS + nz + 2;
+        let mut jac = vec![vec![0.0; rows * cols]; ncol];
+        let o = &self.optics;
+        let kappa = o.defocus_scale();
+        let mut dw = vec![0.0; ns];
+        let mut dp = vec![Complex64::default(); n * n];
+        let mut de = Vec::new();
+        let mut di = Vec::new();
+        for (bi, b) in self.bands.iter().enumerate() {
+            let g = self.geom(sys, frame, centre_px, b);
+            let c0 = sys.c0_m2;
+            let k3 = -(3.0 / c0);
+            let a_half = 0.5 * (g.spx - g.spy);
+            let c2 = g.ct * g.ct - g.st * g.st;
+            let s2 = 2.0 * g.st * g.ct;
+            let lxr = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st);
+            let lyr = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct);
+            for col in 0..ncol {
+                let st = &ws.bands[bi];
+                let is_r1 = col == 4;
+                if is_r1 {
+                    for &i in &self.support {
+                        dp[i] = Complex64::default();
+                    }
+                    for &k in &st.edge {
+                        let a = st.amp[k];
+                        let i = self.support[k];
+                        dp[i] = Complex64::new(st.re[k], st.im[k]) * (st.da[k] / a);
+                    }
+                } else {
+                    for k in 0..ns {
+                        let x = self.sx[k];
+                        let y = self.sy[k];
+                        dw[k] = match col {
+                            0 => {
+                                -(k3 * a_half * (c2 * (x * x - y * y) + 2.0 * s2 * x * y)
+                                    + lxr * x
+                                    + lyr * y)
+                                    / c0
+                            }
+                            1 => -0.5 * kappa * self.sr2[k] + kappa * g.s * y,
+                            2 => -0.5 * kappa * self.sr2[k] * g.ramp_gain_factor,
+                            3 => {
+                                let xp = g.ct * x + g.st * y;
+                                let yp = -g.st * x + g.ct * y;
+                                let dt1 = 0.5 * (g.spx + g.spy) * (xp * xp - yp * yp)
+                                    + a_half * 4.0 * xp * yp;
+                                let dt2 = -2.0 * g.spx * g.spy * xp - g.spx * g.spx * yp;
+                                let dt3 = 2.0 * g.spx * g.spy * yp + g.spy * g.spy * xp;
+                                (3.0 / c0) * (dt1 + dt2 + dt3)
+                            }
+                            c if c < ncol - 2 => self.basis[(c - 5) * ns + k] * o.wavelength_m,
+                            c if c == ncol - 2 => o.camera_pitch_m * x / o.relay_focal_m,
+                            _ => o.camera_pitch_m * y / o.relay_focal_m,
+                        };
+                    }
+                    for (k, &i) in self.support.iter().enumerate() {
+                        // dP = i k dW P
+                        let f = g.k_phase * dw[k];
+                        dp[i] = Complex64::new(-st.im[k] * f, st.re[k] * f);
+                    }
+                }
+                de.resize(b.rows.n_k * b.cols.n_k, Complex64::default());
+                self.dft
+                    .forward(&dp, &b.row_bins, &b.col_bins, &mut de, &mut ws.dft);
+                di.clear();
+                di.extend(
+                    st.field
+                        .iter()
+                        .zip(&de)
+                        .map(|(e, d)| 2.0 * (e.re * d.re + e.im * d.im) * self.norm),
+                );
+                self.integrate(b, &di, b.weight, &mut jac[col], &mut ws.tmp);
+            }
+        }
+        Ok((psf, jac))
+    }
+
     /// Pixelated PSF of given pupil fields (one per band, row-major `pupil_n^2`, in the same
     /// normalisation as [`PsfModel::forward`]'s pupil), by the same DFT and pixel integration.
     /// Used by the relay chain (level 3) to share the last propagation exactly.
