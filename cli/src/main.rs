@@ -2,6 +2,7 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod figures;
 mod plot;
 
 #[derive(Parser)]
@@ -23,6 +24,10 @@ enum Command {
     Psf(cmd::psf::PsfArgs),
     /// Time the core kernels; one JSON object per line.
     Bench(cmd::bench::BenchArgs),
+    /// Write a simulated measurement folder from known parameters.
+    Simulate(cmd::simulate::SimulateArgs),
+    /// Calibrate the model from a measured PSF stack.
+    Fit(cmd::fit::FitArgs),
 }
 
 fn main() {
@@ -31,6 +36,8 @@ fn main() {
         Command::Aperture(a) => cmd::aperture::run(a),
         Command::Psf(a) => cmd::psf::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Fit(a) => cmd::fit::run(a),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

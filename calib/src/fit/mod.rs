@@ -1,0 +1,1072 @@
+//! Calibration of the Split-Lohmann model from a measured PSF stack: `svaf-calib fit`.
+//!
+//! # Pipeline
+//! 1. [`prepare`]: read the manifest and images, subtract darks, mask saturated and hot pixels,
+//!    estimate the read noise, detect the source, cut a crop per source (frames of one source share
+//!    it), and weight every pixel by its inverse variance `1 / (d / g + sigma_read^2)`.
+//! 2. [`coarse_start`]: a start that does not need a close guess: each frame's background and
+//!    flux; per ramp, the depth of best focus from a sharpness measure (parabola through the
+//!    sharpest depth and its neighbours); a line through those gives `focus_offset_d` and
+//!    `focus_gain_d_per_cpx`; the source position from the sharpest frame's centroid. C0, the plate
+//!    rotation and the CP1 radius start at their nominal values, aberrations at zero.
+//! 3. [`StackProblem`]: the level-2 model of every frame, `counts = amplitude psf + background`,
+//!    with the system parameters shared by all frames, one position per source, one amplitude and
+//!    background per frame. It hands Levenberg-Marquardt ([`lm::LevenbergMarquardt`]) the normal
+//!    equations assembled frame by frame in parallel from the forward-mode PSF Jacobian.
+//! 4. Identifiability: before fitting, the Fisher information at the start is checked; a system
+//!    parameter along a (near-)null direction (e.g. C0, the plate rotation and the CP1 radius when
+//!    every ramp is zero) is held fixed and reported as not identifiable.
+//! 5. Uncertainty: `Cov = F^{-1} max(1, chi2/dof)` from the Fisher information `F = J^T W J` at
+//!    the optimum; with a known truth, the Cramer-Rao bound `F(truth)^{-1}` for the same data.
+//!
+//! Frames the sampling cannot represent at the start (the pupil grid's guard) are excluded and
+//! listed, instead of being fitted with a wrong PSF.
+
+pub mod lm;
+
+use crate::calibration::{CalibratedParameters, Calibration, Estimate, FieldTerms, SCHEMA_VERSION};
+use crate::io::IoError;
+use crate::manifest::{read_grey, GreyImage, Kind, Manifest, ManifestError};
+use argmin::core::{CostFunction, Error as ArgminError, Executor, Jacobian, State};
+use lm::{LevenbergMarquardt, NormalEquations};
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use svaf_model::params::N_SYSTEM_SCALARS;
+use svaf_model::{
+    Frame, ModelError, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View,
+};
+
+/// Errors of the fit; each names the file and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("{path}: {what}: expected {expected}, got {got}")]
+    Data {
+        path: PathBuf,
+        what: String,
+        expected: String,
+        got: String,
+    },
+    #[error("{0}")]
+    NotIdentifiable(String),
+    #[error("solver failed: {0}")]
+    Solver(String),
+}
+
+/// Options of the fit.
+#[derive(Debug, Clone)]
+pub struct FitOptions {
+    /// Pupil samples of the level-2 model (DFT 2x).
+    pub pupil_n: usize,
+    /// Crop size in pixels (at most the image size).
+    pub crop: usize,
+    /// Zernike terms to fit (Noll indices).
+    pub noll: Vec<usize>,
+    /// Iteration limit of the solver.
+    pub max_iters: u64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            pupil_n: 128,
+            crop: 64,
+            noll: (5..=11).collect(),
+            max_iters: 60,
+        }
+    }
+}
+
+/// One frame, ready to fit.
+#[derive(Debug, Clone)]
+pub struct PreparedFrame {
+    pub file: String,
+    pub frame: Frame,
+    pub source: usize,
+    /// Crop origin in the image (column, row).
+    pub origin: [usize; 2],
+    /// Dark-subtracted counts on the crop (ADU), row-major.
+    pub counts: Vec<f64>,
+    /// Inverse variances (0 = masked).
+    pub weights: Vec<f64>,
+    pub background0: f64,
+    pub flux0: f64,
+    pub sharpness: f64,
+    pub masked: usize,
+    /// Read-noise variance of the dark-subtracted counts, ADU^2.
+    pub read_var: f64,
+}
+
+/// The prepared measurement.
+#[derive(Debug, Clone)]
+pub struct PreparedStack {
+    pub manifest: Manifest,
+    pub frames: Vec<PreparedFrame>,
+    pub crop: usize,
+    pub n_sources: usize,
+    pub read_noise_adu: f64,
+    /// Source position estimates (image coordinates, x = column).
+    pub sources0: Vec<[f64; 2]>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    if v.is_empty() {
+        0.0
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn border(img: &GreyImage, width: usize) -> Vec<f64> {
+    let mut out = Vec::new();
+    for r in 0..img.rows {
+        for c in 0..img.cols {
+            if r < width || c < width || r + width >= img.rows || c + width >= img.cols {
+                out.push(img.data[r * img.cols + c]);
+            }
+        }
+    }
+    out
+}
+
+/// Read, dark-subtract, mask, crop and weight every frame of a PSF stack.
+pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError> {
+    let manifest = Manifest::load(dir)?;
+    if manifest.kind != Kind::PsfStack {
+        return Err(FitError::Data {
+            path: dir.join("manifest.toml"),
+            what: "kind".into(),
+            expected: "\"psf_stack\" (dot grids are not fitted yet)".into(),
+            got: "\"dot_grid\"".into(),
+        });
+    }
+    let channel = manifest.camera.channel.clone();
+    let full = ((1u64 << manifest.camera.bit_depth) - 1) as f64;
+    let gain = manifest.camera.gain_e_per_adu.unwrap_or(1.0);
+    let mut depths: Vec<f64> = manifest.frames.iter().map(|f| f.object_diopter).collect();
+    depths.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    depths.dedup();
+    if depths.len() < 2 {
+        return Err(FitError::Data {
+            path: dir.join("manifest.toml"),
+            what: "frame[*].object_diopter".into(),
+            expected: "at least two different depths (with one depth the ramp-to-dioptre map is not identifiable)".into(),
+            got: format!("the single depth {} D", depths[0]),
+        });
+    }
+    // Sources: manifest ids, frames without one get their own.
+    let mut ids: BTreeMap<Option<u32>, usize> = BTreeMap::new();
+    let mut src_of = Vec::new();
+    for (i, f) in manifest.frames.iter().enumerate() {
+        let key = f.source.map(Some).unwrap_or(None);
+        let idx = if key.is_some() {
+            let n = ids.len();
+            *ids.entry(key).or_insert(n)
+        } else {
+            let n = ids.len() + i + 1_000_000;
+            n
+        };
+        src_of.push(idx);
+    }
+    let mut remap: BTreeMap<usize, usize> = BTreeMap::new();
+    for s in &mut src_of {
+        let n = remap.len();
+        *s = *remap.entry(*s).or_insert(n);
+    }
+    let n_sources = remap.len();
+    // Images.
+    let mut raws = Vec::new();
+    let mut darks: BTreeMap<String, GreyImage> = BTreeMap::new();
+    let mut shape = None;
+    for f in &manifest.frames {
+        let path = dir.join(&f.file);
+        let img = read_grey(&path, channel.as_deref())?;
+        if img.data.iter().any(|v| !v.is_finite()) {
+            return Err(FitError::Data {
+                path,
+                what: "pixel values".into(),
+                expected: "finite numbers".into(),
+                got: "NaN or infinity".into(),
+            });
+        }
+        match shape {
+            None => shape = Some((img.rows, img.cols, f.file.clone())),
+            Some((r, c, ref first)) if (r, c) != (img.rows, img.cols) => {
+                return Err(FitError::Data {
+                    path,
+                    what: "image size".into(),
+                    expected: format!("{c}x{r} like {first}"),
+                    got: format!("{}x{}", img.cols, img.rows),
+                })
+            }
+            _ => {}
+        }
+        if let Some(d) = &f.dark {
+            if !darks.contains_key(d) {
+                let dimg = read_grey(&dir.join(d), channel.as_deref())?;
+                if (dimg.rows, dimg.cols) != (img.rows, img.cols) {
+                    return Err(FitError::Data {
+                        path: dir.join(d),
+                        what: "dark frame size".into(),
+                        expected: format!("{}x{}", img.cols, img.rows),
+                        got: format!("{}x{}", dimg.cols, dimg.rows),
+                    });
+                }
+                darks.insert(d.clone(), dimg);
+            }
+        }
+        raws.push(img);
+    }
+    let (rows, cols, _) = shape.expect("at least one frame");
+    // Read noise: from the dark frames' spread, or the frames' borders.
+    let read_noise = {
+        let mut devs = Vec::new();
+        let samples: Vec<f64> = match darks.values().next() {
+            Some(d) => d.data.clone(),
+            None => border(&raws[0], 4),
+        };
+        let mut s = samples.clone();
+        let med = median(&mut s);
+        for v in &samples {
+            devs.push((v - med).abs());
+        }
+        // Clipped standard deviation (the MAD of integer-valued data is too coarse), which
+        // already includes the quantisation noise of the dark frame.
+        let clip = 5.0 * 1.4826 * median(&mut devs) + 3.0;
+        let kept: Vec<f64> = samples
+            .iter()
+            .copied()
+            .filter(|v| (v - med).abs() <= clip)
+            .collect();
+        let mean = kept.iter().sum::<f64>() / kept.len().max(1) as f64;
+        let var =
+            kept.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (kept.len().max(2) - 1) as f64;
+        var.sqrt().max(0.5)
+    };
+    let crop = opts.crop.min(rows).min(cols);
+    let mut pre = Vec::new();
+    for ((f, img), &src) in manifest.frames.iter().zip(&raws).zip(&src_of) {
+        let path = dir.join(&f.file);
+        let dark = f.dark.as_ref().map(|d| &darks[d]);
+        let mut counts = Vec::with_capacity(img.data.len());
+        let mut masked_px = vec![false; img.data.len()];
+        for (i, &v) in img.data.iter().enumerate() {
+            if v >= full {
+                masked_px[i] = true;
+            }
+            counts.push(v - dark.map(|d| d.data[i]).unwrap_or(0.0));
+        }
+        if masked_px.iter().all(|m| *m) {
+            return Err(FitError::Data {
+                path,
+                what: "saturation".into(),
+                expected: "some unsaturated pixels".into(),
+                got: format!("every pixel at full scale {full}"),
+            });
+        }
+        // Hot pixels: far above every neighbour.
+        for r in 1..rows - 1 {
+            for c in 1..cols - 1 {
+                let i = r * cols + c;
+                let mut nb = [0.0; 8];
+                let mut k = 0;
+                for dr in [-1i64, 0, 1] {
+                    for dc in [-1i64, 0, 1] {
+                        if dr != 0 || dc != 0 {
+                            nb[k] = counts
+                                [((r as i64 + dr) as usize) * cols + (c as i64 + dc) as usize];
+                            k += 1;
+                        }
+                    }
+                }
+                let max_nb = nb.iter().cloned().fold(f64::MIN, f64::max);
+                if counts[i] > 3.0 * max_nb.max(0.0) + 10.0 * read_noise {
+                    masked_px[i] = true;
+                }
+            }
+        }
+        let mut b = border(
+            &GreyImage {
+                rows,
+                cols,
+                data: counts.clone(),
+            },
+            3,
+        );
+        let bg = median(&mut b);
+        let peak = counts
+            .iter()
+            .zip(&masked_px)
+            .filter(|(_, m)| !**m)
+            .map(|(v, _)| v - bg)
+            .fold(f64::MIN, f64::max);
+        if peak < 5.0 * read_noise {
+            return Err(FitError::Data {
+                path,
+                what: "source".into(),
+                expected: format!(
+                    "a point source at least 5 sigma ({:.1} ADU) above the background",
+                    5.0 * read_noise
+                ),
+                got: format!("a peak of {peak:.1} ADU"),
+            });
+        }
+        let flux: f64 = counts
+            .iter()
+            .zip(&masked_px)
+            .filter(|(_, m)| !**m)
+            .map(|(v, _)| v - bg)
+            .sum();
+        // Sharpness: the normalised second moment N sum d^2 / (sum d)^2 (1 for a flat image, N
+        // for a single bright pixel); it needs no background estimate, so a blur that fills the
+        // image does not fool it.
+        let (s1, s2, nn) = counts
+            .iter()
+            .zip(&masked_px)
+            .filter(|(_, m)| !**m)
+            .fold((0.0, 0.0, 0.0), |(a, b, n), (v, _)| {
+                (a + v.max(0.0), b + v.max(0.0).powi(2), n + 1.0)
+            });
+        pre.push((
+            f,
+            src,
+            counts,
+            masked_px,
+            bg,
+            flux.max(1.0),
+            nn * s2 / (s1 * s1).max(1e-300),
+        ));
+    }
+    // Source positions from the sharpest frame of each source.
+    let mut sources0 = vec![[(cols as f64 - 1.0) / 2.0, (rows as f64 - 1.0) / 2.0]; n_sources];
+    for s in 0..n_sources {
+        let best = pre
+            .iter()
+            .filter(|p| p.1 == s)
+            .max_by(|a, b| a.6.partial_cmp(&b.6).unwrap());
+        if let Some((_, _, counts, masked, bg, _, _)) = best {
+            let peak = counts.iter().map(|v| v - bg).fold(f64::MIN, f64::max);
+            let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let i = r * cols + c;
+                    let v = counts[i] - bg;
+                    if !masked[i] && v > 0.2 * peak {
+                        sx += v * c as f64;
+                        sy += v * r as f64;
+                        sw += v;
+                    }
+                }
+            }
+            sources0[s] = [sx / sw, sy / sw];
+        }
+    }
+    // Flux: a blur larger than the image loses light over its edges and inflates the border
+    // background; start every frame of a source from the flux of its sharpest frames instead,
+    // and from the lower decile of the frame as background.
+    let mut src_flux = vec![0.0; n_sources];
+    for (s, sf) in src_flux.iter_mut().enumerate() {
+        let mut v: Vec<(f64, f64)> = pre
+            .iter()
+            .filter(|p| p.1 == s)
+            .map(|p| (p.6, p.5))
+            .collect();
+        v.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap());
+        let top: Vec<f64> = v.iter().take(v.len().div_ceil(3)).map(|p| p.1).collect();
+        *sf = top.iter().sum::<f64>() / top.len().max(1) as f64;
+    }
+    let mut frames = Vec::new();
+    for (f, src, counts, masked, bg, flux, sharp) in pre {
+        let mut sorted = counts.clone();
+        sorted.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let low = sorted[sorted.len() / 10];
+        let bg = bg.min(low.max(0.0));
+        let flux = if flux < 0.5 * src_flux[src] {
+            src_flux[src]
+        } else {
+            flux
+        };
+        let [sx, sy] = sources0[src];
+        let c0 = ((sx - (crop as f64 - 1.0) / 2.0).round().max(0.0) as usize).min(cols - crop);
+        let r0 = ((sy - (crop as f64 - 1.0) / 2.0).round().max(0.0) as usize).min(rows - crop);
+        // Read-noise variance: the frame's, plus the dark frame's when one was subtracted.
+        let read_var = read_noise * read_noise * if f.dark.is_some() { 2.0 } else { 1.0 };
+        let mut cc = Vec::with_capacity(crop * crop);
+        let mut w = Vec::with_capacity(crop * crop);
+        let mut nmask = 0;
+        for r in 0..crop {
+            for c in 0..crop {
+                let i = (r + r0) * cols + c + c0;
+                let v = counts[i];
+                cc.push(v);
+                if masked[i] {
+                    w.push(0.0);
+                    nmask += 1;
+                } else {
+                    w.push(1.0 / (v.max(0.0) / gain + read_var));
+                }
+            }
+        }
+        frames.push(PreparedFrame {
+            file: f.file.clone(),
+            frame: Frame {
+                object_d: f.object_diopter,
+                ramp_cycles_per_px: f.ramp_cycles_per_px,
+                view: View::Full,
+            },
+            source: src,
+            origin: [c0, r0],
+            counts: cc,
+            weights: w,
+            background0: bg,
+            flux0: flux,
+            sharpness: sharp,
+            masked: nmask,
+            read_var,
+        });
+    }
+    Ok(PreparedStack {
+        manifest,
+        frames,
+        crop,
+        n_sources,
+        read_noise_adu: read_noise,
+        sources0,
+    })
+}
+
+/// Coarse focus map from the data: per ramp, the depth of best sharpness (parabola-refined),
+/// then a least-squares line. Returns (offset, gain, per-ramp best focus).
+pub fn coarse_start(stack: &PreparedStack, nominal_gain: f64) -> (f64, f64, Vec<(f64, f64)>) {
+    let mut ramps: Vec<f64> = stack
+        .frames
+        .iter()
+        .map(|f| f.frame.ramp_cycles_per_px)
+        .collect();
+    ramps.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    ramps.dedup();
+    let mut best = Vec::new();
+    for &nu in &ramps {
+        let mut pts: Vec<(f64, f64)> = stack
+            .frames
+            .iter()
+            .filter(|f| f.frame.ramp_cycles_per_px == nu)
+            .map(|f| (f.frame.object_d, f.sharpness))
+            .collect();
+        pts.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+        let Some((k, _)) = pts
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1 .1.partial_cmp(&b.1 .1).unwrap())
+        else {
+            continue;
+        };
+        let mut d = pts[k].0;
+        if k > 0 && k + 1 < pts.len() {
+            let (x0, y0) = pts[k - 1];
+            let (x1, y1) = pts[k];
+            let (x2, y2) = pts[k + 1];
+            let den = (x0 - x1) * (x0 - x2) * (x1 - x2);
+            let a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den;
+            let b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den;
+            if a < 0.0 {
+                d = (-b / (2.0 * a)).clamp(x0, x2);
+            }
+        }
+        best.push((nu, d));
+    }
+    if best.len() >= 2 {
+        let n = best.len() as f64;
+        let mx = best.iter().map(|p| p.0).sum::<f64>() / n;
+        let my = best.iter().map(|p| p.1).sum::<f64>() / n;
+        let sxy: f64 = best.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+        let sxx: f64 = best.iter().map(|p| (p.0 - mx).powi(2)).sum();
+        let gain = if sxx > 0.0 { sxy / sxx } else { nominal_gain };
+        (my - gain * mx, gain, best)
+    } else {
+        let d = best.first().map(|p| p.1).unwrap_or(0.0);
+        (
+            d - nominal_gain * best.first().map(|p| p.0).unwrap_or(0.0),
+            nominal_gain,
+            best,
+        )
+    }
+}
+
+/// The least-squares problem of a PSF stack. Parameters are scaled: `theta = theta0 + scale * p`.
+pub struct StackProblem {
+    pub model: PupilPsf,
+    pub stack: PreparedStack,
+    /// Indices (into the flat system vector) of the fitted system parameters.
+    pub free: Vec<usize>,
+    pub sys0: SystemParams,
+    pub theta0: Vec<f64>,
+    pub scale: Vec<f64>,
+    /// Frames in use.
+    pub active: Vec<usize>,
+}
+
+/// Unpacked parameters.
+#[derive(Debug, Clone)]
+pub struct Unpacked {
+    pub sys: SystemParams,
+    pub sources: Vec<[f64; 2]>,
+    pub amp: Vec<f64>,
+    pub bg: Vec<f64>,
+}
+
+impl StackProblem {
+    fn n_free(&self) -> usize {
+        self.free.len()
+    }
+
+    /// Flat index of source `s`'s x.
+    fn src_index(&self, s: usize) -> usize {
+        self.n_free() + 2 * s
+    }
+
+    fn frame_index(&self, a: usize) -> usize {
+        self.n_free() + 2 * self.stack.n_sources + 2 * a
+    }
+
+    /// Number of fitted parameters.
+    pub fn n_params(&self) -> usize {
+        self.n_free() + 2 * self.stack.n_sources + 2 * self.active.len()
+    }
+
+    /// Names of the fitted parameters.
+    pub fn names(&self) -> Vec<String> {
+        let sys_names = SystemParams::names(self.model.noll());
+        let mut v: Vec<String> = self.free.iter().map(|&i| sys_names[i].clone()).collect();
+        for s in 0..self.stack.n_sources {
+            v.push(format!("source[{s}].x_px"));
+            v.push(format!("source[{s}].y_px"));
+        }
+        for &a in &self.active {
+            v.push(format!("{}.amplitude", self.stack.frames[a].file));
+            v.push(format!("{}.background", self.stack.frames[a].file));
+        }
+        v
+    }
+
+    /// theta from scaled p.
+    pub fn theta(&self, p: &DVector<f64>) -> Vec<f64> {
+        self.theta0
+            .iter()
+            .zip(&self.scale)
+            .zip(p.iter())
+            .map(|((t, s), x)| t + s * x)
+            .collect()
+    }
+
+    /// Unpack scaled parameters.
+    pub fn unpack(&self, p: &DVector<f64>) -> Unpacked {
+        let th = self.theta(p);
+        let mut flat = self.sys0.to_vec();
+        for (k, &i) in self.free.iter().enumerate() {
+            flat[i] = th[k];
+        }
+        let sys = SystemParams::from_slice(&flat, self.model.n_zernike()).expect("layout");
+        let sources = (0..self.stack.n_sources)
+            .map(|s| [th[self.src_index(s)], th[self.src_index(s) + 1]])
+            .collect();
+        let amp = (0..self.active.len())
+            .map(|a| th[self.frame_index(a)])
+            .collect();
+        let bg = (0..self.active.len())
+            .map(|a| th[self.frame_index(a) + 1])
+            .collect();
+        Unpacked {
+            sys,
+            sources,
+            amp,
+            bg,
+        }
+    }
+
+    fn centre(&self, u: &Unpacked, f: &PreparedFrame) -> [f64; 2] {
+        let s = u.sources[f.source];
+        [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64]
+    }
+
+    /// Model counts of active frame `a`.
+    pub fn model_frame(&self, u: &Unpacked, a: usize) -> Result<Vec<f64>, ModelError> {
+        let f = &self.stack.frames[self.active[a]];
+        let psf =
+            self.model
+                .forward(&u.sys, &f.frame, self.centre(u, f), &mut Default::default())?;
+        Ok(psf.iter().map(|p| u.amp[a] * p + u.bg[a]).collect())
+    }
+
+    /// Normal equations in scaled parameters, and the cost; `weights_from_model` uses
+    /// `1/(m/g + sigma^2)` (the Fisher information) instead of the data-based weights.
+    pub fn normal_equations(
+        &self,
+        p: &DVector<f64>,
+        fisher_weights: bool,
+    ) -> Result<NormalEquations, ModelError> {
+        let u = self.unpack(p);
+        let np = self.n_params();
+        let nf = self.n_free();
+        let ncols_model = N_SYSTEM_SCALARS + self.model.n_zernike() + 2;
+        let gain = self.stack.manifest.camera.gain_e_per_adu.unwrap_or(1.0);
+        let parts: Vec<Result<(DMatrix<f64>, DVector<f64>, f64), ModelError>> =
+            (0..self.active.len())
+                .into_par_iter()
+                .map_init(Default::default, |ws, a| {
+                    let f = &self.stack.frames[self.active[a]];
+                    let (psf, jac) =
+                        self.model
+                            .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), ws)?;
+                    // Local columns: free system params, source x, y, amplitude, background.
+                    let idx: Vec<usize> = (0..nf)
+                        .chain([
+                            self.src_index(f.source),
+                            self.src_index(f.source) + 1,
+                            self.frame_index(a),
+                            self.frame_index(a) + 1,
+                        ])
+                        .collect();
+                    let nl = idx.len();
+                    let mut jtj = DMatrix::<f64>::zeros(nl, nl);
+                    let mut jtr = DVector::<f64>::zeros(nl);
+                    let mut cost = 0.0;
+                    let mut row = vec![0.0; nl];
+                    for px in 0..psf.len() {
+                        let m = u.amp[a] * psf[px] + u.bg[a];
+                        let w = if fisher_weights {
+                            if f.weights[px] > 0.0 {
+                                1.0 / (m.max(0.0) / gain + f.read_var)
+                            } else {
+                                0.0
+                            }
+                        } else {
+                            f.weights[px]
+                        };
+                        if w == 0.0 {
+                            continue;
+                        }
+                        let r = m - f.counts[px];
+                        cost += 0.5 * w * r * r;
+                        for (k, &i) in self.free.iter().enumerate() {
+                            row[k] = u.amp[a] * jac[i][px] * self.scale[k];
+                        }
+                        row[nf] = u.amp[a] * jac[ncols_model - 2][px] * self.scale[idx[nf]];
+                        row[nf + 1] = u.amp[a] * jac[ncols_model - 1][px] * self.scale[idx[nf + 1]];
+                        row[nf + 2] = psf[px] * self.scale[idx[nf + 2]];
+                        row[nf + 3] = self.scale[idx[nf + 3]];
+                        for i in 0..nl {
+                            jtr[i] += w * row[i] * r;
+                            let wi = w * row[i];
+                            for j in i..nl {
+                                jtj[(i, j)] += wi * row[j];
+                            }
+                        }
+                    }
+                    // Scatter to global.
+                    let mut g = DMatrix::<f64>::zeros(0, 0);
+                    let _ = &mut g;
+                    let mut big = DMatrix::<f64>::zeros(np, np);
+                    let mut bigr = DVector::<f64>::zeros(np);
+                    for i in 0..nl {
+                        bigr[idx[i]] += jtr[i];
+                        for j in i..nl {
+                            big[(idx[i], idx[j])] += jtj[(i, j)];
+                            if i != j {
+                                big[(idx[j], idx[i])] += jtj[(i, j)];
+                            }
+                        }
+                    }
+                    Ok((big, bigr, cost))
+                })
+                .collect();
+        let mut jtj = DMatrix::<f64>::zeros(np, np);
+        let mut jtr = DVector::<f64>::zeros(np);
+        let mut cost = 0.0;
+        for p in parts {
+            let (a, b, c) = p?;
+            jtj += a;
+            jtr += b;
+            cost += c;
+        }
+        Ok(NormalEquations { jtj, jtr, cost })
+    }
+
+    /// Cost only.
+    pub fn cost_of(&self, p: &DVector<f64>) -> Result<f64, ModelError> {
+        let u = self.unpack(p);
+        let costs: Vec<Result<f64, ModelError>> = (0..self.active.len())
+            .into_par_iter()
+            .map(|a| {
+                let f = &self.stack.frames[self.active[a]];
+                let m = self.model_frame(&u, a)?;
+                Ok(m.iter()
+                    .zip(&f.counts)
+                    .zip(&f.weights)
+                    .map(|((m, d), w)| 0.5 * w * (m - d).powi(2))
+                    .sum())
+            })
+            .collect();
+        costs.into_iter().sum()
+    }
+}
+
+impl CostFunction for StackProblem {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, p: &DVector<f64>) -> Result<f64, ArgminError> {
+        Ok(self.cost_of(p)?)
+    }
+}
+
+impl Jacobian for StackProblem {
+    type Param = DVector<f64>;
+    type Jacobian = NormalEquations;
+    fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
+        Ok(self.normal_equations(p, false)?)
+    }
+}
+
+/// Result of a fit.
+#[derive(Debug, Clone)]
+pub struct FitResult {
+    pub calibration: Calibration,
+    pub names: Vec<String>,
+    pub values: Vec<f64>,
+    pub sigma: Vec<f64>,
+    pub correlation: DMatrix<f64>,
+    pub chi2_dof: f64,
+    pub iterations: u64,
+    pub termination: String,
+    pub seconds: f64,
+    pub excluded: Vec<(String, String)>,
+    pub not_identifiable: Vec<String>,
+    pub problem_names_sys: Vec<String>,
+    pub unpacked: Unpacked,
+}
+
+/// Which system parameters to hold fixed: those along near-null directions of the scaled Fisher
+/// information (the data cannot tell them apart from the others).
+fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
+    let n = ne.jtj.nrows();
+    let d: Vec<f64> = (0..n).map(|i| ne.jtj[(i, i)].max(1e-300).sqrt()).collect();
+    let mut corr = ne.jtj.clone();
+    for i in 0..n {
+        for j in 0..n {
+            corr[(i, j)] /= d[i] * d[j];
+        }
+    }
+    let mut drop = Vec::new();
+    for i in 0..n_sys {
+        if ne.jtj[(i, i)] <= 1e-20 * (0..n).map(|k| ne.jtj[(k, k)]).fold(0.0, f64::max) {
+            drop.push(i);
+        }
+    }
+    loop {
+        let keep: Vec<usize> = (0..n).filter(|i| !drop.contains(i)).collect();
+        let sub = DMatrix::from_fn(keep.len(), keep.len(), |a, b| corr[(keep[a], keep[b])]);
+        let eig = sub.symmetric_eigen();
+        let (kmin, &lmin) = eig
+            .eigenvalues
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.partial_cmp(b.1).unwrap())
+            .unwrap();
+        if lmin > 1e-9 {
+            break;
+        }
+        let v = eig.eigenvectors.column(kmin);
+        let Some((a, _)) = keep
+            .iter()
+            .enumerate()
+            .filter(|(_, &g)| g < n_sys)
+            .max_by(|x, y| v[x.0].abs().partial_cmp(&v[y.0].abs()).unwrap())
+        else {
+            break;
+        };
+        drop.push(keep[a]);
+    }
+    drop
+}
+
+/// Fit a prepared stack. `progress(iteration, cost)` is called after every iteration.
+pub fn fit_stack(
+    stack: PreparedStack,
+    opts: &FitOptions,
+    progress: Progress,
+) -> Result<FitResult, FitError> {
+    let t0 = std::time::Instant::now();
+    let optics = stack.manifest.optics_config();
+    let model = PupilPsf::new(
+        optics,
+        SamplingSpec::new(opts.pupil_n, stack.crop),
+        Spectrum::mono(optics.wavelength_m),
+        &opts.noll,
+    )?;
+    let (off0, gain0, _) = coarse_start(&stack, optics.nominal_focus_gain_d_per_cpx());
+    let mut sys0 = SystemParams::nominal(&optics, off0, opts.noll.len());
+    sys0.focus_gain_d_per_cpx = gain0;
+    // Exclude frames the sampling cannot represent at the start.
+    let mut active = Vec::new();
+    let mut excluded = Vec::new();
+    for (i, f) in stack.frames.iter().enumerate() {
+        let s = stack.sources0[f.source];
+        let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
+        match model.forward(&sys0, &f.frame, centre, &mut Default::default()) {
+            Ok(_) => active.push(i),
+            Err(e @ ModelError::Aliasing { .. }) => excluded.push((f.file.clone(), e.to_string())),
+            Err(e) => return Err(e.into()),
+        }
+    }
+    if active.len() < 2 {
+        return Err(FitError::NotIdentifiable(format!(
+            "only {} frame(s) can be modelled at pupil_n = {}; raise --pupil-n (excluded: {:?})",
+            active.len(),
+            opts.pupil_n,
+            excluded
+        )));
+    }
+    let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
+    let sys_flat = sys0.to_vec();
+    let sys_scale: Vec<f64> = SystemParams::names(&opts.noll)
+        .iter()
+        .zip(&sys_flat)
+        .map(|(n, v)| match n.as_str() {
+            "c0_m2" | "cp1_radius_m" | "focus_gain_d_per_cpx" => v.abs().max(1e-12) * 0.1,
+            "focus_offset_d" => 0.1,
+            "plate_rotation_rad" => 0.01,
+            _ => 0.05,
+        })
+        .collect();
+    let build = |free: Vec<usize>, active: Vec<usize>| {
+        let mut theta0: Vec<f64> = free.iter().map(|&i| sys_flat[i]).collect();
+        let mut scale: Vec<f64> = free.iter().map(|&i| sys_scale[i]).collect();
+        for s in &stack.sources0 {
+            theta0.extend_from_slice(s);
+            scale.extend_from_slice(&[0.1, 0.1]);
+        }
+        for &a in &active {
+            let f: &PreparedFrame = &stack.frames[a];
+            theta0.push(f.flux0);
+            theta0.push(f.background0);
+            scale.push(0.01 * f.flux0.max(1.0));
+            scale.push(stack.read_noise_adu.max(1.0));
+        }
+        StackProblem {
+            model: PupilPsf::new(
+                optics,
+                SamplingSpec::new(opts.pupil_n, stack.crop),
+                Spectrum::mono(optics.wavelength_m),
+                &opts.noll,
+            )
+            .expect("checked above"),
+            stack: stack.clone(),
+            free,
+            sys0: sys0.clone(),
+            theta0,
+            scale,
+            active,
+        }
+    };
+    let all: Vec<usize> = (0..n_sys_all).collect();
+    let probe = build(all.clone(), active.clone());
+    let p0 = DVector::zeros(probe.n_params());
+    let ne0 = probe.normal_equations(&p0, false)?;
+    let dropped = unidentifiable(&ne0, n_sys_all);
+    let sys_names = SystemParams::names(&opts.noll);
+    let not_identifiable: Vec<String> = dropped.iter().map(|&i| sys_names[i].clone()).collect();
+    let free: Vec<usize> = all.into_iter().filter(|i| !dropped.contains(i)).collect();
+    let problem = build(free.clone(), active.clone());
+    let p0 = DVector::zeros(problem.n_params());
+    let observer = ProgressObserver { f: progress };
+    let res = Executor::new(problem, LevenbergMarquardt::default())
+        .configure(|s| s.param(p0).max_iters(opts.max_iters))
+        .add_observer(observer, argmin::core::observers::ObserverMode::Always)
+        .run()
+        .map_err(|e| FitError::Solver(e.to_string()))?;
+    let iterations = res.state.get_iter();
+    let termination = res
+        .state
+        .get_termination_reason()
+        .map(|r| r.text().to_string())
+        .unwrap_or_default();
+    let problem = res.problem.problem.expect("problem is returned");
+    let p = res.state.get_best_param().cloned().expect("best parameter");
+    // Uncertainty from the Fisher information at the optimum.
+    let ne = problem.normal_equations(&p, true)?;
+    let np = problem.n_params();
+    let n_px: usize = problem
+        .active
+        .iter()
+        .map(|&a| {
+            problem.stack.frames[a]
+                .weights
+                .iter()
+                .filter(|w| **w > 0.0)
+                .count()
+        })
+        .sum();
+    let chi2 = 2.0 * problem.cost_of(&p)?;
+    let dof = (n_px as f64 - np as f64).max(1.0);
+    let chi2_dof = chi2 / dof;
+    let cov_s = ne.jtj.clone().try_inverse().ok_or_else(|| {
+        FitError::NotIdentifiable("the Fisher information at the optimum is singular".into())
+    })?;
+    let inflate = chi2_dof.max(1.0);
+    let theta = problem.theta(&p);
+    let sigma: Vec<f64> = (0..np)
+        .map(|i| (cov_s[(i, i)] * inflate).sqrt() * problem.scale[i])
+        .collect();
+    let correlation = DMatrix::from_fn(np, np, |i, j| {
+        cov_s[(i, j)] / (cov_s[(i, i)] * cov_s[(j, j)]).sqrt()
+    });
+    let u = problem.unpack(&p);
+    // calib.json
+    let est = |name: &str| -> Estimate {
+        match problem.names().iter().position(|n| n == name) {
+            Some(k) => Estimate::Value {
+                value: theta[k],
+                sigma: sigma[k],
+            },
+            None => Estimate::not_identifiable(),
+        }
+    };
+    let mut zernike = BTreeMap::new();
+    for j in &opts.noll {
+        zernike.insert(j.to_string(), est(&format!("zernike[{j}]")));
+    }
+    let names = problem.names();
+    let calibration = Calibration {
+        schema: "svaf-calibration".into(),
+        schema_version: SCHEMA_VERSION,
+        optics,
+        parameters: CalibratedParameters {
+            c0_m2: est("c0_m2"),
+            focus_offset_d: est("focus_offset_d"),
+            focus_gain_d_per_cpx: est("focus_gain_d_per_cpx"),
+            plate_rotation_rad: est("plate_rotation_rad"),
+            cp1_radius_m: est("cp1_radius_m"),
+            zernike,
+        },
+        field_terms: FieldTerms::default(),
+        model: format!(
+            "pupil-n{}-z{}",
+            opts.pupil_n,
+            opts.noll
+                .iter()
+                .map(|j| j.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        ),
+        fit: serde_json::json!({
+            "solver": "levenberg-marquardt",
+            "iterations": iterations,
+            "termination": termination,
+            "chi2_per_dof": chi2_dof,
+            "dof": dof,
+            "seconds": t0.elapsed().as_secs_f64(),
+            "frames_used": problem.active.len(),
+            "frames_excluded": excluded.iter().map(|(f, r)| serde_json::json!({"file": f, "reason": r})).collect::<Vec<_>>(),
+            "not_identifiable": not_identifiable,
+            "read_noise_adu": problem.stack.read_noise_adu,
+            "sources_px": u.sources,
+            "parameter_names": names,
+            "correlation": (0..np).map(|i| (0..np).map(|j| correlation[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        }),
+    };
+    Ok(FitResult {
+        calibration,
+        names,
+        values: theta,
+        sigma,
+        correlation,
+        chi2_dof,
+        iterations,
+        termination,
+        seconds: t0.elapsed().as_secs_f64(),
+        excluded,
+        not_identifiable,
+        problem_names_sys: sys_names,
+        unpacked: u,
+    })
+    .map(|r| {
+        let _ = &free;
+        r
+    })
+}
+
+/// Cramer-Rao bound (1 sigma) of the fitted parameters for the same frames, at the true
+/// parameters `truth` (system) and the fit's nuisance values.
+pub fn cramer_rao(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    result: &FitResult,
+    truth: &SystemParams,
+) -> Result<Vec<f64>, FitError> {
+    let optics = stack.manifest.optics_config();
+    let model = PupilPsf::new(
+        optics,
+        SamplingSpec::new(opts.pupil_n, stack.crop),
+        Spectrum::mono(optics.wavelength_m),
+        &opts.noll,
+    )?;
+    let sys_names = SystemParams::names(&opts.noll);
+    let free: Vec<usize> = result
+        .names
+        .iter()
+        .filter_map(|n| sys_names.iter().position(|s| s == n))
+        .collect();
+    let active: Vec<usize> = stack
+        .frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| !result.excluded.iter().any(|(e, _)| *e == f.file))
+        .map(|(i, _)| i)
+        .collect();
+    let theta0 = result.values.clone();
+    let mut theta0 = theta0;
+    for (k, &i) in free.iter().enumerate() {
+        theta0[k] = truth.to_vec()[i];
+    }
+    let scale = vec![1.0; theta0.len()];
+    let problem = StackProblem {
+        model,
+        stack: stack.clone(),
+        free,
+        sys0: truth.clone(),
+        theta0,
+        scale,
+        active,
+    };
+    let p = DVector::zeros(problem.n_params());
+    let ne = problem.normal_equations(&p, true)?;
+    let cov = ne.jtj.try_inverse().ok_or_else(|| {
+        FitError::NotIdentifiable("Fisher information at the truth is singular".into())
+    })?;
+    Ok((0..cov.nrows()).map(|i| cov[(i, i)].sqrt()).collect())
+}
+
+/// Progress callback: `(iteration, cost)` after every solver iteration.
+pub type Progress = std::sync::Arc<dyn Fn(u64, f64) + Send + Sync>;
+
+struct ProgressObserver {
+    f: Progress,
+}
+
+impl<I: State> argmin::core::observers::Observe<I> for ProgressObserver
+where
+    I::Float: Into<f64>,
+{
+    fn observe_iter(&mut self, state: &I, _kv: &argmin::core::KV) -> Result<(), ArgminError> {
+        (self.f)(state.get_iter(), state.get_cost().into());
+        Ok(())
+    }
+}

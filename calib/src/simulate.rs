@@ -1,0 +1,285 @@
+//! Simulated measurements with known truth: `svaf-calib simulate --truth truth.toml --out DIR`.
+//!
+//! Each frame is the level-2 PSF of the true parameters at the frame's depth and ramp, placed at a
+//! sub-pixel source position, scaled to `photons`, plus a sky background, then the detector:
+//! Poisson photon noise, Gaussian read noise, a dark offset, conversion by the gain, quantisation to
+//! `bit_depth`, saturation at full scale and optional hot pixels. The folder gets the images, a
+//! dark frame, `manifest.toml` (with the *nominal* optics, the fit's starting point) and
+//! `truth.toml` (a copy of the input, the exact truth).
+//!
+//! Dot grids (many sources per image) are not simulated yet.
+
+use crate::io::{self, IoError};
+use crate::manifest::{CameraSection, FrameEntry, Kind, Manifest, OpticsSection, SlmSection};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal, Poisson};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+use svaf_model::{Frame, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View};
+
+/// True system parameters.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TruthParams {
+    pub c0_m2: f64,
+    pub focus_offset_d: f64,
+    pub focus_gain_d_per_cpx: f64,
+    #[serde(default)]
+    pub plate_rotation_rad: f64,
+    pub cp1_radius_m: f64,
+    /// Noll index -> waves at the design wavelength.
+    #[serde(default)]
+    pub zernike: BTreeMap<String, f64>,
+}
+
+/// Detector model.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Detector {
+    /// Photons (electrons) in an unclipped rest-state PSF.
+    pub photons: f64,
+    /// Background photons per pixel.
+    #[serde(default)]
+    pub background_photons: f64,
+    pub read_noise_e: f64,
+    #[serde(default)]
+    pub dark_offset_adu: f64,
+    #[serde(default = "one")]
+    pub gain_e_per_adu: f64,
+    #[serde(default)]
+    pub hot_pixels: usize,
+    pub seed: u64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// The frames to take.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StackSpec {
+    pub depths_d: Vec<f64>,
+    pub ramps_cpx: Vec<f64>,
+    /// Square image size, pixels.
+    pub image_size: usize,
+    /// Source position (x = column, y = row) in pixels; default: centre plus a seeded sub-pixel
+    /// offset.
+    #[serde(default)]
+    pub source_xy_px: Option<[f64; 2]>,
+    /// Pupil samples of the rendering model.
+    #[serde(default = "default_pupil")]
+    pub pupil_n: usize,
+}
+
+fn default_pupil() -> usize {
+    128
+}
+
+/// The whole `truth.toml`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Truth {
+    pub kind: Kind,
+    pub optics: OpticsSection,
+    pub camera: CameraSection,
+    pub slm: SlmSection,
+    pub truth: TruthParams,
+    pub detector: Detector,
+    pub stack: StackSpec,
+}
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    #[error("{path}: {message}")]
+    Truth { path: String, message: String },
+    #[error(transparent)]
+    Model(#[from] svaf_model::ModelError),
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+impl Truth {
+    /// Read `truth.toml`.
+    pub fn load(path: &Path) -> Result<Self, SimulateError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SimulateError::Truth {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        toml::from_str(&text).map_err(|e| SimulateError::Truth {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Noll indices and coefficients of the true aberrations, sorted.
+    pub fn zernike(&self) -> Result<(Vec<usize>, Vec<f64>), SimulateError> {
+        let mut v: Vec<(usize, f64)> = Vec::new();
+        for (k, c) in &self.truth.zernike {
+            let j: usize = k.parse().map_err(|_| SimulateError::Truth {
+                path: "truth.toml".into(),
+                message: format!(
+                    "truth.zernike key `{k}`: expected a Noll index (whole number >= 1)"
+                ),
+            })?;
+            v.push((j, *c));
+        }
+        v.sort_by_key(|p| p.0);
+        Ok((
+            v.iter().map(|p| p.0).collect(),
+            v.iter().map(|p| p.1).collect(),
+        ))
+    }
+
+    /// The true system parameters and their Noll list.
+    pub fn system(&self) -> Result<(SystemParams, Vec<usize>), SimulateError> {
+        let (noll, z) = self.zernike()?;
+        Ok((
+            SystemParams {
+                c0_m2: self.truth.c0_m2,
+                focus_offset_d: self.truth.focus_offset_d,
+                focus_gain_d_per_cpx: self.truth.focus_gain_d_per_cpx,
+                plate_rotation_rad: self.truth.plate_rotation_rad,
+                cp1_radius_m: self.truth.cp1_radius_m,
+                zernike_waves: z,
+            },
+            noll,
+        ))
+    }
+
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            kind: self.kind,
+            optics: self.optics.clone(),
+            camera: self.camera.clone(),
+            slm: self.slm.clone(),
+            frames: Vec::new(),
+        }
+    }
+}
+
+/// Simulate the measurement folder `out` from `truth` (read from `truth_path`, copied verbatim).
+/// Refuses to write into an existing non-empty folder unless `force`.
+pub fn simulate(
+    truth: &Truth,
+    truth_text: &str,
+    out: &Path,
+    force: bool,
+) -> Result<usize, SimulateError> {
+    if truth.kind != Kind::PsfStack {
+        return Err(SimulateError::Truth {
+            path: "truth.toml".into(),
+            message: "kind = \"dot_grid\" is not simulated yet; expected \"psf_stack\"".into(),
+        });
+    }
+    if out.join("manifest.toml").exists() && !force {
+        return Err(IoError::Exists {
+            path: out.join("manifest.toml"),
+        }
+        .into());
+    }
+    let m = truth.manifest();
+    let optics = m.optics_config();
+    let (sys, noll) = truth.system()?;
+    let n = truth.stack.image_size;
+    let model = PupilPsf::new(
+        optics,
+        SamplingSpec::new(truth.stack.pupil_n, n),
+        Spectrum::mono(optics.wavelength_m),
+        &noll,
+    )?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(truth.detector.seed);
+    let centre = (n as f64 - 1.0) / 2.0;
+    let src = truth.stack.source_xy_px.unwrap_or([
+        centre + rng.gen_range(-0.5..0.5),
+        centre + rng.gen_range(-0.5..0.5),
+    ]);
+    let d = &truth.detector;
+    let full = ((1u64 << truth.camera.bit_depth) - 1) as f64;
+    let read = Normal::new(0.0, d.read_noise_e.max(0.0)).map_err(|e| SimulateError::Truth {
+        path: "truth.toml".into(),
+        message: format!("detector.read_noise_e: {e}"),
+    })?;
+    let hot: Vec<usize> = (0..d.hot_pixels).map(|_| rng.gen_range(0..n * n)).collect();
+    let digitise = |electrons: &[f64], rng: &mut rand_chacha::ChaCha8Rng| -> Vec<u16> {
+        electrons
+            .iter()
+            .enumerate()
+            .map(|(i, &mean)| {
+                let photons = if mean > 0.0 {
+                    Poisson::new(mean).unwrap().sample(rng)
+                } else {
+                    0.0
+                };
+                let mut adu = (photons + read.sample(rng)) / d.gain_e_per_adu + d.dark_offset_adu;
+                if hot.contains(&i) {
+                    adu = full;
+                }
+                adu.round().clamp(0.0, full) as u16
+            })
+            .collect()
+    };
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    let dark = digitise(&vec![0.0; n * n], &mut rng);
+    files.push((
+        "dark.png".into(),
+        io::gray16_bytes(Path::new("dark.png"), n, n, &dark)?,
+    ));
+    let mut manifest = m;
+    let mut idx = 0;
+    for &ramp in &truth.stack.ramps_cpx {
+        for &depth in &truth.stack.depths_d {
+            let frame = Frame {
+                object_d: depth,
+                ramp_cycles_per_px: ramp,
+                view: View::Full,
+            };
+            let psf = model.forward(&sys, &frame, src, &mut Default::default())?;
+            let e: Vec<f64> = psf
+                .iter()
+                .map(|p| d.photons * p + d.background_photons)
+                .collect();
+            let img = digitise(&e, &mut rng);
+            let name = format!("f{idx:03}.png");
+            files.push((
+                name.clone(),
+                io::gray16_bytes(Path::new(&name), n, n, &img)?,
+            ));
+            manifest.frames.push(FrameEntry {
+                file: name,
+                object_diopter: depth,
+                ramp_cycles_per_px: ramp,
+                source: Some(0),
+                dark: Some("dark.png".into()),
+            });
+            idx += 1;
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|source| IoError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    for (name, bytes) in &files {
+        io::write_atomic(&out.join(name), bytes, force)?;
+    }
+    let mut truth_out = truth_text.to_string();
+    truth_out.push_str(&format!(
+        "\n# written by svaf-calib simulate: the source position actually used\n# source_xy_px = [{:.6}, {:.6}]\n",
+        src[0], src[1]
+    ));
+    io::write_atomic(&out.join("truth.toml"), truth_out.as_bytes(), force)?;
+    io::write_json(
+        &out.join("truth_source.json"),
+        &serde_json::json!({"source_xy_px": src}),
+        force,
+    )?;
+    let text = toml::to_string_pretty(&manifest).map_err(|e| SimulateError::Truth {
+        path: out.join("manifest.toml").display().to_string(),
+        message: e.to_string(),
+    })?;
+    // The manifest goes last: a folder without it is visibly incomplete.
+    io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
+    Ok(idx)
+}

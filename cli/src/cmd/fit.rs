@@ -1,0 +1,194 @@
+//! `svaf-calib fit`: calibrate the model from a measured PSF stack.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::sync::Arc;
+use svaf_calib::calibration::Estimate;
+use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
+use svaf_calib::simulate::Truth;
+
+#[derive(Args, Debug)]
+pub struct FitArgs {
+    /// Measurement folder with manifest.toml.
+    pub dir: PathBuf,
+    /// Output folder (calib.json, residuals.png).
+    #[arg(long, default_value = "calib")]
+    pub out: PathBuf,
+    /// Zernike terms to fit: Noll indices, comma-separated or a range `A-B`.
+    #[arg(long, default_value = "5-11")]
+    pub zernike: String,
+    /// Pupil samples of the model.
+    #[arg(long, default_value_t = 128)]
+    pub pupil_n: usize,
+    /// Crop size in pixels.
+    #[arg(long, default_value_t = 64)]
+    pub crop: usize,
+    /// Iteration limit.
+    #[arg(long, default_value_t = 60)]
+    pub max_iters: u64,
+    /// Solver (only `lm` so far).
+    #[arg(long, default_value = "lm")]
+    pub solver: String,
+    /// Known truth (a simulator's truth.toml): also print errors and the Cramer-Rao bound.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Overwrite existing outputs.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Parse `5-11` or `5,7,11`.
+pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
+    if s.trim().is_empty() || s.trim() == "none" {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for tok in s.split(',') {
+        if let Some((a, b)) = tok.split_once('-') {
+            let (a, b): (usize, usize) = (
+                a.trim().parse().context("--zernike range start")?,
+                b.trim().parse().context("--zernike range end")?,
+            );
+            out.extend(a..=b);
+        } else {
+            out.push(
+                tok.trim()
+                    .parse()
+                    .with_context(|| format!("--zernike: `{tok}` is not a Noll index"))?,
+            );
+        }
+    }
+    Ok(out)
+}
+
+pub fn run(args: FitArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.solver == "lm",
+        "--solver: `{}` is not available yet; expected `lm`",
+        args.solver
+    );
+    let calib_path = args.out.join("calib.json");
+    let fig_path = args.out.join("residuals.png");
+    svaf_calib::io::check_writable(&calib_path, args.force)?;
+    svaf_calib::io::check_writable(&fig_path, args.force)?;
+    let opts = FitOptions {
+        pupil_n: args.pupil_n,
+        crop: args.crop,
+        noll: parse_noll(&args.zernike)?,
+        max_iters: args.max_iters,
+    };
+    let stack =
+        prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
+    println!(
+        "{}: {} frames, {} source(s), crop {}x{}, read noise {:.2} ADU",
+        args.dir.display(),
+        stack.frames.len(),
+        stack.n_sources,
+        stack.crop,
+        stack.crop,
+        stack.read_noise_adu
+    );
+    let bar = ProgressBar::new(args.max_iters);
+    bar.set_style(
+        ProgressStyle::with_template("fit {bar:30} {pos}/{len} iterations  cost {msg}").unwrap(),
+    );
+    let b2 = bar.clone();
+    let res = fit_stack(
+        stack.clone(),
+        &opts,
+        Arc::new(move |it, cost| {
+            b2.set_position(it);
+            b2.set_message(format!("{cost:.6e}"));
+        }),
+    )?;
+    bar.finish_and_clear();
+    let truth = match &args.truth {
+        Some(p) => Some(Truth::load(p)?.system()?),
+        None => None,
+    };
+    let crb = match &truth {
+        Some((t, noll)) if *noll == opts.noll => Some(cramer_rao(&stack, &opts, &res, t)?),
+        Some((t, noll)) => {
+            // Express the truth on the fitted Noll list (missing terms are zero).
+            let mut tz = t.clone();
+            tz.zernike_waves = opts
+                .noll
+                .iter()
+                .map(|j| {
+                    noll.iter()
+                        .position(|k| k == j)
+                        .map(|p| t.zernike_waves[p])
+                        .unwrap_or(0.0)
+                })
+                .collect();
+            Some(cramer_rao(&stack, &opts, &res, &tz)?)
+        }
+        None => None,
+    };
+    println!(
+        "{} after {} iterations ({}), {:.2} s; chi2/dof = {:.3}; {} frames used",
+        res.calibration.model,
+        res.iterations,
+        res.termination,
+        res.seconds,
+        res.chi2_dof,
+        res.calibration.fit["frames_used"]
+    );
+    for (f, why) in &res.excluded {
+        println!("  excluded {f}: {why}");
+    }
+    for n in &res.not_identifiable {
+        println!("  {n}: not identifiable from these data (held at its nominal value)");
+    }
+    println!(
+        "{:>22} {:>14} {:>12} {:>14} {:>9} {:>12}",
+        "parameter", "value", "sigma", "truth", "err/sigma", "CRB"
+    );
+    let sys_names = svaf_model::SystemParams::names(&opts.noll);
+    for (k, name) in res.names.iter().enumerate() {
+        let Some(i) = sys_names.iter().position(|n| n == name) else {
+            continue;
+        };
+        let (tv, es, cr) = match (&truth, &crb) {
+            (Some((t, noll)), Some(c)) => {
+                let flat = t.to_vec();
+                let tv = if i < 5 {
+                    flat[i]
+                } else {
+                    let j = opts.noll[i - 5];
+                    noll.iter()
+                        .position(|x| *x == j)
+                        .map(|p| t.zernike_waves[p])
+                        .unwrap_or(0.0)
+                };
+                (
+                    format!("{tv:.6e}"),
+                    format!("{:+.2}", (res.values[k] - tv) / res.sigma[k]),
+                    format!("{:.3e}", c[k]),
+                )
+            }
+            _ => (String::new(), String::new(), String::new()),
+        };
+        println!(
+            "{:>22} {:>14.6e} {:>12.3e} {:>14} {:>9} {:>12}",
+            name, res.values[k], res.sigma[k], tv, es, cr
+        );
+    }
+    if let Estimate::Value { value, sigma } = res.calibration.parameters.focus_gain_d_per_cpx {
+        println!(
+            "ramp-to-dioptre map: D = {:.4} + {value:.4} * nu  (gain sigma {sigma:.2e})",
+            res.calibration.focus_d(0.0).unwrap_or(f64::NAN)
+        );
+    }
+    // Residual figure: measured | model | residual for up to three frames.
+    crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
+    let mut cal = res.calibration.clone();
+    if let Some(c) = &crb {
+        cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
+    }
+    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
+    println!("wrote {} and {}", calib_path.display(), fig_path.display());
+    Ok(())
+}
