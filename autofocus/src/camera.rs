@@ -1,0 +1,42 @@
+//! The camera abstraction the autofocus loops run against.
+//!
+//! A [`Camera`] takes a *focus map*: the focus (dioptres) each sensor pixel should see, as the SLM
+//! would realise it through its local ramps (the SLM pattern stage turns such maps into phase
+//! patterns). It returns a [`Capture`] and counts captures, since the number of photos is the
+//! cost the autofocus loops are judged by. Implementations: [`crate::simulator::SimulatedCamera`]
+//! (a scene plus the optical model) and [`crate::replay::ReplayCamera`] (a folder of real or
+//! pre-rendered captures).
+
+use crate::error::Result;
+use crate::image::GreyImage;
+
+/// One exposure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capture {
+    /// Grey linear image in [0, 1] (`(x, y) = (col, row)`).
+    pub image: GreyImage,
+    /// Dual-pixel left view (half pupil x < 0), when the camera provides it.
+    pub left: Option<GreyImage>,
+    /// Dual-pixel right view (half pupil x > 0), when the camera provides it.
+    pub right: Option<GreyImage>,
+}
+
+/// A camera whose focus can be set per pixel.
+pub trait Camera {
+    /// Sensor size `(width, height)` in pixels.
+    fn size(&self) -> (usize, usize);
+
+    /// Focus range `(near_limit_low_d, high_d)` the camera can realise, in dioptres; the
+    /// autofocus search runs over it.
+    fn working_range_d(&self) -> (f64, f64);
+
+    /// Expose once with `focus_map_d` (dioptres per pixel, sensor size). Counts one capture.
+    ///
+    /// Errors: [`crate::AfError::SizeMismatch`] if the map is not the sensor size,
+    /// [`crate::AfError::OutOfRange`] if a focus cannot be realised (non-finite, or a ramp beyond
+    /// the SLM's limit).
+    fn capture(&mut self, focus_map_d: &GreyImage) -> Result<Capture>;
+
+    /// Number of captures taken so far.
+    fn captures(&self) -> usize;
+}

@@ -1,0 +1,166 @@
+//! A minimal grey image: row-major `f32`, `(x, y) = (col, row)`, `data[y * width + x]`.
+//!
+//! Values are linear intensities (0 = black, 1 = full scale) unless a function says otherwise.
+
+use crate::error::{AfError, Result};
+use std::path::Path;
+
+/// Row-major single-channel `f32` image. `(x, y) = (col, row)`; pixel (x, y) is `data[y * width + x]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GreyImage {
+    /// Number of columns.
+    pub width: usize,
+    /// Number of rows.
+    pub height: usize,
+    /// `width * height` values, row by row.
+    pub data: Vec<f32>,
+}
+
+impl GreyImage {
+    /// An image filled with `value`.
+    pub fn filled(width: usize, height: usize, value: f32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    /// An image from a function of `(x, y) = (col, row)`.
+    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> f32) -> Self {
+        let mut data = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
+                data.push(f(x, y));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// Wrap a buffer; errors if its length is not `width * height`.
+    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Result<Self> {
+        if data.len() != width * height {
+            return Err(AfError::SizeMismatch {
+                what: "image buffer".into(),
+                expected: format!("{} values ({width}x{height})", width * height),
+                got: format!("{} values", data.len()),
+            });
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// Pixel at `(x, y) = (col, row)`.
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    /// Mutable pixel at `(x, y) = (col, row)`.
+    #[inline]
+    pub fn get_mut(&mut self, x: usize, y: usize) -> &mut f32 {
+        &mut self.data[y * self.width + x]
+    }
+
+    /// `(width, height)`.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    /// Check that `other` has the same size; `what` names it in the error.
+    pub fn check_same_size(&self, other: &GreyImage, what: &str) -> Result<()> {
+        if self.size() != other.size() {
+            return Err(AfError::SizeMismatch {
+                what: what.to_string(),
+                expected: format!("{}x{}", self.width, self.height),
+                got: format!("{}x{}", other.width, other.height),
+            });
+        }
+        Ok(())
+    }
+
+    /// Sub-image `[x0, x0 + w) x [y0, y0 + h)`.
+    pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> GreyImage {
+        GreyImage::from_fn(w, h, |x, y| self.get(x0 + x, y0 + y))
+    }
+
+    /// Mean value.
+    pub fn mean(&self) -> f64 {
+        self.data.iter().map(|&v| v as f64).sum::<f64>() / self.data.len().max(1) as f64
+    }
+
+    /// Convert to an 8-bit grey image (values clamped to [0, 1]).
+    pub fn to_luma8(&self) -> image::GrayImage {
+        image::GrayImage::from_fn(self.width as u32, self.height as u32, |x, y| {
+            let v = self.get(x as usize, y as usize).clamp(0.0, 1.0);
+            image::Luma([(v * 255.0).round() as u8])
+        })
+    }
+}
+
+/// sRGB transfer function (8-bit code / 255) to linear intensity.
+pub fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Linear intensity to the sRGB transfer function (0..1).
+pub fn linear_to_srgb(c: f32) -> f32 {
+    let c = c.clamp(0.0, 1.0);
+    if c <= 0.003_130_8 {
+        c * 12.92
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// Load any image file as linear grey (Rec. 709 luma of the linearised sRGB channels).
+///
+/// Errors: [`AfError::Io`] / [`AfError::Image`] naming `path`.
+pub fn load_linear_grey(path: &Path) -> Result<GreyImage> {
+    let rgb = load_rgb8(path)?;
+    Ok(rgb_to_linear_grey(&rgb))
+}
+
+/// Load an image file as 8-bit RGB.
+pub fn load_rgb8(path: &Path) -> Result<image::RgbImage> {
+    if !path.exists() {
+        return Err(AfError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "file not found"),
+        });
+    }
+    let img = image::open(path).map_err(|source| AfError::Image {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(img.to_rgb8())
+}
+
+/// Linearise an 8-bit sRGB image and take its Rec. 709 luma.
+pub fn rgb_to_linear_grey(rgb: &image::RgbImage) -> GreyImage {
+    let lut: Vec<f32> = (0..256).map(|v| srgb_to_linear(v as f32 / 255.0)).collect();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let raw = rgb.as_raw();
+    let data = raw
+        .chunks_exact(3)
+        .map(|p| {
+            0.2126 * lut[p[0] as usize] + 0.7152 * lut[p[1] as usize] + 0.0722 * lut[p[2] as usize]
+        })
+        .collect();
+    GreyImage {
+        width: w,
+        height: h,
+        data,
+    }
+}

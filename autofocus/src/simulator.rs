@@ -1,0 +1,924 @@
+//! Simulated Split-Lohmann camera: a scene (texture + dioptre map) seen through per-pixel focus.
+//!
+//! # Model
+//! * Each scene pixel at depth `D` (dioptres) under local focus `F` (the focus map at that pixel,
+//!   as the SLM realises it) spreads its light with the [`BlurKernel`] for defocus `D - F` and the
+//!   ramp `nu_px = (F - focus_offset_d) / focus_gain_d_per_cpx` (calibration map, optics.md s. 3):
+//!   the aperture shape and the lateral tilt follow the ramp.
+//! * Occlusion: pixels are grouped into depth layers (`depth_step_d`) and, within a layer, into
+//!   focus bins (`focus_step_d`). Each group's `texture * alpha` and `alpha` are blurred by its
+//!   kernel (defocus and ramp from the group's mean depth and mean focus, so a flat region is
+//!   exact) and layers are composited back to front (far = low dioptres first):
+//!   `I <- I (1 - A_l) + C_l`. Light leaving the sensor is lost; outside the scene is black.
+//! * Convolution: per group, on its bounding box, direct sum or FFT by estimated cost. With
+//!   [`SimConfig::multires_radius_px`] set, a group whose blur radius exceeds it is blurred at a
+//!   coarser resolution (block averages, the kernel's exact block-to-block transfer, bilinear
+//!   upsampling): large blurs are smooth, and tests bound the error against full resolution.
+//! * Detector: signal `v * full_well_e` electrons, Poisson shot noise (normal approximation above
+//!   50 e-), Gaussian read noise, quantisation to `bits`; returned as DN / (2^bits - 1). Noise is
+//!   seeded by `(seed, capture index, row)`, so runs repeat exactly.
+//! * Dual pixel: with [`SimConfig::dual_pixel`] the left and right half-pupil views are rendered
+//!   and the full image is their sum (as on a dual-pixel sensor).
+//!
+//! # Failure behaviour
+//! Texture and depth of different sizes, non-finite values, depths outside the working range,
+//! a focus map of the wrong size or a focus needing a ramp beyond `max_ramp_cycles_per_px` are
+//! errors naming the field, expected and got.
+
+use crate::camera::{Camera, Capture};
+use crate::conv::{convolve_direct, FftConvolver, Patch};
+use crate::error::{out_of_range, AfError, Result};
+use crate::image::GreyImage;
+use crate::kernel::{BlurKernel, Kernel, PupilPart};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal, Poisson};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+use svaf_calib::calibration::Calibration;
+
+/// A scene: linear grey texture and depth (dioptres) of the same size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// Linear intensity in [0, 1].
+    pub texture: GreyImage,
+    /// Depth in dioptres (1/m), per pixel.
+    pub depth_d: GreyImage,
+}
+
+impl Scene {
+    /// A scene from a texture and a depth map; errors if their sizes differ or a value is not
+    /// finite.
+    pub fn new(texture: GreyImage, depth_d: GreyImage) -> Result<Self> {
+        texture.check_same_size(&depth_d, "scene depth map vs texture")?;
+        if let Some(v) = depth_d.data.iter().find(|v| !v.is_finite()) {
+            return Err(out_of_range("depth_d", "finite dioptres", v));
+        }
+        if let Some(v) = texture.data.iter().find(|v| !v.is_finite()) {
+            return Err(out_of_range("texture", "finite intensities", v));
+        }
+        Ok(Self { texture, depth_d })
+    }
+
+    /// Load `DIR/texture.png` (sRGB, linearised to grey) and `DIR/diopter.png` (8-bit or
+    /// 16-bit, `value / max * 4` dioptres, the shared-data convention).
+    pub fn load(dir: &Path) -> Result<Self> {
+        let texture = crate::image::load_linear_grey(&dir.join("texture.png"))?;
+        let dpath = dir.join("diopter.png");
+        if !dpath.exists() {
+            return Err(AfError::Io {
+                path: dpath,
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "file not found"),
+            });
+        }
+        let dimg = image::open(&dpath).map_err(|source| AfError::Image {
+            path: dpath.clone(),
+            source,
+        })?;
+        let d16 = dimg.to_luma16();
+        let depth = GreyImage::from_fn(d16.width() as usize, d16.height() as usize, |x, y| {
+            d16.get_pixel(x as u32, y as u32)[0] as f32 / 65535.0 * 4.0
+        });
+        if texture.size() != depth.size() {
+            return Err(AfError::SizeMismatch {
+                what: format!("scene {}: diopter.png vs texture.png", dir.display()),
+                expected: format!("{}x{}", texture.width, texture.height),
+                got: format!("{}x{}", depth.width, depth.height),
+            });
+        }
+        Self::new(texture, depth)
+    }
+
+    /// Check every depth lies in `[lo, hi]` dioptres.
+    pub fn check_depth_range(&self, lo: f64, hi: f64) -> Result<()> {
+        let (mn, mx) = self
+            .depth_d
+            .data
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        if (mn as f64) < lo - 1e-6 || (mx as f64) > hi + 1e-6 {
+            return Err(out_of_range(
+                "scene depth_d",
+                format!("depths within the working range [{lo}, {hi}] D"),
+                format!("[{mn}, {mx}] D"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Detector noise and quantisation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoiseModel {
+    /// Electrons at full scale (value 1.0).
+    pub full_well_e: f64,
+    /// Read noise, electrons RMS.
+    pub read_noise_e: f64,
+    /// ADC bits.
+    pub bits: u32,
+}
+
+impl Default for NoiseModel {
+    fn default() -> Self {
+        Self {
+            full_well_e: 10_000.0,
+            read_noise_e: 3.0,
+            bits: 10,
+        }
+    }
+}
+
+/// Simulator settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimConfig {
+    /// Depth layer thickness, dioptres.
+    pub depth_step_d: f64,
+    /// Focus bin width within a layer, dioptres.
+    pub focus_step_d: f64,
+    /// Detector noise; `None` gives noiseless, unquantised captures.
+    pub noise: Option<NoiseModel>,
+    /// Noise seed.
+    pub seed: u64,
+    /// Also render the dual-pixel views.
+    pub dual_pixel: bool,
+    /// Blur radius (px) above which a group is blurred at reduced resolution; `None` = always
+    /// full resolution.
+    pub multires_radius_px: Option<f64>,
+    /// Largest ramp the SLM can show, cycles per SLM pixel (period 4 px: 0.25).
+    pub max_ramp_cycles_per_px: f64,
+    /// Working range of the autofocus search, dioptres.
+    pub working_range_d: (f64, f64),
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            depth_step_d: 0.1,
+            focus_step_d: 0.02,
+            noise: Some(NoiseModel::default()),
+            seed: 1,
+            dual_pixel: false,
+            multires_radius_px: Some(12.0),
+            max_ramp_cycles_per_px: 0.25,
+            working_range_d: (0.0, 4.0),
+        }
+    }
+}
+
+/// A simulated camera: a [`Scene`], a [`BlurKernel`] and the calibration's ramp-to-focus map.
+pub struct SimulatedCamera<K: BlurKernel> {
+    /// The scene.
+    pub scene: Scene,
+    /// The PSF model.
+    pub kernel: K,
+    /// Settings.
+    pub config: SimConfig,
+    focus_offset_d: f64,
+    focus_gain_d_per_cpx: f64,
+    captures: usize,
+    fft: FftConvolver,
+}
+
+impl<K: BlurKernel> std::fmt::Debug for SimulatedCamera<K> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimulatedCamera")
+            .field("size", &self.scene.texture.size())
+            .field("config", &self.config)
+            .field("captures", &self.captures)
+            .finish()
+    }
+}
+
+impl<K: BlurKernel> SimulatedCamera<K> {
+    /// A camera for `scene`, using `calib`'s focus offset and gain.
+    ///
+    /// Errors: [`AfError::NotIdentified`] if the calibration lacks the map,
+    /// [`AfError::OutOfRange`] for scene depths outside `config.working_range_d`.
+    pub fn new(scene: Scene, kernel: K, calib: &Calibration, config: SimConfig) -> Result<Self> {
+        let focus_offset_d =
+            calib
+                .parameters
+                .focus_offset_d
+                .value()
+                .ok_or_else(|| AfError::NotIdentified {
+                    field: "focus_offset_d".into(),
+                })?;
+        let focus_gain_d_per_cpx =
+            calib
+                .parameters
+                .focus_gain_d_per_cpx
+                .value()
+                .ok_or_else(|| AfError::NotIdentified {
+                    field: "focus_gain_d_per_cpx".into(),
+                })?;
+        if focus_gain_d_per_cpx == 0.0 || !focus_gain_d_per_cpx.is_finite() {
+            return Err(out_of_range(
+                "focus_gain_d_per_cpx",
+                "a finite non-zero gain",
+                focus_gain_d_per_cpx,
+            ));
+        }
+        for (name, v) in [
+            ("depth_step_d", config.depth_step_d),
+            ("focus_step_d", config.focus_step_d),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(out_of_range(name, "> 0", v));
+            }
+        }
+        let (lo, hi) = config.working_range_d;
+        scene.check_depth_range(lo, hi)?;
+        Ok(Self {
+            scene,
+            kernel,
+            config,
+            focus_offset_d,
+            focus_gain_d_per_cpx,
+            captures: 0,
+            fft: FftConvolver::new(),
+        })
+    }
+
+    /// Ramp (cycles per SLM pixel) that realises focus `focus_d`.
+    pub fn ramp_for_focus(&self, focus_d: f64) -> f64 {
+        (focus_d - self.focus_offset_d) / self.focus_gain_d_per_cpx
+    }
+
+    /// The noiseless image for `focus_map_d` seen through `part` of the pupil.
+    pub fn render(&self, focus_map_d: &GreyImage, part: PupilPart) -> Result<GreyImage> {
+        self.check_focus_map(focus_map_d)?;
+        let (w, h) = self.scene.texture.size();
+        let groups = self.groups(focus_map_d);
+        let mut out = vec![0.0f32; w * h];
+        let mut cl = vec![0.0f32; w * h];
+        let mut al = vec![0.0f32; w * h];
+        let mut start = 0;
+        while start < groups.len() {
+            let layer = groups[start].layer;
+            let mut end = start;
+            while end < groups.len() && groups[end].layer == layer {
+                end += 1;
+            }
+            let patches: Vec<Patch> = groups[start..end]
+                .par_iter()
+                .map(|g| self.blur_group(g, part))
+                .collect();
+            // Accumulate the layer, then composite it over what lies behind.
+            let (mut bx0, mut by0, mut bx1, mut by1) = (w as i64, h as i64, 0i64, 0i64);
+            for p in &patches {
+                let x0 = p.x0.max(0);
+                let y0 = p.y0.max(0);
+                let x1 = (p.x0 + p.width as i64).min(w as i64);
+                let y1 = (p.y0 + p.height as i64).min(h as i64);
+                if x0 >= x1 || y0 >= y1 {
+                    continue;
+                }
+                bx0 = bx0.min(x0);
+                by0 = by0.min(y0);
+                bx1 = bx1.max(x1);
+                by1 = by1.max(y1);
+                for y in y0..y1 {
+                    let pr = ((y - p.y0) as usize) * p.width;
+                    let or = y as usize * w;
+                    for x in x0..x1 {
+                        let pi = pr + (x - p.x0) as usize;
+                        cl[or + x as usize] += p.a[pi];
+                        al[or + x as usize] += p.b[pi];
+                    }
+                }
+            }
+            if bx0 < bx1 {
+                let (bx0, bx1) = (bx0 as usize, bx1 as usize);
+                out[by0 as usize * w..by1 as usize * w]
+                    .par_chunks_mut(w)
+                    .zip(cl[by0 as usize * w..by1 as usize * w].par_chunks_mut(w))
+                    .zip(al[by0 as usize * w..by1 as usize * w].par_chunks_mut(w))
+                    .for_each(|((o, c), a)| {
+                        for x in bx0..bx1 {
+                            o[x] = o[x] * (1.0 - a[x].min(1.0)) + c[x];
+                            c[x] = 0.0;
+                            a[x] = 0.0;
+                        }
+                    });
+            }
+            start = end;
+        }
+        GreyImage::from_vec(w, h, out)
+    }
+
+    fn check_focus_map(&self, focus_map_d: &GreyImage) -> Result<()> {
+        self.scene
+            .texture
+            .check_same_size(focus_map_d, "focus map vs sensor")?;
+        let max = self.config.max_ramp_cycles_per_px;
+        for &f in &focus_map_d.data {
+            let nu = self.ramp_for_focus(f as f64);
+            if !f.is_finite() || nu.abs() > max + 1e-9 {
+                return Err(out_of_range(
+                    "focus_map_d",
+                    format!(
+                        "finite focus with |ramp| <= {max} cycles/px ([{:.3}, {:.3}] D)",
+                        self.focus_offset_d - max * self.focus_gain_d_per_cpx.abs(),
+                        self.focus_offset_d + max * self.focus_gain_d_per_cpx.abs()
+                    ),
+                    format!("{f} D (ramp {nu:.4} cycles/px)"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Pixels grouped by (depth layer, focus bin), sorted far to near.
+    fn groups(&self, focus: &GreyImage) -> Vec<Group> {
+        let (w, _h) = self.scene.texture.size();
+        let ds = self.config.depth_step_d;
+        let fs = self.config.focus_step_d;
+        let mut map: BTreeMap<(i64, i64), Group> = BTreeMap::new();
+        let depth = &self.scene.depth_d.data;
+        let mut last_key = (i64::MIN, i64::MIN);
+        let mut last: Option<Group> = None;
+        for (i, (&d, &f)) in depth.iter().zip(&focus.data).enumerate() {
+            let key = (
+                (d as f64 / ds).round() as i64,
+                (f as f64 / fs).round() as i64,
+            );
+            if key != last_key {
+                if let Some(g) = last.take() {
+                    map.insert(last_key, g);
+                }
+                last = Some(map.remove(&key).unwrap_or_else(|| Group::new(key.0)));
+                last_key = key;
+            }
+            let g = last.as_mut().expect("group");
+            g.push(i, w, d as f64, f as f64);
+        }
+        if let Some(g) = last.take() {
+            map.insert(last_key, g);
+        }
+        map.into_values().collect()
+    }
+
+    fn blur_group(&self, g: &Group, part: PupilPart) -> Patch {
+        let (w, _) = self.scene.texture.size();
+        let n = g.pixels.len() as f64;
+        let depth = g.sum_depth / n;
+        let focus = g.sum_focus / n;
+        let kernel = self
+            .kernel
+            .kernel(depth - focus, self.ramp_for_focus(focus), part);
+        let pw = g.x1 - g.x0 + 1;
+        let ph = g.y1 - g.y0 + 1;
+        let mut a = vec![0.0f32; pw * ph];
+        let mut b = vec![0.0f32; pw * ph];
+        let tex = &self.scene.texture.data;
+        for &i in &g.pixels {
+            let (x, y) = (i as usize % w, i as usize / w);
+            let o = (y - g.y0) * pw + (x - g.x0);
+            a[o] = tex[i as usize];
+            b[o] = 1.0;
+        }
+        let radius = self.kernel.blur_radius_px(depth - focus);
+        if let Some(r0) = self.config.multires_radius_px {
+            if radius > r0 {
+                let mut f = 1usize;
+                while radius / (2 * f) as f64 > r0 / 2.0 && f < 64 {
+                    f *= 2;
+                }
+                if f > 1 {
+                    return self.blur_coarse(&a, &b, pw, ph, g.x0 as i64, g.y0 as i64, &kernel, f);
+                }
+            }
+        }
+        self.blur_patch(
+            &a,
+            &b,
+            pw,
+            ph,
+            g.x0 as i64,
+            g.y0 as i64,
+            &kernel,
+            g.pixels.len(),
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn blur_patch(
+        &self,
+        a: &[f32],
+        b: &[f32],
+        pw: usize,
+        ph: usize,
+        x0: i64,
+        y0: i64,
+        k: &Kernel,
+        nonzero: usize,
+    ) -> Patch {
+        let direct_cost = nonzero as f64 * (k.width * k.height) as f64;
+        let nx = crate::conv::fft_size(pw + k.width - 1) as f64;
+        let ny = crate::conv::fft_size(ph + k.height - 1) as f64;
+        let fft_cost = 6.0 * nx * ny * (nx * ny).log2().max(1.0);
+        if direct_cost < fft_cost {
+            convolve_direct(a, b, pw, ph, x0, y0, k)
+        } else {
+            self.fft.convolve(a, b, pw, ph, x0, y0, k)
+        }
+    }
+
+    /// Blur at 1/f resolution (f a power of two): block means, block-to-block kernel, bilinear up.
+    #[allow(clippy::too_many_arguments)]
+    fn blur_coarse(
+        &self,
+        a: &[f32],
+        b: &[f32],
+        pw: usize,
+        ph: usize,
+        x0: i64,
+        y0: i64,
+        k: &Kernel,
+        f: usize,
+    ) -> Patch {
+        let fi = f as i64;
+        let bx0 = x0.div_euclid(fi);
+        let by0 = y0.div_euclid(fi);
+        let bx1 = (x0 + pw as i64 - 1).div_euclid(fi);
+        let by1 = (y0 + ph as i64 - 1).div_euclid(fi);
+        let lw = (bx1 - bx0 + 1) as usize;
+        let lh = (by1 - by0 + 1) as usize;
+        let mut la = vec![0.0f32; lw * lh];
+        let mut lb = vec![0.0f32; lw * lh];
+        let inv = 1.0 / (f * f) as f32;
+        let mut nonzero = 0usize;
+        for y in 0..ph {
+            let gy = (y0 + y as i64).div_euclid(fi) - by0;
+            for x in 0..pw {
+                let v = b[y * pw + x];
+                if v == 0.0 {
+                    continue;
+                }
+                let gx = (x0 + x as i64).div_euclid(fi) - bx0;
+                let o = gy as usize * lw + gx as usize;
+                la[o] += a[y * pw + x] * inv;
+                lb[o] += v * inv;
+            }
+        }
+        for v in &lb {
+            if *v > 0.0 {
+                nonzero += 1;
+            }
+        }
+        // Block-to-block kernel: average over the source position t within its block.
+        let kmin_x = (k.min_dx).div_euclid(fi);
+        let kmin_y = (k.min_dy).div_euclid(fi);
+        let kmax_x = (k.min_dx + k.width as i64 - 1 + fi - 1).div_euclid(fi);
+        let kmax_y = (k.min_dy + k.height as i64 - 1 + fi - 1).div_euclid(fi);
+        let kw = (kmax_x - kmin_x + 1) as usize;
+        let kh = (kmax_y - kmin_y + 1) as usize;
+        let mut kd = vec![0.0f32; kw * kh];
+        // Separable in t: precompute, per offset d and source phase t, the target block.
+        for j in 0..k.height {
+            let dy = k.min_dy + j as i64;
+            for i in 0..k.width {
+                let v = k.data[j * k.width + i];
+                if v == 0.0 {
+                    continue;
+                }
+                let dx = k.min_dx + i as i64;
+                let vv = v * inv;
+                for ty in 0..fi {
+                    let by = (ty + dy).div_euclid(fi) - kmin_y;
+                    for tx in 0..fi {
+                        let bx = (tx + dx).div_euclid(fi) - kmin_x;
+                        kd[by as usize * kw + bx as usize] += vv;
+                    }
+                }
+            }
+        }
+        let lk = Kernel {
+            width: kw,
+            height: kh,
+            min_dx: kmin_x,
+            min_dy: kmin_y,
+            data: kd,
+        };
+        let low = self.blur_patch(&la, &lb, lw, lh, bx0, by0, &lk, nonzero);
+        upsample_bilinear(&low, f)
+    }
+}
+
+/// Bilinear upsampling of a block-mean patch by `f`; block `Q` is sampled at full-resolution
+/// position `Q f + (f - 1) / 2`, zero outside.
+fn upsample_bilinear(low: &Patch, f: usize) -> Patch {
+    let fi = f as i64;
+    let w = low.width * f;
+    let h = low.height * f;
+    let mut a = vec![0.0f32; w * h];
+    let mut b = vec![0.0f32; w * h];
+    let half = (f as f64 - 1.0) / 2.0;
+    let get = |ch: &Vec<f32>, x: i64, y: i64| -> f32 {
+        if x < 0 || y < 0 || x >= low.width as i64 || y >= low.height as i64 {
+            0.0
+        } else {
+            ch[y as usize * low.width + x as usize]
+        }
+    };
+    for y in 0..h {
+        let ly = (y as f64 - half) / f as f64;
+        let y0 = ly.floor() as i64;
+        let fy = (ly - y0 as f64) as f32;
+        for x in 0..w {
+            let lx = (x as f64 - half) / f as f64;
+            let x0 = lx.floor() as i64;
+            let fx = (lx - x0 as f64) as f32;
+            let w00 = (1.0 - fx) * (1.0 - fy);
+            let w10 = fx * (1.0 - fy);
+            let w01 = (1.0 - fx) * fy;
+            let w11 = fx * fy;
+            a[y * w + x] = w00 * get(&low.a, x0, y0)
+                + w10 * get(&low.a, x0 + 1, y0)
+                + w01 * get(&low.a, x0, y0 + 1)
+                + w11 * get(&low.a, x0 + 1, y0 + 1);
+            b[y * w + x] = w00 * get(&low.b, x0, y0)
+                + w10 * get(&low.b, x0 + 1, y0)
+                + w01 * get(&low.b, x0, y0 + 1)
+                + w11 * get(&low.b, x0 + 1, y0 + 1);
+        }
+    }
+    Patch {
+        x0: low.x0 * fi,
+        y0: low.y0 * fi,
+        width: w,
+        height: h,
+        a,
+        b,
+    }
+}
+
+struct Group {
+    layer: i64,
+    pixels: Vec<u32>,
+    sum_depth: f64,
+    sum_focus: f64,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+impl Group {
+    fn new(layer: i64) -> Self {
+        Self {
+            layer,
+            pixels: Vec::new(),
+            sum_depth: 0.0,
+            sum_focus: 0.0,
+            x0: usize::MAX,
+            y0: usize::MAX,
+            x1: 0,
+            y1: 0,
+        }
+    }
+    fn push(&mut self, i: usize, w: usize, d: f64, f: f64) {
+        let (x, y) = (i % w, i / w);
+        self.pixels.push(i as u32);
+        self.sum_depth += d;
+        self.sum_focus += f;
+        self.x0 = self.x0.min(x);
+        self.y0 = self.y0.min(y);
+        self.x1 = self.x1.max(x);
+        self.y1 = self.y1.max(y);
+    }
+}
+
+/// Apply detector noise and quantisation in place; `stream` separates captures and views.
+pub fn apply_noise(img: &mut GreyImage, noise: &NoiseModel, seed: u64, stream: u64) {
+    let w = img.width;
+    let full = noise.full_well_e;
+    let max_dn = ((1u64 << noise.bits) - 1) as f64;
+    let read = Normal::new(0.0, noise.read_noise_e.max(0.0)).expect("read noise");
+    img.data.par_chunks_mut(w).enumerate().for_each(|(row, r)| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((row as u64) << 1),
+        );
+        let unit = Normal::new(0.0, 1.0).expect("unit normal");
+        for v in r.iter_mut() {
+            let lambda = (*v as f64).max(0.0) * full;
+            let e = if lambda <= 0.0 {
+                0.0
+            } else if lambda < 50.0 {
+                Poisson::new(lambda).expect("poisson").sample(&mut rng)
+            } else {
+                lambda + lambda.sqrt() * unit.sample(&mut rng)
+            } + read.sample(&mut rng);
+            let dn = (e / full * max_dn).round().clamp(0.0, max_dn);
+            *v = (dn / max_dn) as f32;
+        }
+    });
+}
+
+impl<K: BlurKernel> Camera for SimulatedCamera<K> {
+    fn size(&self) -> (usize, usize) {
+        self.scene.texture.size()
+    }
+
+    fn working_range_d(&self) -> (f64, f64) {
+        self.config.working_range_d
+    }
+
+    fn capture(&mut self, focus_map_d: &GreyImage) -> Result<Capture> {
+        let index = self.captures as u64;
+        let seed = self.config.seed;
+        let cap = if self.config.dual_pixel {
+            let mut left = self.render(focus_map_d, PupilPart::Left)?;
+            let mut right = self.render(focus_map_d, PupilPart::Right)?;
+            if let Some(n) = &self.config.noise {
+                let half = NoiseModel {
+                    full_well_e: n.full_well_e * 0.5,
+                    ..*n
+                };
+                // Views hold half the light each; scale to the half well, noise, scale back.
+                for (img, s) in [(&mut left, 1u64), (&mut right, 2u64)] {
+                    img.data.iter_mut().for_each(|v| *v *= 2.0);
+                    apply_noise(img, &half, seed, index * 4 + s);
+                    img.data.iter_mut().for_each(|v| *v *= 0.5);
+                }
+            }
+            let image = GreyImage {
+                width: left.width,
+                height: left.height,
+                data: left
+                    .data
+                    .iter()
+                    .zip(&right.data)
+                    .map(|(l, r)| l + r)
+                    .collect(),
+            };
+            Capture {
+                image,
+                left: Some(left),
+                right: Some(right),
+            }
+        } else {
+            let mut image = self.render(focus_map_d, PupilPart::Full)?;
+            if let Some(n) = &self.config.noise {
+                apply_noise(&mut image, n, seed, index * 4);
+            }
+            Capture {
+                image,
+                left: None,
+                right: None,
+            }
+        };
+        self.captures += 1;
+        Ok(cap)
+    }
+
+    fn captures(&self) -> usize {
+        self.captures
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometric_kernel::GeometricKernel;
+    use rand::{Rng, SeedableRng};
+    use svaf_model::OpticsConfig;
+
+    fn calib() -> Calibration {
+        Calibration::nominal(OpticsConfig::prototype(), 2.0)
+    }
+
+    fn cam(scene: Scene, multires: Option<f64>) -> SimulatedCamera<GeometricKernel> {
+        let cfg = SimConfig {
+            noise: None,
+            multires_radius_px: multires,
+            ..SimConfig::default()
+        };
+        SimulatedCamera::new(
+            scene,
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &calib(),
+            cfg,
+        )
+        .unwrap()
+    }
+
+    fn random_texture(w: usize, h: usize, seed: u64) -> GreyImage {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        GreyImage::from_fn(w, h, |_, _| rng.gen::<f32>())
+    }
+
+    #[test]
+    fn point_scene_reproduces_the_kernel() {
+        let (w, h) = (64, 64);
+        let mut tex = GreyImage::filled(w, h, 0.0);
+        *tex.get_mut(30, 33) = 1.0;
+        let scene = Scene::new(tex, GreyImage::filled(w, h, 2.5)).unwrap();
+        let c = cam(scene, None);
+        let focus = GreyImage::filled(w, h, 1.4);
+        let img = c.render(&focus, PupilPart::Full).unwrap();
+        let k = c
+            .kernel
+            .kernel(2.5 - 1.4, c.ramp_for_focus(1.4), PupilPart::Full);
+        assert!(
+            k.width > 20,
+            "kernel should be a large blur, got width {}",
+            k.width
+        );
+        let mut err = 0.0f32;
+        for y in 0..h {
+            for x in 0..w {
+                let want = k.at(x as i64 - 30, y as i64 - 33);
+                err = err.max((img.get(x, y) - want).abs());
+            }
+        }
+        assert!(err < 1e-5, "max error {err}");
+    }
+
+    /// Plain gather convolution with zero boundary, the obviously-correct twin.
+    fn naive_convolution(tex: &GreyImage, k: &Kernel) -> GreyImage {
+        GreyImage::from_fn(tex.width, tex.height, |qx, qy| {
+            let mut s = 0.0f64;
+            for py in 0..tex.height {
+                for px in 0..tex.width {
+                    let kv = k.at(qx as i64 - px as i64, qy as i64 - py as i64);
+                    s += kv as f64 * tex.get(px, py) as f64;
+                }
+            }
+            s as f32
+        })
+    }
+
+    #[test]
+    fn flat_scene_equals_plain_convolution() {
+        let (w, h) = (48, 40);
+        let tex = random_texture(w, h, 3);
+        let scene = Scene::new(tex.clone(), GreyImage::filled(w, h, 3.0)).unwrap();
+        let c = cam(scene, None);
+        let focus = GreyImage::filled(w, h, 2.6);
+        let img = c.render(&focus, PupilPart::Full).unwrap();
+        let k = c.kernel.kernel(0.4, c.ramp_for_focus(2.6), PupilPart::Full);
+        let want = naive_convolution(&tex, &k);
+        let err = img
+            .data
+            .iter()
+            .zip(&want.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(err < 1e-4, "max error {err}");
+    }
+
+    #[test]
+    fn coarse_blur_is_close_to_full_resolution() {
+        let (w, h) = (96, 96);
+        let tex = random_texture(w, h, 4);
+        let scene = Scene::new(tex, GreyImage::filled(w, h, 3.5)).unwrap();
+        let focus = GreyImage::filled(w, h, 2.0);
+        let full = cam(scene.clone(), None)
+            .render(&focus, PupilPart::Full)
+            .unwrap();
+        let coarse = cam(scene, Some(12.0))
+            .render(&focus, PupilPart::Full)
+            .unwrap();
+        let rms = (full
+            .data
+            .iter()
+            .zip(&coarse.data)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum::<f64>()
+            / (w * h) as f64)
+            .sqrt();
+        let mean = full.mean();
+        assert!(rms < 0.01 * mean, "rms {rms} vs mean {mean}");
+    }
+
+    #[test]
+    fn in_focus_pixels_stay_sharp_next_to_defocused_ones() {
+        let (w, h) = (80, 48);
+        let tex = random_texture(w, h, 5);
+        let edge = 40;
+        let depth = GreyImage::from_fn(w, h, |x, _| if x < edge { 1.0 } else { 3.0 });
+        let scene = Scene::new(tex.clone(), depth.clone()).unwrap();
+        let c = cam(scene, Some(12.0));
+        // Spatially varying focus: every pixel at its own depth.
+        let img = c.render(&depth, PupilPart::Full).unwrap();
+        // References: the whole scene at one depth, focused there.
+        let near = cam(
+            Scene::new(tex.clone(), GreyImage::filled(w, h, 3.0)).unwrap(),
+            None,
+        )
+        .render(&GreyImage::filled(w, h, 3.0), PupilPart::Full)
+        .unwrap();
+        let far = cam(
+            Scene::new(tex.clone(), GreyImage::filled(w, h, 1.0)).unwrap(),
+            None,
+        )
+        .render(&GreyImage::filled(w, h, 1.0), PupilPart::Full)
+        .unwrap();
+        let mut err = 0.0f32;
+        for y in 4..h - 4 {
+            for x in 0..w {
+                if x + 3 < edge {
+                    err = err.max((img.get(x, y) - far.get(x, y)).abs());
+                } else if x > edge + 3 {
+                    err = err.max((img.get(x, y) - near.get(x, y)).abs());
+                }
+            }
+        }
+        assert!(err < 1e-4, "max error {err}");
+        // And those references are sharp: a delta up to the tilt, variance near the texture's.
+        let var = |im: &GreyImage| {
+            let m = im.mean();
+            im.data.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / im.data.len() as f64
+        };
+        let inner = |im: &GreyImage| im.crop(4, 8, edge - 8, h - 16);
+        assert!(var(&inner(&img)) > 0.5 * var(&inner(&tex)));
+        // Focusing everything at 1 D blurs the near half.
+        let blurred = c
+            .render(&GreyImage::filled(w, h, 1.0), PupilPart::Full)
+            .unwrap();
+        let right = |im: &GreyImage| im.crop(edge + 8, 8, w - edge - 12, h - 16);
+        assert!(var(&right(&blurred)) < 0.1 * var(&right(&tex)));
+    }
+
+    #[test]
+    fn dual_pixel_views_sum_to_the_full_image_and_split_with_defocus() {
+        let (w, h) = (40, 40);
+        let mut tex = GreyImage::filled(w, h, 0.0);
+        *tex.get_mut(20, 20) = 1.0;
+        let c = cam(Scene::new(tex, GreyImage::filled(w, h, 2.3)).unwrap(), None);
+        let focus = GreyImage::filled(w, h, 2.0);
+        let full = c.render(&focus, PupilPart::Full).unwrap();
+        let l = c.render(&focus, PupilPart::Left).unwrap();
+        let r = c.render(&focus, PupilPart::Right).unwrap();
+        let err = full
+            .data
+            .iter()
+            .zip(l.data.iter().zip(&r.data))
+            .map(|(f, (a, b))| (f - a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(err < 1e-5, "{err}");
+        let cx = |im: &GreyImage| {
+            let (mut s, mut n) = (0.0, 0.0);
+            for y in 0..h {
+                for x in 0..w {
+                    s += x as f64 * im.get(x, y) as f64;
+                    n += im.get(x, y) as f64;
+                }
+            }
+            s / n
+        };
+        assert!(cx(&l) < 19.0 && cx(&r) > 21.0, "{} {}", cx(&l), cx(&r));
+    }
+
+    #[test]
+    fn noise_has_the_expected_statistics_and_quantisation() {
+        let mut img = GreyImage::filled(200, 100, 0.5);
+        let n = NoiseModel::default();
+        apply_noise(&mut img, &n, 9, 0);
+        let m = img.mean();
+        let sd = (img
+            .data
+            .iter()
+            .map(|&v| (v as f64 - m).powi(2))
+            .sum::<f64>()
+            / img.data.len() as f64)
+            .sqrt();
+        let want = (0.5 * n.full_well_e + n.read_noise_e.powi(2)).sqrt() / n.full_well_e;
+        assert!((m - 0.5).abs() < 1e-3, "mean {m}");
+        // Quantisation (step 1/1023) adds step^2/12 of variance.
+        let q = 1.0 / 1023.0;
+        let want = (want * want + q * q / 12.0).sqrt();
+        assert!((sd / want - 1.0).abs() < 0.05, "sd {sd} vs {want}");
+        for &v in &img.data {
+            let dn = v as f64 * 1023.0;
+            assert!((dn - dn.round()).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn bad_input_is_rejected() {
+        let e = Scene::new(GreyImage::filled(4, 4, 0.0), GreyImage::filled(4, 5, 1.0)).unwrap_err();
+        assert!(matches!(e, AfError::SizeMismatch { .. }), "{e}");
+        let s = Scene::new(GreyImage::filled(4, 4, 0.0), GreyImage::filled(4, 4, 4.5)).unwrap();
+        let e = SimulatedCamera::new(
+            s,
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &calib(),
+            SimConfig::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(e, AfError::OutOfRange { .. }), "{e}");
+        let mut c = cam(
+            Scene::new(GreyImage::filled(4, 4, 0.0), GreyImage::filled(4, 4, 1.0)).unwrap(),
+            None,
+        );
+        assert!(c.capture(&GreyImage::filled(5, 4, 1.0)).is_err());
+        assert!(c.capture(&GreyImage::filled(4, 4, 9.0)).is_err());
+        assert_eq!(c.captures(), 0);
+        c.capture(&GreyImage::filled(4, 4, 1.0)).unwrap();
+        assert_eq!(c.captures(), 1);
+    }
+}
