@@ -52,12 +52,16 @@ pub fn convolve_direct(
                 continue;
             }
             for j in 0..k.height {
-                for i in 0..k.width {
-                    let kv = k.data[j * k.width + i];
-                    let o = (y + j) * ow + (x + i);
-                    oa[o] += va * kv;
-                    ob[o] += vb * kv;
-                }
+                let krow = &k.data[j * k.width..(j + 1) * k.width];
+                let o = (y + j) * ow + x;
+                oa[o..o + k.width]
+                    .iter_mut()
+                    .zip(krow)
+                    .for_each(|(d, &kv)| *d += va * kv);
+                ob[o..o + k.width]
+                    .iter_mut()
+                    .zip(krow)
+                    .for_each(|(d, &kv)| *d += vb * kv);
             }
         }
     }

@@ -34,7 +34,7 @@ pub mod camera;
 //pub mod cdaf;
 pub mod conv;
 pub mod error;
-//pub mod focus;
+pub mod focus;
 pub mod geometric_kernel;
 pub mod image;
 pub mod kernel;
@@ -42,7 +42,7 @@ pub mod kernel;
 //pub mod replay;
 //pub mod scenes;
 pub mod simulator;
-//pub mod superpixel;
+pub mod superpixel;
 
 pub use camera::{Camera, Capture};
 pub use error::{AfError, Result};

@@ -261,34 +261,72 @@ impl<K: BlurKernel> SimulatedCamera<K> {
             while end < groups.len() && groups[end].layer == layer {
                 end += 1;
             }
-            let patches: Vec<Patch> = groups[start..end]
+            let results: Vec<Blurred> = groups[start..end]
                 .par_iter()
                 .map(|g| self.blur_group(g, part))
                 .collect();
-            // Accumulate the layer, then composite it over what lies behind.
+            let mut patches: Vec<Patch> = Vec::new();
+            let mut scatters: Vec<(&Group, Kernel)> = Vec::new();
+            for (g, r) in groups[start..end].iter().zip(results) {
+                match r {
+                    Blurred::Patch(p) => patches.push(p),
+                    Blurred::Scatter(k) => {
+                        // Its footprint, as an (empty) patch, for the layer's bounding box.
+                        patches.push(Patch {
+                            x0: g.x0 as i64 + k.min_dx,
+                            y0: g.y0 as i64 + k.min_dy,
+                            width: g.x1 - g.x0 + k.width,
+                            height: g.y1 - g.y0 + k.height,
+                            a: Vec::new(),
+                            b: Vec::new(),
+                        });
+                        scatters.push((g, k));
+                    }
+                }
+            }
+            self.scatter_direct(&scatters, &mut cl, &mut al);
+            // Accumulate the layer (rows in parallel), then composite it over what lies behind.
             let (mut bx0, mut by0, mut bx1, mut by1) = (w as i64, h as i64, 0i64, 0i64);
             for p in &patches {
                 let x0 = p.x0.max(0);
                 let y0 = p.y0.max(0);
                 let x1 = (p.x0 + p.width as i64).min(w as i64);
                 let y1 = (p.y0 + p.height as i64).min(h as i64);
-                if x0 >= x1 || y0 >= y1 {
-                    continue;
-                }
-                bx0 = bx0.min(x0);
-                by0 = by0.min(y0);
-                bx1 = bx1.max(x1);
-                by1 = by1.max(y1);
-                for y in y0..y1 {
-                    let pr = ((y - p.y0) as usize) * p.width;
-                    let or = y as usize * w;
-                    for x in x0..x1 {
-                        let pi = pr + (x - p.x0) as usize;
-                        cl[or + x as usize] += p.a[pi];
-                        al[or + x as usize] += p.b[pi];
-                    }
+                if x0 < x1 && y0 < y1 {
+                    bx0 = bx0.min(x0);
+                    by0 = by0.min(y0);
+                    bx1 = bx1.max(x1);
+                    by1 = by1.max(y1);
                 }
             }
+            cl.par_chunks_mut(w)
+                .zip(al.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, (crow, arow))| {
+                    let y = y as i64;
+                    for p in &patches {
+                        if p.a.is_empty() || y < p.y0 || y >= p.y0 + p.height as i64 {
+                            continue;
+                        }
+                        let x0 = p.x0.max(0);
+                        let x1 = (p.x0 + p.width as i64).min(w as i64);
+                        if x0 >= x1 {
+                            continue;
+                        }
+                        let pr = ((y - p.y0) as usize) * p.width;
+                        let s0 = pr + (x0 - p.x0) as usize;
+                        let n = (x1 - x0) as usize;
+                        let (x0, x1) = (x0 as usize, x1 as usize);
+                        crow[x0..x1]
+                            .iter_mut()
+                            .zip(&p.a[s0..s0 + n])
+                            .for_each(|(c, v)| *c += v);
+                        arow[x0..x1]
+                            .iter_mut()
+                            .zip(&p.b[s0..s0 + n])
+                            .for_each(|(c, v)| *c += v);
+                    }
+                });
             if bx0 < bx1 {
                 let (bx0, bx1) = (bx0 as usize, bx1 as usize);
                 out[by0 as usize * w..by1 as usize * w]
@@ -360,7 +398,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         map.into_values().collect()
     }
 
-    fn blur_group(&self, g: &Group, part: PupilPart) -> Patch {
+    fn blur_group(&self, g: &Group, part: PupilPart) -> Blurred {
         let (w, _) = self.scene.texture.size();
         let n = g.pixels.len() as f64;
         let depth = g.sum_depth / n;
@@ -368,17 +406,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         let kernel = self
             .kernel
             .kernel(depth - focus, self.ramp_for_focus(focus), part);
-        let pw = g.x1 - g.x0 + 1;
-        let ph = g.y1 - g.y0 + 1;
-        let mut a = vec![0.0f32; pw * ph];
-        let mut b = vec![0.0f32; pw * ph];
         let tex = &self.scene.texture.data;
-        for &i in &g.pixels {
-            let (x, y) = (i as usize % w, i as usize / w);
-            let o = (y - g.y0) * pw + (x - g.x0);
-            a[o] = tex[i as usize];
-            b[o] = 1.0;
-        }
         let radius = self.kernel.blur_radius_px(depth - focus);
         if let Some(r0) = self.config.multires_radius_px {
             if radius > r0 {
@@ -387,20 +415,91 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     f *= 2;
                 }
                 if f > 1 {
-                    return self.blur_coarse(&a, &b, pw, ph, g.x0 as i64, g.y0 as i64, &kernel, f);
+                    return Blurred::Patch(self.blur_coarse(g, &kernel, f));
                 }
             }
         }
-        self.blur_patch(
-            &a,
-            &b,
-            pw,
-            ph,
-            g.x0 as i64,
-            g.y0 as i64,
-            &kernel,
-            g.pixels.len(),
+        let pw = g.x1 - g.x0 + 1;
+        let ph = g.y1 - g.y0 + 1;
+        if !self.use_fft(g.pixels.len(), pw, ph, &kernel) {
+            return Blurred::Scatter(kernel);
+        }
+        let mut a = vec![0.0f32; pw * ph];
+        let mut b = vec![0.0f32; pw * ph];
+        for &i in &g.pixels {
+            let (x, y) = (i as usize % w, i as usize / w);
+            let o = (y - g.y0) * pw + (x - g.x0);
+            a[o] = tex[i as usize];
+            b[o] = 1.0;
+        }
+        Blurred::Patch(
+            self.fft
+                .convolve(&a, &b, pw, ph, g.x0 as i64, g.y0 as i64, &kernel),
         )
+    }
+
+    /// Direct scatter of sparse groups into the layer buffers, output rows in parallel bands.
+    fn scatter_direct(&self, scatters: &[(&Group, Kernel)], cl: &mut [f32], al: &mut [f32]) {
+        if scatters.is_empty() {
+            return;
+        }
+        let (w, h) = self.scene.texture.size();
+        let tex = &self.scene.texture.data;
+        const BAND: usize = 16;
+        cl.par_chunks_mut(BAND * w)
+            .zip(al.par_chunks_mut(BAND * w))
+            .enumerate()
+            .for_each(|(bi, (cb, ab))| {
+                let r0 = (bi * BAND) as i64;
+                let r1 = (r0 + (cb.len() / w) as i64).min(h as i64);
+                for (g, k) in scatters {
+                    let max_dy = k.min_dy + k.height as i64 - 1;
+                    // Source rows whose footprint meets [r0, r1).
+                    let s0 = (r0 - max_dy).max(0) as usize;
+                    let s1 = (r1 - k.min_dy).clamp(0, h as i64) as usize;
+                    if s0 >= s1 {
+                        continue;
+                    }
+                    let i0 = g.pixels.partition_point(|&p| (p as usize) < s0 * w);
+                    let i1 = g.pixels.partition_point(|&p| (p as usize) < s1 * w);
+                    for &p in &g.pixels[i0..i1] {
+                        let (x, y) = ((p as usize % w) as i64, (p as usize / w) as i64);
+                        let t = tex[p as usize];
+                        for j in 0..k.height {
+                            let ty = y + k.min_dy + j as i64;
+                            if ty < r0 || ty >= r1 {
+                                continue;
+                            }
+                            let tx0 = x + k.min_dx;
+                            let i_lo = (-tx0).max(0) as usize;
+                            let i_hi = ((w as i64 - tx0).min(k.width as i64)).max(0) as usize;
+                            if i_lo >= i_hi {
+                                continue;
+                            }
+                            let krow = &k.data[j * k.width + i_lo..j * k.width + i_hi];
+                            let o = (ty - r0) as usize * w + (tx0 + i_lo as i64) as usize;
+                            let n = i_hi - i_lo;
+                            cb[o..o + n]
+                                .iter_mut()
+                                .zip(krow)
+                                .for_each(|(c, &kv)| *c += t * kv);
+                            ab[o..o + n]
+                                .iter_mut()
+                                .zip(krow)
+                                .for_each(|(c, &kv)| *c += kv);
+                        }
+                    }
+                }
+            });
+    }
+
+    /// Whether an FFT beats a direct sum over `nonzero` source pixels.
+    fn use_fft(&self, nonzero: usize, pw: usize, ph: usize, k: &Kernel) -> bool {
+        let direct_cost = nonzero as f64 * (k.width * k.height) as f64;
+        let nx = crate::conv::fft_size(pw + k.width - 1) as f64;
+        let ny = crate::conv::fft_size(ph + k.height - 1) as f64;
+        let fft_cost = 6.0 * nx * ny * (nx * ny).log2().max(1.0);
+        direct_cost >= fft_cost
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -415,11 +514,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         k: &Kernel,
         nonzero: usize,
     ) -> Patch {
-        let direct_cost = nonzero as f64 * (k.width * k.height) as f64;
-        let nx = crate::conv::fft_size(pw + k.width - 1) as f64;
-        let ny = crate::conv::fft_size(ph + k.height - 1) as f64;
-        let fft_cost = 6.0 * nx * ny * (nx * ny).log2().max(1.0);
-        if direct_cost < fft_cost {
+        if !self.use_fft(nonzero, pw, ph, k) {
             convolve_direct(a, b, pw, ph, x0, y0, k)
         } else {
             self.fft.convolve(a, b, pw, ph, x0, y0, k)
@@ -427,41 +522,26 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     }
 
     /// Blur at 1/f resolution (f a power of two): block means, block-to-block kernel, bilinear up.
-    #[allow(clippy::too_many_arguments)]
-    fn blur_coarse(
-        &self,
-        a: &[f32],
-        b: &[f32],
-        pw: usize,
-        ph: usize,
-        x0: i64,
-        y0: i64,
-        k: &Kernel,
-        f: usize,
-    ) -> Patch {
+    fn blur_coarse(&self, g: &Group, k: &Kernel, f: usize) -> Patch {
+        let (w, _) = self.scene.texture.size();
+        let tex = &self.scene.texture.data;
         let fi = f as i64;
+        let (x0, y0) = (g.x0 as i64, g.y0 as i64);
         let bx0 = x0.div_euclid(fi);
         let by0 = y0.div_euclid(fi);
-        let bx1 = (x0 + pw as i64 - 1).div_euclid(fi);
-        let by1 = (y0 + ph as i64 - 1).div_euclid(fi);
+        let bx1 = (g.x1 as i64).div_euclid(fi);
+        let by1 = (g.y1 as i64).div_euclid(fi);
         let lw = (bx1 - bx0 + 1) as usize;
         let lh = (by1 - by0 + 1) as usize;
         let mut la = vec![0.0f32; lw * lh];
         let mut lb = vec![0.0f32; lw * lh];
         let inv = 1.0 / (f * f) as f32;
         let mut nonzero = 0usize;
-        for y in 0..ph {
-            let gy = (y0 + y as i64).div_euclid(fi) - by0;
-            for x in 0..pw {
-                let v = b[y * pw + x];
-                if v == 0.0 {
-                    continue;
-                }
-                let gx = (x0 + x as i64).div_euclid(fi) - bx0;
-                let o = gy as usize * lw + gx as usize;
-                la[o] += a[y * pw + x] * inv;
-                lb[o] += v * inv;
-            }
+        for &i in &g.pixels {
+            let (x, y) = ((i as usize % w) as i64, (i as usize / w) as i64);
+            let o = (y.div_euclid(fi) - by0) as usize * lw + (x.div_euclid(fi) - bx0) as usize;
+            la[o] += tex[i as usize] * inv;
+            lb[o] += inv;
         }
         for v in &lb {
             if *v > 0.0 {
@@ -508,43 +588,59 @@ impl<K: BlurKernel> SimulatedCamera<K> {
 }
 
 /// Bilinear upsampling of a block-mean patch by `f`; block `Q` is sampled at full-resolution
-/// position `Q f + (f - 1) / 2`, zero outside.
+/// position `Q f + (f - 1) / 2`, zero outside. Separable: columns first, then rows.
 fn upsample_bilinear(low: &Patch, f: usize) -> Patch {
     let fi = f as i64;
-    let w = low.width * f;
-    let h = low.height * f;
-    let mut a = vec![0.0f32; w * h];
-    let mut b = vec![0.0f32; w * h];
+    let (lw, lh) = (low.width, low.height);
+    let w = lw * f;
+    let h = lh * f;
     let half = (f as f64 - 1.0) / 2.0;
-    let get = |ch: &Vec<f32>, x: i64, y: i64| -> f32 {
-        if x < 0 || y < 0 || x >= low.width as i64 || y >= low.height as i64 {
-            0.0
-        } else {
-            ch[y as usize * low.width + x as usize]
-        }
+    // Taps along one axis: (index0, weight0, weight1) with index0 in -1..n-1.
+    let taps = |n_out: usize| -> Vec<(i64, f32, f32)> {
+        (0..n_out)
+            .map(|o| {
+                let l = (o as f64 - half) / f as f64;
+                let i0 = l.floor() as i64;
+                let fr = (l - i0 as f64) as f32;
+                (i0, 1.0 - fr, fr)
+            })
+            .collect()
     };
-    for y in 0..h {
-        let ly = (y as f64 - half) / f as f64;
-        let y0 = ly.floor() as i64;
-        let fy = (ly - y0 as f64) as f32;
-        for x in 0..w {
-            let lx = (x as f64 - half) / f as f64;
-            let x0 = lx.floor() as i64;
-            let fx = (lx - x0 as f64) as f32;
-            let w00 = (1.0 - fx) * (1.0 - fy);
-            let w10 = fx * (1.0 - fy);
-            let w01 = (1.0 - fx) * fy;
-            let w11 = fx * fy;
-            a[y * w + x] = w00 * get(&low.a, x0, y0)
-                + w10 * get(&low.a, x0 + 1, y0)
-                + w01 * get(&low.a, x0, y0 + 1)
-                + w11 * get(&low.a, x0 + 1, y0 + 1);
-            b[y * w + x] = w00 * get(&low.b, x0, y0)
-                + w10 * get(&low.b, x0 + 1, y0)
-                + w01 * get(&low.b, x0, y0 + 1)
-                + w11 * get(&low.b, x0 + 1, y0 + 1);
-        }
-    }
+    let tx = taps(w);
+    let ty = taps(h);
+    let up_x = |ch: &[f32]| -> Vec<f32> {
+        let mut out = vec![0.0f32; lh * w];
+        out.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
+            let src = &ch[r * lw..(r + 1) * lw];
+            for (o, &(i0, w0, w1)) in row.iter_mut().zip(&tx) {
+                let a = if i0 >= 0 { src[i0 as usize] } else { 0.0 };
+                let b = if i0 + 1 < lw as i64 {
+                    src[(i0 + 1) as usize]
+                } else {
+                    0.0
+                };
+                *o = w0 * a + w1 * b;
+            }
+        });
+        out
+    };
+    let up_y = |mid: &[f32]| -> Vec<f32> {
+        let mut out = vec![0.0f32; h * w];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let (i0, w0, w1) = ty[y];
+            if i0 >= 0 {
+                let s = &mid[i0 as usize * w..(i0 as usize + 1) * w];
+                row.iter_mut().zip(s).for_each(|(o, &v)| *o = w0 * v);
+            }
+            if i0 + 1 < lh as i64 {
+                let s = &mid[(i0 + 1) as usize * w..(i0 + 2) as usize * w];
+                row.iter_mut().zip(s).for_each(|(o, &v)| *o += w1 * v);
+            }
+        });
+        out
+    };
+    let a = up_y(&up_x(&low.a));
+    let b = up_y(&up_x(&low.b));
     Patch {
         x0: low.x0 * fi,
         y0: low.y0 * fi,
@@ -553,6 +649,13 @@ fn upsample_bilinear(low: &Patch, f: usize) -> Patch {
         a,
         b,
     }
+}
+
+enum Blurred {
+    /// A convolved patch to add to the layer.
+    Patch(Patch),
+    /// Scatter the group's pixels directly with this kernel.
+    Scatter(Kernel),
 }
 
 struct Group {

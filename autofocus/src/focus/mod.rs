@@ -1,0 +1,180 @@
+//! Contrast (focus) measures, scored per region of a [`Segmentation`].
+//!
+//! One measure per file behind [`FocusMeasure`]; [`by_name`] picks one for a CLI flag.
+//!
+//! | name | measure | kind |
+//! | --- | --- | --- |
+//! | `tenengrad` | mean squared Sobel gradient | gradient |
+//! | `laplacian` | variance of the 4-neighbour Laplacian | second derivative |
+//! | `normalized-variance` | intensity variance / mean (Groen et al. 1985) | statistics |
+//!
+//! Pixel-level responses use replicated borders; region statistics are accumulated in f64. Every
+//! measure has a direct per-region twin ([`FocusMeasure::region_score_naive`]) used by tests.
+//! All are larger when sharper for ordinary textures; none is guaranteed unimodal in focus for
+//! periodic textures (see the CDAF notes).
+
+pub mod normalized_variance;
+pub mod tenengrad;
+pub mod variance_of_laplacian;
+
+pub use normalized_variance::NormalizedVariance;
+pub use tenengrad::Tenengrad;
+pub use variance_of_laplacian::VarianceOfLaplacian;
+
+use crate::error::{out_of_range, Result};
+use crate::image::GreyImage;
+use crate::superpixel::Segmentation;
+
+/// A contrast measure evaluated per region.
+pub trait FocusMeasure: Send + Sync {
+    /// Short name (the CLI flag value).
+    fn name(&self) -> &'static str;
+
+    /// Score of every label of `seg` on `img` (same size), fast path.
+    fn region_scores(&self, img: &GreyImage, seg: &Segmentation) -> Vec<f64>;
+
+    /// Score of one label by direct evaluation of the definition (the slow twin).
+    fn region_score_naive(&self, img: &GreyImage, seg: &Segmentation, label: u32) -> f64;
+
+    /// Score of the whole image.
+    fn score(&self, img: &GreyImage) -> f64 {
+        let seg = Segmentation {
+            width: img.width,
+            height: img.height,
+            labels: vec![0; img.data.len()],
+            n_labels: 1,
+        };
+        self.region_scores(img, &seg)[0]
+    }
+}
+
+/// Names accepted by [`by_name`].
+pub const NAMES: [&str; 3] = ["tenengrad", "laplacian", "normalized-variance"];
+
+/// The measure called `name` (see [`NAMES`]).
+///
+/// Errors: [`crate::AfError::OutOfRange`] naming the accepted values.
+pub fn by_name(name: &str) -> Result<Box<dyn FocusMeasure>> {
+    match name {
+        "tenengrad" => Ok(Box::new(Tenengrad)),
+        "laplacian" | "variance-of-laplacian" => Ok(Box::new(VarianceOfLaplacian)),
+        "normalized-variance" | "normalised-variance" => Ok(Box::new(NormalizedVariance)),
+        _ => Err(out_of_range(
+            "focus measure",
+            format!("one of {}", NAMES.join(", ")),
+            name,
+        )),
+    }
+}
+
+/// Clamped pixel read.
+#[inline]
+pub(crate) fn px(img: &GreyImage, x: i64, y: i64) -> f32 {
+    let x = x.clamp(0, img.width as i64 - 1) as usize;
+    let y = y.clamp(0, img.height as i64 - 1) as usize;
+    img.data[y * img.width + x]
+}
+
+/// Per-label sums of `(v, v^2, 1)` for a per-pixel response map.
+pub(crate) fn region_moments(resp: &[f32], seg: &Segmentation) -> Vec<[f64; 3]> {
+    let mut m = vec![[0.0f64; 3]; seg.n_labels];
+    for (&v, &l) in resp.iter().zip(&seg.labels) {
+        let s = &mut m[l as usize];
+        let v = v as f64;
+        s[0] += v;
+        s[1] += v * v;
+        s[2] += 1.0;
+    }
+    m
+}
+
+/// Apply a 3x3 stencil `f(img, x, y)` to every pixel, rows in parallel.
+pub(crate) fn response_map(
+    img: &GreyImage,
+    f: impl Fn(&GreyImage, i64, i64) -> f32 + Sync,
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    let w = img.width;
+    let mut out = vec![0.0f32; img.data.len()];
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = f(img, x as i64, y as i64);
+            }
+        });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometric_kernel::GeometricKernel;
+    use crate::simulator::{Scene, SimConfig, SimulatedCamera};
+    use rand::{Rng, SeedableRng};
+    use svaf_calib::calibration::Calibration;
+    use svaf_model::OpticsConfig;
+
+    fn texture(w: usize, h: usize) -> GreyImage {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        GreyImage::from_fn(w, h, |_, _| 0.2 + 0.6 * rng.gen::<f32>())
+    }
+
+    #[test]
+    fn fast_region_scores_equal_the_definition() {
+        let img = texture(40, 30);
+        let seg = crate::superpixel::Slic {
+            n_segments: 12,
+            ..Default::default()
+        }
+        .segment_grey(&img);
+        for name in NAMES {
+            let m = by_name(name).unwrap();
+            let fast = m.region_scores(&img, &seg);
+            for l in 0..seg.n_labels as u32 {
+                let slow = m.region_score_naive(&img, &seg, l);
+                let rel = (fast[l as usize] - slow).abs() / slow.abs().max(1e-12);
+                assert!(
+                    rel < 1e-6,
+                    "{name} label {l}: {} vs {slow}",
+                    fast[l as usize]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn scores_fall_with_defocus() {
+        let (w, h) = (96, 96);
+        let scene = Scene::new(texture(w, h), GreyImage::filled(w, h, 2.0)).unwrap();
+        let cam = SimulatedCamera::new(
+            scene,
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &Calibration::nominal(OpticsConfig::prototype(), 2.0),
+            SimConfig {
+                noise: None,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for name in NAMES {
+            let m = by_name(name).unwrap();
+            let s: Vec<f64> = [2.0, 2.05, 2.15, 2.3, 2.5]
+                .iter()
+                .map(|&f| {
+                    let img = cam
+                        .render(&GreyImage::filled(w, h, f), crate::kernel::PupilPart::Full)
+                        .unwrap();
+                    m.score(&img.crop(32, 32, 32, 32))
+                })
+                .collect();
+            assert!(s.windows(2).all(|p| p[0] > p[1]), "{name}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn unknown_name_is_an_error() {
+        let e = by_name("sharpness").err().expect("error");
+        assert!(e.to_string().contains("tenengrad"), "{e}");
+    }
+}
