@@ -133,6 +133,43 @@ pub fn lab_exact(rgb: [u8; 3]) -> [f64; 3] {
     ]
 }
 
+fn lab_chunk(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked just above).
+            return unsafe { lab_chunk_avx2(px, l, a, b, t) };
+        }
+    }
+    lab_chunk_generic(px, l, a, b, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lab_chunk_avx2(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
+    lab_chunk_generic(px, l, a, b, t)
+}
+
+#[inline(always)]
+fn lab_chunk_generic(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
+    let n = l.len();
+    let (a, b) = (&mut a[..n], &mut b[..n]);
+    for (i, p) in px.chunks_exact(3).take(n).enumerate() {
+        let (r, g, bb) = (
+            t.lin[p[0] as usize],
+            t.lin[p[1] as usize],
+            t.lin[p[2] as usize],
+        );
+        let x = (0.412453 * r + 0.357580 * g + 0.180423 * bb) * (1.0 / 0.950456);
+        let y = 0.212671 * r + 0.715160 * g + 0.072169 * bb;
+        let z = (0.019334 * r + 0.119193 * g + 0.950227 * bb) * (1.0 / 1.088754);
+        let (fx, fy, fz) = (lab_f(x, &t.cbrt), lab_f(y, &t.cbrt), lab_f(z, &t.cbrt));
+        l[i] = 116.0 * fy - 16.0;
+        a[i] = 500.0 * (fx - fy);
+        b[i] = 200.0 * (fy - fz);
+    }
+}
+
 impl LabImage {
     /// CIELAB (D65) of an 8-bit sRGB image.
     pub fn from_rgb8(rgb: &image::RgbImage) -> Self {
@@ -150,21 +187,8 @@ impl LabImage {
             .enumerate()
             .for_each(|(ci, ((l, a), b))| {
                 let base = ci * CH;
-                for i in 0..l.len() {
-                    let p = &raw[(base + i) * 3..(base + i) * 3 + 3];
-                    let (r, g, bb) = (
-                        t.lin[p[0] as usize],
-                        t.lin[p[1] as usize],
-                        t.lin[p[2] as usize],
-                    );
-                    let x = (0.412453 * r + 0.357580 * g + 0.180423 * bb) * (1.0 / 0.950456);
-                    let y = 0.212671 * r + 0.715160 * g + 0.072169 * bb;
-                    let z = (0.019334 * r + 0.119193 * g + 0.950227 * bb) * (1.0 / 1.088754);
-                    let (fx, fy, fz) = (lab_f(x, &t.cbrt), lab_f(y, &t.cbrt), lab_f(z, &t.cbrt));
-                    l[i] = 116.0 * fy - 16.0;
-                    a[i] = 500.0 * (fx - fy);
-                    b[i] = 200.0 * (fy - fz);
-                }
+                let px = &raw[base * 3..(base + l.len()) * 3];
+                lab_chunk(px, l, a, b, t);
             });
         Self {
             width: w,
@@ -296,15 +320,17 @@ impl Slic {
         (self.compactness / s).powi(2)
     }
 
-    /// One assignment step (fast, banded, parallel). Pixels no window reaches keep label of the
-    /// nearest... they get the label of the nearest centre by the same distance over all centres.
+    /// One assignment step (fast, banded, parallel). Pixels that no window reaches (possible
+    /// only when centres drift far) take the nearest centre over all, by the same distance.
     pub fn assign(&self, lab: &LabImage, centres: &[Centre]) -> Vec<u32> {
         let (w, h) = (lab.width, lab.height);
         let s = self.step(w, h);
         let wsp = self.spatial_weight(w, h);
+        let xs: Vec<f32> = (0..w).map(|x| x as f32).collect();
         let mut dbuf = vec![f32::INFINITY; w * h];
         let mut labels = vec![u32::MAX; w * h];
         let band = 16usize;
+        let row_fn = row_kernel();
         dbuf.par_chunks_mut(band * w)
             .zip(labels.par_chunks_mut(band * w))
             .enumerate()
@@ -321,48 +347,31 @@ impl Slic {
                     if x0 >= x1 {
                         continue;
                     }
-                    let k = k as u32;
+                    let xr = &xs[x0..x1];
                     for y in y0..y1 {
                         let dy = y as f32 - c.y;
                         let wdy2 = wsp * (dy * dy);
                         let row = y * w;
-                        let lrow = &lab.l[row + x0..row + x1];
-                        let drow = &mut dist_b[(y - r0) * w + x0..(y - r0) * w + x1];
-                        let krow = &mut lab_b[(y - r0) * w + x0..(y - r0) * w + x1];
-                        if lab.grey {
-                            for (i, ((&l, d), kk)) in lrow
-                                .iter()
-                                .zip(drow.iter_mut())
-                                .zip(krow.iter_mut())
-                                .enumerate()
-                            {
-                                let dx = (x0 + i) as f32 - c.x;
-                                let v = dist(l - c.l, 0.0, 0.0, wsp * (dx * dx), wdy2);
-                                let better = v < *d;
-                                *d = if better { v } else { *d };
-                                *kk = if better { k } else { *kk };
-                            }
-                        } else {
-                            let arow = &lab.a[row + x0..row + x1];
-                            let brow = &lab.b[row + x0..row + x1];
-                            for i in 0..lrow.len() {
-                                let dx = (x0 + i) as f32 - c.x;
-                                let v = dist(
-                                    lrow[i] - c.l,
-                                    arow[i] - c.a,
-                                    brow[i] - c.b,
-                                    wsp * (dx * dx),
-                                    wdy2,
-                                );
-                                let better = v < drow[i];
-                                drow[i] = if better { v } else { drow[i] };
-                                krow[i] = if better { k } else { krow[i] };
-                            }
-                        }
+                        let o = (y - r0) * w;
+                        let rows = Rows {
+                            l: &lab.l[row + x0..row + x1],
+                            a: &lab.a[row + x0..row + x1],
+                            b: &lab.b[row + x0..row + x1],
+                            x: xr,
+                        };
+                        row_fn(
+                            lab.grey,
+                            &rows,
+                            &mut dist_b[o + x0..o + x1],
+                            &mut lab_b[o + x0..o + x1],
+                            c,
+                            k as u32,
+                            wsp,
+                            wdy2,
+                        );
                     }
                 }
             });
-        // Pixels outside every window (rare: only with very drifted centres): nearest centre.
         for (i, l) in labels.iter_mut().enumerate() {
             if *l == u32::MAX {
                 *l = nearest_any(lab, centres, i % w, i / w, wsp);
@@ -412,6 +421,86 @@ impl Slic {
     }
 }
 
+struct Rows<'a> {
+    l: &'a [f32],
+    a: &'a [f32],
+    b: &'a [f32],
+    x: &'a [f32],
+}
+
+type RowFn = fn(bool, &Rows, &mut [f32], &mut [u32], &Centre, u32, f32, f32);
+
+/// The row update, compiled for AVX2 when the CPU has it (same arithmetic, wider lanes).
+fn row_kernel() -> RowFn {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return |g, r, d, k, c, kk, wsp, wdy2| {
+                // SAFETY: AVX2 is available (checked when this pointer was chosen).
+                unsafe { row_update_avx2(g, r, d, k, c, kk, wsp, wdy2) }
+            };
+        }
+    }
+    row_update
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn row_update_avx2(
+    grey: bool,
+    r: &Rows,
+    d: &mut [f32],
+    lab: &mut [u32],
+    c: &Centre,
+    k: u32,
+    wsp: f32,
+    wdy2: f32,
+) {
+    row_update(grey, r, d, lab, c, k, wsp, wdy2)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row_update(
+    grey: bool,
+    r: &Rows,
+    drow: &mut [f32],
+    krow: &mut [u32],
+    c: &Centre,
+    k: u32,
+    wsp: f32,
+    wdy2: f32,
+) {
+    let n = drow.len();
+    let (lrow, xr) = (&r.l[..n], &r.x[..n]);
+    let krow = &mut krow[..n];
+    if grey {
+        for i in 0..n {
+            let dx = xr[i] - c.x;
+            let v = dist(lrow[i] - c.l, 0.0, 0.0, wsp * (dx * dx), wdy2);
+            let better = v < drow[i];
+            drow[i] = if better { v } else { drow[i] };
+            krow[i] = if better { k } else { krow[i] };
+        }
+    } else {
+        let (arow, brow) = (&r.a[..n], &r.b[..n]);
+        for i in 0..n {
+            let dx = xr[i] - c.x;
+            let v = dist(
+                lrow[i] - c.l,
+                arow[i] - c.a,
+                brow[i] - c.b,
+                wsp * (dx * dx),
+                wdy2,
+            );
+            let better = v < drow[i];
+            drow[i] = if better { v } else { drow[i] };
+            krow[i] = if better { k } else { krow[i] };
+        }
+    }
+}
+
 fn nearest_any(lab: &LabImage, centres: &[Centre], x: usize, y: usize, wsp: f32) -> u32 {
     let i = y * lab.width + x;
     let mut best = (f32::INFINITY, 0u32);
@@ -436,23 +525,30 @@ fn nearest_any(lab: &LabImage, centres: &[Centre], x: usize, y: usize, wsp: f32)
 pub fn update_centres(lab: &LabImage, labels: &[u32], old: &[Centre]) -> Vec<Centre> {
     let w = lab.width;
     let k = old.len();
-    let rows_per = 64usize;
+    let rows_per = 32usize;
     let sums = labels
         .par_chunks(rows_per * w)
         .enumerate()
         .fold(
             || vec![[0.0f64; 6]; k],
             |mut acc, (ci, chunk)| {
-                let base = ci * rows_per * w;
-                for (j, &l) in chunk.iter().enumerate() {
-                    let i = base + j;
-                    let s = &mut acc[l as usize];
-                    s[0] += lab.l[i] as f64;
-                    s[1] += lab.a[i] as f64;
-                    s[2] += lab.b[i] as f64;
-                    s[3] += (i % w) as f64;
-                    s[4] += (i / w) as f64;
-                    s[5] += 1.0;
+                for (r, lrow) in chunk.chunks(w).enumerate() {
+                    let y = (ci * rows_per + r) as f64;
+                    let base = (ci * rows_per + r) * w;
+                    let (ll, aa, bb) = (
+                        &lab.l[base..base + w],
+                        &lab.a[base..base + w],
+                        &lab.b[base..base + w],
+                    );
+                    for (x, &l) in lrow.iter().enumerate() {
+                        let s = &mut acc[l as usize];
+                        s[0] += ll[x] as f64;
+                        s[1] += aa[x] as f64;
+                        s[2] += bb[x] as f64;
+                        s[3] += x as f64;
+                        s[4] += y;
+                        s[5] += 1.0;
+                    }
                 }
                 acc
             },
@@ -488,8 +584,106 @@ pub fn update_centres(lab: &LabImage, labels: &[u32], old: &[Centre]) -> Vec<Cen
 }
 
 /// Split labels into 4-connected pieces; pieces under `min_size` pixels join the neighbouring
-/// piece met first in raster order (the piece left of or above their first pixel).
+/// piece met first in raster order (the piece left of their first pixel, or above it when it
+/// starts a row). Run-length union-find; [`enforce_connectivity_naive`] is its flood-fill twin.
 pub fn enforce_connectivity(labels: &[u32], w: usize, h: usize, min_size: usize) -> Segmentation {
+    // Runs of equal labels per row.
+    let mut runs: Vec<(u32, u32, u32)> = Vec::with_capacity(h * 64); // (x0, x1, label)
+    let mut row_start = Vec::with_capacity(h + 1);
+    for y in 0..h {
+        row_start.push(runs.len());
+        let r = &labels[y * w..(y + 1) * w];
+        let mut x0 = 0usize;
+        for x in 1..=w {
+            if x == w || r[x] != r[x0] {
+                runs.push((x0 as u32, x as u32, r[x0]));
+                x0 = x;
+            }
+        }
+    }
+    row_start.push(runs.len());
+    let n = runs.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    fn find(p: &mut [u32], mut i: u32) -> u32 {
+        while p[i as usize] != i {
+            p[i as usize] = p[p[i as usize] as usize];
+            i = p[i as usize];
+        }
+        i
+    }
+    for y in 1..h {
+        let (mut i, ie) = (row_start[y], row_start[y + 1]);
+        let (mut j, je) = (row_start[y - 1], row_start[y]);
+        while i < ie && j < je {
+            let (a0, a1, la) = runs[i];
+            let (b0, b1, lb) = runs[j];
+            if a0 < b1 && b0 < a1 && la == lb {
+                let (ra, rb) = (find(&mut parent, i as u32), find(&mut parent, j as u32));
+                if ra != rb {
+                    // Keep the earlier run as root, so a root is its component's first run.
+                    let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+                    parent[hi as usize] = lo;
+                }
+            }
+            if a1 < b1 {
+                i += 1;
+            } else {
+                j += 1;
+            }
+        }
+    }
+    let mut size = vec![0usize; n];
+    let mut root = vec![0u32; n];
+    for r in 0..n {
+        let q = find(&mut parent, r as u32);
+        root[r] = q;
+        size[q as usize] += (runs[r].1 - runs[r].0) as usize;
+    }
+    // Final labels, components in raster order of their first run (= their root).
+    let mut fin = vec![u32::MAX; n];
+    let mut next = 0u32;
+    let mut y = 0usize;
+    for r in 0..n {
+        while r >= row_start[y + 1] {
+            y += 1;
+        }
+        if root[r] as usize != r {
+            continue;
+        }
+        let (x0, _, _) = runs[r];
+        let adjacent = if x0 > 0 {
+            Some(fin[root[r - 1] as usize])
+        } else if y > 0 {
+            // The run above covering column 0 is the first run of the previous row.
+            Some(fin[root[row_start[y - 1]] as usize])
+        } else {
+            None
+        };
+        fin[r] = match adjacent {
+            Some(a) if size[r] < min_size => a,
+            _ => {
+                next += 1;
+                next - 1
+            }
+        };
+    }
+    let mut out = vec![0u32; w * h];
+    for y in 0..h {
+        for r in row_start[y]..row_start[y + 1] {
+            let (x0, x1, _) = runs[r];
+            out[y * w + x0 as usize..y * w + x1 as usize].fill(fin[root[r] as usize]);
+        }
+    }
+    Segmentation::compact(out, w, h)
+}
+
+/// Flood-fill twin of [`enforce_connectivity`].
+pub fn enforce_connectivity_naive(
+    labels: &[u32],
+    w: usize,
+    h: usize,
+    min_size: usize,
+) -> Segmentation {
     let n = w * h;
     let mut out = vec![u32::MAX; n];
     let mut next = 0u32;
@@ -614,6 +808,15 @@ mod tests {
         };
         let seg = slic.segment_rgb8(&img);
         assert!(seg.n_labels > 30 && seg.n_labels < 120, "{}", seg.n_labels);
+        // Run-based connectivity equals the flood fill, on raw assignments too.
+        let lab = LabImage::from_rgb8(&img);
+        let raw = slic.assign(&lab, &slic.initial_centres(&lab));
+        for min in [1, 20, 200] {
+            assert_eq!(
+                enforce_connectivity(&raw, 96, 80, min),
+                enforce_connectivity_naive(&raw, 96, 80, min)
+            );
+        }
         // Every label is one 4-connected piece.
         let again = enforce_connectivity(&seg.labels, seg.width, seg.height, 1);
         assert_eq!(again.n_labels, seg.n_labels);
