@@ -31,16 +31,16 @@
 //! assert_eq!(out.depth_d.size(), (48, 32));
 //! ```
 pub mod camera;
-//pub mod cdaf;
+pub mod cdaf;
 pub mod conv;
 pub mod error;
 pub mod focus;
 pub mod geometric_kernel;
 pub mod image;
 pub mod kernel;
-//pub mod metrics;
+pub mod metrics;
 //pub mod replay;
-//pub mod scenes;
+pub mod scenes;
 pub mod simulator;
 pub mod superpixel;
 

@@ -150,6 +150,13 @@ pub struct SimConfig {
     pub max_ramp_cycles_per_px: f64,
     /// Working range of the autofocus search, dioptres.
     pub working_range_d: (f64, f64),
+    /// What lies beyond the field of view.
+    pub border: Border,
+    /// Divide the composite by the accumulated layer coverage `1 - prod(1 - A_l)`: a blurred
+    /// layer then does not darken where a nearer layer hides the scene behind it (the layered
+    /// scene has no hidden surfaces; this assumes they look like the visible ones on average).
+    /// Off gives the plain layered "over" composite (and a plain convolution for one layer).
+    pub normalize_coverage: bool,
 }
 
 impl Default for SimConfig {
@@ -163,6 +170,8 @@ impl Default for SimConfig {
             multires_radius_px: Some(12.0),
             max_ramp_cycles_per_px: 0.25,
             working_range_d: (0.0, 4.0),
+            border: Border::Reflect { max_margin_px: 64 },
+            normalize_coverage: true,
         }
     }
 }
@@ -179,6 +188,49 @@ pub struct SimulatedCamera<K: BlurKernel> {
     focus_gain_d_per_cpx: f64,
     captures: usize,
     fft: FftConvolver,
+    /// The scene extended by `margin` pixels on every side (see [`Border`]).
+    work: Scene,
+    margin: usize,
+}
+
+/// What lies beyond the sensor's field of view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Border {
+    /// Nothing (black): light leaving the field is lost and none comes in; a plain convolution
+    /// with zero padding. Image borders darken under blur.
+    Black,
+    /// The scene continues mirrored, for `margin_px` pixels at most (enough for the blur of the
+    /// whole working range, capped): no artificial dark border under blur.
+    Reflect {
+        /// Largest margin, pixels.
+        max_margin_px: usize,
+    },
+}
+
+/// Mirror index `i` (may be outside) into `0..n`, period `2n`.
+fn mirror(i: i64, n: usize) -> usize {
+    let n = n as i64;
+    let p = i.rem_euclid(2 * n);
+    (if p < n { p } else { 2 * n - 1 - p }) as usize
+}
+
+fn pad_reflect(img: &GreyImage, m: usize) -> GreyImage {
+    let (w, h) = img.size();
+    GreyImage::from_fn(w + 2 * m, h + 2 * m, |x, y| {
+        img.get(
+            mirror(x as i64 - m as i64, w),
+            mirror(y as i64 - m as i64, h),
+        )
+    })
+}
+
+fn pad_replicate(img: &GreyImage, m: usize) -> GreyImage {
+    let (w, h) = img.size();
+    GreyImage::from_fn(w + 2 * m, h + 2 * m, |x, y| {
+        let xx = (x as i64 - m as i64).clamp(0, w as i64 - 1) as usize;
+        let yy = (y as i64 - m as i64).clamp(0, h as i64 - 1) as usize;
+        img.get(xx, yy)
+    })
 }
 
 impl<K: BlurKernel> std::fmt::Debug for SimulatedCamera<K> {
@@ -230,7 +282,23 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         }
         let (lo, hi) = config.working_range_d;
         scene.check_depth_range(lo, hi)?;
+        let margin = match config.border {
+            Border::Black => 0,
+            Border::Reflect { max_margin_px } => {
+                (kernel.blur_radius_px(hi - lo).ceil() as usize + 2).min(max_margin_px)
+            }
+        };
+        let work = if margin == 0 {
+            scene.clone()
+        } else {
+            Scene {
+                texture: pad_reflect(&scene.texture, margin),
+                depth_d: pad_reflect(&scene.depth_d, margin),
+            }
+        };
         Ok(Self {
+            work,
+            margin,
             scene,
             kernel,
             config,
@@ -249,11 +317,29 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     /// The noiseless image for `focus_map_d` seen through `part` of the pupil.
     pub fn render(&self, focus_map_d: &GreyImage, part: PupilPart) -> Result<GreyImage> {
         self.check_focus_map(focus_map_d)?;
+        let m = self.margin;
+        let focus_p = if m == 0 {
+            focus_map_d.clone()
+        } else {
+            pad_replicate(focus_map_d, m)
+        };
+        let full = self.render_work(&focus_p, part)?;
+        if m == 0 {
+            return Ok(full);
+        }
         let (w, h) = self.scene.texture.size();
+        Ok(full.crop(m, m, w, h))
+    }
+
+    /// Render the (padded) working scene with a focus map of its size.
+    fn render_work(&self, focus_map_d: &GreyImage, part: PupilPart) -> Result<GreyImage> {
+        let (w, h) = self.work.texture.size();
         let groups = self.groups(focus_map_d);
         let mut out = vec![0.0f32; w * h];
         let mut cl = vec![0.0f32; w * h];
         let mut al = vec![0.0f32; w * h];
+        // Accumulated coverage, for normalising away the light missing behind occluders.
+        let mut cov = vec![0.0f32; w * h];
         let mut start = 0;
         while start < groups.len() {
             let layer = groups[start].layer;
@@ -329,19 +415,30 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 });
             if bx0 < bx1 {
                 let (bx0, bx1) = (bx0 as usize, bx1 as usize);
-                out[by0 as usize * w..by1 as usize * w]
+                let rows = by0 as usize * w..by1 as usize * w;
+                out[rows.clone()]
                     .par_chunks_mut(w)
-                    .zip(cl[by0 as usize * w..by1 as usize * w].par_chunks_mut(w))
-                    .zip(al[by0 as usize * w..by1 as usize * w].par_chunks_mut(w))
-                    .for_each(|((o, c), a)| {
+                    .zip(cov[rows.clone()].par_chunks_mut(w))
+                    .zip(cl[rows.clone()].par_chunks_mut(w))
+                    .zip(al[rows].par_chunks_mut(w))
+                    .for_each(|(((o, t), c), a)| {
                         for x in bx0..bx1 {
-                            o[x] = o[x] * (1.0 - a[x].min(1.0)) + c[x];
+                            let ax = a[x].min(1.0);
+                            o[x] = o[x] * (1.0 - ax) + c[x];
+                            t[x] = t[x] * (1.0 - ax) + ax;
                             c[x] = 0.0;
                             a[x] = 0.0;
                         }
                     });
             }
             start = end;
+        }
+        if self.config.normalize_coverage {
+            out.par_iter_mut().zip(&cov).for_each(|(o, &t)| {
+                if t > 1e-6 {
+                    *o /= t;
+                }
+            });
         }
         GreyImage::from_vec(w, h, out)
     }
@@ -370,11 +467,11 @@ impl<K: BlurKernel> SimulatedCamera<K> {
 
     /// Pixels grouped by (depth layer, focus bin), sorted far to near.
     fn groups(&self, focus: &GreyImage) -> Vec<Group> {
-        let (w, _h) = self.scene.texture.size();
+        let (w, _h) = self.work.texture.size();
         let ds = self.config.depth_step_d;
         let fs = self.config.focus_step_d;
         let mut map: BTreeMap<(i64, i64), Group> = BTreeMap::new();
-        let depth = &self.scene.depth_d.data;
+        let depth = &self.work.depth_d.data;
         let mut last_key = (i64::MIN, i64::MIN);
         let mut last: Option<Group> = None;
         for (i, (&d, &f)) in depth.iter().zip(&focus.data).enumerate() {
@@ -399,14 +496,14 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     }
 
     fn blur_group(&self, g: &Group, part: PupilPart) -> Blurred {
-        let (w, _) = self.scene.texture.size();
+        let (w, _) = self.work.texture.size();
         let n = g.pixels.len() as f64;
         let depth = g.sum_depth / n;
         let focus = g.sum_focus / n;
         let kernel = self
             .kernel
             .kernel(depth - focus, self.ramp_for_focus(focus), part);
-        let tex = &self.scene.texture.data;
+        let tex = &self.work.texture.data;
         let radius = self.kernel.blur_radius_px(depth - focus);
         if let Some(r0) = self.config.multires_radius_px {
             if radius > r0 {
@@ -443,8 +540,8 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         if scatters.is_empty() {
             return;
         }
-        let (w, h) = self.scene.texture.size();
-        let tex = &self.scene.texture.data;
+        let (w, h) = self.work.texture.size();
+        let tex = &self.work.texture.data;
         const BAND: usize = 16;
         cl.par_chunks_mut(BAND * w)
             .zip(al.par_chunks_mut(BAND * w))
@@ -523,8 +620,8 @@ impl<K: BlurKernel> SimulatedCamera<K> {
 
     /// Blur at 1/f resolution (f a power of two): block means, block-to-block kernel, bilinear up.
     fn blur_coarse(&self, g: &Group, k: &Kernel, f: usize) -> Patch {
-        let (w, _) = self.scene.texture.size();
-        let tex = &self.scene.texture.data;
+        let (w, _) = self.work.texture.size();
+        let tex = &self.work.texture.data;
         let fi = f as i64;
         let (x0, y0) = (g.x0 as i64, g.y0 as i64);
         let bx0 = x0.div_euclid(fi);
@@ -797,6 +894,8 @@ mod tests {
         let cfg = SimConfig {
             noise: None,
             multires_radius_px: multires,
+            border: Border::Black,
+            normalize_coverage: false,
             ..SimConfig::default()
         };
         SimulatedCamera::new(
@@ -944,6 +1043,33 @@ mod tests {
             .unwrap();
         let right = |im: &GreyImage| im.crop(edge + 8, 8, w - edge - 12, h - 16);
         assert!(var(&right(&blurred)) < 0.1 * var(&right(&tex)));
+    }
+
+    #[test]
+    fn reflect_border_keeps_a_flat_scene_flat() {
+        let (w, h) = (40, 30);
+        let scene = Scene::new(GreyImage::filled(w, h, 0.5), GreyImage::filled(w, h, 3.0)).unwrap();
+        let cfg = SimConfig {
+            noise: None,
+            ..SimConfig::default()
+        };
+        let k = GeometricKernel::new(OpticsConfig::prototype());
+        let c = SimulatedCamera::new(scene.clone(), k, &calib(), cfg).unwrap();
+        let img = c
+            .render(&GreyImage::filled(w, h, 2.5), PupilPart::Full)
+            .unwrap();
+        let err = img
+            .data
+            .iter()
+            .map(|v| (v - 0.5).abs())
+            .fold(0.0f32, f32::max);
+        assert!(err < 1e-3, "reflect border: {err}");
+        // With a black border (and no normalisation) the corners darken.
+        let c = cam(scene, None);
+        let img = c
+            .render(&GreyImage::filled(w, h, 2.5), PupilPart::Full)
+            .unwrap();
+        assert!(img.get(0, 0) < 0.4);
     }
 
     #[test]

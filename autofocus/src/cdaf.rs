@@ -1,0 +1,596 @@
+//! Spatially-varying contrast-detection autofocus (CDAF), as published (optics.md s. 7).
+//!
+//! # The search
+//! Over the camera's working range `[lo, hi]` (width `W`), every superpixel keeps a current
+//! focus `c` (initially `lo + W/2`) and a step `delta` (initially `W/4`). One iteration:
+//! 1. Segment (SLIC on the grey image) the sharpest image so far: the first capture at
+//!    `W/2`, then the previous iteration's all-in-focus composite. A new superpixel covering
+//!    pixels with different current foci takes their most common focus.
+//! 2. Capture at `c - delta`, `c`, `c + delta` per superpixel (clamped to the range), all
+//!    superpixels at once through one spatially-varying focus map per capture: the paper's
+//!    `W/4, W/2, 3W/4` of each superpixel's current interval.
+//!    [`Variant::TwoCapture`] does not capture `c` again: the previous composite already shows
+//!    every pixel at its current focus, so it is scored instead (3 captures in the first
+//!    iteration, 2 after). [`Variant::ThreeCapture`] is the paper's (3 per iteration).
+//! 3. Each superpixel keeps the candidate with the highest focus measure (ties keep `c`); the
+//!    composite takes each superpixel's pixels from its winning image; `delta` halves.
+//!
+//! After the last iteration a parabola through the three scores of a superpixel whose centre
+//! won refines its depth within `+-delta` ([`CdafParams::refine`]).
+//!
+//! # Confidence and failure behaviour
+//! Confidence comes from the first iteration (foci a quarter of the range apart): the relative
+//! score spread `(max - min) / (max + min)` times its significance against noise,
+//! `1 - exp(-(max - min) / (4 s_noise))`, where `s_noise` is the same measure on a pure-noise
+//! image at the noise level estimated from the first capture (Immerkaer's method). Texture gives
+//! a confidence near 1; a textureless region, whose scores are noise and light leaked from
+//! defocused neighbours, a low one. Light leaking from defocused neighbours gives a flat region
+//! a focus-dependent contrast of its own (largest when the neighbours are *out* of focus), so
+//! the spread (per pixel, from the first iteration) is also scaled by the region's best score
+//! in the *current* iteration relative to a quarter of the median best score of all regions
+//! (`min(1, best / (0.25 median))`): leaked gradients are weak next to texture, and the current
+//! segmentation (from a sharp composite) separates flat regions better than the first one (from
+//! a blurred capture). Superpixels below [`CdafParams::confidence_threshold`] take
+//! the median depth of their confident neighbours (repeated outwards), keeping their low
+//! confidence. The measure is assumed unimodal in focus: a periodic texture whose contrast
+//! reverses under defocus can lock onto a side lobe (tested in `tests`, documented in the
+//! README). If nothing is confident the raw search result is returned.
+
+use crate::camera::Camera;
+use crate::error::Result;
+use crate::focus::by_name;
+use crate::image::GreyImage;
+use crate::metrics;
+use crate::superpixel::{Segmentation, Slic};
+use std::collections::HashMap;
+
+/// Which search variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// The paper's: three captures per iteration.
+    ThreeCapture,
+    /// Reuse the previous composite as the centre capture: two per iteration after the first.
+    TwoCapture,
+}
+
+/// Parameters of the search.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CdafParams {
+    /// Search variant.
+    pub variant: Variant,
+    /// Number of halving iterations (final step `W / 2^(iterations + 1)`).
+    pub iterations: usize,
+    /// SLIC superpixel count.
+    pub n_segments: usize,
+    /// SLIC compactness.
+    pub compactness: f32,
+    /// SLIC k-means rounds.
+    pub slic_iterations: usize,
+    /// Focus measure name (see [`crate::focus::NAMES`]).
+    pub measure: String,
+    /// Superpixels with a lower confidence take their depth from neighbours.
+    pub confidence_threshold: f64,
+    /// Parabolic refinement after the last iteration.
+    pub refine: bool,
+    /// Scale of the focus measure: images are box-smoothed with radius
+    /// `round(presmooth_px_per_d * delta)` pixels (capped at 8) before scoring, so the coarse
+    /// first steps (`delta` = 1 D, tens of pixels of blur between candidates) compare contrast
+    /// at a scale that survives the blur instead of the pixel noise floor; the last steps score
+    /// full resolution. 0 disables it (the paper's plain measure).
+    pub presmooth_px_per_d: f64,
+}
+
+impl Default for CdafParams {
+    fn default() -> Self {
+        Self {
+            variant: Variant::ThreeCapture,
+            iterations: 5,
+            n_segments: 400,
+            compactness: 10.0,
+            slic_iterations: 5,
+            measure: "tenengrad".into(),
+            confidence_threshold: 0.1,
+            refine: true,
+            presmooth_px_per_d: 3.0,
+        }
+    }
+}
+
+/// State after one iteration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterationRecord {
+    /// Captures taken so far.
+    pub captures: usize,
+    /// Depth estimate (dioptres), low-confidence superpixels filled from neighbours.
+    pub depth_d: GreyImage,
+    /// All-in-focus composite so far.
+    pub all_in_focus: GreyImage,
+}
+
+/// Result of [`run`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CdafOutput {
+    /// Depth (dioptres) per pixel.
+    pub depth_d: GreyImage,
+    /// Confidence in [0, 1] per pixel.
+    pub confidence: GreyImage,
+    /// Final all-in-focus composite (every pixel from the capture that focused it best).
+    pub all_in_focus: GreyImage,
+    /// Captures taken by this run.
+    pub captures: usize,
+    /// One record per iteration.
+    pub history: Vec<IterationRecord>,
+}
+
+/// Run the search on `cam`.
+///
+/// Errors: an unknown measure name, or any camera error (propagated unchanged).
+pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput> {
+    let measure = by_name(&p.measure)?;
+    let (w, h) = cam.size();
+    let n = w * h;
+    let (lo, hi) = cam.working_range_d();
+    let range = hi - lo;
+    let slic = Slic {
+        n_segments: p.n_segments,
+        compactness: p.compactness,
+        max_iter: p.slic_iterations,
+        ..Slic::default()
+    };
+    let start = cam.captures();
+    let mut centre = vec![lo + range / 2.0; n];
+    let mut conf_px = vec![0.0f32; n];
+    let mut delta = range / 4.0;
+    let mut aif: Option<GreyImage> = None;
+    let mut history = Vec::new();
+    let mut last_seg = None;
+    let mut last_depth_sp = Vec::new();
+    let mut last_conf_sp = Vec::new();
+    let key_scale = 1e6;
+    let mut noise_sigma = 0.0f64;
+    for it in 0..p.iterations.max(1) {
+        let (seg, c_sp, centre_img) = match &aif {
+            None => {
+                let img = cam
+                    .capture(&GreyImage::filled(w, h, (lo + range / 2.0) as f32))?
+                    .image;
+                noise_sigma = estimate_noise_sigma(&img);
+                let seg = slic.segment_grey(&img);
+                let c = vec![lo + range / 2.0; seg.n_labels];
+                (seg, c, img)
+            }
+            Some(prev) => {
+                let seg = slic.segment_grey(prev);
+                let c = mode_per_label(&seg, &centre, key_scale);
+                let img = match p.variant {
+                    Variant::ThreeCapture => cam.capture(&focus_map(&seg, &c))?.image,
+                    Variant::TwoCapture => prev.clone(),
+                };
+                (seg, c, img)
+            }
+        };
+        let f_minus: Vec<f64> = c_sp.iter().map(|&c| (c - delta).max(lo)).collect();
+        let f_plus: Vec<f64> = c_sp.iter().map(|&c| (c + delta).min(hi)).collect();
+        let img_minus = cam.capture(&focus_map(&seg, &f_minus))?.image;
+        let img_plus = cam.capture(&focus_map(&seg, &f_plus))?.image;
+        let r = ((p.presmooth_px_per_d * delta).round().max(0.0) as usize).min(8);
+        let s_c = measure.region_scores(&box_blur(&centre_img, r), &seg);
+        let s_m = measure.region_scores(&box_blur(&img_minus, r), &seg);
+        let s_p = measure.region_scores(&box_blur(&img_plus, r), &seg);
+        // Score spread that pure noise of the estimated level would produce (per label).
+        let noise_floor = if it == 0 {
+            noise_spread(&*measure, &seg, noise_sigma, r)
+        } else {
+            Vec::new()
+        };
+        let last = it + 1 == p.iterations.max(1);
+        let median_best = {
+            let mut b: Vec<f64> = (0..seg.n_labels)
+                .map(|l| s_m[l].max(s_c[l]).max(s_p[l]))
+                .collect();
+            b.sort_by(|x, y| x.partial_cmp(y).expect("finite score"));
+            b.get(b.len() / 2).copied().unwrap_or(0.0)
+        };
+        let mut choice = vec![0u8; seg.n_labels]; // 0 centre, 1 minus, 2 plus
+        let mut new_c = c_sp.clone();
+        let mut conf_sp_iter = vec![0.0f32; seg.n_labels];
+        let mut texture = vec![0.0f64; seg.n_labels];
+        for l in 0..seg.n_labels {
+            let (m, c, pl) = (s_m[l], s_c[l], s_p[l]);
+            let (best, f) = if m > c && m >= pl {
+                (1u8, f_minus[l])
+            } else if pl > c && pl > m {
+                (2u8, f_plus[l])
+            } else {
+                (0u8, c_sp[l])
+            };
+            choice[l] = best;
+            new_c[l] = f;
+            if last && p.refine && best == 0 {
+                let den = m - 2.0 * c + pl;
+                if den < 0.0 && f_minus[l] < c_sp[l] && f_plus[l] > c_sp[l] {
+                    let off = (0.5 * (m - pl) / den * delta).clamp(-delta, delta);
+                    new_c[l] = (c_sp[l] + off).clamp(lo, hi);
+                }
+            }
+            if it == 0 {
+                let (mx, mn) = (m.max(c).max(pl), m.min(c).min(pl));
+                let rel = (mx - mn) / (mx + mn).max(1e-30);
+                let signif = 1.0 - (-(mx - mn) / (4.0 * noise_floor[l]).max(1e-30)).exp();
+                conf_sp_iter[l] = (rel * signif) as f32;
+            }
+            let best = m.max(c).max(pl);
+            texture[l] = (best / (0.25 * median_best).max(1e-30)).min(1.0);
+        }
+        // Composite and per-pixel state.
+        let mut comp = GreyImage::filled(w, h, 0.0);
+        for i in 0..n {
+            let l = seg.labels[i] as usize;
+            comp.data[i] = match choice[l] {
+                1 => img_minus.data[i],
+                2 => img_plus.data[i],
+                _ => centre_img.data[i],
+            };
+            centre[i] = new_c[l];
+            if it == 0 {
+                conf_px[i] = conf_sp_iter[l];
+            }
+        }
+        let conf_sp: Vec<f64> = mean_per_label(&seg, &conf_px)
+            .iter()
+            .zip(&texture)
+            .map(|(c, t)| c * t)
+            .collect();
+        let depth_sp = fill_low_confidence(&seg, &new_c, &conf_sp, p.confidence_threshold);
+        history.push(IterationRecord {
+            captures: cam.captures() - start,
+            depth_d: paint(&seg, &depth_sp),
+            all_in_focus: comp.clone(),
+        });
+        aif = Some(comp);
+        last_seg = Some(seg);
+        last_depth_sp = depth_sp;
+        last_conf_sp = conf_sp;
+        delta /= 2.0;
+    }
+    let seg = last_seg.expect("at least one iteration");
+    Ok(CdafOutput {
+        depth_d: paint(&seg, &last_depth_sp),
+        confidence: paint(&seg, &last_conf_sp),
+        all_in_focus: aif.expect("composite"),
+        captures: cam.captures() - start,
+        history,
+    })
+}
+
+/// Noise standard deviation of an image (Immerkaer 1996: mean absolute response of the
+/// Laplacian-difference mask, which cancels smooth structure).
+pub fn estimate_noise_sigma(img: &GreyImage) -> f64 {
+    let (w, h) = img.size();
+    if w < 3 || h < 3 {
+        return 0.0;
+    }
+    let mut s = 0.0f64;
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let p = |dx: i64, dy: i64| {
+                img.get((x as i64 + dx) as usize, (y as i64 + dy) as usize) as f64
+            };
+            let v = p(-1, -1) - 2.0 * p(0, -1) + p(1, -1) - 2.0 * p(-1, 0) + 4.0 * p(0, 0)
+                - 2.0 * p(1, 0)
+                + p(-1, 1)
+                - 2.0 * p(0, 1)
+                + p(1, 1);
+            s += v.abs();
+        }
+    }
+    (std::f64::consts::PI / 2.0).sqrt() * s / (6.0 * ((w - 2) * (h - 2)) as f64)
+}
+
+/// Per-label score of a seeded pure-noise image of standard deviation `sigma` about a mid grey,
+/// smoothed like the captures: the level below which a score difference is not texture.
+fn noise_spread(
+    measure: &dyn crate::focus::FocusMeasure,
+    seg: &Segmentation,
+    sigma: f64,
+    r: usize,
+) -> Vec<f64> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed);
+    let nd = Normal::new(0.5, sigma.max(1e-6)).expect("normal");
+    let img = GreyImage::from_fn(seg.width, seg.height, |_, _| nd.sample(&mut rng) as f32);
+    measure.region_scores(&box_blur(&img, r), seg)
+}
+
+/// Box blur of radius `r` (window `2r + 1`), separable running sums, replicated borders.
+pub fn box_blur(img: &GreyImage, r: usize) -> GreyImage {
+    if r == 0 {
+        return img.clone();
+    }
+    let (w, h) = img.size();
+    let pass = |src: &[f32], n: usize, stride: usize, count: usize, step: usize| -> Vec<f32> {
+        // Blur `count` lines of length `n`; element j of line i is src[i * step + j * stride].
+        let mut out = vec![0.0f32; src.len()];
+        let norm = 1.0 / (2 * r + 1) as f32;
+        for i in 0..count {
+            let at = |j: i64| src[i * step + (j.clamp(0, n as i64 - 1) as usize) * stride];
+            let mut acc: f32 = (-(r as i64)..=r as i64).map(at).sum();
+            for j in 0..n {
+                out[i * step + j * stride] = acc * norm;
+                acc += at(j as i64 + r as i64 + 1) - at(j as i64 - r as i64);
+            }
+        }
+        out
+    };
+    let rows = pass(&img.data, w, 1, h, w);
+    let cols = pass(&rows, h, w, w, 1);
+    GreyImage {
+        width: w,
+        height: h,
+        data: cols,
+    }
+}
+
+/// A focus map painting each label's focus.
+pub fn focus_map(seg: &Segmentation, focus: &[f64]) -> GreyImage {
+    GreyImage {
+        width: seg.width,
+        height: seg.height,
+        data: seg
+            .labels
+            .iter()
+            .map(|&l| focus[l as usize] as f32)
+            .collect(),
+    }
+}
+
+fn paint(seg: &Segmentation, v: &[f64]) -> GreyImage {
+    focus_map(seg, v)
+}
+
+fn mean_per_label(seg: &Segmentation, v: &[f32]) -> Vec<f64> {
+    let mut s = vec![(0.0f64, 0usize); seg.n_labels];
+    for (&l, &x) in seg.labels.iter().zip(v) {
+        s[l as usize].0 += x as f64;
+        s[l as usize].1 += 1;
+    }
+    s.iter().map(|&(a, n)| a / n.max(1) as f64).collect()
+}
+
+/// Most common value of `v` over each label (values compared after rounding to `1/scale`;
+/// ties go to the smaller value).
+pub fn mode_per_label(seg: &Segmentation, v: &[f64], scale: f64) -> Vec<f64> {
+    let mut counts: Vec<HashMap<i64, usize>> = vec![HashMap::new(); seg.n_labels];
+    for (&l, &x) in seg.labels.iter().zip(v) {
+        *counts[l as usize]
+            .entry((x * scale).round() as i64)
+            .or_insert(0) += 1;
+    }
+    counts
+        .iter()
+        .map(|c| {
+            let (k, _) = c
+                .iter()
+                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
+                .map(|(k, n)| (*k, *n))
+                .unwrap_or((0, 0));
+            k as f64 / scale
+        })
+        .collect()
+}
+
+/// Replace the depth of labels with `conf < threshold` by the median depth of their confident
+/// (or already filled) neighbours, in rounds outwards from the confident ones.
+pub fn fill_low_confidence(
+    seg: &Segmentation,
+    depth: &[f64],
+    conf: &[f64],
+    threshold: f64,
+) -> Vec<f64> {
+    let mut d = depth.to_vec();
+    let mut known: Vec<bool> = conf.iter().map(|&c| c >= threshold).collect();
+    if !known.iter().any(|&k| k) {
+        return d;
+    }
+    let adj = seg.adjacency();
+    loop {
+        let mut updates = Vec::new();
+        for l in 0..seg.n_labels {
+            if known[l] {
+                continue;
+            }
+            let mut v: Vec<f64> = adj[l]
+                .iter()
+                .filter(|&&q| known[q as usize])
+                .map(|&q| d[q as usize])
+                .collect();
+            if v.is_empty() {
+                continue;
+            }
+            v.sort_by(|a, b| a.partial_cmp(b).expect("finite depth"));
+            updates.push((l, v[(v.len() - 1) / 2]));
+        }
+        if updates.is_empty() {
+            break;
+        }
+        for (l, v) in updates {
+            d[l] = v;
+            known[l] = true;
+        }
+    }
+    d
+}
+
+/// Accuracy of one result against the truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accuracy {
+    /// Captures used.
+    pub captures: usize,
+    /// Depth RMSE over all pixels, dioptres.
+    pub depth_rmse_d: f64,
+    /// All-in-focus PSNR against the oracle capture, dB (data range 1).
+    pub aif_psnr_db: f64,
+    /// All-in-focus SSIM against the oracle capture.
+    pub aif_ssim: f64,
+}
+
+/// Accuracy of every iteration of `out` against the true depth and an oracle all-in-focus image
+/// (the camera focused at every pixel's true depth).
+pub fn accuracy(out: &CdafOutput, truth_d: &GreyImage, oracle: &GreyImage) -> Vec<Accuracy> {
+    out.history
+        .iter()
+        .map(|r| Accuracy {
+            captures: r.captures,
+            depth_rmse_d: metrics::rmse(&r.depth_d, truth_d),
+            aif_psnr_db: metrics::psnr(&r.all_in_focus, oracle, 1.0),
+            aif_ssim: metrics::ssim(&r.all_in_focus, oracle, 1.0),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometric_kernel::GeometricKernel;
+    use crate::kernel::PupilPart;
+    use crate::scenes;
+    use crate::simulator::{Scene, SimConfig, SimulatedCamera};
+    use svaf_calib::calibration::Calibration;
+    use svaf_model::OpticsConfig;
+
+    fn camera(scene: Scene, seed: u64) -> SimulatedCamera<GeometricKernel> {
+        SimulatedCamera::new(
+            scene,
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &Calibration::nominal(OpticsConfig::prototype(), 2.0),
+            SimConfig {
+                seed,
+                ..SimConfig::default()
+            },
+        )
+        .unwrap()
+    }
+
+    fn params(variant: Variant) -> CdafParams {
+        CdafParams {
+            variant,
+            iterations: 5,
+            n_segments: 50,
+            ..CdafParams::default()
+        }
+    }
+
+    #[test]
+    fn step_edge_depths_are_found_by_both_variants() {
+        let scene = scenes::step_edge(192, 96, 0.8, 3.1, 3);
+        let truth = scene.depth_d.clone();
+        for (variant, want_caps) in [(Variant::ThreeCapture, 15), (Variant::TwoCapture, 11)] {
+            let mut cam = camera(scene.clone(), 5);
+            let out = run(&mut cam, &params(variant)).unwrap();
+            assert_eq!(out.captures, want_caps);
+            assert_eq!(cam.captures(), want_caps);
+            // Away from the edge (the superpixels straddling it may take either side).
+            let mask: Vec<bool> = (0..192 * 96)
+                .map(|i| ((i % 192) as i64 - 96).abs() > 20)
+                .collect();
+            let e = metrics::rmse_masked(&out.depth_d, &truth, Some(&mask));
+            assert!(e < 0.1, "{variant:?}: depth rmse {e}");
+            let errs: Vec<f64> = out
+                .history
+                .iter()
+                .map(|r| metrics::rmse_masked(&r.depth_d, &truth, Some(&mask)))
+                .collect();
+            assert!(errs[errs.len() - 1] < errs[0], "{errs:?}");
+        }
+    }
+
+    #[test]
+    fn textureless_regions_get_low_confidence_and_neighbour_depths() {
+        let n = 144;
+        let (scene, flat) = scenes::textureless(n, n, 4);
+        let mut cam = camera(scene, 6);
+        let p = CdafParams {
+            n_segments: 80,
+            ..params(Variant::TwoCapture)
+        };
+        let out = run(&mut cam, &p).unwrap();
+        // Interior of each kind: the whole 9x9 neighbourhood is of that kind.
+        let interior = |i: usize, want: bool| {
+            let (x, y) = ((i % n) as i64, (i / n) as i64);
+            (-4..=4).all(|dy| {
+                (-4..=4).all(|dx| {
+                    let (xx, yy) = (x + dx, y + dy);
+                    xx >= 0
+                        && yy >= 0
+                        && xx < n as i64
+                        && yy < n as i64
+                        && flat[(yy * n as i64 + xx) as usize] == want
+                })
+            })
+        };
+        let mean = |want: bool| {
+            let v: Vec<f64> = (0..n * n)
+                .filter(|&i| interior(i, want))
+                .map(|i| out.confidence.data[i] as f64)
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        let (c_flat, c_tex) = (mean(true), mean(false));
+        assert!(c_flat < 0.6 * c_tex, "flat {c_flat} vs textured {c_tex}");
+        // Depth in flat areas stays within the scene's range (no wild values).
+        for (i, &d) in out.depth_d.data.iter().enumerate() {
+            if flat[i] {
+                assert!((0.9..=3.1).contains(&d), "flat pixel depth {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn all_in_focus_approaches_the_oracle() {
+        let scene = scenes::tilted_plane(192, 96, 1.0, 3.0, 8);
+        let truth = scene.depth_d.clone();
+        let mut cam = camera(scene, 9);
+        let oracle = cam.render(&truth, PupilPart::Full).unwrap();
+        let out = run(&mut cam, &params(Variant::ThreeCapture)).unwrap();
+        let acc = accuracy(&out, &truth, &oracle);
+        let first = acc[0];
+        let last = acc[acc.len() - 1];
+        let best_psnr = acc.iter().map(|a| a.aif_psnr_db).fold(f64::MIN, f64::max);
+        assert!(best_psnr > first.aif_psnr_db + 0.5, "{acc:?}");
+        assert!(
+            last.depth_rmse_d < 0.2 && last.depth_rmse_d < 0.6 * first.depth_rmse_d,
+            "{acc:?}"
+        );
+        assert!(last.aif_ssim > first.aif_ssim, "{acc:?}");
+    }
+
+    #[test]
+    fn box_blur_equals_direct_average() {
+        let img = scenes::texture(13, 9, 1);
+        let b = box_blur(&img, 2);
+        for y in 0..9i64 {
+            for x in 0..13i64 {
+                let mut s = 0.0f64;
+                for j in -2..=2i64 {
+                    for i in -2..=2i64 {
+                        s += img.get((x + i).clamp(0, 12) as usize, (y + j).clamp(0, 8) as usize)
+                            as f64;
+                    }
+                }
+                assert!((b.get(x as usize, y as usize) as f64 - s / 25.0).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn mode_and_fill_helpers() {
+        let seg = Segmentation::compact(vec![0, 0, 0, 1, 1, 2], 6, 1);
+        assert_eq!(
+            mode_per_label(&seg, &[1.0, 2.0, 2.0, 3.0, 1.0, 0.5], 1e6),
+            vec![2.0, 1.0, 0.5]
+        );
+        let d = fill_low_confidence(&seg, &[1.0, 7.0, 2.0], &[0.9, 0.0, 0.9], 0.1);
+        assert_eq!(d, vec![1.0, 1.0, 2.0]);
+    }
+}

@@ -1,0 +1,147 @@
+//! Image and depth accuracy: PSNR, SSIM (Wang et al. 2004), RMSE.
+//!
+//! SSIM uses an 11x11 Gaussian window (sigma 1.5, truncated, normalised, replicated borders),
+//! `C1 = (0.01 L)^2`, `C2 = (0.03 L)^2` with data range `L`; the fast path is separable, and
+//! [`ssim_naive`] evaluates every window directly.
+
+use crate::image::GreyImage;
+
+/// Root-mean-square difference.
+pub fn rmse(a: &GreyImage, b: &GreyImage) -> f64 {
+    rmse_masked(a, b, None)
+}
+
+/// RMSE over pixels where `mask` is true (all when `None`).
+pub fn rmse_masked(a: &GreyImage, b: &GreyImage, mask: Option<&[bool]>) -> f64 {
+    assert_eq!(a.size(), b.size(), "rmse sizes");
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for (i, (&x, &y)) in a.data.iter().zip(&b.data).enumerate() {
+        if mask.is_none_or(|m| m[i]) {
+            s += ((x - y) as f64).powi(2);
+            n += 1;
+        }
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+/// PSNR in dB for data range `peak`.
+pub fn psnr(a: &GreyImage, b: &GreyImage, peak: f64) -> f64 {
+    let e = rmse(a, b);
+    if e == 0.0 {
+        f64::INFINITY
+    } else {
+        20.0 * (peak / e).log10()
+    }
+}
+
+fn gauss_taps() -> [f64; 11] {
+    let mut t = [0.0; 11];
+    for (i, v) in t.iter_mut().enumerate() {
+        let d = i as f64 - 5.0;
+        *v = (-d * d / (2.0 * 1.5 * 1.5)).exp();
+    }
+    let s: f64 = t.iter().sum();
+    t.map(|v| v / s)
+}
+
+fn blur_sep(v: &[f64], w: usize, h: usize, t: &[f64; 11]) -> Vec<f64> {
+    let mut tmp = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = 0.0;
+            for (k, &tk) in t.iter().enumerate() {
+                let xx = (x as i64 + k as i64 - 5).clamp(0, w as i64 - 1) as usize;
+                s += tk * v[y * w + xx];
+            }
+            tmp[y * w + x] = s;
+        }
+    }
+    let mut out = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = 0.0;
+            for (k, &tk) in t.iter().enumerate() {
+                let yy = (y as i64 + k as i64 - 5).clamp(0, h as i64 - 1) as usize;
+                s += tk * tmp[yy * w + x];
+            }
+            out[y * w + x] = s;
+        }
+    }
+    out
+}
+
+fn ssim_px(mx: f64, my: f64, sxx: f64, syy: f64, sxy: f64, range: f64) -> f64 {
+    let c1 = (0.01 * range).powi(2);
+    let c2 = (0.03 * range).powi(2);
+    let vx = sxx - mx * mx;
+    let vy = syy - my * my;
+    let cxy = sxy - mx * my;
+    ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+}
+
+/// Mean SSIM of `a` against `b` for data range `range`.
+pub fn ssim(a: &GreyImage, b: &GreyImage, range: f64) -> f64 {
+    assert_eq!(a.size(), b.size(), "ssim sizes");
+    let (w, h) = a.size();
+    let t = gauss_taps();
+    let x: Vec<f64> = a.data.iter().map(|&v| v as f64).collect();
+    let y: Vec<f64> = b.data.iter().map(|&v| v as f64).collect();
+    let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
+    let yy: Vec<f64> = y.iter().map(|v| v * v).collect();
+    let xy: Vec<f64> = x.iter().zip(&y).map(|(p, q)| p * q).collect();
+    let (mx, my) = (blur_sep(&x, w, h, &t), blur_sep(&y, w, h, &t));
+    let (sxx, syy, sxy) = (
+        blur_sep(&xx, w, h, &t),
+        blur_sep(&yy, w, h, &t),
+        blur_sep(&xy, w, h, &t),
+    );
+    let s: f64 = (0..w * h)
+        .map(|i| ssim_px(mx[i], my[i], sxx[i], syy[i], sxy[i], range))
+        .sum();
+    s / (w * h) as f64
+}
+
+/// Direct twin of [`ssim`]: every 11x11 window summed explicitly.
+pub fn ssim_naive(a: &GreyImage, b: &GreyImage, range: f64) -> f64 {
+    let (w, h) = a.size();
+    let t = gauss_taps();
+    let mut total = 0.0;
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            let (mut mx, mut my, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for j in 0..11i64 {
+                for i in 0..11i64 {
+                    let wgt = t[i as usize] * t[j as usize];
+                    let xx = (x + i - 5).clamp(0, w as i64 - 1) as usize;
+                    let yy = (y + j - 5).clamp(0, h as i64 - 1) as usize;
+                    let p = a.get(xx, yy) as f64;
+                    let q = b.get(xx, yy) as f64;
+                    mx += wgt * p;
+                    my += wgt * q;
+                    sxx += wgt * p * p;
+                    syy += wgt * q * q;
+                    sxy += wgt * p * q;
+                }
+            }
+            total += ssim_px(mx, my, sxx, syy, sxy, range);
+        }
+    }
+    total / (w * h) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ssim_fast_equals_naive_and_identity_is_one() {
+        let a = crate::scenes::texture(23, 17, 1);
+        let b = crate::scenes::texture(23, 17, 2);
+        assert!((ssim(&a, &b, 1.0) - ssim_naive(&a, &b, 1.0)).abs() < 1e-10);
+        assert!((ssim(&a, &a, 1.0) - 1.0).abs() < 1e-12);
+        assert!(ssim(&a, &b, 1.0) < 0.5);
+        assert_eq!(psnr(&a, &a, 1.0), f64::INFINITY);
+        let c = GreyImage::from_fn(23, 17, |x, y| a.get(x, y) + 0.01);
+        assert!((psnr(&a, &c, 1.0) - 40.0).abs() < 1e-3);
+    }
+}

@@ -1,0 +1,121 @@
+//! Synthetic test scenes (texture in linear intensity, depth in dioptres) and the robot loader.
+//!
+//! Textures are seeded value noise over octaves from 3 to 96 px with equal weight per octave (a
+//! roughly 1/f amplitude spectrum, like natural images) plus fine white noise, in [0.1, 0.9]:
+//! contrast survives at every blur scale, so a focus measure stays informative over the whole
+//! working range (a texture with only fine detail is at the noise floor a few tenths of a
+//! dioptre from focus). Reproducible from the seed.
+
+use crate::error::Result;
+use crate::image::GreyImage;
+use crate::simulator::Scene;
+use rand::{Rng, SeedableRng};
+use std::path::Path;
+
+/// Multi-scale value-noise texture in [0.1, 0.9].
+pub fn texture(w: usize, h: usize, seed: u64) -> GreyImage {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let scales = [3usize, 6, 12, 24, 48, 96];
+    let grids: Vec<(usize, usize, Vec<f32>)> = scales
+        .iter()
+        .map(|&s| {
+            let gw = w / s + 2;
+            let gh = h / s + 2;
+            (s, gw, (0..gw * gh).map(|_| rng.gen::<f32>()).collect())
+        })
+        .collect();
+    let fine: Vec<f32> = (0..w * h).map(|_| rng.gen::<f32>()).collect();
+    GreyImage::from_fn(w, h, |x, y| {
+        let mut v = 0.16 * fine[y * w + x];
+        for (s, gw, g) in &grids {
+            let fx = x as f32 / *s as f32;
+            let fy = y as f32 / *s as f32;
+            let (ix, iy) = (fx as usize, fy as usize);
+            let (tx, ty) = (fx - ix as f32, fy - iy as f32);
+            let at = |i: usize, j: usize| g[j * gw + i];
+            let top = at(ix, iy) * (1.0 - tx) + at(ix + 1, iy) * tx;
+            let bot = at(ix, iy + 1) * (1.0 - tx) + at(ix + 1, iy + 1) * tx;
+            v += 0.14 * (top * (1.0 - ty) + bot * ty);
+        }
+        0.1 + 0.8 * v
+    })
+}
+
+/// A textured plane whose depth goes linearly from `d_left` (column 0) to `d_right` (last column).
+pub fn tilted_plane(w: usize, h: usize, d_left: f32, d_right: f32, seed: u64) -> Scene {
+    let depth = GreyImage::from_fn(w, h, |x, _| {
+        d_left + (d_right - d_left) * x as f32 / (w.max(2) - 1) as f32
+    });
+    Scene {
+        texture: texture(w, h, seed),
+        depth_d: depth,
+    }
+}
+
+/// Two textured planes meeting at the middle column: `d_left` left of it, `d_right` right.
+pub fn step_edge(w: usize, h: usize, d_left: f32, d_right: f32, seed: u64) -> Scene {
+    let a = texture(w, h, seed);
+    let b = texture(w, h, seed + 1000);
+    let edge = w / 2;
+    Scene {
+        texture: GreyImage::from_fn(
+            w,
+            h,
+            |x, y| if x < edge { a.get(x, y) } else { b.get(x, y) },
+        ),
+        depth_d: GreyImage::from_fn(w, h, |x, _| if x < edge { d_left } else { d_right }),
+    }
+}
+
+/// A textured background at 1 D, a textured square at 3 D and a uniform (textureless) disk at
+/// 2.5 D, plus a uniform band at the top at 1 D. Returns the scene and the textureless mask.
+pub fn textureless(w: usize, h: usize, seed: u64) -> (Scene, Vec<bool>) {
+    let bg = texture(w, h, seed);
+    let sq = texture(w, h, seed + 7);
+    let (cx, cy, r) = (w as f32 * 0.68, h as f32 * 0.6, w.min(h) as f32 * 0.2);
+    let mut mask = vec![false; w * h];
+    let mut tex = GreyImage::filled(w, h, 0.0);
+    let mut depth = GreyImage::filled(w, h, 1.0);
+    for y in 0..h {
+        for x in 0..w {
+            let in_disk = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) < r * r;
+            let in_sq = x > w / 8 && x < w * 3 / 8 && y > h / 3 && y < h * 3 / 4;
+            let in_band = y < h / 8;
+            let (t, d, flat) = if in_disk {
+                (0.45, 2.5, true)
+            } else if in_sq {
+                (sq.get(x, y), 3.0, false)
+            } else if in_band {
+                (0.6, 1.0, true)
+            } else {
+                (bg.get(x, y), 1.0, false)
+            };
+            *tex.get_mut(x, y) = t;
+            *depth.get_mut(x, y) = d;
+            mask[y * w + x] = flat;
+        }
+    }
+    (
+        Scene {
+            texture: tex,
+            depth_d: depth,
+        },
+        mask,
+    )
+}
+
+/// A vertical sine grating of `period_px` at one depth: its contrast under a disk blur is not
+/// unimodal in focus (the disk's transfer function has zeros and changes sign).
+pub fn grating(w: usize, h: usize, period_px: f32, depth_d: f32) -> Scene {
+    Scene {
+        texture: GreyImage::from_fn(w, h, |x, _| {
+            0.5 + 0.4 * (2.0 * std::f32::consts::PI * x as f32 / period_px).sin()
+        }),
+        depth_d: GreyImage::filled(w, h, depth_d),
+    }
+}
+
+/// The robot scene from the shared data (`DIR/texture.png`, `DIR/diopter.png`).
+pub fn robot(dir: &Path) -> Result<Scene> {
+    Scene::load(dir)
+}
