@@ -128,23 +128,44 @@ pub fn linear_to_srgb(c: f32) -> f32 {
 ///
 /// Errors: [`AfError::Io`] / [`AfError::Image`] naming `path`.
 pub fn load_linear_grey(path: &Path) -> Result<GreyImage> {
-    let rgb = load_rgb8(path)?;
-    Ok(rgb_to_linear_grey(&rgb))
+    let img = open(path)?;
+    use image::ColorType::*;
+    match img.color() {
+        L8 | La8 | Rgb8 | Rgba8 => Ok(rgb_to_linear_grey(&img.to_rgb8())),
+        _ => {
+            // 16-bit or float: keep the precision.
+            let f = img.to_rgb32f();
+            let (w, h) = (f.width() as usize, f.height() as usize);
+            let data = f
+                .as_raw()
+                .chunks_exact(3)
+                .map(|p| {
+                    0.2126 * srgb_to_linear(p[0])
+                        + 0.7152 * srgb_to_linear(p[1])
+                        + 0.0722 * srgb_to_linear(p[2])
+                })
+                .collect();
+            GreyImage::from_vec(w, h, data)
+        }
+    }
 }
 
-/// Load an image file as 8-bit RGB.
-pub fn load_rgb8(path: &Path) -> Result<image::RgbImage> {
+fn open(path: &Path) -> Result<image::DynamicImage> {
     if !path.exists() {
         return Err(AfError::Io {
             path: path.to_path_buf(),
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "file not found"),
         });
     }
-    let img = image::open(path).map_err(|source| AfError::Image {
+    image::open(path).map_err(|source| AfError::Image {
         path: path.to_path_buf(),
         source,
-    })?;
-    Ok(img.to_rgb8())
+    })
+}
+
+/// Load an image file as 8-bit RGB.
+pub fn load_rgb8(path: &Path) -> Result<image::RgbImage> {
+    Ok(open(path)?.to_rgb8())
 }
 
 /// Linearise an 8-bit sRGB image and take its Rec. 709 luma.

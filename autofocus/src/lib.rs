@@ -39,7 +39,7 @@ pub mod geometric_kernel;
 pub mod image;
 pub mod kernel;
 pub mod metrics;
-//pub mod replay;
+pub mod replay;
 pub mod scenes;
 pub mod simulator;
 pub mod superpixel;
