@@ -4,7 +4,11 @@ use clap::{Parser, Subcommand};
 mod cmd;
 
 #[derive(Parser)]
-#[command(name = "svaf-calib", version, about = "Split-Lohmann spatially-varying autofocus toolkit")]
+#[command(
+    name = "svaf-calib",
+    version,
+    about = "Split-Lohmann spatially-varying autofocus toolkit"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -13,11 +17,15 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     // Subcommands are added one per file in `cmd/`.
+    /// Spatially-varying autofocus (CDAF) on simulated scenes or replayed captures.
+    Autofocus(cmd::autofocus::AutofocusArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Autofocus(args) => cmd::autofocus::run(args),
+    };
     if let Err(err) = result {
         eprintln!("error: {err}");
         for cause in err.chain().skip(1) {
