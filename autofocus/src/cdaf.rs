@@ -32,7 +32,8 @@
 //! segmentation (from a sharp composite) separates flat regions better than the first one (from
 //! a blurred capture). Superpixels below [`CdafParams::confidence_threshold`] take
 //! the median depth of their confident neighbours (repeated outwards), keeping their low
-//! confidence. The measure is assumed unimodal in focus: a periodic texture whose contrast
+//! confidence (the search state itself is not filled: feeding the filled depth back into the
+//! search was tried and made the tilted-plane result worse). The measure is assumed unimodal in focus: a periodic texture whose contrast
 //! reverses under defocus can lock onto a side lobe (tested in `tests`, documented in the
 //! README). If nothing is confident the raw search result is returned.
 
@@ -242,6 +243,7 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
             .map(|(c, t)| c * t)
             .collect();
         let depth_sp = fill_low_confidence(&seg, &new_c, &conf_sp, p.confidence_threshold);
+
         history.push(IterationRecord {
             captures: cam.captures() - start,
             depth_d: paint(&seg, &depth_sp),
@@ -563,6 +565,42 @@ mod tests {
             "{acc:?}"
         );
         assert!(last.aif_ssim > first.aif_ssim, "{acc:?}");
+    }
+
+    #[test]
+    fn grating_contrast_is_not_unimodal_in_focus() {
+        // A disk blur's transfer function has zeros: a grating's contrast falls to zero at a
+        // blur radius of about 0.61 periods and comes back (reversed) beyond it. The search
+        // assumes unimodality, so this is the documented failure case.
+        let (w, h) = (96, 48);
+        let cam = SimulatedCamera::new(
+            scenes::grating(w, h, 8.0, 2.0),
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &Calibration::nominal(OpticsConfig::prototype(), 2.0),
+            SimConfig {
+                noise: None,
+                ..SimConfig::default()
+            },
+        )
+        .unwrap();
+        let m = by_name("tenengrad").unwrap();
+        let s: Vec<f64> = (0..=40)
+            .map(|i| {
+                let f = 2.0 + i as f64 * 0.01;
+                let img = cam
+                    .render(&GreyImage::filled(w, h, f as f32), PupilPart::Full)
+                    .unwrap();
+                m.score(&img.crop(16, 8, 64, 32))
+            })
+            .collect();
+        let local_max = (1..s.len() - 1)
+            .filter(|&i| s[i] > s[i - 1] && s[i] > s[i + 1])
+            .count();
+        assert!(local_max >= 1, "expected a side lobe: {s:?}");
+        let argmax = (0..s.len())
+            .max_by(|&a, &b| s[a].partial_cmp(&s[b]).unwrap())
+            .unwrap();
+        assert!(argmax <= 2, "in focus is the main peak: {s:?}");
     }
 
     #[test]
