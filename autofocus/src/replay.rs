@@ -297,6 +297,32 @@ mod tests {
     }
 
     #[test]
+    fn committed_replay_example_runs_cdaf() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_step_edge");
+        let mut cam = ReplayCamera::open(&dir).unwrap();
+        assert_eq!(cam.size(), (64, 48));
+        assert_eq!(cam.stack.len(), 9);
+        let p = crate::cdaf::CdafParams {
+            iterations: 3,
+            n_segments: 24,
+            ..Default::default()
+        };
+        let out = crate::cdaf::run(&mut cam, &p).unwrap();
+        assert_eq!(out.captures, 9);
+        // Left half at 1 D, right half at 3 D (the stack's 0.5 D spacing limits precision).
+        assert!(
+            (out.depth_d.get(6, 24) - 1.0).abs() < 0.3,
+            "{}",
+            out.depth_d.get(6, 24)
+        );
+        assert!(
+            (out.depth_d.get(58, 24) - 3.0).abs() < 0.3,
+            "{}",
+            out.depth_d.get(58, 24)
+        );
+    }
+
+    #[test]
     fn bad_folders_are_clear_errors() {
         let t = tempfile::tempdir().unwrap();
         let e = ReplayCamera::open(t.path()).unwrap_err();
