@@ -191,6 +191,7 @@ pub struct SimulatedCamera<K: BlurKernel> {
     /// The scene extended by `margin` pixels on every side (see [`Border`]).
     work: Scene,
     margin: usize,
+    scratch: std::sync::Mutex<Option<(Vec<f32>, Vec<f32>, Vec<f32>)>>,
 }
 
 /// What lies beyond the sensor's field of view.
@@ -299,6 +300,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         Ok(Self {
             work,
             margin,
+            scratch: std::sync::Mutex::new(None),
             scene,
             kernel,
             config,
@@ -336,10 +338,22 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         let (w, h) = self.work.texture.size();
         let groups = self.groups(focus_map_d);
         let mut out = vec![0.0f32; w * h];
-        let mut cl = vec![0.0f32; w * h];
-        let mut al = vec![0.0f32; w * h];
-        // Accumulated coverage, for normalising away the light missing behind occluders.
-        let mut cov = vec![0.0f32; w * h];
+        // Layer accumulators (kept zeroed between layers) and the accumulated coverage, for
+        // normalising away the light missing behind occluders; reused across captures.
+        let (mut cl, mut al, mut cov) = self
+            .scratch
+            .lock()
+            .expect("scratch poisoned")
+            .take()
+            .filter(|(c, _, _)| c.len() == w * h)
+            .unwrap_or_else(|| {
+                (
+                    vec![0.0f32; w * h],
+                    vec![0.0f32; w * h],
+                    vec![0.0f32; w * h],
+                )
+            });
+        cov.iter_mut().for_each(|v| *v = 0.0);
         let mut start = 0;
         while start < groups.len() {
             let layer = groups[start].layer;
@@ -440,6 +454,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 }
             });
         }
+        *self.scratch.lock().expect("scratch poisoned") = Some((cl, al, cov));
         GreyImage::from_vec(w, h, out)
     }
 
@@ -797,6 +812,7 @@ pub fn apply_noise(img: &mut GreyImage, noise: &NoiseModel, seed: u64, stream: u
     let full = noise.full_well_e;
     let max_dn = ((1u64 << noise.bits) - 1) as f64;
     let read = Normal::new(0.0, noise.read_noise_e.max(0.0)).expect("read noise");
+    let read_var = noise.read_noise_e.powi(2);
     img.data.par_chunks_mut(w).enumerate().for_each(|(row, r)| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((row as u64) << 1),
@@ -804,13 +820,17 @@ pub fn apply_noise(img: &mut GreyImage, noise: &NoiseModel, seed: u64, stream: u
         let unit = Normal::new(0.0, 1.0).expect("unit normal");
         for v in r.iter_mut() {
             let lambda = (*v as f64).max(0.0) * full;
-            let e = if lambda <= 0.0 {
-                0.0
-            } else if lambda < 50.0 {
-                Poisson::new(lambda).expect("poisson").sample(&mut rng)
+            let e = if lambda < 50.0 {
+                let shot = if lambda <= 0.0 {
+                    0.0
+                } else {
+                    Poisson::new(lambda).expect("poisson").sample(&mut rng)
+                };
+                shot + read.sample(&mut rng)
             } else {
-                lambda + lambda.sqrt() * unit.sample(&mut rng)
-            } + read.sample(&mut rng);
+                // Normal approximation of the shot noise plus the read noise: one draw.
+                lambda + (lambda + read_var).sqrt() * unit.sample(&mut rng)
+            };
             let dn = (e / full * max_dn).round().clamp(0.0, max_dn);
             *v = (dn / max_dn) as f32;
         }
