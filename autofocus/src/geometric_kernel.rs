@@ -82,11 +82,6 @@ impl GeometricKernel {
     pub fn aperture_area_m2(&self, s: f64) -> f64 {
         lens_area(self.optics.stop_radius_m, self.cp1_radius_m, s.abs())
     }
-
-    /// Throughput relative to the rest state, area(A at s) / area(A at 0).
-    pub fn throughput(&self, ramp_cycles_per_px: f64) -> f64 {
-        self.aperture_area_m2(self.shift_m(ramp_cycles_per_px)) / self.aperture_area_m2(0.0)
-    }
 }
 
 /// Area of the intersection of disks of radii `a`, `b` whose centres are `d` apart.
@@ -112,6 +107,11 @@ pub fn lens_area(a: f64, b: f64, d: f64) -> f64 {
 }
 
 impl BlurKernel for GeometricKernel {
+    /// Throughput relative to the rest state, area(A at s) / area(A at 0).
+    fn throughput(&self, ramp_cycles_per_px: f64) -> f64 {
+        self.aperture_area_m2(self.shift_m(ramp_cycles_per_px)) / self.aperture_area_m2(0.0)
+    }
+
     fn blur_radius_px(&self, defocus_d: f64) -> f64 {
         self.scale_px_per_d_m() * defocus_d.abs() * self.optics.stop_radius_m
     }

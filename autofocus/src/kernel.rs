@@ -132,4 +132,10 @@ pub trait BlurKernel: Send + Sync {
 
     /// Blur radius in sensor pixels for `defocus_d` (for choosing convolution strategies).
     fn blur_radius_px(&self, defocus_d: f64) -> f64;
+
+    /// Light transmitted at this ramp relative to the rest state (kernels themselves are
+    /// energy-normalised). Default: 1.
+    fn throughput(&self, _ramp_cycles_per_px: f64) -> f64 {
+        1.0
+    }
 }

@@ -157,6 +157,10 @@ pub struct SimConfig {
     /// scene has no hidden surfaces; this assumes they look like the visible ones on average).
     /// Off gives the plain layered "over" composite (and a plain convolution for one layer).
     pub normalize_coverage: bool,
+    /// Dim each pixel by the kernel's throughput at its ramp (the clipped aperture passes less
+    /// light: about 0.8 at the ends of a 4 D range). Off by default: the contrast measures
+    /// compare captures at different ramps and would then favour the rest state.
+    pub apply_throughput: bool,
 }
 
 impl Default for SimConfig {
@@ -172,6 +176,7 @@ impl Default for SimConfig {
             working_range_d: (0.0, 4.0),
             border: Border::Reflect { max_margin_px: 64 },
             normalize_coverage: true,
+            apply_throughput: false,
         }
     }
 }
@@ -518,6 +523,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         let kernel = self
             .kernel
             .kernel(depth - focus, self.ramp_for_focus(focus), part);
+        let gain = self.gain(focus);
         let tex = &self.work.texture.data;
         let radius = self.kernel.blur_radius_px(depth - focus);
         if let Some(r0) = self.config.multires_radius_px {
@@ -541,7 +547,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         for &i in &g.pixels {
             let (x, y) = (i as usize % w, i as usize / w);
             let o = (y - g.y0) * pw + (x - g.x0);
-            a[o] = tex[i as usize];
+            a[o] = tex[i as usize] * gain;
             b[o] = 1.0;
         }
         Blurred::Patch(
@@ -572,11 +578,12 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     if s0 >= s1 {
                         continue;
                     }
+                    let gain = self.gain(g.sum_focus / g.pixels.len() as f64);
                     let i0 = g.pixels.partition_point(|&p| (p as usize) < s0 * w);
                     let i1 = g.pixels.partition_point(|&p| (p as usize) < s1 * w);
                     for &p in &g.pixels[i0..i1] {
                         let (x, y) = ((p as usize % w) as i64, (p as usize / w) as i64);
-                        let t = tex[p as usize];
+                        let t = tex[p as usize] * gain;
                         for j in 0..k.height {
                             let ty = y + k.min_dy + j as i64;
                             if ty < r0 || ty >= r1 {
@@ -603,6 +610,15 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     }
                 }
             });
+    }
+
+    /// Brightness factor of a group under focus `focus_d` (throughput, when applied).
+    fn gain(&self, focus_d: f64) -> f32 {
+        if self.config.apply_throughput {
+            self.kernel.throughput(self.ramp_for_focus(focus_d)) as f32
+        } else {
+            1.0
+        }
     }
 
     /// Whether an FFT beats a direct sum over `nonzero` source pixels.
@@ -637,6 +653,10 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     fn blur_coarse(&self, g: &Group, k: &Kernel, f: usize) -> Patch {
         let (w, _) = self.work.texture.size();
         let tex = &self.work.texture.data;
+        let gain = {
+            let n = g.pixels.len() as f64;
+            self.gain(g.sum_focus / n)
+        };
         let fi = f as i64;
         let (x0, y0) = (g.x0 as i64, g.y0 as i64);
         let bx0 = x0.div_euclid(fi);
@@ -652,7 +672,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         for &i in &g.pixels {
             let (x, y) = ((i as usize % w) as i64, (i as usize / w) as i64);
             let o = (y.div_euclid(fi) - by0) as usize * lw + (x.div_euclid(fi) - bx0) as usize;
-            la[o] += tex[i as usize] * inv;
+            la[o] += tex[i as usize] * gain * inv;
             lb[o] += inv;
         }
         for v in &lb {
@@ -1090,6 +1110,28 @@ mod tests {
             .render(&GreyImage::filled(w, h, 2.5), PupilPart::Full)
             .unwrap();
         assert!(img.get(0, 0) < 0.4);
+    }
+
+    #[test]
+    fn throughput_dims_extreme_ramps_when_applied() {
+        let (w, h) = (48, 32);
+        let scene = Scene::new(GreyImage::filled(w, h, 0.5), GreyImage::filled(w, h, 3.0)).unwrap();
+        let k = GeometricKernel::new(OpticsConfig::prototype());
+        let cfg = SimConfig {
+            noise: None,
+            apply_throughput: true,
+            ..SimConfig::default()
+        };
+        let c = SimulatedCamera::new(scene, k, &calib(), cfg).unwrap();
+        for f in [2.0, 3.5, 0.5] {
+            let img = c
+                .render(&GreyImage::filled(w, h, f), PupilPart::Full)
+                .unwrap();
+            let want = 0.5 * k.throughput(c.ramp_for_focus(f as f64));
+            let got = img.crop(8, 8, 32, 16).mean();
+            assert!((got - want).abs() < 1e-3, "focus {f}: {got} vs {want}");
+        }
+        assert!(k.throughput(c.ramp_for_focus(3.5)) < 0.95);
     }
 
     #[test]
