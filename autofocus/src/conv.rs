@@ -269,7 +269,7 @@ mod tests {
             assert!(s >= n);
             let mut m = s;
             for p in [2, 3, 5] {
-                while m % p == 0 {
+                while m.is_multiple_of(p) {
                     m /= p;
                 }
             }

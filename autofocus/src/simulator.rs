@@ -196,8 +196,11 @@ pub struct SimulatedCamera<K: BlurKernel> {
     /// The scene extended by `margin` pixels on every side (see [`Border`]).
     work: Scene,
     margin: usize,
-    scratch: std::sync::Mutex<Option<(Vec<f32>, Vec<f32>, Vec<f32>)>>,
+    scratch: std::sync::Mutex<Option<Scratch>>,
 }
+
+/// Reusable layer colour, layer alpha and coverage buffers.
+type Scratch = (Vec<f32>, Vec<f32>, Vec<f32>);
 
 /// What lies beyond the sensor's field of view.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -37,10 +37,7 @@ pub fn boundary_recall(seg: &Segmentation, truth: &[bool], tolerance_px: usize) 
     for y in 0..h {
         // Running count of boundary pixels in [x - t, x + t].
         let r = &b[y * w..(y + 1) * w];
-        let mut count = 0usize;
-        for x in 0..(t.min(w)) {
-            count += r[x] as usize;
-        }
+        let mut count: usize = r[..t.min(w)].iter().map(|&v| v as usize).sum();
         for x in 0..w {
             if x + t < w {
                 count += r[x + t] as usize;
