@@ -28,6 +28,8 @@ enum Command {
     Simulate(cmd::simulate::SimulateArgs),
     /// Calibrate the model from a measured PSF stack.
     Fit(cmd::fit::FitArgs),
+    /// Spatially-varying autofocus (CDAF) on simulated scenes or replayed captures.
+    Autofocus(cmd::autofocus::AutofocusArgs),
 }
 
 fn main() {
@@ -38,6 +40,7 @@ fn main() {
         Command::Bench(a) => cmd::bench::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Fit(a) => cmd::fit::run(a),
+        Command::Autofocus(args) => cmd::autofocus::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

@@ -156,6 +156,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (i, z) in sys.zernike_waves.iter_mut().enumerate() {
         *z = 0.02 * ((i as f64) * 0.7).sin();
     }
+    if want("autofocus") || want("sim") || want("slic") {
+        for (kernel, size, ms) in super::bench_af::bench_autofocus() {
+            if want(&kernel) || want("autofocus") {
+                emit(&kernel, &size, ms, "");
+            }
+        }
+    }
     for pupil_n in [64usize, 128, 256] {
         // A 64x64 crop needs a field of view above 64 px: pupil 64 cannot hold it.
         let crop = if pupil_n == 64 { 48 } else { 64 };
