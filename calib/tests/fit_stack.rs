@@ -1,0 +1,123 @@
+//! End to end on simulated data: simulate a PSF stack with known truth, fit it, and check that
+//! every parameter is recovered within its uncertainty and that the uncertainty is honest (close
+//! to the Cramer-Rao bound, chi2/dof near 1).
+
+use std::sync::Arc;
+use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
+use svaf_calib::simulate::{simulate, Truth};
+
+const TRUTH: &str = r#"
+kind = "psf_stack"
+[optics]
+wavelength_nm = 530.0
+relay_focal_mm = 85.0
+objective_focal_mm = 40.0
+c0_m2 = 0.019337
+stop_radius_mm = 6.25
+plate_aperture_radius_mm = 6.25
+[camera]
+pixel_pitch_um = 3.72
+bit_depth = 16
+[slm]
+pixel_pitch_um = 3.74
+[truth]
+c0_m2 = 0.0201
+focus_offset_d = 1.9
+focus_gain_d_per_cpx = 12.3
+plate_rotation_rad = -0.015
+cp1_radius_m = 0.00605
+zernike = { "5" = 0.05, "8" = -0.03 }
+[detector]
+photons = 100000.0
+background_photons = 3.0
+read_noise_e = 2.0
+dark_offset_adu = 50.0
+hot_pixels = 1
+seed = SEED
+[stack]
+depths_d = [1.2, 1.5, 1.8, 2.1, 2.4]
+ramps_cpx = [-0.05, 0.0, 0.05]
+image_size = 40
+pupil_n = 80
+"#;
+
+fn run(seed: u64) -> (Vec<String>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, f64) {
+    let text = TRUTH.replace("SEED", &seed.to_string());
+    let dir = std::env::temp_dir().join(format!("svaf-fit-{seed}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tpath = dir.with_extension("toml");
+    std::fs::write(&tpath, &text).unwrap();
+    let truth = Truth::load(&tpath).unwrap();
+    simulate(&truth, &text, &dir, false).unwrap();
+    let opts = FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll: vec![5, 6, 7, 8],
+        max_iters: 40,
+    };
+    let stack = prepare(&dir, &opts).unwrap();
+    let res = fit_stack(stack.clone(), &opts, Arc::new(|_, _| {})).unwrap();
+    let (mut tsys, noll) = truth.system().unwrap();
+    tsys.zernike_waves = opts
+        .noll
+        .iter()
+        .map(|j| {
+            noll.iter()
+                .position(|k| k == j)
+                .map(|p| tsys.zernike_waves[p])
+                .unwrap_or(0.0)
+        })
+        .collect();
+    let crb = cramer_rao(&stack, &opts, &res, &tsys).unwrap();
+    let names = svaf_model::SystemParams::names(&opts.noll);
+    let flat = tsys.to_vec();
+    let mut out = (
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        Vec::new(),
+        res.chi2_dof,
+    );
+    for (k, n) in res.names.iter().enumerate() {
+        if let Some(i) = names.iter().position(|m| m == n) {
+            out.0.push(n.clone());
+            out.1.push(res.values[k]);
+            out.2.push(res.sigma[k]);
+            out.3.push(flat[i]);
+            out.4.push(crb[k]);
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_file(&tpath).unwrap();
+    out
+}
+
+#[test]
+fn recovers_every_parameter_within_its_honest_uncertainty() {
+    let (names, values, sigma, truth, crb, chi2) = run(11);
+    assert_eq!(
+        names.len(),
+        9,
+        "every system parameter is identifiable here: {names:?}"
+    );
+    assert!(chi2 > 0.8 && chi2 < 1.3, "chi2/dof {chi2}");
+    for i in 0..names.len() {
+        let z = (values[i] - truth[i]) / sigma[i];
+        assert!(
+            z.abs() < 4.0,
+            "{}: {} vs truth {} ({z:+.2} sigma)",
+            names[i],
+            values[i],
+            truth[i]
+        );
+        let ratio = sigma[i] / crb[i];
+        assert!(
+            ratio > 0.8 && ratio < 1.25,
+            "{}: sigma {} vs Cramer-Rao {} (x{ratio:.2})",
+            names[i],
+            sigma[i],
+            crb[i]
+        );
+    }
+}
