@@ -28,6 +28,8 @@ enum Command {
     Simulate(cmd::simulate::SimulateArgs),
     /// Calibrate the model from a measured PSF stack.
     Fit(cmd::fit::FitArgs),
+    /// Accuracy study: simulate and fit many seeds, compare with truth and the Cramer-Rao bound.
+    FitStudy(cmd::fit_study::FitStudyArgs),
     /// Spatially-varying autofocus (CDAF) on simulated scenes or replayed captures.
     Autofocus(cmd::autofocus::AutofocusArgs),
 }
@@ -40,6 +42,7 @@ fn main() {
         Command::Bench(a) => cmd::bench::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Fit(a) => cmd::fit::run(a),
+        Command::FitStudy(a) => cmd::fit_study::run(a),
         Command::Autofocus(args) => cmd::autofocus::run(args),
     };
     if let Err(err) = result {

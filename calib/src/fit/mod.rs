@@ -23,6 +23,7 @@
 //! listed, instead of being fitted with a wrong PSF.
 
 pub mod lm;
+pub mod study;
 
 use crate::calibration::{CalibratedParameters, Calibration, Estimate, FieldTerms, SCHEMA_VERSION};
 use crate::io::IoError;
