@@ -3,6 +3,7 @@
 //! Physics only, no I/O. See `shared/design/optics.md` for the conventions.
 pub mod config;
 pub mod error;
+pub mod slm;
 
 pub use config::OpticsConfig;
 pub use error::ModelError;
