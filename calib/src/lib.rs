@@ -1,2 +1,3 @@
 pub mod calibration;
+pub mod pattern;
 pub mod register;

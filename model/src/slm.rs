@@ -291,7 +291,9 @@ mod tests {
     fn bad_input_is_rejected() {
         assert!(accumulate_phase_cycles(&[0.0; 5], 2, 2, RampAxis::Rows, 0).is_err());
         assert!(accumulate_phase_cycles(&[0.0; 4], 2, 2, RampAxis::Rows, 2).is_err());
-        assert!(accumulate_phase_cycles(&[0.0, f64::NAN, 0.0, 0.0], 2, 2, RampAxis::Rows, 0).is_err());
+        assert!(
+            accumulate_phase_cycles(&[0.0, f64::NAN, 0.0, 0.0], 2, 2, RampAxis::Rows, 0).is_err()
+        );
         assert!(PhaseLut::new(8, vec![0; 255]).is_err());
         assert!(PhaseLut::linear(8, 0.5).is_err());
     }
@@ -324,7 +326,9 @@ mod tests {
         let nu = 0.2137;
         let p: Vec<f64> = (0..400).map(|k| (k as f64 * nu).rem_euclid(1.0)).collect();
         assert!((fit_frequency(&p, true) - nu).abs() < 1e-12);
-        let p: Vec<f64> = (0..400).map(|k| (-(k as f64) * nu).rem_euclid(1.0)).collect();
+        let p: Vec<f64> = (0..400)
+            .map(|k| (-(k as f64) * nu).rem_euclid(1.0))
+            .collect();
         assert!((fit_frequency(&p, true) + nu).abs() < 1e-12);
     }
 }

@@ -35,8 +35,13 @@ fn real_capture_all_88_corners() {
     let cap = GrayF32::from_image(
         &image::open(measurements().join("capture_checkerboard_135deg.jpg")).unwrap(),
     );
-    let reg = register::register(&pat, &cap, &RegisterConfig::default(), ("pattern", "capture"))
-        .unwrap();
+    let reg = register::register(
+        &pat,
+        &cap,
+        &RegisterConfig::default(),
+        ("pattern", "capture"),
+    )
+    .unwrap();
     println!(
         "real capture: {} inliers of {} correspondences, rms {:.3} SLM px, mirrored {}",
         reg.points,
@@ -89,9 +94,14 @@ fn synthetic_case(h: Matrix3<f64>, seed: u64) -> (register::Registration, f64, u
 #[test]
 fn synthetic_mirrored_view_within_0_3_px() {
     // Modelled on the real registration: a vertical flip, ~0.37 camera px per SLM px.
-    let h = Matrix3::new(2.735, 0.0016, 265.6, -0.011, -2.734, 2619.0, 8e-7, 2.7e-6, 1.0);
+    let h = Matrix3::new(
+        2.735, 0.0016, 265.6, -0.011, -2.734, 2619.0, 8e-7, 2.7e-6, 1.0,
+    );
     let (reg, t, _) = synthetic_case(h, 1);
-    println!("synthetic mirrored: truth rms {t:.3}, reported rms {:.3}, points {}", reg.rms_px, reg.points);
+    println!(
+        "synthetic mirrored: truth rms {t:.3}, reported rms {:.3}, points {}",
+        reg.rms_px, reg.points
+    );
     assert!(reg.mirrored);
     assert_eq!(reg.points, 88);
     assert!(t < 0.3, "truth rms {t}");
@@ -101,7 +111,10 @@ fn synthetic_mirrored_view_within_0_3_px() {
 fn synthetic_rotated_perspective_view_within_0_3_px() {
     let h = Matrix3::new(2.9, -0.2, 200.0, 0.1, 2.8, -150.0, -2e-5, 4e-5, 1.0);
     let (reg, t, _) = synthetic_case(h, 2);
-    println!("synthetic direct: truth rms {t:.3}, reported rms {:.3}, points {}", reg.rms_px, reg.points);
+    println!(
+        "synthetic direct: truth rms {t:.3}, reported rms {:.3}, points {}",
+        reg.rms_px, reg.points
+    );
     assert!(!reg.mirrored);
     assert_eq!(reg.points, 88);
     assert!(t < 0.3, "truth rms {t}");
@@ -112,7 +125,10 @@ fn synthetic_partly_visible_board() {
     // Zoomed in (0.5 camera px per SLM px) on the marker region: only part of the board is seen.
     let h = Matrix3::new(2.0, 0.05, 800.0, 0.03, 2.0, 250.0, 1e-5, 0.0, 1.0);
     let (reg, t, visible) = synthetic_case(h, 3);
-    println!("partly visible: {} of 88 ({visible} in frame), truth rms {t:.3}", reg.points);
+    println!(
+        "partly visible: {} of 88 ({visible} in frame), truth rms {t:.3}",
+        reg.points
+    );
     assert!(reg.points < 88 && reg.points >= 20, "{}", reg.points);
     assert!(reg.points + 12 >= visible, "{} of {visible}", reg.points);
     assert!(t < 0.3, "truth rms {t}");
@@ -122,10 +138,12 @@ fn synthetic_partly_visible_board() {
 fn blank_capture_is_a_clear_error() {
     let pat = pattern();
     let cap = GrayF32::new(300, 200, 0.4);
-    let err = register::register(&pat, &cap, &RegisterConfig::default(), ("p", "blank.png"))
-        .unwrap_err();
+    let err =
+        register::register(&pat, &cap, &RegisterConfig::default(), ("p", "blank.png")).unwrap_err();
     match &err {
-        RegisterError::PatternNotFound { image, grid_points, .. } => {
+        RegisterError::PatternNotFound {
+            image, grid_points, ..
+        } => {
             assert_eq!(image, "blank.png");
             assert_eq!(*grid_points, 0);
         }
@@ -137,7 +155,9 @@ fn blank_capture_is_a_clear_error() {
 #[test]
 fn capture_without_markers_says_where_it_looked() {
     let mut pat = pattern();
-    let h = Matrix3::new(2.735, 0.0016, 265.6, -0.011, -2.734, 2619.0, 8e-7, 2.7e-6, 1.0);
+    let h = Matrix3::new(
+        2.735, 0.0016, 265.6, -0.011, -2.734, 2619.0, 8e-7, 2.7e-6, 1.0,
+    );
     // Paint the dots away in the pattern before "photographing" it.
     let pv = register::analyse_pattern(&pat, "pattern").unwrap();
     let map = pv.lattice.index_map();
@@ -153,10 +173,15 @@ fn capture_without_markers_says_where_it_looked() {
         }
     }
     let cap = GrayF32::from_image(&SynthCapture::prototype_like(h, 4).render(&pat));
-    let err = register::analyse_capture(&cap, "nodots.jpg", &RegisterConfig::default(), 88)
-        .unwrap_err();
+    let err =
+        register::analyse_capture(&cap, "nodots.jpg", &RegisterConfig::default(), 88).unwrap_err();
     match &err {
-        RegisterError::MarkersNotFound { got, grid_points, location, .. } => {
+        RegisterError::MarkersNotFound {
+            got,
+            grid_points,
+            location,
+            ..
+        } => {
             assert_eq!(*got, 0);
             assert!(*grid_points >= 88);
             assert!(location.contains("x "));

@@ -124,7 +124,8 @@ impl GrayF32 {
             for x in 0..w {
                 let x0 = x.saturating_sub(r);
                 let x1 = (x + r + 1).min(w);
-                let s = integral[y1 * (w + 1) + x1] - integral[y0 * (w + 1) + x1]
+                let s = integral[y1 * (w + 1) + x1]
+                    - integral[y0 * (w + 1) + x1]
                     - integral[y1 * (w + 1) + x0]
                     + integral[y0 * (w + 1) + x0];
                 out[y * w + x] = (s / ((y1 - y0) * (x1 - x0)) as f64) as f32;

@@ -29,11 +29,7 @@ fn normaliser(pts: &[(f64, f64)]) -> Matrix3<f64> {
     let (mx, my) = pts
         .iter()
         .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
-    let md = pts
-        .iter()
-        .map(|p| (p.0 - mx).hypot(p.1 - my))
-        .sum::<f64>()
-        / n;
+    let md = pts.iter().map(|p| (p.0 - mx).hypot(p.1 - my)).sum::<f64>() / n;
     let s = if md > 0.0 {
         std::f64::consts::SQRT_2 / md
     } else {
@@ -236,7 +232,12 @@ pub fn estimate_robust(
         let l = (b.0 - a.0).hypot(b.1 - a.1) * (c.0 - a.0).hypot(c.1 - a.1);
         cr.abs() <= 1e-3 * l
     };
-    let count = |h: &Matrix3<f64>| residuals(h, src, dst).iter().filter(|&&e| e < threshold_px).count();
+    let count = |h: &Matrix3<f64>| {
+        residuals(h, src, dst)
+            .iter()
+            .filter(|&&e| e < threshold_px)
+            .count()
+    };
     // The all-points DLT is a candidate too (no outliers: one shot).
     if let Some(h) = dlt(src, dst) {
         best = Some((count(&h), h));
@@ -274,21 +275,50 @@ pub fn estimate_robust(
         }
     }
     let (_, mut h) = best?;
-    let mut inl: Vec<bool> = Vec::new();
     for _ in 0..3 {
-        inl = residuals(&h, src, dst).iter().map(|&e| e < threshold_px).collect();
-        let s: Vec<(f64, f64)> = src.iter().zip(&inl).filter(|x| *x.1).map(|x| *x.0).collect();
-        let d: Vec<(f64, f64)> = dst.iter().zip(&inl).filter(|x| *x.1).map(|x| *x.0).collect();
+        let inl: Vec<bool> = residuals(&h, src, dst)
+            .iter()
+            .map(|&e| e < threshold_px)
+            .collect();
+        let s: Vec<(f64, f64)> = src
+            .iter()
+            .zip(&inl)
+            .filter(|x| *x.1)
+            .map(|x| *x.0)
+            .collect();
+        let d: Vec<(f64, f64)> = dst
+            .iter()
+            .zip(&inl)
+            .filter(|x| *x.1)
+            .map(|x| *x.0)
+            .collect();
         if s.len() < 4 {
             return None;
         }
         let h1 = dlt(&s, &d).unwrap_or(h);
-        let h1 = if rms(&h1, &s, &d) <= rms(&h, &s, &d) { h1 } else { h };
+        let h1 = if rms(&h1, &s, &d) <= rms(&h, &s, &d) {
+            h1
+        } else {
+            h
+        };
         h = refine_lm(&h1, &s, &d, 50);
     }
-    inl = residuals(&h, src, dst).iter().map(|&e| e < threshold_px).collect();
-    let s: Vec<(f64, f64)> = src.iter().zip(&inl).filter(|x| *x.1).map(|x| *x.0).collect();
-    let d: Vec<(f64, f64)> = dst.iter().zip(&inl).filter(|x| *x.1).map(|x| *x.0).collect();
+    let inl: Vec<bool> = residuals(&h, src, dst)
+        .iter()
+        .map(|&e| e < threshold_px)
+        .collect();
+    let s: Vec<(f64, f64)> = src
+        .iter()
+        .zip(&inl)
+        .filter(|x| *x.1)
+        .map(|x| *x.0)
+        .collect();
+    let d: Vec<(f64, f64)> = dst
+        .iter()
+        .zip(&inl)
+        .filter(|x| *x.1)
+        .map(|x| *x.0)
+        .collect();
     if s.len() < 4 {
         return None;
     }
@@ -311,7 +341,12 @@ mod tests {
 
     fn grid() -> Vec<(f64, f64)> {
         (0..88)
-            .map(|k| (100.0 + 90.0 * (k % 11) as f64, 90.0 + 95.0 * (k / 11) as f64))
+            .map(|k| {
+                (
+                    100.0 + 90.0 * (k % 11) as f64,
+                    90.0 + 95.0 * (k / 11) as f64,
+                )
+            })
             .collect()
     }
 

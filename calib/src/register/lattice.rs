@@ -40,7 +40,10 @@ impl Lattice {
 
     /// Map from indices to position.
     pub fn index_map(&self) -> HashMap<(i32, i32), (f64, f64)> {
-        self.nodes.iter().map(|n| ((n.i, n.j), (n.x, n.y))).collect()
+        self.nodes
+            .iter()
+            .map(|n| ((n.i, n.j), (n.x, n.y)))
+            .collect()
     }
 }
 
@@ -60,7 +63,10 @@ impl Grid {
         Self { cell, bins }
     }
     fn nearest(&self, c: &[Candidate], x: f64, y: f64, radius: f64, skip: usize) -> Option<usize> {
-        let (bx, by) = ((x / self.cell).floor() as i64, (y / self.cell).floor() as i64);
+        let (bx, by) = (
+            (x / self.cell).floor() as i64,
+            (y / self.cell).floor() as i64,
+        );
         let nb = (radius / self.cell).ceil() as i64;
         let mut best: Option<(f64, usize)> = None;
         for gy in by - nb..=by + nb {
@@ -92,10 +98,14 @@ pub fn grow(cands: &[Candidate], tolerance: f64, seeds: usize) -> Lattice {
     let mut nn: Vec<f64> = Vec::with_capacity(cands.len());
     let (minx, maxx) = cands
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, c| (a.0.min(c.x), a.1.max(c.x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, c| {
+            (a.0.min(c.x), a.1.max(c.x))
+        });
     let (miny, maxy) = cands
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, c| (a.0.min(c.y), a.1.max(c.y)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, c| {
+            (a.0.min(c.y), a.1.max(c.y))
+        });
     let extent = (maxx - minx).max(maxy - miny).max(1.0);
     // Only the strongest 40 % vote: clutter (marker rims, border junctions) is weaker and denser.
     let mut by_strength: Vec<usize> = (0..cands.len()).collect();
@@ -143,13 +153,7 @@ pub fn grow(cands: &[Candidate], tolerance: f64, seeds: usize) -> Lattice {
     best
 }
 
-fn grow_from(
-    cands: &[Candidate],
-    grid: &Grid,
-    seed: usize,
-    d0: f64,
-    tol: f64,
-) -> Option<Lattice> {
+fn grow_from(cands: &[Candidate], grid: &Grid, seed: usize, d0: f64, tol: f64) -> Option<Lattice> {
     let s = cands[seed];
     // Neighbours of the seed within [0.5, 1.6] d0, nearest first.
     let mut nbrs: Vec<(f64, f64, f64)> = Vec::new();
@@ -205,7 +209,10 @@ fn grow_from(
                 }
                 let q = cands[k];
                 let mut nv = v;
-                let d = ((q.x - p.x) * (di + dj) as f64, (q.y - p.y) * (di + dj) as f64);
+                let d = (
+                    (q.x - p.x) * (di + dj) as f64,
+                    (q.y - p.y) * (di + dj) as f64,
+                );
                 if di != 0 {
                     nv[0] = d;
                 } else {
@@ -264,8 +271,16 @@ mod tests {
             }
         }
         // Clutter: points halfway between nodes and far away.
-        c.push(Candidate { x: 120.0, y: 69.0, strength: 5.0 });
-        c.push(Candidate { x: 900.0, y: 900.0, strength: 5.0 });
+        c.push(Candidate {
+            x: 120.0,
+            y: 69.0,
+            strength: 5.0,
+        });
+        c.push(Candidate {
+            x: 900.0,
+            y: 900.0,
+            strength: 5.0,
+        });
         let l = grow(&c, 0.3, 5);
         assert_eq!(l.nodes.len(), 54);
         let (ni, nj) = l.extent();

@@ -53,9 +53,13 @@ impl Default for DotDetector {
 
 fn cell_point(c: &[(f64, f64); 4], s: f64, t: f64) -> (f64, f64) {
     // c = [(i,j), (i+1,j), (i,j+1), (i+1,j+1)]
-    let x = (1.0 - s) * (1.0 - t) * c[0].0 + s * (1.0 - t) * c[1].0 + (1.0 - s) * t * c[2].0
+    let x = (1.0 - s) * (1.0 - t) * c[0].0
+        + s * (1.0 - t) * c[1].0
+        + (1.0 - s) * t * c[2].0
         + s * t * c[3].0;
-    let y = (1.0 - s) * (1.0 - t) * c[0].1 + s * (1.0 - t) * c[1].1 + (1.0 - s) * t * c[2].1
+    let y = (1.0 - s) * (1.0 - t) * c[0].1
+        + s * (1.0 - t) * c[1].1
+        + (1.0 - s) * t * c[2].1
         + s * t * c[3].1;
     (x, y)
 }
@@ -136,9 +140,19 @@ impl DotDetector {
             return (None, report);
         }
         let pos = dots.iter().filter(|d| d.2 > 0.0).count();
-        let odd_pol = if pos == 1 { 1.0 } else if pos == 2 { -1.0 } else { return (None, report) };
+        let odd_pol = if pos == 1 {
+            1.0
+        } else if pos == 2 {
+            -1.0
+        } else {
+            return (None, report);
+        };
         let odd = dots.iter().find(|d| d.2 == odd_pol).unwrap().0;
-        let others: Vec<(i32, i32)> = dots.iter().filter(|d| d.2 != odd_pol).map(|d| d.0).collect();
+        let others: Vec<(i32, i32)> = dots
+            .iter()
+            .filter(|d| d.2 != odd_pol)
+            .map(|d| d.0)
+            .collect();
         let a0 = (others[0].0 - odd.0, others[0].1 - odd.1);
         let a1 = (others[1].0 - odd.0, others[1].1 - odd.1);
         let unit = |a: (i32, i32)| a.0.abs() + a.1.abs() == 1;
@@ -147,7 +161,12 @@ impl DotDetector {
         }
         // Order the arms by the image cross product.
         let centre_of = |k: (i32, i32)| -> (f64, f64) {
-            let cs = [(k.0, k.1), (k.0 + 1, k.1), (k.0, k.1 + 1), (k.0 + 1, k.1 + 1)];
+            let cs = [
+                (k.0, k.1),
+                (k.0 + 1, k.1),
+                (k.0, k.1 + 1),
+                (k.0 + 1, k.1 + 1),
+            ];
             let c = cs.map(|q| map[&q]);
             cell_point(&c, 0.5, 0.5)
         };

@@ -74,9 +74,7 @@ pub enum RegisterError {
          {points} correspondences; show more of the board or set `mirrored`"
     )]
     AmbiguousOrientation { points: usize },
-    #[error(
-        "too few correspondences: expected at least {expected}, got {got} ({detail})"
-    )]
+    #[error("too few correspondences: expected at least {expected}, got {got} ({detail})")]
     TooFewPoints {
         expected: usize,
         got: usize,
@@ -200,7 +198,10 @@ pub fn analyse_capture(
     let mut det = cfg.detector;
     // Second pass at the scale of the board found (when the caller fixed no scale): smoothing at
     // 5 % of a square, flat-field over about two squares.
-    if cfg.detector.sigma_px.is_none() && cfg.detector.flat_radius_px.is_none() && coarse.nodes.len() >= 4 {
+    if cfg.detector.sigma_px.is_none()
+        && cfg.detector.flat_radius_px.is_none()
+        && coarse.nodes.len() >= 4
+    {
         let s = coarse.spacing_px;
         let d2 = SaddleDetector {
             sigma_px: Some((0.05 * s).max(2.0)),
@@ -234,7 +235,14 @@ pub fn analyse_capture(
             })
         })
         .collect();
-    finish_view(&flat, name, cands.len(), lattice, &cfg.dots, expected.min(12))
+    finish_view(
+        &flat,
+        name,
+        cands.len(),
+        lattice,
+        &cfg.dots,
+        expected.min(12),
+    )
 }
 
 fn finish_view(
@@ -322,7 +330,11 @@ pub fn register_views(
     };
     for &swap in &readings {
         let cam = keyed(cv, swap);
-        let mut keys: Vec<(i32, i32)> = cam.keys().filter(|k| slm.contains_key(k)).copied().collect();
+        let mut keys: Vec<(i32, i32)> = cam
+            .keys()
+            .filter(|k| slm.contains_key(k))
+            .copied()
+            .collect();
         keys.sort();
         let src: Vec<(f64, f64)> = keys.iter().map(|k| cam[k]).collect();
         let dst: Vec<(f64, f64)> = keys.iter().map(|k| slm[k]).collect();
@@ -405,7 +417,11 @@ pub struct HomographyFile {
 
 impl HomographyFile {
     /// Document for `reg` with the given image sizes.
-    pub fn new(reg: &Registration, camera_size_px: (usize, usize), slm_size_px: (usize, usize)) -> Self {
+    pub fn new(
+        reg: &Registration,
+        camera_size_px: (usize, usize),
+        slm_size_px: (usize, usize),
+    ) -> Self {
         let h = reg.homography;
         Self {
             schema: "svaf-homography".into(),
@@ -439,7 +455,14 @@ pub fn correspondences_csv(reg: &Registration) -> String {
     for c in &reg.correspondences {
         s.push_str(&format!(
             "{:.4},{:.4},{:.4},{:.4},{},{},{:.4},{}\n",
-            c.camera_x, c.camera_y, c.slm_x, c.slm_y, c.board_u, c.board_v, c.residual_px, c.inlier as u8
+            c.camera_x,
+            c.camera_y,
+            c.slm_x,
+            c.slm_y,
+            c.board_u,
+            c.board_v,
+            c.residual_px,
+            c.inlier as u8
         ));
     }
     s

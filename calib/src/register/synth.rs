@@ -107,7 +107,8 @@ impl SynthCapture {
             Some(q) => {
                 let mut buf = Vec::new();
                 let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, q);
-                img.write_with_encoder(enc).expect("in-memory JPEG encoding");
+                img.write_with_encoder(enc)
+                    .expect("in-memory JPEG encoding");
                 image::load_from_memory(&buf).expect("decoding our own JPEG")
             }
         }
