@@ -1,3 +1,4 @@
 pub mod calibration;
+pub mod lut;
 pub mod pattern;
 pub mod register;
