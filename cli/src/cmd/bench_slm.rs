@@ -1,0 +1,26 @@
+//! SLM kernels for `svaf-calib bench` (and `svaf-calib bench-slm`).
+
+use clap::Args;
+
+/// `(kernel, size, median_ms)`: the memcpy floor of the output, the per-frame pattern (focus
+/// map -> steps -> warp -> phase -> grey, warp prepared for the homography), the same with the
+/// preparation for a new homography, and the render stage alone. Medians over 31 runs.
+#[allow(dead_code)] // called by `svaf-calib bench` (the lead's), once merged
+pub fn bench_pattern() -> Vec<(String, String, f64)> {
+    svaf_calib::pattern::bench::run(31)
+}
+
+#[derive(Args, Debug)]
+pub struct BenchSlmArgs {
+    /// Runs per kernel.
+    #[arg(long, default_value_t = 31)]
+    pub runs: usize,
+}
+
+pub fn run(args: BenchSlmArgs) -> anyhow::Result<()> {
+    println!("{:<28} {:<28} {:>10}", "kernel", "size", "median_ms");
+    for (k, s, ms) in svaf_calib::pattern::bench::run(args.runs) {
+        println!("{k:<28} {s:<28} {ms:>10.3}");
+    }
+    Ok(())
+}

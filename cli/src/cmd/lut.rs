@@ -1,0 +1,117 @@
+//! `svaf-calib lut`: dioptre <-> ramp and grey <-> phase tables with provenance.
+
+use super::slm_io::{load_calibration, npy_bytes, write_all_atomic};
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use svaf_calib::lut::{DioptreLut, GreyLut, PhaseResponse};
+
+#[derive(Args, Debug)]
+pub struct LutArgs {
+    /// Calibration file (`calib.json`); without it the nominal prototype figures are used.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Focus offset (dioptres at rest) for the nominal calibration.
+    #[arg(long, default_value_t = 2.0)]
+    pub focus_offset_d: f64,
+    /// Wavelength of the tables, metres (default: the calibration's design wavelength).
+    #[arg(long)]
+    pub wavelength_m: Option<f64>,
+    /// Lowest pupil throughput (relative to rest) that counts as usable.
+    #[arg(long, default_value_t = 0.76)]
+    pub throughput_floor: f64,
+    /// Largest ramp shown, cycles per SLM pixel (0.25 = 4-pixel periods).
+    #[arg(long, default_value_t = 0.25)]
+    pub max_ramp_cpx: f64,
+    /// Rows of the dioptre table.
+    #[arg(long, default_value_t = 101)]
+    pub samples: usize,
+    /// Measured SLM response: CSV of `grey,phase_rad`.
+    #[arg(long)]
+    pub grey_response: Option<PathBuf>,
+    /// Wavelength (metres) at which `--grey-response` was measured.
+    #[arg(long)]
+    pub response_wavelength_m: Option<f64>,
+    /// Linear model: the grey level of 2 pi at the design wavelength (used without
+    /// `--grey-response`).
+    #[arg(long, default_value_t = 256.0)]
+    pub two_pi_grey: f64,
+    /// Output directory.
+    #[arg(long, default_value = ".")]
+    pub out_dir: PathBuf,
+    /// Overwrite existing outputs.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(args: LutArgs) -> Result<()> {
+    let (cal, prov) = load_calibration(
+        args.calib.as_deref(),
+        args.focus_offset_d,
+        args.wavelength_m,
+    )?;
+    let dl = DioptreLut::build(
+        &cal,
+        prov.clone(),
+        args.throughput_floor,
+        args.max_ramp_cpx,
+        args.samples,
+    )
+    .context("building the dioptre table")?;
+    let resp = match &args.grey_response {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading `{}`", p.display()))?;
+            let wl = args.response_wavelength_m.context(
+                "--grey-response needs --response-wavelength-m (the wavelength it was measured at)",
+            )?;
+            PhaseResponse::from_csv(&text, &p.display().to_string(), wl)?
+        }
+        None => PhaseResponse::linear(args.two_pi_grey, cal.optics.wavelength_m)?,
+    };
+    let gl = GreyLut::build(&resp, prov.clone()).context("building the grey table")?;
+    let d = &args.out_dir;
+    let grey_arr =
+        ndarray::Array2::from_shape_fn(
+            (256, 2),
+            |(g, j)| {
+                if j == 0 {
+                    g as f64
+                } else {
+                    gl.phase_rad[g]
+                }
+            },
+        );
+    let sidecar = |what: &str| -> Result<Vec<u8>> {
+        Ok(serde_json::to_vec_pretty(&serde_json::json!({
+            "provenance": prov,
+            "columns": what,
+        }))?)
+    };
+    let outputs = vec![
+        (d.join("dioptre_lut.csv"), dl.to_csv().into_bytes()),
+        (d.join("dioptre_lut.json"), serde_json::to_vec_pretty(&dl)?),
+        (d.join("dioptre_lut.npy"), npy_bytes(&dl.to_array())?),
+        (
+            d.join("dioptre_lut.npy.json"),
+            sidecar("dioptre_d, ramp_cycles_per_px, period_px, throughput")?,
+        ),
+        (d.join("grey_lut.csv"), gl.to_csv().into_bytes()),
+        (d.join("grey_lut.json"), serde_json::to_vec_pretty(&gl)?),
+        (d.join("grey_lut.npy"), npy_bytes(&grey_arr)?),
+        (d.join("grey_lut.npy.json"), sidecar("grey, phase_rad")?),
+    ];
+    write_all_atomic(&outputs, args.force)?;
+    println!(
+        "usable range {:.3} .. {:.3} D (ramps {:.4} .. {:.4} cycles/px, throughput >= {}) at {:e} m; calibration {}",
+        dl.usable_range_d.0,
+        dl.usable_range_d.1,
+        dl.usable_ramp_cpx.0,
+        dl.usable_ramp_cpx.1,
+        args.throughput_floor,
+        prov.wavelength_m,
+        prov.calibration_sha256
+    );
+    println!("wrote {} files to {}", outputs.len(), d.display());
+    Ok(())
+}

@@ -1,0 +1,138 @@
+//! `svaf-calib pattern`: the 8-bit SLM pattern for a camera-space focus map.
+
+use super::slm_io::{load_calibration, load_focus_map, write_all_atomic};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use svaf_calib::lut::{DioptreLut, GreyLut};
+use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
+use svaf_calib::register::HomographyFile;
+use svaf_model::slm::{PhaseLut, RampAxis};
+
+#[derive(Args, Debug)]
+pub struct PatternArgs {
+    /// Focus map in camera coordinates, dioptres: `.npy` (2-D float), or an 8/16-bit PNG or
+    /// TIFF read as `--map-offset-d + --map-scale-d * value`.
+    #[arg(long)]
+    pub focus: PathBuf,
+    #[arg(long)]
+    pub map_scale_d: Option<f64>,
+    #[arg(long, default_value_t = 0.0)]
+    pub map_offset_d: f64,
+    /// `homography.json` from `svaf-calib register`.
+    #[arg(long)]
+    pub homography: PathBuf,
+    /// Calibration file; without it the nominal prototype figures are used.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Focus offset (dioptres at rest) for the nominal calibration.
+    #[arg(long, default_value_t = 2.0)]
+    pub focus_offset_d: f64,
+    /// `grey_lut.json` from `svaf-calib lut` (default: linear, 2 pi at `--two-pi-grey`).
+    #[arg(long)]
+    pub grey_lut: Option<PathBuf>,
+    #[arg(long, default_value_t = 256.0)]
+    pub two_pi_grey: f64,
+    /// Working range `lo,hi` in dioptres (default: the usable range at `--throughput-floor`).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    pub range_d: Option<Vec<f64>>,
+    #[arg(long, default_value_t = 0.76)]
+    pub throughput_floor: f64,
+    /// The prototype's integer-period ramps instead of continuous ones.
+    #[arg(long)]
+    pub integer_periods: bool,
+    /// Ramp along SLM rows (the prototype) or columns.
+    #[arg(long, default_value = "rows", value_parser = ["rows", "cols"])]
+    pub axis: String,
+    /// Fail on NaN or out-of-range focus values instead of clipping and counting them.
+    #[arg(long)]
+    pub strict: bool,
+    /// Output 8-bit PNG.
+    #[arg(long, default_value = "pattern.png")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(args: PatternArgs) -> Result<()> {
+    let (cal, prov) = load_calibration(args.calib.as_deref(), args.focus_offset_d, None)?;
+    let map = RampMap::from_calibration(&cal)?;
+    let hbytes = std::fs::read(&args.homography)
+        .with_context(|| format!("reading `{}`", args.homography.display()))?;
+    let hdoc: HomographyFile = serde_json::from_slice(&hbytes)
+        .with_context(|| format!("parsing `{}`", args.homography.display()))?;
+    let focus = load_focus_map(&args.focus, args.map_scale_d, args.map_offset_d)?;
+    if (focus.width, focus.height) != hdoc.camera_size_px {
+        bail!(
+            "size mismatch: focus map `{}` is {} x {}, expected the homography's camera size {} x {} (`{}`)",
+            args.focus.display(),
+            focus.width,
+            focus.height,
+            hdoc.camera_size_px.0,
+            hdoc.camera_size_px.1,
+            args.homography.display()
+        );
+    }
+    let range = match &args.range_d {
+        Some(v) => (v[0].min(v[1]), v[0].max(v[1])),
+        None => {
+            DioptreLut::build(&cal, prov.clone(), args.throughput_floor, 0.25, 2)?.usable_range_d
+        }
+    };
+    let lut = match &args.grey_lut {
+        Some(p) => {
+            let g: GreyLut = serde_json::from_slice(
+                &std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?,
+            )
+            .with_context(|| format!("parsing `{}`", p.display()))?;
+            g.phase_lut()?
+        }
+        None => PhaseLut::linear(12, args.two_pi_grey)?,
+    };
+    let axis = if args.axis == "cols" {
+        RampAxis::Cols
+    } else {
+        RampAxis::Rows
+    };
+    let geom = SlmGeometry::new(hdoc.slm_size_px.0, hdoc.slm_size_px.1, axis);
+    let mode = if args.integer_periods {
+        RampMode::IntegerPeriod {
+            max_period_px: 4096,
+        }
+    } else {
+        RampMode::Continuous
+    };
+    let gen = Generator::new(
+        geom,
+        &hdoc.matrix(),
+        hdoc.camera_size_px,
+        map,
+        range,
+        mode,
+        lut,
+    )
+    .with_context(|| format!("preparing the warp from `{}`", args.homography.display()))?;
+    let mut out = vec![0u8; geom.width * geom.height];
+    let rep = gen
+        .generate(&focus, args.strict, &mut out)
+        .with_context(|| format!("focus map `{}`", args.focus.display()))?;
+    let img = image::GrayImage::from_raw(geom.width as u32, geom.height as u32, out)
+        .context("pattern buffer size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    write_all_atomic(&[(args.out.clone(), png)], args.force)?;
+    println!(
+        "wrote {} ({} x {}, range {:.3}..{:.3} D, {}); clipped: {} NaN, {} below, {} above; calibration {}",
+        args.out.display(),
+        geom.width,
+        geom.height,
+        range.0,
+        range.1,
+        if args.integer_periods { "integer periods" } else { "continuous" },
+        rep.nan,
+        rep.below,
+        rep.above,
+        prov.calibration_sha256
+    );
+    Ok(())
+}

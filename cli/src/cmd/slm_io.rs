@@ -1,0 +1,177 @@
+//! File helpers shared by the registration, LUT and pattern subcommands: atomic writes that never
+//! overwrite without `--force` and leave no partial files, calibration and focus-map loading.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use svaf_calib::calibration::Calibration;
+use svaf_calib::lut::{sha256_hex, Provenance};
+use svaf_calib::pattern::FocusMap;
+use svaf_model::OpticsConfig;
+
+/// Write every `(path, bytes)` or none: refuse existing outputs unless `force`, write each to a
+/// temporary file in its own directory, then rename them all. On any error the temporaries are
+/// removed and no output is touched.
+pub fn write_all_atomic(outputs: &[(PathBuf, Vec<u8>)], force: bool) -> Result<()> {
+    for (p, _) in outputs {
+        if p.exists() && !force {
+            bail!(
+                "output `{}` exists: expected a new path, or pass --force to overwrite",
+                p.display()
+            );
+        }
+    }
+    let mut temps: Vec<PathBuf> = Vec::new();
+    let result = (|| -> Result<()> {
+        for (p, bytes) in outputs {
+            let dir = p
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            if !dir.is_dir() {
+                bail!("output directory `{}` does not exist", dir.display());
+            }
+            let name = p.file_name().context("output path has no file name")?;
+            let tmp = dir.join(format!(
+                ".{}.tmp-{}",
+                name.to_string_lossy(),
+                std::process::id()
+            ));
+            temps.push(tmp.clone());
+            std::fs::write(&tmp, bytes)
+                .with_context(|| format!("writing temporary file `{}`", tmp.display()))?;
+        }
+        for ((p, _), tmp) in outputs.iter().zip(&temps) {
+            std::fs::rename(tmp, p)
+                .with_context(|| format!("renaming `{}` to `{}`", tmp.display(), p.display()))?;
+        }
+        Ok(())
+    })();
+    if result.is_err() {
+        for t in &temps {
+            let _ = std::fs::remove_file(t);
+        }
+    }
+    result
+}
+
+/// The calibration from `path`, or the nominal one (prototype optics, `offset_d`) with
+/// provenance `"nominal"`.
+pub fn load_calibration(
+    path: Option<&Path>,
+    offset_d: f64,
+    wavelength_m: Option<f64>,
+) -> Result<(Calibration, Provenance)> {
+    let (cal, sha, p) = match path {
+        Some(p) => {
+            let bytes = std::fs::read(p)
+                .with_context(|| format!("reading calibration `{}`", p.display()))?;
+            let cal: Calibration = serde_json::from_slice(&bytes)
+                .with_context(|| format!("parsing calibration `{}`", p.display()))?;
+            if cal.schema != "svaf-calibration" {
+                bail!(
+                    "{}: field `schema`: expected \"svaf-calibration\", got {:?}",
+                    p.display(),
+                    cal.schema
+                );
+            }
+            (cal, sha256_hex(&bytes), Some(p.display().to_string()))
+        }
+        None => (
+            Calibration::nominal(OpticsConfig::prototype(), offset_d),
+            "nominal".to_string(),
+            None,
+        ),
+    };
+    let wl = wavelength_m.unwrap_or(cal.optics.wavelength_m);
+    let prov = Provenance {
+        calibration_sha256: sha,
+        calibration_path: p,
+        wavelength_m: wl,
+        tool: format!("svaf-calib {}", env!("CARGO_PKG_VERSION")),
+    };
+    Ok((cal, prov))
+}
+
+/// A focus map in dioptres from `.npy` (2-D f32 or f64), or an integer PNG/TIFF (8 or 16 bit)
+/// read as `offset_d + scale_d * value`.
+pub fn load_focus_map(path: &Path, scale_d: Option<f64>, offset_d: f64) -> Result<FocusMap> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    if ext == "npy" {
+        use ndarray_npy::ReadNpyExt;
+        let f = std::fs::File::open(path)
+            .with_context(|| format!("opening focus map `{}`", path.display()))?;
+        let a: ndarray::Array2<f64> = match ndarray::Array2::<f64>::read_npy(&f) {
+            Ok(a) => a,
+            Err(_) => {
+                let f = std::fs::File::open(path)?;
+                ndarray::Array2::<f32>::read_npy(f)
+                    .with_context(|| {
+                        format!(
+                            "{}: expected a 2-D .npy array of float32 or float64 dioptres",
+                            path.display()
+                        )
+                    })?
+                    .mapv(|v| v as f64)
+            }
+        };
+        let (h, w) = a.dim();
+        return Ok(FocusMap {
+            width: w,
+            height: h,
+            dioptres: a.iter().map(|&v| v as f32).collect(),
+        });
+    }
+    let img =
+        image::open(path).with_context(|| format!("reading focus map `{}`", path.display()))?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let float = matches!(
+        img.color(),
+        image::ColorType::Rgb32F | image::ColorType::Rgba32F
+    );
+    let dioptres: Vec<f32> = if float {
+        img.to_rgb32f()
+            .pixels()
+            .map(|p| (offset_d + p.0[0] as f64) as f32)
+            .collect()
+    } else {
+        let scale = scale_d.with_context(|| {
+            format!(
+                "{}: an integer image needs --map-scale-d (dioptres per grey count)",
+                path.display()
+            )
+        })?;
+        img.to_luma16()
+            .pixels()
+            .map(|p| {
+                let v = if matches!(
+                    img.color(),
+                    image::ColorType::L8
+                        | image::ColorType::Rgb8
+                        | image::ColorType::Rgba8
+                        | image::ColorType::La8
+                ) {
+                    (p.0[0] / 257) as f64
+                } else {
+                    p.0[0] as f64
+                };
+                (offset_d + scale * v) as f32
+            })
+            .collect()
+    };
+    Ok(FocusMap {
+        width: w,
+        height: h,
+        dioptres,
+    })
+}
+
+/// Bytes of a 2-D f64 array in `.npy` form.
+pub fn npy_bytes(a: &ndarray::Array2<f64>) -> Result<Vec<u8>> {
+    use ndarray_npy::WriteNpyExt;
+    let mut v = Vec::new();
+    a.write_npy(&mut v).context("encoding .npy")?;
+    Ok(v)
+}
