@@ -1,4 +1,5 @@
 pub mod calibration;
+pub mod freeform;
 pub mod lut;
 pub mod pattern;
 pub mod register;
