@@ -310,17 +310,17 @@ pub fn focus_to_increments_into(
             }
             match mode {
                 RampMode::Continuous => {
+                    // round((d - offset) / gain * 2^32) modulo 2^32, branch-free: adding
+                    // 1.5 * 2^52 leaves the rounded integer (two's complement, so wrapping) in
+                    // the low mantissa bits (|value| < 2^51). Vectorises; no libm rounding.
+                    const MAGIC: f64 = 6_755_399_441_055_744.0;
                     for (o, &d) in dst.iter_mut().zip(src) {
                         let d = d as f64;
-                        let dc = if d.is_nan() {
-                            offset
-                        } else {
-                            d.max(lo).min(hi)
-                        };
-                        // round((d - offset) / gain * 2^32) as a wrapping u32, without libm.
-                        let t = (dc - offset) * scale + 0.5;
-                        let i = t as i64;
-                        *o = (i - ((i as f64) > t) as i64) as u32;
+                        #[allow(clippy::eq_op)]
+                        let dc = if d == d { d } else { offset };
+                        let dc = if dc < lo { lo } else { dc };
+                        let dc = if dc > hi { hi } else { dc };
+                        *o = ((dc - offset) * scale + MAGIC).to_bits() as u32;
                     }
                 }
                 RampMode::IntegerPeriod { max_period_px } => {
@@ -810,6 +810,11 @@ pub fn render(
         }))
     };
     let table = &*table;
+    // The linear SLM with 2 pi at grey 256 is a shift of the phase (bin k -> grey k >> 4): a
+    // gather-free path the compiler vectorises. Same output as the table, by construction.
+    if table.iter().enumerate().all(|(k, &g)| g as usize == k >> 4) {
+        return render_generic(geom, warp, steps, outside, out, |p| (p >> 24) as u8);
+    }
     render_generic(geom, warp, steps, outside, out, |p| {
         table[(p >> 20) as usize]
     })
@@ -1177,8 +1182,9 @@ pub mod bench {
 
     /// `(kernel, size, median_ms)` rows: the memcpy floor of the 4000 x 2464 output; the whole
     /// per-frame pattern (focus map -> steps -> warp -> phase -> grey) with the warp prepared for
-    /// the homography; the same including the preparation for a new homography; the render
-    /// stage alone.
+    /// the homography, linear grey response (2 pi at grey 256: the shift path); the same with a
+    /// non-linear grey table (the gather path); the same including the preparation for a new
+    /// homography; the render stage alone (linear).
     pub fn run(runs: usize) -> Vec<(String, String, f64)> {
         let gen = prototype_generator();
         let focus = prototype_focus_map();
@@ -1209,6 +1215,16 @@ pub mod bench {
                 .expect("generate");
             std::hint::black_box(&out);
         });
+        // A non-linear (measured-like) grey response takes the table path.
+        let mut gen_table = gen.clone();
+        gen_table.lut =
+            PhaseLut::from_fn(12, |c| (255.0 * c.powf(0.8)).round() as u8).expect("table LUT");
+        let table = median_ms(runs, || {
+            gen_table
+                .generate_with(std::hint::black_box(&focus), false, &mut scratch, &mut out)
+                .expect("generate");
+            std::hint::black_box(&out);
+        });
         let (steps, _) =
             focus_to_increments(&focus, &gen.map, gen.range_d, gen.mode, false).expect("steps");
         let render_only = median_ms(runs, || {
@@ -1226,6 +1242,7 @@ pub mod bench {
         vec![
             ("memcpy_output".into(), format!("{n} bytes"), copy),
             ("slm_pattern".into(), size.clone(), full),
+            ("slm_pattern_table_lut".into(), size.clone(), table),
             ("slm_pattern_new_homography".into(), size.clone(), cold),
             ("slm_pattern_render_only".into(), size, render_only),
         ]
