@@ -522,18 +522,28 @@ fn row_crossings(
 }
 
 /// The warp's nearest-neighbour structure, prepared once per homography: for every SLM row and
-/// column strip, the runs of pixels that share a nearest camera pixel, as (end column relative to
-/// the strip, camera pixel index or [`OUTSIDE`]). Per frame only the values change, so the
-/// per-frame warp is a fill from these runs.
+/// column strip, the runs of pixels that share a nearest camera pixel. Per frame only the values
+/// change, so the per-frame warp is a fill from these runs.
+///
+/// Runs are delta-coded to keep the per-frame memory stream small (2 bytes per run instead of 6):
+/// a run is `(length, delta)` with the camera index advancing by `delta` (a column crossing is
+/// +-1); runs longer than 255 px are split, and a camera index that is not within +-127 of the
+/// previous one (camera-row changes, [`OUTSIDE`]) is an escape (`delta == ESCAPE`) whose absolute
+/// index is the next entry of `escapes`.
 #[derive(Debug, Clone, PartialEq)]
 struct Runs {
     strip_w: usize,
     nstrips: usize,
-    /// Start of the runs of (row, strip) at `offsets[row * nstrips + strip]`.
+    /// Start of the codes of (row, strip) at `offsets[row * nstrips + strip]`, and of its escapes
+    /// at `esc_offsets[..]`.
     offsets: Vec<u32>,
-    ends: Vec<u16>,
-    cams: Vec<u32>,
+    esc_offsets: Vec<u32>,
+    lens: Vec<u8>,
+    deltas: Vec<i8>,
+    escapes: Vec<u32>,
 }
+
+const ESCAPE: i8 = i8::MIN;
 
 /// Camera index of SLM pixels that see no camera pixel.
 const OUTSIDE: u32 = u32::MAX;
@@ -635,13 +645,51 @@ impl Runs {
             cams.extend_from_slice(&c);
         }
         offsets.push(ends.len() as u32);
-        Self {
+        // Delta coding (see the type's notes).
+        let mut code = Runs {
             strip_w,
             nstrips,
-            offsets,
-            ends,
-            cams,
+            offsets: Vec::with_capacity(offsets.len()),
+            esc_offsets: Vec::with_capacity(offsets.len()),
+            lens: Vec::with_capacity(total),
+            deltas: Vec::with_capacity(total),
+            escapes: Vec::new(),
+        };
+        for k in 0..offsets.len() - 1 {
+            code.offsets.push(code.lens.len() as u32);
+            code.esc_offsets.push(code.escapes.len() as u32);
+            let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
+            let mut start = 0usize;
+            let mut prev: Option<u32> = None;
+            for r in a..b {
+                let (e, c) = (ends[r] as usize, cams[r]);
+                let mut len = e - start;
+                start = e;
+                while len > 0 {
+                    let l = len.min(255);
+                    len -= l;
+                    let delta = match prev {
+                        Some(p) if p != OUTSIDE && c != OUTSIDE => {
+                            let d = c as i64 - p as i64;
+                            (-127..=127).contains(&d).then_some(d as i8)
+                        }
+                        _ => None,
+                    };
+                    code.lens.push(l as u8);
+                    match delta {
+                        Some(d) => code.deltas.push(d),
+                        None => {
+                            code.deltas.push(ESCAPE);
+                            code.escapes.push(c);
+                        }
+                    }
+                    prev = Some(c);
+                }
+            }
         }
+        code.offsets.push(code.lens.len() as u32);
+        code.esc_offsets.push(code.escapes.len() as u32);
+        code
     }
 
     /// Fill `buf` (at least strip width + 4 long) with the steps of (row `y`, strip `s`).
@@ -649,16 +697,23 @@ impl Runs {
     fn fill(&self, y: usize, s: usize, steps: &[u32], outside: u32, buf: &mut [u32]) {
         let k = y * self.nstrips + s;
         let (a, b) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
+        let mut esc = self.escapes[self.esc_offsets[k] as usize..].iter();
         let mut start = 0usize;
-        for (&e, &c) in self.ends[a..b].iter().zip(&self.cams[a..b]) {
-            let v = if c == OUTSIDE {
+        let mut cam = 0u32;
+        for (&l, &d) in self.lens[a..b].iter().zip(&self.deltas[a..b]) {
+            cam = if d == ESCAPE {
+                *esc.next().expect("escape entry")
+            } else {
+                cam.wrapping_add(d as i32 as u32)
+            };
+            let v = if cam == OUTSIDE {
                 outside
             } else {
-                steps[c as usize]
+                steps[cam as usize]
             };
             // Runs are short (about the SLM-to-camera scale, ~3 px): whole 4-wide stores that
             // may spill into the next run, which then overwrites them; `buf` has 4 of padding.
-            let e = e as usize;
+            let e = start + l as usize;
             let mut x = start;
             while x < e {
                 buf[x..x + 4].copy_from_slice(&[v; 4]);
@@ -1023,6 +1078,46 @@ mod tests {
             // The camera frame does not cover the whole SLM here: outside pixels exist.
             assert!(slow.iter().any(|p| *p == 0.0));
         }
+    }
+
+    #[test]
+    fn long_runs_and_outside_regions_match_the_twin() {
+        // Each camera pixel spans 300 SLM columns (runs longer than one code) and the camera
+        // covers only part of the SLM (escapes to and from the outside).
+        let g = SlmGeometry::new(1500, 40, RampAxis::Rows);
+        let hm = Matrix3::new(300.0, 0.0, 200.0, 0.0, 10.0, 5.0, 0.0, 0.0, 1.0);
+        let warp = Warp::new(&hm, (4, 3), &g).unwrap();
+        let map = RampMap {
+            offset_d: 2.0,
+            gain_d_per_cpx: 11.93,
+        };
+        let f = FocusMap {
+            width: 4,
+            height: 3,
+            dioptres: (0..12).map(|k| 0.3 * k as f32).collect(),
+        };
+        let (steps, _) =
+            focus_to_increments(&f, &map, (0.0, 4.0), RampMode::Continuous, false).unwrap();
+        let outside = slm::cycles_to_fixed(0.0123);
+        let fast = render_phase(&g, &warp, &steps, outside).unwrap();
+        let slow = render_naive_phase(
+            &g,
+            &warp,
+            &f,
+            &map,
+            (0.0, 4.0),
+            RampMode::Continuous,
+            0.0123,
+        )
+        .unwrap();
+        let worst = fast
+            .iter()
+            .zip(&slow)
+            .map(|(a, b)| circ(slm::fixed_to_cycles(*a), *b))
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "worst {worst}");
+        assert!(warp.runs.lens.iter().any(|&l| l == 255));
+        assert!(warp.runs.escapes.contains(&OUTSIDE));
     }
 
     #[test]
