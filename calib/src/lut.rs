@@ -198,6 +198,14 @@ impl DioptreMap {
         crate::pattern::RampMap {
             offset_d: self.focus_offset_d,
             gain_d_per_cpx: self.focus_gain_d_per_cpx,
+            field: self
+                .has_field_terms()
+                .then_some(crate::pattern::FieldOffset {
+                    tilt_x_d_per_px: self.tilt_x_d_per_px,
+                    tilt_y_d_per_px: self.tilt_y_d_per_px,
+                    curvature_d_per_px2: self.curvature_d_per_px2,
+                    centre_px: self.centre_px,
+                }),
         }
     }
 }

@@ -6,8 +6,8 @@
 //! pixel, the *nearest* camera pixel (as the prototype does), whose focus sets the local ramp.
 //!
 //! **Stages.** (1) [`focus_to_increments`]: per camera pixel, dioptres -> ramp frequency
-//! `nu = (D - focus_offset) / focus_gain` (cycles per SLM pixel; [`RampMap`], from the
-//! calibration) -> a wrapping fixed-point phase step (`2^32` = one cycle, see
+//! `nu = (D - focus_offset(x, y)) / focus_gain` (cycles per SLM pixel; [`RampMap`], from the
+//! calibration, with its field terms when it has any) -> a wrapping fixed-point phase step (`2^32` = one cycle, see
 //! `svaf_model::slm`). NaN and out-of-range dioptres are clipped and counted, or rejected when
 //! `strict`. Optionally the prototype's integer-period rounding ([`RampMode::IntegerPeriod`]).
 //! (2) [`render`]: for each SLM row, the runs of SLM pixels that share a nearest camera pixel are
@@ -113,15 +113,38 @@ impl SlmGeometry {
     }
 }
 
-/// The dioptre <-> ramp map at the image centre: `D = offset_d + gain_d_per_cpx * nu`.
+/// Field dependence of the focus offset (from the calibration's field terms):
+/// `offset(x, y) = offset_d + tilt_x (x - cx) + tilt_y (y - cy) + curvature r^2`, `r^2 = (x - cx)^2
+/// + (y - cy)^2`, with `(x, y)` camera pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldOffset {
+    pub tilt_x_d_per_px: f64,
+    pub tilt_y_d_per_px: f64,
+    pub curvature_d_per_px2: f64,
+    pub centre_px: (f64, f64),
+}
+
+/// The dioptre <-> ramp map: `D = offset(x, y) + gain_d_per_cpx * nu`, with `offset = offset_d`
+/// at the image centre and everywhere when there are no field terms.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RampMap {
     pub offset_d: f64,
     pub gain_d_per_cpx: f64,
+    pub field: Option<FieldOffset>,
 }
 
 impl RampMap {
-    /// From a calibration; fails when the map is not identified.
+    /// A map without field terms.
+    pub fn centre(offset_d: f64, gain_d_per_cpx: f64) -> Self {
+        Self {
+            offset_d,
+            gain_d_per_cpx,
+            field: None,
+        }
+    }
+
+    /// From a calibration (with its field terms, when it has any); fails when the map is not
+    /// identified.
     pub fn from_calibration(c: &crate::calibration::Calibration) -> Result<Self, PatternError> {
         let offset_d = c
             .parameters
@@ -141,12 +164,48 @@ impl RampMap {
                     got: f64::NAN,
                     expected: "an identified value".into(),
                 })?;
+        let ft = &c.field_terms;
+        let v = |e: &Option<crate::calibration::Estimate>| e.and_then(|e| e.value()).unwrap_or(0.0);
+        let (tx, ty, cu) = (
+            v(&ft.focus_tilt_x_d_per_px),
+            v(&ft.focus_tilt_y_d_per_px),
+            v(&ft.field_curvature_d_per_px2),
+        );
+        let field = (tx != 0.0 || ty != 0.0 || cu != 0.0).then(|| FieldOffset {
+            tilt_x_d_per_px: tx,
+            tilt_y_d_per_px: ty,
+            curvature_d_per_px2: cu,
+            centre_px: ft
+                .sensor_size_px
+                .map(|(w, h)| ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0))
+                .unwrap_or((0.0, 0.0)),
+        });
         let m = Self {
             offset_d,
             gain_d_per_cpx,
+            field,
         };
         m.validate()?;
         Ok(m)
+    }
+
+    /// Focus offset (dioptres) at camera pixel `(x, y)`.
+    pub fn offset_at(&self, x: f64, y: f64) -> f64 {
+        match &self.field {
+            None => self.offset_d,
+            Some(f) => {
+                let (dx, dy) = (x - f.centre_px.0, y - f.centre_px.1);
+                self.offset_d
+                    + f.tilt_x_d_per_px * dx
+                    + f.tilt_y_d_per_px * dy
+                    + f.curvature_d_per_px2 * (dx * dx + dy * dy)
+            }
+        }
+    }
+
+    /// Ramp (cycles per SLM pixel) focusing camera pixel `(x, y)` at `d` dioptres.
+    pub fn ramp_at(&self, d: f64, x: f64, y: f64) -> f64 {
+        (d - self.offset_at(x, y)) / self.gain_d_per_cpx
     }
 
     pub fn validate(&self) -> Result<(), PatternError> {
@@ -309,6 +368,20 @@ pub fn focus_to_increments_into(
                 }
             }
             match mode {
+                RampMode::Continuous if map.field.is_some() => {
+                    // Field terms: the offset depends on the camera pixel (the slower path).
+                    for (k, (o, &d)) in dst.iter_mut().zip(src).enumerate() {
+                        let i = c * chunk + k;
+                        let (x, y) = ((i % focus.width) as f64, (i / focus.width) as f64);
+                        let d = d as f64;
+                        let nu = if d.is_nan() {
+                            0.0
+                        } else {
+                            map.ramp_at(d.clamp(lo, hi), x, y)
+                        };
+                        *o = slm::cycles_to_fixed(nu);
+                    }
+                }
                 RampMode::Continuous => {
                     // round((d - offset) / gain * 2^32) modulo 2^32, branch-free: adding
                     // 1.5 * 2^52 leaves the rounded integer (two's complement, so wrapping) in
@@ -324,17 +397,16 @@ pub fn focus_to_increments_into(
                     }
                 }
                 RampMode::IntegerPeriod { max_period_px } => {
-                    for (o, &d) in dst.iter_mut().zip(src) {
+                    for (k, (o, &d)) in dst.iter_mut().zip(src).enumerate() {
+                        let i = c * chunk + k;
+                        let (x, y) = ((i % focus.width) as f64, (i / focus.width) as f64);
                         let d = d as f64;
-                        let dc = if d.is_nan() {
-                            offset
+                        let nu = if d.is_nan() {
+                            0.0
                         } else {
-                            d.max(lo).min(hi)
+                            map.ramp_at(d.clamp(lo, hi), x, y)
                         };
-                        *o = slm::cycles_to_fixed(slm::integer_period_ramp(
-                            map.ramp(dc),
-                            max_period_px,
-                        ));
+                        *o = slm::cycles_to_fixed(slm::integer_period_ramp(nu, max_period_px));
                     }
                 }
             }
@@ -913,7 +985,7 @@ pub fn render_naive_phase(
                 let n = if d.is_nan() {
                     0.0
                 } else {
-                    map.ramp(d.clamp(range_d.0, range_d.1))
+                    map.ramp_at(d.clamp(range_d.0, range_d.1), u, v)
                 };
                 match mode {
                     RampMode::Continuous => n,
@@ -1050,10 +1122,7 @@ mod tests {
 
     #[test]
     fn fast_matches_naive_twin_both_axes() {
-        let map = RampMap {
-            offset_d: 2.0,
-            gain_d_per_cpx: 11.93,
-        };
+        let map = RampMap::centre(2.0, 11.93);
         for axis in [RampAxis::Rows, RampAxis::Cols] {
             let (mut g, hm) = setup(230, 170);
             g = SlmGeometry::new(g.width, g.height, axis);
@@ -1081,16 +1150,48 @@ mod tests {
     }
 
     #[test]
+    fn field_terms_shift_the_ramp_per_camera_pixel() {
+        let (g, hm) = setup(230, 170);
+        let map = RampMap {
+            field: Some(FieldOffset {
+                tilt_x_d_per_px: 0.01,
+                tilt_y_d_per_px: -0.02,
+                curvature_d_per_px2: 1e-4,
+                centre_px: (29.5, 24.5),
+            }),
+            ..RampMap::centre(2.0, 11.93)
+        };
+        let warp = Warp::new(&hm, (60, 50), &g).unwrap();
+        let f = smooth_focus(60, 50);
+        let (steps, _) =
+            focus_to_increments(&f, &map, (0.0, 4.0), RampMode::Continuous, false).unwrap();
+        // Per camera pixel, the step is the ramp for the local offset.
+        for (k, &s) in steps.steps.iter().enumerate() {
+            let (x, y) = ((k % 60) as f64, (k / 60) as f64);
+            let want = (f.dioptres[k] as f64 - map.offset_at(x, y)) / 11.93;
+            let got = slm::fixed_to_cycles(s);
+            assert!(circ(got, want) < 1e-9, "{k}");
+        }
+        assert!((map.offset_at(0.0, 0.0) - map.offset_at(59.0, 0.0)).abs() > 0.5);
+        let fast = render_phase(&g, &warp, &steps, 0).unwrap();
+        let slow =
+            render_naive_phase(&g, &warp, &f, &map, (0.0, 4.0), RampMode::Continuous, 0.0).unwrap();
+        let worst = fast
+            .iter()
+            .zip(&slow)
+            .map(|(a, b)| circ(slm::fixed_to_cycles(*a), *b))
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-5, "worst {worst}");
+    }
+
+    #[test]
     fn long_runs_and_outside_regions_match_the_twin() {
         // Each camera pixel spans 300 SLM columns (runs longer than one code) and the camera
         // covers only part of the SLM (escapes to and from the outside).
         let g = SlmGeometry::new(1500, 40, RampAxis::Rows);
         let hm = Matrix3::new(300.0, 0.0, 200.0, 0.0, 10.0, 5.0, 0.0, 0.0, 1.0);
         let warp = Warp::new(&hm, (4, 3), &g).unwrap();
-        let map = RampMap {
-            offset_d: 2.0,
-            gain_d_per_cpx: 11.93,
-        };
+        let map = RampMap::centre(2.0, 11.93);
         let f = FocusMap {
             width: 4,
             height: 3,
@@ -1123,10 +1224,7 @@ mod tests {
     #[test]
     fn grey_output_is_the_lut_of_the_phase() {
         let (g, hm) = setup(200, 150);
-        let map = RampMap {
-            offset_d: 2.0,
-            gain_d_per_cpx: 11.93,
-        };
+        let map = RampMap::centre(2.0, 11.93);
         let lut = PhaseLut::linear(12, 220.0).unwrap();
         let gen = Generator::new(
             g,
@@ -1167,10 +1265,7 @@ mod tests {
             Warp::new(&horizon, (10, 10), &g),
             Err(PatternError::HorizonOnSlm)
         ));
-        let map = RampMap {
-            offset_d: 2.0,
-            gain_d_per_cpx: 12.0,
-        };
+        let map = RampMap::centre(2.0, 12.0);
         let mut f = FocusMap::constant(4, 3, 1.0);
         f.dioptres[5] = f32::NAN;
         f.dioptres[7] = 9.0;
@@ -1196,10 +1291,7 @@ mod tests {
         f.dioptres[5] = 1.0;
         let e = focus_to_increments(&f, &map, (0.0, 4.0), RampMode::Continuous, true).unwrap_err();
         assert!(matches!(e, PatternError::OutOfRange { count: 1, .. }));
-        let bad = RampMap {
-            offset_d: 2.0,
-            gain_d_per_cpx: 0.0,
-        };
+        let bad = RampMap::centre(2.0, 0.0);
         assert!(focus_to_increments(&f, &bad, (0.0, 4.0), RampMode::Continuous, false).is_err());
         let (steps, _) =
             focus_to_increments(&f, &map, (0.0, 4.0), RampMode::Continuous, false).unwrap();
