@@ -1145,7 +1145,7 @@ mod tests {
                 "{axis:?}: worst phase difference {worst} cycles"
             );
             // The camera frame does not cover the whole SLM here: outside pixels exist.
-            assert!(slow.iter().any(|p| *p == 0.0));
+            assert!(slow.contains(&0.0));
         }
     }
 
@@ -1217,7 +1217,7 @@ mod tests {
             .map(|(a, b)| circ(slm::fixed_to_cycles(*a), *b))
             .fold(0.0, f64::max);
         assert!(worst < 1e-6, "worst {worst}");
-        assert!(warp.runs.lens.iter().any(|&l| l == 255));
+        assert!(warp.runs.lens.contains(&255));
         assert!(warp.runs.escapes.contains(&OUTSIDE));
     }
 

@@ -4,11 +4,11 @@
 //! # Saddle detector (photographs)
 //! An inner corner of a checkerboard is a saddle of the (blurred) intensity: locally
 //! `I ~ a x' y'` in axes along the two edges, so the Hessian determinant is `-a^2` there, while
-//! along an edge one eigenvalue vanishes (determinant ~ 0), a marker dot is a blob (determinant
-//! > 0) and the outer L-corners of the board reach only ~1/16 of a saddle's response. The
+//! along an edge one eigenvalue vanishes (determinant ~ 0), a marker dot is a blob (positive
+//! determinant) and the outer L-corners of the board reach only ~1/16 of a saddle's response. The
 //! detector flat-fields the image (divides by a smooth local brightness, which removes vignetting,
 //! colour cast and global contrast), smooths it with a Gaussian of `sigma_px`, takes
-//! `-det(Hessian)` by central differences, and keeps 3x3... local maxima within a window of radius
+//! `-det(Hessian)` by central differences, and keeps the local maxima within a window of radius
 //! `2 sigma` whose response exceeds `rel_threshold` times the strongest one. Positions are
 //! pixel-accurate; sub-pixel accuracy comes from [`super::subpix`] once the lattice spacing is
 //! known. Spurious candidates are expected: the lattice stage rejects what does not fit a grid.

@@ -351,7 +351,7 @@ pub fn register_views(
             .map_or(0, |f| f.inliers.iter().filter(|&&b| b).count());
         fits.push((swap, n_in, keys, src, dst, fit));
     }
-    fits.sort_by(|a, b| b.1.cmp(&a.1));
+    fits.sort_by_key(|f| std::cmp::Reverse(f.1));
     if fits.len() == 2 && fits[0].1 == fits[1].1 && fits[0].1 > 0 {
         return Err(RegisterError::AmbiguousOrientation { points: fits[0].1 });
     }

@@ -51,7 +51,7 @@ pub fn refine_corner(
             }
         }
         let det = a * c - b * b;
-        if !(det.abs() > 1e-12 * (a * c).abs().max(1e-300)) {
+        if det.is_nan() || det.abs() <= 1e-12 * (a * c).abs().max(1e-300) {
             return None;
         }
         let nx = (c * bx - b * by) / det;
