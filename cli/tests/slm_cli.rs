@@ -235,3 +235,36 @@ fn pattern_from_npy_focus_map_strict_and_mismatch_errors() {
     assert!(!ok);
     assert!(se.contains("singular"), "{se}");
 }
+
+#[test]
+fn pattern_tilt_shift_plane_without_a_focus_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = register_into(dir.path());
+    let out = dir.path().join("tilt.png");
+    let (ok, so, se) = run(bin()
+        .arg("pattern")
+        .arg("--homography")
+        .arg(&h)
+        .arg("--tilt-shift")
+        .arg("0,0,0.5,1223,0,3.5,0,1023,0.5")
+        .arg("--range-d")
+        .arg("-0.2,4.2")
+        .arg("--out")
+        .arg(&out));
+    assert!(ok, "{so}\n{se}");
+    assert!(so.contains("0 NaN, 0 below, 0 above"), "{so}");
+    let img = image::open(&out).unwrap().to_luma8();
+    assert_eq!(img.dimensions(), (4000, 2464));
+    // Collinear plane points are refused.
+    let (ok, _, se) = run(bin()
+        .arg("pattern")
+        .arg("--homography")
+        .arg(&h)
+        .arg("--tilt-shift")
+        .arg("0,0,1,1,1,2,2,2,3")
+        .arg("--out")
+        .arg(dir.path().join("bad.png")));
+    assert!(!ok);
+    assert!(se.contains("collinear"), "{se}");
+    assert!(!dir.path().join("bad.png").exists());
+}

@@ -4,6 +4,7 @@ use super::slm_io::{load_calibration, load_focus_map, write_all_atomic};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
+use svaf_calib::freeform;
 use svaf_calib::lut::{DioptreLut, GreyLut};
 use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
 use svaf_calib::register::HomographyFile;
@@ -13,8 +14,25 @@ use svaf_model::slm::{PhaseLut, RampAxis};
 pub struct PatternArgs {
     /// Focus map in camera coordinates, dioptres: `.npy` (2-D float), or an 8/16-bit PNG or
     /// TIFF read as `--map-offset-d + --map-scale-d * value`.
+    /// Not needed with `--tilt-shift`.
     #[arg(long)]
-    pub focus: PathBuf,
+    pub focus: Option<PathBuf>,
+    /// Freeform: a tilted focal plane through three camera points, `x1,y1,d1,x2,y2,d2,x3,y3,d3`
+    /// (pixels, dioptres), instead of a focus map.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub tilt_shift: Option<Vec<f64>>,
+    /// Freeform: selective focus. Pixels where this mask (camera-sized PNG) is non-zero are
+    /// focused at their depth, the others `--defocus-d` away.
+    #[arg(long)]
+    pub sharp_mask: Option<PathBuf>,
+    #[arg(long, default_value_t = 1.0)]
+    pub defocus_d: f64,
+    /// Freeform: thin structures to defocus (camera-sized PNG mask, non-zero = structure); they
+    /// and a margin of `--thin-radius-px` get the background's focus.
+    #[arg(long)]
+    pub thin_mask: Option<PathBuf>,
+    #[arg(long, default_value_t = 3)]
+    pub thin_radius_px: usize,
     #[arg(long)]
     pub map_scale_d: Option<f64>,
     #[arg(long, default_value_t = 0.0)]
@@ -34,7 +52,7 @@ pub struct PatternArgs {
     #[arg(long, default_value_t = 256.0)]
     pub two_pi_grey: f64,
     /// Working range `lo,hi` in dioptres (default: the usable range at `--throughput-floor`).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub range_d: Option<Vec<f64>>,
     #[arg(long, default_value_t = 0.76)]
     pub throughput_floor: f64,
@@ -61,17 +79,18 @@ pub fn run(args: PatternArgs) -> Result<()> {
         .with_context(|| format!("reading `{}`", args.homography.display()))?;
     let hdoc: HomographyFile = serde_json::from_slice(&hbytes)
         .with_context(|| format!("parsing `{}`", args.homography.display()))?;
-    let focus = load_focus_map(&args.focus, args.map_scale_d, args.map_offset_d)?;
-    if (focus.width, focus.height) != hdoc.camera_size_px {
-        bail!(
-            "size mismatch: focus map `{}` is {} x {}, expected the homography's camera size {} x {} (`{}`)",
-            args.focus.display(),
-            focus.width,
-            focus.height,
-            hdoc.camera_size_px.0,
-            hdoc.camera_size_px.1,
-            args.homography.display()
-        );
+    if let Some(v) = &args.range_d {
+        if v.len() != 2 {
+            bail!("--range-d: expected 2 values `lo,hi`, got {}", v.len());
+        }
+    }
+    if let Some(v) = &args.tilt_shift {
+        if v.len() != 9 {
+            bail!(
+                "--tilt-shift: expected 9 values `x1,y1,d1,x2,y2,d2,x3,y3,d3`, got {}",
+                v.len()
+            );
+        }
     }
     let range = match &args.range_d {
         Some(v) => (v[0].min(v[1]), v[0].max(v[1])),
@@ -79,6 +98,57 @@ pub fn run(args: PatternArgs) -> Result<()> {
             DioptreLut::build(&cal, prov.clone(), args.throughput_floor, 0.25, 2)?.usable_range_d
         }
     };
+    let (cw, ch) = hdoc.camera_size_px;
+    let focus_name = args
+        .focus
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "tilt-shift plane".into());
+    let mut focus = match (&args.tilt_shift, &args.focus) {
+        (Some(v), _) => {
+            let plane = freeform::FocalPlane::through([
+                (v[0], v[1], v[2]),
+                (v[3], v[4], v[5]),
+                (v[6], v[7], v[8]),
+            ])?;
+            freeform::tilt_shift(cw, ch, &plane)
+        }
+        (None, Some(p)) => load_focus_map(p, args.map_scale_d, args.map_offset_d)?,
+        (None, None) => bail!("expected --focus <map> or --tilt-shift <plane>"),
+    };
+    if (focus.width, focus.height) != (cw, ch) {
+        bail!(
+            "size mismatch: focus map `{}` is {} x {}, expected the homography's camera size {} x {} (`{}`)",
+            focus_name,
+            focus.width,
+            focus.height,
+            cw,
+            ch,
+            args.homography.display()
+        );
+    }
+    let load_mask = |p: &PathBuf| -> Result<Vec<bool>> {
+        let m = image::open(p)
+            .with_context(|| format!("reading mask `{}`", p.display()))?
+            .to_luma8();
+        if (m.width() as usize, m.height() as usize) != (cw, ch) {
+            bail!(
+                "size mismatch: mask `{}` is {} x {}, expected the camera size {} x {}",
+                p.display(),
+                m.width(),
+                m.height(),
+                cw,
+                ch
+            );
+        }
+        Ok(m.pixels().map(|v| v.0[0] != 0).collect())
+    };
+    if let Some(p) = &args.sharp_mask {
+        focus = freeform::selective_focus(&focus, &load_mask(p)?, args.defocus_d, range)?;
+    }
+    if let Some(p) = &args.thin_mask {
+        focus = freeform::defocus_thin_structures(&focus, &load_mask(p)?, args.thin_radius_px)?;
+    }
     let lut = match &args.grey_lut {
         Some(p) => {
             let g: GreyLut = serde_json::from_slice(
@@ -115,7 +185,7 @@ pub fn run(args: PatternArgs) -> Result<()> {
     let mut out = vec![0u8; geom.width * geom.height];
     let rep = gen
         .generate(&focus, args.strict, &mut out)
-        .with_context(|| format!("focus map `{}`", args.focus.display()))?;
+        .with_context(|| format!("focus map `{focus_name}`"))?;
     let img = image::GrayImage::from_raw(geom.width as u32, geom.height as u32, out)
         .context("pattern buffer size")?;
     let mut png = Vec::new();
