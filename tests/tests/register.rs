@@ -69,9 +69,14 @@ fn real_capture_all_88_corners() {
 }
 
 fn synthetic_case(h: Matrix3<f64>, seed: u64) -> (register::Registration, f64, usize) {
+    synthetic_case_with(SynthCapture::prototype_like(h, seed))
+}
+
+fn synthetic_case_with(sc: SynthCapture) -> (register::Registration, f64, usize) {
+    let h = sc.h_cam_to_slm;
     let pat = pattern();
     let pv = register::analyse_pattern(&pat, "pattern").unwrap();
-    let cap = GrayF32::from_image(&SynthCapture::prototype_like(h, seed).render(&pat));
+    let cap = GrayF32::from_image(&sc.render(&pat));
     let cfg = RegisterConfig::default();
     let cv = register::analyse_capture(&cap, "synthetic", &cfg, 88).unwrap();
     let reg = register::register_views(&pv, &cv, &cfg).unwrap();
@@ -109,8 +114,15 @@ fn synthetic_mirrored_view_within_0_3_px() {
 
 #[test]
 fn synthetic_rotated_perspective_view_within_0_3_px() {
+    // Not inverted this time (bright squares stay bright), stronger blur, less vignetting.
     let h = Matrix3::new(2.9, -0.2, 200.0, 0.1, 2.8, -150.0, -2e-5, 4e-5, 1.0);
-    let (reg, t, _) = synthetic_case(h, 2);
+    let sc = SynthCapture {
+        levels: (0.25, 0.6),
+        blur_sigma_px: 4.0,
+        vignetting: 0.3,
+        ..SynthCapture::prototype_like(h, 2)
+    };
+    let (reg, t, _) = synthetic_case_with(sc);
     println!(
         "synthetic direct: truth rms {t:.3}, reported rms {:.3}, points {}",
         reg.rms_px, reg.points
