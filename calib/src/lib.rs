@@ -1,5 +1,9 @@
 pub mod calibration;
 pub mod fit;
+pub mod freeform;
 pub mod io;
+pub mod lut;
 pub mod manifest;
+pub mod pattern;
+pub mod register;
 pub mod simulate;

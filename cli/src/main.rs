@@ -32,6 +32,14 @@ enum Command {
     FitStudy(cmd::fit_study::FitStudyArgs),
     /// Spatially-varying autofocus (CDAF) on simulated scenes or replayed captures.
     Autofocus(cmd::autofocus::AutofocusArgs),
+    /// Camera-to-SLM homography from a photographed checkerboard with marker dots.
+    Register(cmd::register::RegisterArgs),
+    /// Dioptre<->ramp and grey<->phase tables (CSV, JSON, .npy) with provenance.
+    Lut(cmd::lut::LutArgs),
+    /// The 8-bit SLM pattern for a camera-space focus map.
+    Pattern(cmd::pattern::PatternArgs),
+    /// Benchmark of the SLM pattern generator.
+    BenchSlm(cmd::bench_slm::BenchSlmArgs),
 }
 
 fn main() {
@@ -44,6 +52,10 @@ fn main() {
         Command::Fit(a) => cmd::fit::run(a),
         Command::FitStudy(a) => cmd::fit_study::run(a),
         Command::Autofocus(args) => cmd::autofocus::run(args),
+        Command::Register(a) => cmd::register::run(a),
+        Command::Lut(a) => cmd::lut::run(a),
+        Command::Pattern(a) => cmd::pattern::run(a),
+        Command::BenchSlm(a) => cmd::bench_slm::run(a),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

@@ -4,6 +4,7 @@
 pub mod aperture;
 pub mod config;
 pub mod error;
+pub mod slm;
 
 pub use config::OpticsConfig;
 pub use error::ModelError;

@@ -156,6 +156,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (i, z) in sys.zernike_waves.iter_mut().enumerate() {
         *z = 0.02 * ((i as f64) * 0.7).sin();
     }
+    if want("pattern") {
+        for (kernel, size, ms) in super::bench_slm::bench_pattern() {
+            emit(&kernel, &size, ms, "");
+        }
+    }
     if want("autofocus") || want("sim") || want("slic") {
         for (kernel, size, ms) in super::bench_af::bench_autofocus() {
             if want(&kernel) || want("autofocus") {
