@@ -78,25 +78,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     d.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// Area of the intersection of two disks of radii `r1`, `r2` whose centres are `d` apart.
-pub fn disk_overlap_area(r1: f64, r2: f64, d: f64) -> f64 {
-    let d = d.abs();
-    if d >= r1 + r2 {
-        return 0.0;
-    }
-    if d <= (r1 - r2).abs() {
-        let r = r1.min(r2);
-        return std::f64::consts::PI * r * r;
-    }
-    let a1 = ((d * d + r1 * r1 - r2 * r2) / (2.0 * d * r1))
-        .clamp(-1.0, 1.0)
-        .acos();
-    let a2 = ((d * d + r2 * r2 - r1 * r1) / (2.0 * d * r2))
-        .clamp(-1.0, 1.0)
-        .acos();
-    let k = (-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2);
-    r1 * r1 * a1 + r2 * r2 * a2 - 0.5 * k.max(0.0).sqrt()
-}
+pub use svaf_model::aperture::disk_intersection_area as disk_overlap_area;
 
 /// Pupil throughput at ramp `nu_cpx` (cycles per SLM pixel) and `wavelength_m`: the area of the
 /// stop disk (R2) intersected with CP1's image (R1) shifted by `|s| = lambda f0 |nu| / pitch`,

@@ -16,15 +16,8 @@ pub struct FitArgs {
     /// Output folder (calib.json, residuals.png).
     #[arg(long, default_value = "calib")]
     pub out: PathBuf,
-    /// Zernike terms to fit: Noll indices, comma-separated or a range `A-B`.
-    #[arg(long, default_value = "5-11")]
-    pub zernike: String,
-    /// Pupil samples of the model.
-    #[arg(long, default_value_t = 128)]
-    pub pupil_n: usize,
-    /// Crop size in pixels.
-    #[arg(long, default_value_t = 64)]
-    pub crop: usize,
+    #[command(flatten)]
+    pub model: FitModelArgs,
     /// Iteration limit.
     #[arg(long, default_value_t = 60)]
     pub max_iters: u64,
@@ -37,6 +30,32 @@ pub struct FitArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+}
+
+/// The fitted model: Zernike terms and sampling (shared by `fit` and `fit-study`).
+#[derive(Args, Debug, Clone)]
+pub struct FitModelArgs {
+    /// Zernike terms to fit: Noll indices, comma-separated or a range `A-B` (`none` for none).
+    #[arg(long, default_value = "5-11")]
+    pub zernike: String,
+    /// Pupil samples of the model (DFT twice that).
+    #[arg(long, default_value_t = 128)]
+    pub pupil_n: usize,
+    /// Crop size in pixels.
+    #[arg(long, default_value_t = 64)]
+    pub crop: usize,
+}
+
+impl FitModelArgs {
+    /// Fit options with `max_iters` iterations.
+    pub fn options(&self, max_iters: u64) -> Result<FitOptions> {
+        Ok(FitOptions {
+            pupil_n: self.pupil_n,
+            crop: self.crop,
+            noll: parse_noll(&self.zernike)?,
+            max_iters,
+        })
+    }
 }
 
 /// Parse `5-11` or `5,7,11`.
@@ -73,12 +92,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     let fig_path = args.out.join("residuals.png");
     svaf_calib::io::check_writable(&calib_path, args.force)?;
     svaf_calib::io::check_writable(&fig_path, args.force)?;
-    let opts = FitOptions {
-        pupil_n: args.pupil_n,
-        crop: args.crop,
-        noll: parse_noll(&args.zernike)?,
-        max_iters: args.max_iters,
-    };
+    let opts = args.model.options(args.max_iters)?;
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(

@@ -1,12 +1,11 @@
 //! `svaf-calib fit-study`: recovery and honesty of the uncertainties over many simulated seeds.
 
-use super::fit::parse_noll;
+use super::fit::FitModelArgs;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::ProgressBar;
 use std::path::PathBuf;
 use svaf_calib::fit::study::run_study;
-use svaf_calib::fit::FitOptions;
 
 #[derive(Args, Debug)]
 pub struct FitStudyArgs {
@@ -16,15 +15,8 @@ pub struct FitStudyArgs {
     /// Number of seeds.
     #[arg(long, default_value_t = 50)]
     pub seeds: u64,
-    /// Zernike terms to fit.
-    #[arg(long, default_value = "5-11")]
-    pub zernike: String,
-    /// Pupil samples of the model.
-    #[arg(long, default_value_t = 128)]
-    pub pupil_n: usize,
-    /// Crop size.
-    #[arg(long, default_value_t = 64)]
-    pub crop: usize,
+    #[command(flatten)]
+    pub model: FitModelArgs,
     /// CSV of every seed and parameter.
     #[arg(long, default_value = "fit_study.csv")]
     pub csv: PathBuf,
@@ -37,12 +29,7 @@ pub fn run(args: FitStudyArgs) -> Result<()> {
     let text = std::fs::read_to_string(&args.truth)
         .with_context(|| format!("reading {}", args.truth.display()))?;
     svaf_calib::io::check_writable(&args.csv, args.force)?;
-    let opts = FitOptions {
-        pupil_n: args.pupil_n,
-        crop: args.crop,
-        noll: parse_noll(&args.zernike)?,
-        max_iters: 60,
-    };
+    let opts = args.model.options(60)?;
     let work = std::env::temp_dir().join(format!("svaf-fit-study-{}", std::process::id()));
     let seeds: Vec<u64> = (1..=args.seeds).collect();
     let bar = ProgressBar::new(args.seeds);

@@ -247,21 +247,7 @@ impl PsfModel for GeometricPsf {
         centre_px: [f64; 2],
         ws: &mut GeometricWorkspace,
     ) -> Result<Vec<f64>, ModelError> {
-        sys.validate(self.noll.len())?;
-        for (name, v) in [
-            ("object_d", frame.object_d),
-            ("ramp_cycles_per_px", frame.ramp_cycles_per_px),
-            ("cx_px", centre_px[0]),
-            ("cy_px", centre_px[1]),
-        ] {
-            if !v.is_finite() {
-                return Err(ModelError::OutOfRange {
-                    name: name.into(),
-                    got: v,
-                    expected: "a finite value".into(),
-                });
-            }
-        }
+        super::check_inputs(sys, self.noll.len(), frame, centre_px)?;
         let o = &self.optics;
         let (rows, cols) = self.crop();
         let p = o.camera_pitch_m;

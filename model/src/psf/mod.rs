@@ -62,3 +62,36 @@ pub trait PsfModel: Send + Sync {
         cotangent: &[f64],
     ) -> PsfGrad;
 }
+
+/// Shared input checks of every PSF level: valid system parameters, finite frame and centre, a
+/// ramp within the SLM's Nyquist limit.
+pub(crate) fn check_inputs(
+    sys: &SystemParams,
+    n_zernike: usize,
+    frame: &Frame,
+    centre: [f64; 2],
+) -> Result<(), ModelError> {
+    sys.validate(n_zernike)?;
+    for (name, v) in [
+        ("object_d", frame.object_d),
+        ("ramp_cycles_per_px", frame.ramp_cycles_per_px),
+        ("cx_px", centre[0]),
+        ("cy_px", centre[1]),
+    ] {
+        if !v.is_finite() {
+            return Err(ModelError::OutOfRange {
+                name: name.into(),
+                got: v,
+                expected: "a finite value".into(),
+            });
+        }
+    }
+    if frame.ramp_cycles_per_px.abs() > 0.5 {
+        return Err(ModelError::OutOfRange {
+            name: "ramp_cycles_per_px".into(),
+            got: frame.ramp_cycles_per_px,
+            expected: "|nu| <= 0.5 cycles per SLM pixel (the SLM's Nyquist limit)".into(),
+        });
+    }
+    Ok(())
+}

@@ -496,29 +496,7 @@ impl PupilPsf {
     }
 
     fn check(&self, sys: &SystemParams, frame: &Frame, centre: [f64; 2]) -> Result<(), ModelError> {
-        sys.validate(self.noll.len())?;
-        for (name, v) in [
-            ("object_d", frame.object_d),
-            ("ramp_cycles_per_px", frame.ramp_cycles_per_px),
-            ("cx_px", centre[0]),
-            ("cy_px", centre[1]),
-        ] {
-            if !v.is_finite() {
-                return Err(ModelError::OutOfRange {
-                    name: name.into(),
-                    got: v,
-                    expected: "a finite value".into(),
-                });
-            }
-        }
-        if frame.ramp_cycles_per_px.abs() > 0.5 {
-            return Err(ModelError::OutOfRange {
-                name: "ramp_cycles_per_px".into(),
-                got: frame.ramp_cycles_per_px,
-                expected: "|nu| <= 0.5 cycles per SLM pixel (the SLM's Nyquist limit)".into(),
-            });
-        }
-        Ok(())
+        super::check_inputs(sys, self.noll.len(), frame, centre)
     }
 
     /// Forward pass that also returns every intermediate.
