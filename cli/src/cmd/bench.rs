@@ -156,6 +156,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (i, z) in sys.zernike_waves.iter_mut().enumerate() {
         *z = 0.02 * ((i as f64) * 0.7).sin();
     }
+    if want("fit_psf_stack") {
+        bench_fit(args.repeats.clamp(1, 3))?;
+    }
     if want("pattern") {
         for (kernel, size, ms) in super::bench_slm::bench_pattern() {
             emit(&kernel, &size, ms, "");
@@ -263,5 +266,80 @@ pub fn run(args: BenchArgs) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// The issue's fit benchmark: 21 depths x 5 ramps, 64x64 crops, pupil model with 15 Zernike terms
+/// (Noll 5..=19); simulated once into a temporary folder, then fitted from the coarse start.
+fn bench_fit(repeats: usize) -> Result<()> {
+    let depths: Vec<String> = (0..21)
+        .map(|i| format!("{:.2}", 1.0 + 0.1 * i as f64))
+        .collect();
+    let truth = format!(
+        r#"kind = "psf_stack"
+[optics]
+wavelength_nm = 530.0
+relay_focal_mm = 85.0
+objective_focal_mm = 40.0
+c0_m2 = 0.019337
+stop_radius_mm = 6.25
+plate_aperture_radius_mm = 6.25
+[camera]
+pixel_pitch_um = 3.72
+bit_depth = 16
+[slm]
+pixel_pitch_um = 3.74
+[truth]
+c0_m2 = 0.0199
+focus_offset_d = 2.0
+focus_gain_d_per_cpx = 11.6
+plate_rotation_rad = 0.02
+cp1_radius_m = 0.0061
+zernike = {{ "5" = 0.04, "7" = -0.03, "8" = 0.02, "11" = 0.03 }}
+[detector]
+photons = 100000.0
+background_photons = 5.0
+read_noise_e = 2.0
+dark_offset_adu = 100.0
+seed = 3
+[stack]
+depths_d = [{}]
+ramps_cpx = [-0.08, -0.04, 0.0, 0.04, 0.08]
+image_size = 64
+pupil_n = 128
+"#,
+        depths.join(", ")
+    );
+    let dir = std::env::temp_dir().join(format!("svaf-bench-fit-{}", std::process::id()));
+    let t: svaf_calib::simulate::Truth = toml::from_str(&truth)?;
+    svaf_calib::simulate::simulate(&t, &truth, &dir, true)?;
+    let opts = svaf_calib::fit::FitOptions {
+        pupil_n: 128,
+        crop: 64,
+        noll: (5..=19).collect(),
+        max_iters: 60,
+    };
+    let stack = svaf_calib::fit::prepare(&dir, &opts)?;
+    let mut last = None;
+    let m = median_ms(repeats, || {
+        last = Some(
+            svaf_calib::fit::fit_stack(stack.clone(), &opts, std::sync::Arc::new(|_, _| {}))
+                .expect("benchmark fit"),
+        );
+    });
+    let r = last.expect("ran");
+    let _ = std::fs::remove_dir_all(&dir);
+    emit(
+        "fit_psf_stack",
+        "21x5_frames_crop64_pupil128_z15",
+        m,
+        &format!(
+            ", \"iterations\": {}, \"chi2_dof\": {:.3}, \"frames_used\": {}, \"threads\": {}",
+            r.iterations,
+            r.chi2_dof,
+            r.calibration.fit["frames_used"],
+            rayon::current_num_threads()
+        ),
+    );
     Ok(())
 }
