@@ -3,6 +3,7 @@
 //! to the Cramer-Rao bound, chi2/dof near 1).
 
 use std::sync::Arc;
+use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
 use svaf_calib::simulate::{simulate, Truth};
 
@@ -120,4 +121,35 @@ fn recovers_every_parameter_within_its_honest_uncertainty() {
             crb[i]
         );
     }
+}
+
+#[test]
+fn model_ladder_picks_the_terms_the_data_hold() {
+    // The truth has astigmatism (5) and coma (8) only: the ladder must prefer z5-8 over the
+    // defocus-only model (misfit) and over z5-11 / z5-22 (terms the data do not need).
+    let text = TRUTH.replace("SEED", "5");
+    let dir = std::env::temp_dir().join(format!("svaf-ladder-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tpath = dir.with_extension("toml");
+    std::fs::write(&tpath, &text).unwrap();
+    simulate(&Truth::load(&tpath).unwrap(), &text, &dir, false).unwrap();
+    let opts = FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll: vec![],
+        max_iters: 40,
+    };
+    let stack = prepare(&dir, &opts).unwrap();
+    let (fits, best) = fit_ladder(&stack, &opts, &default_ladder(), Arc::new(|_, _| {})).unwrap();
+    let names: Vec<String> = fits
+        .iter()
+        .map(|f| format!("{}: BIC {:.1}", f.rung.name, f.bic))
+        .collect();
+    assert_eq!(fits[best].rung.name, "z5-8", "{names:?}");
+    assert!(
+        fits[0].bic - fits[best].bic > 10.0,
+        "defocus-only must be strongly rejected: {names:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_file(&tpath).unwrap();
 }

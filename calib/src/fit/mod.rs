@@ -22,6 +22,7 @@
 //! Frames the sampling cannot represent at the start (the pupil grid's guard) are excluded and
 //! listed, instead of being fitted with a wrong PSF.
 
+pub mod ladder;
 pub mod lm;
 pub mod study;
 

@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
+use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
 use svaf_calib::simulate::Truth;
 
@@ -35,8 +36,9 @@ pub struct FitArgs {
 /// The fitted model: Zernike terms and sampling (shared by `fit` and `fit-study`).
 #[derive(Args, Debug, Clone)]
 pub struct FitModelArgs {
-    /// Zernike terms to fit: Noll indices, comma-separated or a range `A-B` (`none` for none).
-    #[arg(long, default_value = "5-11")]
+    /// Zernike terms to fit: `auto` (fit the model ladder none / 5-8 / 5-11 / 5-22 and keep the
+    /// lowest BIC), or Noll indices, comma-separated or a range `A-B` (`none` for none).
+    #[arg(long, default_value = "auto")]
     pub zernike: String,
     /// Pupil samples of the model (DFT twice that).
     #[arg(long, default_value_t = 128)]
@@ -92,7 +94,17 @@ pub fn run(args: FitArgs) -> Result<()> {
     let fig_path = args.out.join("residuals.png");
     svaf_calib::io::check_writable(&calib_path, args.force)?;
     svaf_calib::io::check_writable(&fig_path, args.force)?;
-    let opts = args.model.options(args.max_iters)?;
+    let auto = args.model.zernike.trim() == "auto";
+    let mut opts = if auto {
+        FitOptions {
+            pupil_n: args.model.pupil_n,
+            crop: args.model.crop,
+            noll: Vec::new(),
+            max_iters: args.max_iters,
+        }
+    } else {
+        args.model.options(args.max_iters)?
+    };
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(
@@ -109,15 +121,49 @@ pub fn run(args: FitArgs) -> Result<()> {
         ProgressStyle::with_template("fit {bar:30} {pos}/{len} iterations  cost {msg}").unwrap(),
     );
     let b2 = bar.clone();
-    let res = fit_stack(
-        stack.clone(),
-        &opts,
-        Arc::new(move |it, cost| {
-            b2.set_position(it);
-            b2.set_message(format!("{cost:.6e}"));
-        }),
-    )?;
-    bar.finish_and_clear();
+    let progress: svaf_calib::fit::Progress = Arc::new(move |it, cost| {
+        b2.set_position(it);
+        b2.set_message(format!("{cost:.6e}"));
+    });
+    let mut selection = serde_json::Value::Null;
+    let res = if auto {
+        let rungs = default_ladder();
+        let (fits, best) = fit_ladder(&stack, &opts, &rungs, progress)?;
+        bar.finish_and_clear();
+        println!("model ladder (BIC = chi2 + k ln N; lowest wins, delta above 10 is very strong evidence):");
+        println!(
+            "{:>10} {:>6} {:>14} {:>10} {:>14} {:>12} {:>8}",
+            "model", "k", "chi2", "chi2/dof", "BIC", "delta BIC", "time s"
+        );
+        for (i, f) in fits.iter().enumerate() {
+            println!(
+                "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
+                f.rung.name,
+                f.n_params,
+                f.chi2,
+                f.result.chi2_dof,
+                f.bic,
+                f.bic - fits[best].bic,
+                f.result.seconds,
+                if i == best { "  <- chosen" } else { "" }
+            );
+        }
+        selection = serde_json::json!({
+            "criterion": "BIC = chi2 + k ln N",
+            "chosen": fits[best].rung.name,
+            "rungs": fits.iter().map(|f| serde_json::json!({
+                "model": f.rung.name, "noll": f.rung.noll, "k": f.n_params, "n_pixels": f.n_pixels,
+                "chi2": f.chi2, "chi2_per_dof": f.result.chi2_dof, "bic": f.bic,
+                "delta_bic": f.bic - fits[best].bic, "seconds": f.result.seconds,
+            })).collect::<Vec<_>>(),
+        });
+        opts.noll = fits[best].rung.noll.clone();
+        fits.into_iter().nth(best).expect("chosen rung").result
+    } else {
+        let r = fit_stack(stack.clone(), &opts, progress)?;
+        bar.finish_and_clear();
+        r
+    };
     let truth = match &args.truth {
         Some(p) => Some(Truth::load(p)?.system()?),
         None => None,
@@ -199,6 +245,9 @@ pub fn run(args: FitArgs) -> Result<()> {
     // Residual figure: measured | model | residual for up to three frames.
     crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
     let mut cal = res.calibration.clone();
+    if !selection.is_null() {
+        cal.fit["model_selection"] = selection;
+    }
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
     }

@@ -29,6 +29,10 @@ pub fn run(args: FitStudyArgs) -> Result<()> {
     let text = std::fs::read_to_string(&args.truth)
         .with_context(|| format!("reading {}", args.truth.display()))?;
     svaf_calib::io::check_writable(&args.csv, args.force)?;
+    anyhow::ensure!(
+        args.model.zernike.trim() != "auto",
+        "--zernike auto is not supported by fit-study: name the terms, e.g. --zernike 5-11"
+    );
     let opts = args.model.options(60)?;
     let work = std::env::temp_dir().join(format!("svaf-fit-study-{}", std::process::id()));
     let seeds: Vec<u64> = (1..=args.seeds).collect();
