@@ -55,6 +55,7 @@ fn run(seed: u64) -> (Vec<String>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, f64) 
         crop: 40,
         noll: vec![5, 6, 7, 8],
         max_iters: 40,
+        ..Default::default()
     };
     let stack = prepare(&dir, &opts).unwrap();
     let res = fit_stack(stack.clone(), &opts, Arc::new(|_, _| {})).unwrap();
@@ -138,6 +139,7 @@ fn model_ladder_picks_the_terms_the_data_hold() {
         crop: 40,
         noll: vec![],
         max_iters: 40,
+        ..Default::default()
     };
     let stack = prepare(&dir, &opts).unwrap();
     let (fits, best) = fit_ladder(&stack, &opts, &default_ladder(), Arc::new(|_, _| {})).unwrap();
@@ -150,6 +152,41 @@ fn model_ladder_picks_the_terms_the_data_hold() {
         fits[0].bic - fits[best].bic > 10.0,
         "defocus-only must be strongly rejected: {names:?}"
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_file(&tpath).unwrap();
+}
+
+#[test]
+fn adjoint_gradient_of_the_stack_cost_equals_the_normal_equations_gradient() {
+    // Two independent paths to dC/dp: the backward passes (used by L-BFGS) and J^T W r from the
+    // forward-mode Jacobian (used by Levenberg-Marquardt).
+    let text = TRUTH.replace("SEED", "9");
+    let dir = std::env::temp_dir().join(format!("svaf-grad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tpath = dir.with_extension("toml");
+    std::fs::write(&tpath, &text).unwrap();
+    simulate(&Truth::load(&tpath).unwrap(), &text, &dir, false).unwrap();
+    let opts = FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll: vec![5, 8],
+        max_iters: 1,
+        ..Default::default()
+    };
+    let stack = prepare(&dir, &opts).unwrap();
+    let problem = svaf_calib::fit::stack_problem_at_start(&stack, &opts).unwrap();
+    let p = nalgebra::DVector::from_fn(problem.n_params(), |i, _| 0.3 * ((i as f64) * 0.7).sin());
+    let adj = problem.adjoint_gradient(&p).unwrap();
+    let ne = problem.normal_equations(&p, false).unwrap();
+    let scale = ne.jtr.amax();
+    for i in 0..adj.len() {
+        assert!(
+            (adj[i] - ne.jtr[i]).abs() <= 1e-8 * scale,
+            "entry {i}: adjoint {} vs J^T W r {}",
+            adj[i],
+            ne.jtr[i]
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_file(&tpath).unwrap();
 }

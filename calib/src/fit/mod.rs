@@ -73,6 +73,19 @@ pub struct FitOptions {
     pub noll: Vec<usize>,
     /// Iteration limit of the solver.
     pub max_iters: u64,
+    /// The solver.
+    pub solver: SolverKind,
+}
+
+/// Which solver minimises the weighted least-squares cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SolverKind {
+    /// Levenberg-Marquardt on normal equations from the forward-mode Jacobian ([`lm`]).
+    #[default]
+    LevenbergMarquardt,
+    /// argmin's L-BFGS (More-Thuente line search) on the adjoint gradient: one forward and one
+    /// backward pass per frame and evaluation, no Jacobian.
+    Lbfgs,
 }
 
 impl Default for FitOptions {
@@ -82,6 +95,7 @@ impl Default for FitOptions {
             crop: 64,
             noll: (5..=11).collect(),
             max_iters: 60,
+            solver: SolverKind::LevenbergMarquardt,
         }
     }
 }
@@ -702,6 +716,57 @@ impl StackProblem {
         Ok(NormalEquations { jtj, jtr, cost })
     }
 
+    /// Gradient of the cost in scaled parameters from the frames' backward passes.
+    pub fn adjoint_gradient(&self, p: &DVector<f64>) -> Result<DVector<f64>, ModelError> {
+        use svaf_model::loss::{frame_loss_grad, FrameData, LossKind};
+        let u = self.unpack(p);
+        let parts: Vec<Result<svaf_model::loss::LossGrad, ModelError>> = (0..self.active.len())
+            .into_par_iter()
+            .map_init(Default::default, |ws, a| {
+                let f = &self.stack.frames[self.active[a]];
+                let c = self.centre(&u, f);
+                let fp = svaf_model::FrameParams {
+                    cx_px: c[0],
+                    cy_px: c[1],
+                    amplitude: u.amp[a],
+                    background: u.bg[a],
+                };
+                let data = FrameData {
+                    counts: &f.counts,
+                    weights: &f.weights,
+                };
+                frame_loss_grad(
+                    &self.model,
+                    &u.sys,
+                    &f.frame,
+                    &fp,
+                    &data,
+                    LossKind::WeightedLeastSquares,
+                    ws,
+                )
+            })
+            .collect();
+        let mut g = DVector::<f64>::zeros(self.n_params());
+        for (a, part) in parts.into_iter().enumerate() {
+            let lg = part?;
+            let sys = lg.system.to_vec();
+            for (k, &i) in self.free.iter().enumerate() {
+                g[k] += sys[i];
+            }
+            let f = &self.stack.frames[self.active[a]];
+            let si = self.src_index(f.source);
+            g[si] += lg.frame.cx_px;
+            g[si + 1] += lg.frame.cy_px;
+            let fi = self.frame_index(a);
+            g[fi] += lg.frame.amplitude;
+            g[fi + 1] += lg.frame.background;
+        }
+        for (gi, s) in g.iter_mut().zip(&self.scale) {
+            *gi *= s;
+        }
+        Ok(g)
+    }
+
     /// Cost only.
     pub fn cost_of(&self, p: &DVector<f64>) -> Result<f64, ModelError> {
         let u = self.unpack(p);
@@ -729,11 +794,46 @@ impl CostFunction for StackProblem {
     }
 }
 
+impl argmin::core::Gradient for StackProblem {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+    /// The cost's gradient in scaled parameters by the adjoint (no Jacobian).
+    fn gradient(&self, p: &DVector<f64>) -> Result<DVector<f64>, ArgminError> {
+        Ok(self.adjoint_gradient(p)?)
+    }
+}
+
 impl Jacobian for StackProblem {
     type Param = DVector<f64>;
     type Jacobian = NormalEquations;
     fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
         Ok(self.normal_equations(p, false)?)
+    }
+}
+
+/// The stack cost scaled by a constant, with refused trial points mapped to +inf (for L-BFGS).
+struct Normalised {
+    inner: StackProblem,
+    scale: f64,
+}
+
+impl CostFunction for Normalised {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, p: &DVector<f64>) -> Result<f64, ArgminError> {
+        Ok(self
+            .inner
+            .cost_of(p)
+            .map(|c| c * self.scale)
+            .unwrap_or(f64::INFINITY))
+    }
+}
+
+impl argmin::core::Gradient for Normalised {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+    fn gradient(&self, p: &DVector<f64>) -> Result<DVector<f64>, ArgminError> {
+        Ok(self.inner.adjoint_gradient(p)? * self.scale)
     }
 }
 
@@ -800,12 +900,17 @@ fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
 }
 
 /// Fit a prepared stack. `progress(iteration, cost)` is called after every iteration.
-pub fn fit_stack(
-    stack: PreparedStack,
-    opts: &FitOptions,
-    progress: Progress,
-) -> Result<FitResult, FitError> {
-    let t0 = std::time::Instant::now();
+/// The fit's starting point: coarse system parameters, the frames in use (and those excluded,
+/// with the reason) and the parameter scales.
+pub struct Start {
+    pub sys0: SystemParams,
+    pub active: Vec<usize>,
+    pub excluded: Vec<(String, String)>,
+    sys_scale: Vec<f64>,
+}
+
+/// Compute the starting point of a fit (see the module docs, step 2).
+pub fn start(stack: &PreparedStack, opts: &FitOptions) -> Result<Start, FitError> {
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
@@ -813,7 +918,7 @@ pub fn fit_stack(
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;
-    let (off0, gain0, _) = coarse_start(&stack, optics.nominal_focus_gain_d_per_cpx());
+    let (off0, gain0, _) = coarse_start(stack, optics.nominal_focus_gain_d_per_cpx());
     let mut sys0 = SystemParams::nominal(&optics, off0, opts.noll.len());
     sys0.focus_gain_d_per_cpx = gain0;
     // Exclude frames the sampling cannot represent at the start.
@@ -836,11 +941,9 @@ pub fn fit_stack(
             excluded
         )));
     }
-    let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
-    let sys_flat = sys0.to_vec();
     let sys_scale: Vec<f64> = SystemParams::names(&opts.noll)
         .iter()
-        .zip(&sys_flat)
+        .zip(&sys0.to_vec())
         .map(|(n, v)| match n.as_str() {
             "c0_m2" | "cp1_radius_m" | "focus_gain_d_per_cpx" => v.abs().max(1e-12) * 0.1,
             "focus_offset_d" => 0.1,
@@ -848,60 +951,134 @@ pub fn fit_stack(
             _ => 0.05,
         })
         .collect();
-    let build = |free: Vec<usize>, active: Vec<usize>| {
-        let mut theta0: Vec<f64> = free.iter().map(|&i| sys_flat[i]).collect();
-        let mut scale: Vec<f64> = free.iter().map(|&i| sys_scale[i]).collect();
-        for s in &stack.sources0 {
-            theta0.extend_from_slice(s);
-            scale.extend_from_slice(&[0.1, 0.1]);
-        }
-        for &a in &active {
-            let f: &PreparedFrame = &stack.frames[a];
-            theta0.push(f.flux0);
-            theta0.push(f.background0);
-            scale.push(0.01 * f.flux0.max(1.0));
-            scale.push(stack.read_noise_adu.max(1.0));
-        }
-        StackProblem {
-            model: PupilPsf::new(
-                optics,
-                SamplingSpec::new(opts.pupil_n, stack.crop),
-                Spectrum::mono(optics.wavelength_m),
-                &opts.noll,
-            )
-            .expect("checked above"),
-            stack: stack.clone(),
-            free,
-            sys0: sys0.clone(),
-            theta0,
-            scale,
-            active,
-        }
-    };
+    Ok(Start {
+        sys0,
+        active,
+        excluded,
+        sys_scale,
+    })
+}
+
+/// The least-squares problem at `start` with the system parameters `free` fitted.
+pub fn build_problem(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    start: &Start,
+    free: Vec<usize>,
+) -> Result<StackProblem, FitError> {
+    let optics = stack.manifest.optics_config();
+    let sys_flat = start.sys0.to_vec();
+    let mut theta0: Vec<f64> = free.iter().map(|&i| sys_flat[i]).collect();
+    let mut scale: Vec<f64> = free.iter().map(|&i| start.sys_scale[i]).collect();
+    for s in &stack.sources0 {
+        theta0.extend_from_slice(s);
+        scale.extend_from_slice(&[0.1, 0.1]);
+    }
+    for &a in &start.active {
+        let f: &PreparedFrame = &stack.frames[a];
+        theta0.push(f.flux0);
+        theta0.push(f.background0);
+        scale.push(0.01 * f.flux0.max(1.0));
+        scale.push(stack.read_noise_adu.max(1.0));
+    }
+    Ok(StackProblem {
+        model: PupilPsf::new(
+            optics,
+            SamplingSpec::new(opts.pupil_n, stack.crop),
+            Spectrum::mono(optics.wavelength_m),
+            &opts.noll,
+        )?,
+        stack: stack.clone(),
+        free,
+        sys0: start.sys0.clone(),
+        theta0,
+        scale,
+        active: start.active.clone(),
+    })
+}
+
+/// The problem at the fit's start with every system parameter free (for tests and tools).
+pub fn stack_problem_at_start(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+) -> Result<StackProblem, FitError> {
+    let st = start(stack, opts)?;
+    build_problem(
+        stack,
+        opts,
+        &st,
+        (0..N_SYSTEM_SCALARS + opts.noll.len()).collect(),
+    )
+}
+
+pub fn fit_stack(
+    stack: PreparedStack,
+    opts: &FitOptions,
+    progress: Progress,
+) -> Result<FitResult, FitError> {
+    let t0 = std::time::Instant::now();
+    let optics = stack.manifest.optics_config();
+    let st = start(&stack, opts)?;
+    let excluded = st.excluded.clone();
+    let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
+    let build = |free: Vec<usize>| build_problem(&stack, opts, &st, free);
     let all: Vec<usize> = (0..n_sys_all).collect();
-    let probe = build(all.clone(), active.clone());
+    let probe = build(all.clone())?;
     let p0 = DVector::zeros(probe.n_params());
     let ne0 = probe.normal_equations(&p0, false)?;
     let dropped = unidentifiable(&ne0, n_sys_all);
     let sys_names = SystemParams::names(&opts.noll);
     let not_identifiable: Vec<String> = dropped.iter().map(|&i| sys_names[i].clone()).collect();
     let free: Vec<usize> = all.into_iter().filter(|i| !dropped.contains(i)).collect();
-    let problem = build(free.clone(), active.clone());
+    let problem = build(free.clone())?;
     let p0 = DVector::zeros(problem.n_params());
     let observer = ProgressObserver { f: progress };
-    let res = Executor::new(problem, LevenbergMarquardt::default())
-        .configure(|s| s.param(p0).max_iters(opts.max_iters))
-        .add_observer(observer, argmin::core::observers::ObserverMode::Always)
-        .run()
-        .map_err(|e| FitError::Solver(e.to_string()))?;
-    let iterations = res.state.get_iter();
-    let termination = res
-        .state
-        .get_termination_reason()
-        .map(|r| r.text().to_string())
-        .unwrap_or_default();
-    let problem = res.problem.problem.expect("problem is returned");
-    let p = res.state.get_best_param().cloned().expect("best parameter");
+    let (p, iterations, termination) = match opts.solver {
+        SolverKind::LevenbergMarquardt => {
+            let res = Executor::new(problem, LevenbergMarquardt::default())
+                .configure(|s| s.param(p0).max_iters(opts.max_iters))
+                .add_observer(observer, argmin::core::observers::ObserverMode::Always)
+                .run()
+                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let it = res.state.get_iter();
+            let term = res
+                .state
+                .get_termination_reason()
+                .map(|r| r.text().to_string())
+                .unwrap_or_default();
+            let p = res.state.get_best_param().cloned().expect("best parameter");
+            (p, it, term)
+        }
+        SolverKind::Lbfgs => {
+            // The cost is normalised by its starting value so that the first step (along the
+            // raw gradient) is of order one, and a trial point the model refuses (a sampling
+            // guard, a negative radius) costs +inf so that the line search backs off.
+            let c0 = problem.cost_of(&p0)?.max(1e-300);
+            let wrapped = Normalised {
+                inner: problem,
+                scale: 1.0 / c0,
+            };
+            let ls = argmin::solver::linesearch::MoreThuenteLineSearch::new();
+            let solver = argmin::solver::quasinewton::LBFGS::new(ls, 10)
+                .with_tolerance_cost(1e-14)
+                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let res = Executor::new(wrapped, solver)
+                .configure(|s| s.param(p0).max_iters(opts.max_iters * 10))
+                .add_observer(observer, argmin::core::observers::ObserverMode::Always)
+                .run()
+                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let it = res.state.get_iter();
+            let term = res
+                .state
+                .get_termination_reason()
+                .map(|r| r.text().to_string())
+                .unwrap_or_default();
+            let p = res.state.get_best_param().cloned().expect("best parameter");
+            (p, it, term)
+        }
+    };
+    // The solvers may keep the problem (argmin's line search takes it); rebuild the same one.
+    let problem = build(free.clone())?;
     // Uncertainty from the Fisher information at the optimum.
     let ne = problem.normal_equations(&p, true)?;
     let np = problem.n_params();
@@ -969,7 +1146,7 @@ pub fn fit_stack(
                 .join(",")
         ),
         fit: serde_json::json!({
-            "solver": "levenberg-marquardt",
+            "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs" },
             "iterations": iterations,
             "termination": termination,
             "chi2_per_dof": chi2_dof,

@@ -318,6 +318,7 @@ pupil_n = 128
         crop: 64,
         noll: (5..=19).collect(),
         max_iters: 60,
+        ..Default::default()
     };
     let stack = svaf_calib::fit::prepare(&dir, &opts)?;
     let mut last = None;

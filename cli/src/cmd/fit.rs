@@ -22,7 +22,8 @@ pub struct FitArgs {
     /// Iteration limit.
     #[arg(long, default_value_t = 60)]
     pub max_iters: u64,
-    /// Solver (only `lm` so far).
+    /// Solver: `lm` (Levenberg-Marquardt, forward-mode Jacobian) or `lbfgs` (argmin's L-BFGS on
+    /// the adjoint gradient).
     #[arg(long, default_value = "lm")]
     pub solver: String,
     /// Known truth (a simulator's truth.toml): also print errors and the Cramer-Rao bound.
@@ -56,6 +57,7 @@ impl FitModelArgs {
             crop: self.crop,
             noll: parse_noll(&self.zernike)?,
             max_iters,
+            ..Default::default()
         })
     }
 }
@@ -85,11 +87,11 @@ pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
-    anyhow::ensure!(
-        args.solver == "lm",
-        "--solver: `{}` is not available yet; expected `lm`",
-        args.solver
-    );
+    let solver = match args.solver.as_str() {
+        "lm" => svaf_calib::fit::SolverKind::LevenbergMarquardt,
+        "lbfgs" => svaf_calib::fit::SolverKind::Lbfgs,
+        other => anyhow::bail!("--solver: `{other}` is not available; expected `lm` or `lbfgs`"),
+    };
     let calib_path = args.out.join("calib.json");
     let fig_path = args.out.join("residuals.png");
     svaf_calib::io::check_writable(&calib_path, args.force)?;
@@ -101,10 +103,12 @@ pub fn run(args: FitArgs) -> Result<()> {
             crop: args.model.crop,
             noll: Vec::new(),
             max_iters: args.max_iters,
+            ..Default::default()
         }
     } else {
         args.model.options(args.max_iters)?
     };
+    opts.solver = solver;
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(
