@@ -86,6 +86,9 @@ pub enum SolverKind {
     /// argmin's L-BFGS (More-Thuente line search) on the adjoint gradient: one forward and one
     /// backward pass per frame and evaluation, no Jacobian.
     Lbfgs,
+    /// NLopt's L-BFGS (`NLOPT_LD_LBFGS`) on the same adjoint gradient: the C library as an
+    /// independent alternative.
+    NloptLbfgs,
 }
 
 impl Default for FitOptions {
@@ -1076,6 +1079,46 @@ pub fn fit_stack(
             let p = res.state.get_best_param().cloned().expect("best parameter");
             (p, it, term)
         }
+        SolverKind::NloptLbfgs => {
+            let c0 = problem.cost_of(&p0)?.max(1e-300);
+            let n = problem.n_params();
+            let evals = std::cell::Cell::new(0u64);
+            let obj = |x: &[f64], grad: Option<&mut [f64]>, prob: &mut &StackProblem| -> f64 {
+                let p = DVector::from_column_slice(x);
+                evals.set(evals.get() + 1);
+                let Ok(c) = prob.cost_of(&p) else {
+                    return f64::INFINITY;
+                };
+                if let Some(g) = grad {
+                    match prob.adjoint_gradient(&p) {
+                        Ok(gv) => {
+                            for (gi, v) in g.iter_mut().zip(gv.iter()) {
+                                *gi = v / c0;
+                            }
+                        }
+                        Err(_) => return f64::INFINITY,
+                    }
+                }
+                (observer.f)(evals.get(), c);
+                c / c0
+            };
+            let mut opt = nlopt::Nlopt::new(
+                nlopt::Algorithm::Lbfgs,
+                n,
+                obj,
+                nlopt::Target::Minimize,
+                &problem,
+            );
+            let _ = opt.set_maxeval((opts.max_iters * 20) as u32);
+            let _ = opt.set_ftol_rel(1e-13);
+            let mut x = vec![0.0; n];
+            let term = match opt.optimize(&mut x) {
+                Ok((state, _)) => format!("NLopt: {state:?}"),
+                Err((state, _)) => format!("NLopt stopped: {state:?}"),
+            };
+            drop(opt);
+            (DVector::from_vec(x), evals.get(), term)
+        }
     };
     // The solvers may keep the problem (argmin's line search takes it); rebuild the same one.
     let problem = build(free.clone())?;
@@ -1146,7 +1189,7 @@ pub fn fit_stack(
                 .join(",")
         ),
         fit: serde_json::json!({
-            "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs" },
+            "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs", SolverKind::NloptLbfgs => "nlopt-lbfgs" },
             "iterations": iterations,
             "termination": termination,
             "chi2_per_dof": chi2_dof,

@@ -22,8 +22,8 @@ pub struct FitArgs {
     /// Iteration limit.
     #[arg(long, default_value_t = 60)]
     pub max_iters: u64,
-    /// Solver: `lm` (Levenberg-Marquardt, forward-mode Jacobian) or `lbfgs` (argmin's L-BFGS on
-    /// the adjoint gradient).
+    /// Solver: `lm` (Levenberg-Marquardt, forward-mode Jacobian), `lbfgs` (argmin's L-BFGS on
+    /// the adjoint gradient) or `nlopt-lbfgs` (NLopt's L-BFGS on the same gradient).
     #[arg(long, default_value = "lm")]
     pub solver: String,
     /// Known truth (a simulator's truth.toml): also print errors and the Cramer-Rao bound.
@@ -90,7 +90,10 @@ pub fn run(args: FitArgs) -> Result<()> {
     let solver = match args.solver.as_str() {
         "lm" => svaf_calib::fit::SolverKind::LevenbergMarquardt,
         "lbfgs" => svaf_calib::fit::SolverKind::Lbfgs,
-        other => anyhow::bail!("--solver: `{other}` is not available; expected `lm` or `lbfgs`"),
+        "nlopt-lbfgs" => svaf_calib::fit::SolverKind::NloptLbfgs,
+        other => anyhow::bail!(
+            "--solver: `{other}` is not available; expected `lm`, `lbfgs` or `nlopt-lbfgs`"
+        ),
     };
     let calib_path = args.out.join("calib.json");
     let fig_path = args.out.join("residuals.png");
