@@ -840,6 +840,19 @@ impl argmin::core::Gradient for Normalised {
     }
 }
 
+/// Best parameter, iteration count and termination text of a finished argmin run.
+fn outcome<I: State<Param = DVector<f64>>>(state: &I) -> (DVector<f64>, u64, String) {
+    let term = state
+        .get_termination_reason()
+        .map(|r| r.text().to_string())
+        .unwrap_or_default();
+    (
+        state.get_best_param().cloned().expect("best parameter"),
+        state.get_iter(),
+        term,
+    )
+}
+
 /// Result of a fit.
 #[derive(Debug, Clone)]
 pub struct FitResult {
@@ -1043,14 +1056,7 @@ pub fn fit_stack(
                 .add_observer(observer, argmin::core::observers::ObserverMode::Always)
                 .run()
                 .map_err(|e| FitError::Solver(e.to_string()))?;
-            let it = res.state.get_iter();
-            let term = res
-                .state
-                .get_termination_reason()
-                .map(|r| r.text().to_string())
-                .unwrap_or_default();
-            let p = res.state.get_best_param().cloned().expect("best parameter");
-            (p, it, term)
+            outcome(&res.state)
         }
         SolverKind::Lbfgs => {
             // The cost is normalised by its starting value so that the first step (along the
@@ -1070,14 +1076,7 @@ pub fn fit_stack(
                 .add_observer(observer, argmin::core::observers::ObserverMode::Always)
                 .run()
                 .map_err(|e| FitError::Solver(e.to_string()))?;
-            let it = res.state.get_iter();
-            let term = res
-                .state
-                .get_termination_reason()
-                .map(|r| r.text().to_string())
-                .unwrap_or_default();
-            let p = res.state.get_best_param().cloned().expect("best parameter");
-            (p, it, term)
+            outcome(&res.state)
         }
         SolverKind::NloptLbfgs => {
             let c0 = problem.cost_of(&p0)?.max(1e-300);
