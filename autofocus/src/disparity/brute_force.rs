@@ -1,0 +1,105 @@
+//! Exhaustive disparity search: every integer shift in `[-max, max]` at full resolution, then
+//! the parabola (the slow, obviously-correct twin of [`super::Pyramid`]).
+//!
+//! Cost: `O(w h (2 max + 1))`, one plain loop per shift and pixel in `f64`. Use it in tests and
+//! on small images; it finds the global minimum of the cost by construction.
+
+use super::{check_inputs, finish, noise_sigma, prior, texture_energy};
+use super::{DisparityEstimator, DisparityParams, RegionDisparity};
+use crate::error::Result;
+use crate::image::GreyImage;
+use crate::superpixel::Segmentation;
+
+/// The exhaustive full-resolution search.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BruteForce;
+
+impl DisparityEstimator for BruteForce {
+    fn name(&self) -> &'static str {
+        "brute-force"
+    }
+
+    fn estimate(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>> {
+        check_inputs(left, right, regions, p)?;
+        let (w, h) = left.size();
+        let m = p.max_disparity_px as i64;
+        let nd = (2 * m + 1) as usize;
+        let nr = regions.n_labels;
+        let sigma = noise_sigma(left, p);
+        let mut sum = vec![0.0f64; nr * nd];
+        let mut cnt = vec![0usize; nr * nd];
+        for (k, d) in (-m..=m).enumerate() {
+            for y in 0..h {
+                for x in 0..w {
+                    let xs = x as i64 + d;
+                    if xs < 0 || xs >= w as i64 {
+                        continue;
+                    }
+                    let e = left.get(x, y) as f64 - right.get(xs as usize, y) as f64;
+                    let r = regions.labels[y * w + x] as usize;
+                    sum[r * nd + k] += e * e;
+                    cnt[r * nd + k] += 1;
+                }
+            }
+        }
+        let tex = texture_energy(left, right, regions, sigma);
+        let sizes = regions.sizes();
+        Ok((0..nr)
+            .map(|r| {
+                let n = sizes[r];
+                let cost = |k: usize| -> Option<f64> {
+                    let c = cnt[r * nd + k];
+                    (c > 0).then(|| {
+                        sum[r * nd + k] / c as f64
+                            + prior((k as i64 - m) as f64, m as f64, sigma, n, p.prior)
+                    })
+                };
+                // Argmin; ties go to the smaller |d|.
+                let mut best: Option<(usize, f64)> = None;
+                for k in 0..nd {
+                    if let Some(c) = cost(k) {
+                        let better = match best {
+                            None => true,
+                            Some((kb, cb)) => {
+                                c < cb
+                                    || (c == cb
+                                        && (k as i64 - m).abs() < (kb as i64 - m).abs())
+                            }
+                        };
+                        if better {
+                            best = Some((k, c));
+                        }
+                    }
+                }
+                let Some((k0, _)) = best else {
+                    return finish(0, [None; 3], 0.0, (0.0, 0), sigma, m, n, p);
+                };
+                let at = |k: i64| {
+                    if k < 0 || k >= nd as i64 {
+                        None
+                    } else {
+                        cost(k as usize)
+                    }
+                };
+                let raw = sum[r * nd + k0] / cnt[r * nd + k0] as f64;
+                let k0i = k0 as i64;
+                finish(
+                    k0i - m,
+                    [at(k0i - 1), at(k0i), at(k0i + 1)],
+                    raw,
+                    tex[r],
+                    sigma,
+                    m,
+                    n,
+                    p,
+                )
+            })
+            .collect())
+    }
+}

@@ -1,0 +1,340 @@
+//! Signed horizontal disparity between the dual-pixel views, one estimate per region.
+//!
+//! # Convention (checked against the simulator in `tests`)
+//! The disparity `d` (sensor pixels) is the horizontal shift of the **right** view (half pupil
+//! `x > 0`) relative to the **left** one: `right(x + d, y) ~ left(x, y)`. A point at depth `D`
+//! under focus `F` is spread by the half-pupil kernels whose centroids sit at
+//! `+-g_half * (D - F)`, so `d = g (D - F)` with `g > 0` (px per dioptre, [`crate::pdaf::gain`]):
+//! positive disparity means the object is nearer (more dioptres) than the focus.
+//!
+//! # Cost
+//! Both estimators minimise the same per-region cost over integer shifts `d`:
+//! `C_r(d) = mean over pixels p of region r with x + d inside the image of (L(p) - R(p + d))^2
+//! + prior(d)`. The prior `16 * 2 sigma^2 * (d / max_disparity)^2 / sqrt(n)` (sigma: noise of
+//! one view) is, at the search limit, about 11 times the noise fluctuation `2 sqrt(2) sigma^2 /
+//! sqrt(n)` of a mean cost over `n` pixels: it pulls a
+//! region without texture towards zero instead of letting the noise pick a random shift, and is
+//! negligible against the cost curvature of real texture (which grows with `n`, not
+//! `sqrt(n)`). The integer minimum is refined by a parabola through its neighbours.
+//!
+//! # Confidence
+//! The precision of the minimum of an SSD cost is `sigma_d^2 = 2 sigma^2 / (n S)`, where `S` is
+//! the mean squared horizontal gradient of the views with its noise part (`sigma^2 / 2` for the
+//! central difference) removed and further reduced by twice its own sampling error, so that pure
+//! noise has `S = 0`. Confidence is `1 / (1 + (sigma_d / sigma_ref)^2)` (`sigma_ref` = 0.1 px by
+//! default), halved when the minimum sits on the search limit. At low texture it falls to 0
+//! while the estimate stays near 0 (the prior). `match_ratio = C(d*) / (2 sigma^2)` is near 1
+//! when the views differ by a shift plus noise; large values mean the half-pupil blurs differ
+//! in shape (far beyond focus: only the sign is reliable) or the region is occluded/saturated.
+//!
+//! # Estimators
+//! * [`brute_force::BruteForce`]: every integer shift in `[-max, max]` at full resolution, a
+//!   plain per-pixel loop (the slow twin).
+//! * [`pyramid::Pyramid`]: coarse-to-fine over a 2x2-mean pyramid: exhaustive at the coarsest
+//!   level, then `+-3` px around twice the previous estimate at each finer level; row runs of
+//!   one label are accumulated with vectorisable inner loops, rows in parallel.
+
+pub mod brute_force;
+pub mod pyramid;
+
+pub use brute_force::BruteForce;
+pub use pyramid::Pyramid;
+
+use crate::error::{out_of_range, Result};
+use crate::image::GreyImage;
+use crate::superpixel::Segmentation;
+
+/// Settings shared by the estimators.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisparityParams {
+    /// Largest |disparity| searched, full-resolution pixels.
+    pub max_disparity_px: usize,
+    /// Noise standard deviation of one view (image units); `None` estimates it (Immerkaer).
+    pub noise_sigma: Option<f64>,
+    /// Floor on the noise used in the prior and the confidence (quantisation, model error).
+    pub sigma_floor: f64,
+    /// Disparity precision at which the confidence is 1/2, pixels.
+    pub sigma_ref_px: f64,
+    /// Weight of the zero-disparity prior (0 disables it).
+    pub prior: f64,
+}
+
+impl Default for DisparityParams {
+    fn default() -> Self {
+        Self {
+            max_disparity_px: 64,
+            noise_sigma: None,
+            sigma_floor: 1e-3,
+            sigma_ref_px: 0.1,
+            prior: 1.0,
+        }
+    }
+}
+
+/// One region's estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionDisparity {
+    /// Shift of the right view relative to the left, pixels.
+    pub disparity_px: f64,
+    /// In [0, 1]; falls at low texture.
+    pub confidence: f64,
+    /// Predicted 1-sigma error of `disparity_px` from noise, pixels (infinite without texture).
+    pub sigma_px: f64,
+    /// Residual cost at the minimum over the pure-noise cost `2 sigma^2`.
+    pub match_ratio: f64,
+    /// The integer minimum lies on the search limit.
+    pub at_limit: bool,
+    /// Pixels of the region.
+    pub n_px: usize,
+}
+
+/// A disparity estimator: per-region horizontal disparity and confidence.
+pub trait DisparityEstimator: Send + Sync {
+    /// Short name (`brute-force`, `pyramid`).
+    fn name(&self) -> &'static str;
+
+    /// Estimate every region's disparity between `left` and `right` (same size as `regions`).
+    ///
+    /// Errors: [`crate::AfError::SizeMismatch`] for views or labels of different sizes,
+    /// [`crate::AfError::OutOfRange`] for a zero search range.
+    fn estimate(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>>;
+}
+
+/// The estimators by name.
+pub const NAMES: [&str; 2] = ["pyramid", "brute-force"];
+
+/// An estimator by name (see [`NAMES`]).
+pub fn by_name(name: &str) -> Result<Box<dyn DisparityEstimator>> {
+    match name {
+        "pyramid" => Ok(Box::new(Pyramid)),
+        "brute-force" => Ok(Box::new(BruteForce)),
+        _ => Err(out_of_range(
+            "disparity estimator",
+            format!("one of {NAMES:?}"),
+            name,
+        )),
+    }
+}
+
+pub(crate) fn check_inputs(
+    left: &GreyImage,
+    right: &GreyImage,
+    regions: &Segmentation,
+    p: &DisparityParams,
+) -> Result<()> {
+    left.check_same_size(right, "right view vs left view")?;
+    if (regions.width, regions.height) != left.size() || regions.labels.len() != left.data.len() {
+        return Err(crate::AfError::SizeMismatch {
+            what: "region labels vs dual-pixel views".into(),
+            expected: format!("{}x{}", left.width, left.height),
+            got: format!("{}x{}", regions.width, regions.height),
+        });
+    }
+    if p.max_disparity_px == 0 {
+        return Err(out_of_range("max_disparity_px", ">= 1", 0));
+    }
+    Ok(())
+}
+
+/// The noise level the estimators use: given, or estimated from the left view, floored.
+pub fn noise_sigma(left: &GreyImage, p: &DisparityParams) -> f64 {
+    p.noise_sigma
+        .unwrap_or_else(|| crate::cdaf::estimate_noise_sigma(left))
+        .max(p.sigma_floor)
+}
+
+/// The zero-disparity prior added to a mean cost (see the module docs); `d` and `max` in the
+/// pixels of the level, `sigma` the level's noise.
+#[inline]
+pub(crate) fn prior(d: f64, max: f64, sigma: f64, n: usize, weight: f64) -> f64 {
+    if n == 0 {
+        return 0.0;
+    }
+    weight * 32.0 * sigma * sigma * (d / max) * (d / max) / (n as f64).sqrt()
+}
+
+/// Signal part of the mean squared horizontal gradient per region (central differences of
+/// both views, noise `sigma^2 / 2` removed, minus twice its sampling error): `S` of the module
+/// docs. Plain loop; both estimators use it.
+pub(crate) fn texture_energy(
+    left: &GreyImage,
+    right: &GreyImage,
+    regions: &Segmentation,
+    sigma: f64,
+) -> Vec<(f64, usize)> {
+    let (w, h) = left.size();
+    let mut acc = vec![(0.0f64, 0usize); regions.n_labels];
+    for y in 0..h {
+        for x in 1..w.saturating_sub(1) {
+            let i = y * w + x;
+            let gl = 0.5 * (left.data[i + 1] - left.data[i - 1]) as f64;
+            let gr = 0.5 * (right.data[i + 1] - right.data[i - 1]) as f64;
+            let a = &mut acc[regions.labels[i] as usize];
+            a.0 += 0.5 * (gl * gl + gr * gr);
+            a.1 += 1;
+        }
+    }
+    let noise = 0.5 * sigma * sigma;
+    acc.into_iter()
+        .map(|(s, n)| {
+            if n == 0 {
+                return (0.0, 0);
+            }
+            let mean = s / n as f64;
+            // Sampling error of a mean of n squared Gaussians of variance `noise`:
+            // noise * sqrt(2 / n) (two views averaged, neighbouring gradients correlated:
+            // taken as independent, then doubled).
+            let err = noise * (2.0 / n as f64).sqrt();
+            ((mean - noise - 2.0 * err).max(0.0), n)
+        })
+        .collect()
+}
+
+/// Sub-pixel refinement and confidence from the (penalised) costs around the integer minimum.
+///
+/// `c` = costs at `d0 - 1, d0, d0 + 1` (`None` where outside the search range), `texture` from
+/// [`texture_energy`], `sigma` the noise, `raw_min` the unpenalised mean cost at `d0`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish(
+    d0: i64,
+    c: [Option<f64>; 3],
+    raw_min: f64,
+    texture: (f64, usize),
+    sigma: f64,
+    max: i64,
+    n_px: usize,
+    p: &DisparityParams,
+) -> RegionDisparity {
+    let mut delta = 0.0;
+    if let [Some(a), Some(b), Some(cc)] = c {
+        let den = a + cc - 2.0 * b;
+        if den > 0.0 {
+            delta = (0.5 * (a - cc) / den).clamp(-0.5, 0.5);
+        }
+    }
+    let at_limit = d0.abs() >= max;
+    let (s, n) = texture;
+    let sigma_px = if s > 0.0 && n > 0 {
+        (2.0 * sigma * sigma / (n as f64 * s)).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    let mut confidence = 1.0 / (1.0 + (sigma_px / p.sigma_ref_px).powi(2));
+    if at_limit {
+        confidence *= 0.5;
+    }
+    RegionDisparity {
+        disparity_px: d0 as f64 + delta,
+        confidence,
+        sigma_px,
+        match_ratio: raw_min / (2.0 * sigma * sigma),
+        at_limit,
+        n_px,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenes;
+
+    /// Blocks of `bw x bh` as regions.
+    pub(crate) fn grid(w: usize, h: usize, bw: usize, bh: usize) -> Segmentation {
+        let nx = w.div_ceil(bw);
+        let labels = (0..w * h)
+            .map(|i| ((i / w) / bh * nx + (i % w) / bw) as u32)
+            .collect();
+        Segmentation {
+            width: w,
+            height: h,
+            labels,
+            n_labels: nx * h.div_ceil(bh),
+        }
+    }
+
+    /// Integer-shifted pair: right(x + d) = left(x), edges replicated.
+    fn shifted_pair(tex: &GreyImage, seg: &Segmentation, d: &[i64]) -> (GreyImage, GreyImage) {
+        let (w, h) = tex.size();
+        let left = tex.clone();
+        let right = GreyImage::from_fn(w, h, |x, y| {
+            let di = d[seg.labels[y * w + x] as usize];
+            let xs = (x as i64 - di).clamp(0, w as i64 - 1) as usize;
+            tex.get(xs, y)
+        });
+        (left, right)
+    }
+
+    #[test]
+    fn brute_force_and_pyramid_agree_on_integer_shifts() {
+        let (w, h) = (160, 96);
+        let tex = scenes::texture(w, h, 3);
+        let seg = grid(w, h, 40, 48);
+        let shifts: Vec<i64> = (0..seg.n_labels as i64).map(|i| (i * 7 % 23) - 11).collect();
+        let (l, r) = shifted_pair(&tex, &seg, &shifts);
+        let p = DisparityParams {
+            max_disparity_px: 16,
+            noise_sigma: Some(0.0),
+            ..Default::default()
+        };
+        let bf = BruteForce.estimate(&l, &r, &seg, &p).unwrap();
+        let py = Pyramid.estimate(&l, &r, &seg, &p).unwrap();
+        for (i, (&s, (a, b))) in shifts.iter().zip(bf.iter().zip(&py)).enumerate() {
+            assert!(
+                (a.disparity_px - s as f64).abs() < 0.15,
+                "region {i}: brute force {} vs true {s}",
+                a.disparity_px
+            );
+            assert!(
+                (a.disparity_px - b.disparity_px).abs() < 1e-6,
+                "region {i}: brute force {} vs pyramid {}",
+                a.disparity_px,
+                b.disparity_px
+            );
+            assert!(a.confidence > 0.9 && (a.confidence - b.confidence).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn textureless_region_has_low_confidence_and_a_tame_value() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let (w, h) = (128, 64);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let nd = Normal::new(0.0, 0.01).unwrap();
+        let left = GreyImage::from_fn(w, h, |_, _| 0.5 + nd.sample(&mut rng) as f32);
+        let right = GreyImage::from_fn(w, h, |_, _| 0.5 + nd.sample(&mut rng) as f32);
+        let seg = grid(w, h, 32, 32);
+        let p = DisparityParams {
+            max_disparity_px: 32,
+            ..Default::default()
+        };
+        for est in [&BruteForce as &dyn DisparityEstimator, &Pyramid] {
+            for r in est.estimate(&left, &right, &seg, &p).unwrap() {
+                assert!(r.confidence < 0.05, "{}: {r:?}", est.name());
+                assert!(r.disparity_px.abs() <= 16.0, "{}: {r:?}", est.name());
+            }
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let a = GreyImage::filled(8, 8, 0.5);
+        let b = GreyImage::filled(9, 8, 0.5);
+        let seg = grid(8, 8, 4, 4);
+        let p = DisparityParams::default();
+        assert!(Pyramid.estimate(&a, &b, &seg, &p).is_err());
+        assert!(BruteForce.estimate(&a, &a, &grid(8, 7, 4, 4), &p).is_err());
+        let p0 = DisparityParams {
+            max_disparity_px: 0,
+            ..p
+        };
+        assert!(Pyramid.estimate(&a, &a, &seg, &p0).is_err());
+        assert!(by_name("nope").is_err() && by_name("pyramid").is_ok());
+    }
+}
