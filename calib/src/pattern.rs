@@ -597,19 +597,32 @@ fn row_crossings(
 /// column strip, the runs of pixels that share a nearest camera pixel. Per frame only the values
 /// change, so the per-frame warp is a fill from these runs.
 ///
+/// **Patches.** With the ramp along rows, a job (one half of the SLM, one column strip) fills its
+/// rows in a fixed order (outwards from the anchor) into one buffer that it keeps. Consecutive
+/// SLM rows mostly see the same camera pixels: an SLM row changes camera row over about
+/// `1 / scale` of its width (scale = SLM pixels per camera pixel, 2.7 for the prototype), and a
+/// column boundary moves by one SLM pixel every few hundred rows. So a row is coded as
+/// *segments* `[x0, x1)`: the ranges where its camera index differs from the row filled before it
+/// in the job (ranges less than [`SEG_GAP`] apart are merged); the first row of a job, and every
+/// row with [`RampAxis::Cols`] (rows are independent there), is one segment over the whole strip.
+/// On the prototype homography this cuts the filled pixels per frame from 9.9 M to about 3.7 M.
+///
 /// Runs are delta-coded to keep the per-frame memory stream small (2 bytes per run instead of 6):
 /// a run is `(length, delta)` with the camera index advancing by `delta` (a column crossing is
 /// +-1); runs longer than 255 px are split, and a camera index that is not within +-127 of the
-/// previous one (camera-row changes, [`OUTSIDE`]) is an escape (`delta == ESCAPE`) whose absolute
-/// index is the next entry of `escapes`.
+/// previous one (the first run of a segment, camera-row changes, [`OUTSIDE`]) is an escape
+/// (`delta == ESCAPE`) whose absolute index is the next entry of `escapes`.
 #[derive(Debug, Clone, PartialEq)]
 struct Runs {
     strip_w: usize,
     nstrips: usize,
-    /// Start of the codes of (row, strip) at `offsets[row * nstrips + strip]`, and of its escapes
-    /// at `esc_offsets[..]`.
+    /// Codes of (row, strip) `k = row * nstrips + strip`: segments at `seg_offsets[k]..[k + 1]`,
+    /// runs from `offsets[k]`, escapes from `esc_offsets[k]`.
+    seg_offsets: Vec<u32>,
     offsets: Vec<u32>,
     esc_offsets: Vec<u32>,
+    /// `[x0, x1, number of runs]`, `x` relative to the strip.
+    segs: Vec<[u32; 3]>,
     lens: Vec<u8>,
     deltas: Vec<i8>,
     escapes: Vec<u32>,
@@ -619,6 +632,9 @@ const ESCAPE: i8 = i8::MIN;
 
 /// Camera index of SLM pixels that see no camera pixel.
 const OUTSIDE: u32 = u32::MAX;
+
+/// Changed ranges closer than this (SLM pixels) are coded as one segment.
+const SEG_GAP: usize = 8;
 
 /// Runs of SLM row `y`, columns `x0..x0 + n`, appended to `ends` / `cams`.
 #[allow(clippy::too_many_arguments)]
@@ -670,6 +686,80 @@ fn row_runs(
     }
 }
 
+/// Per-pixel camera indices of SLM row `y`, columns `x0..x0 + n`, into `out` (preparation only).
+#[allow(clippy::too_many_arguments)]
+fn row_cams(
+    warp_m: &Matrix3<f64>,
+    lines: &[Vec<f64>; 4],
+    camera: (usize, usize),
+    y: usize,
+    x0: usize,
+    n: usize,
+    scratch: &mut (Vec<u32>, Vec<u32>, Vec<u16>, Vec<u32>),
+    out: &mut Vec<u32>,
+) {
+    let (bx, by, ends, cams) = scratch;
+    ends.clear();
+    cams.clear();
+    row_runs(warp_m, lines, camera, y, x0, n, bx, by, ends, cams);
+    out.clear();
+    let mut start = 0usize;
+    for (&e, &c) in ends.iter().zip(cams.iter()) {
+        out.resize(e as usize, c);
+        start = e as usize;
+    }
+    debug_assert_eq!(start, n);
+}
+
+/// The codes of one (row, strip).
+#[derive(Default)]
+struct RowCode {
+    segs: Vec<[u32; 3]>,
+    lens: Vec<u8>,
+    deltas: Vec<i8>,
+    escapes: Vec<u32>,
+}
+
+impl RowCode {
+    /// Append the segment `[x0, x1)` of the per-pixel camera indices `cur`.
+    fn push_segment(&mut self, cur: &[u32], x0: usize, x1: usize) {
+        let first = self.lens.len();
+        let mut prev: Option<u32> = None;
+        let mut x = x0;
+        while x < x1 {
+            let c = cur[x];
+            let mut e = x + 1;
+            while e < x1 && cur[e] == c {
+                e += 1;
+            }
+            let mut len = e - x;
+            while len > 0 {
+                let l = len.min(255);
+                len -= l;
+                let delta = match prev {
+                    Some(p) if p != OUTSIDE && c != OUTSIDE => {
+                        let d = c as i64 - p as i64;
+                        (-127..=127).contains(&d).then_some(d as i8)
+                    }
+                    _ => None,
+                };
+                self.lens.push(l as u8);
+                match delta {
+                    Some(d) => self.deltas.push(d),
+                    None => {
+                        self.deltas.push(ESCAPE);
+                        self.escapes.push(c);
+                    }
+                }
+                prev = Some(c);
+            }
+            x = e;
+        }
+        self.segs
+            .push([x0 as u32, x1 as u32, (self.lens.len() - first) as u32]);
+    }
+}
+
 impl Runs {
     fn new(
         m: &Matrix3<f64>,
@@ -684,114 +774,143 @@ impl Runs {
         };
         let strip_w = w.div_ceil(nstrips).max(64).min(w.max(1));
         let nstrips = w.div_ceil(strip_w);
-        let per_row: Vec<(Vec<u32>, Vec<u16>, Vec<u32>)> = (0..h)
+        // The row filled before row y in its job (see the type's notes), if any.
+        let a = geom.anchor.min(h.saturating_sub(1));
+        let prev_row = |y: usize| -> Option<usize> {
+            match geom.axis {
+                RampAxis::Cols => None,
+                RampAxis::Rows if y > a + 1 => Some(y - 1),
+                RampAxis::Rows if y >= 1 && y < a => Some(y + 1),
+                RampAxis::Rows => None,
+            }
+        };
+        let per_row: Vec<(Vec<[u32; 3]>, RowCode)> = (0..h)
             .into_par_iter()
             .map_init(
-                || (Vec::new(), Vec::new()),
-                |(bx, by), y| {
+                || (Default::default(), Vec::new(), Vec::new()),
+                |(scratch, cur, prev), y| {
+                    let mut code = RowCode::default();
                     let mut counts = Vec::with_capacity(nstrips);
-                    let mut ends = Vec::new();
-                    let mut cams = Vec::new();
                     for s in 0..nstrips {
                         let x0 = s * strip_w;
                         let n = strip_w.min(w - x0);
-                        row_runs(m, lines, camera, y, x0, n, bx, by, &mut ends, &mut cams);
-                        counts.push(ends.len() as u32);
+                        row_cams(m, lines, camera, y, x0, n, scratch, cur);
+                        match prev_row(y) {
+                            None => code.push_segment(cur, 0, n),
+                            Some(p) => {
+                                row_cams(m, lines, camera, p, x0, n, scratch, prev);
+                                // Changed ranges, merged across gaps below SEG_GAP.
+                                let mut x = 0usize;
+                                let mut open: Option<(usize, usize)> = None;
+                                while x < n {
+                                    if cur[x] != prev[x] {
+                                        let mut e = x + 1;
+                                        while e < n && cur[e] != prev[e] {
+                                            e += 1;
+                                        }
+                                        open = match open {
+                                            Some((s0, s1)) if x - s1 < SEG_GAP => Some((s0, e)),
+                                            Some((s0, s1)) => {
+                                                code.push_segment(cur, s0, s1);
+                                                Some((x, e))
+                                            }
+                                            None => Some((x, e)),
+                                        };
+                                        x = e;
+                                    } else {
+                                        x += 1;
+                                    }
+                                }
+                                if let Some((s0, s1)) = open {
+                                    code.push_segment(cur, s0, s1);
+                                }
+                            }
+                        }
+                        counts.push([
+                            code.segs.len() as u32,
+                            code.lens.len() as u32,
+                            code.escapes.len() as u32,
+                        ]);
                     }
-                    (counts, ends, cams)
+                    (counts, code)
                 },
             )
             .collect();
-        let total: usize = per_row.iter().map(|r| r.1.len()).sum();
-        let mut offsets = Vec::with_capacity(h * nstrips + 1);
-        let mut ends = Vec::with_capacity(total);
-        let mut cams = Vec::with_capacity(total);
-        for (counts, e, c) in per_row {
-            let base = ends.len() as u32;
-            let mut prev = 0u32;
-            for cnt in counts {
-                offsets.push(base + prev);
-                prev = cnt;
-            }
-            ends.extend_from_slice(&e);
-            cams.extend_from_slice(&c);
-        }
-        offsets.push(ends.len() as u32);
-        // Delta coding (see the type's notes).
-        let mut code = Runs {
+        let mut r = Runs {
             strip_w,
             nstrips,
-            offsets: Vec::with_capacity(offsets.len()),
-            esc_offsets: Vec::with_capacity(offsets.len()),
-            lens: Vec::with_capacity(total),
-            deltas: Vec::with_capacity(total),
+            seg_offsets: Vec::with_capacity(h * nstrips + 1),
+            offsets: Vec::with_capacity(h * nstrips + 1),
+            esc_offsets: Vec::with_capacity(h * nstrips + 1),
+            segs: Vec::new(),
+            lens: Vec::new(),
+            deltas: Vec::new(),
             escapes: Vec::new(),
         };
-        for k in 0..offsets.len() - 1 {
-            code.offsets.push(code.lens.len() as u32);
-            code.esc_offsets.push(code.escapes.len() as u32);
-            let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
-            let mut start = 0usize;
-            let mut prev: Option<u32> = None;
-            for r in a..b {
-                let (e, c) = (ends[r] as usize, cams[r]);
-                let mut len = e - start;
-                start = e;
-                while len > 0 {
-                    let l = len.min(255);
-                    len -= l;
-                    let delta = match prev {
-                        Some(p) if p != OUTSIDE && c != OUTSIDE => {
-                            let d = c as i64 - p as i64;
-                            (-127..=127).contains(&d).then_some(d as i8)
-                        }
-                        _ => None,
-                    };
-                    code.lens.push(l as u8);
-                    match delta {
-                        Some(d) => code.deltas.push(d),
-                        None => {
-                            code.deltas.push(ESCAPE);
-                            code.escapes.push(c);
-                        }
-                    }
-                    prev = Some(c);
-                }
+        for (counts, code) in per_row {
+            let base = [r.segs.len(), r.lens.len(), r.escapes.len()].map(|v| v as u32);
+            let mut prev = [0u32; 3];
+            for cnt in counts {
+                r.seg_offsets.push(base[0] + prev[0]);
+                r.offsets.push(base[1] + prev[1]);
+                r.esc_offsets.push(base[2] + prev[2]);
+                prev = cnt;
             }
+            r.segs.extend_from_slice(&code.segs);
+            r.lens.extend_from_slice(&code.lens);
+            r.deltas.extend_from_slice(&code.deltas);
+            r.escapes.extend_from_slice(&code.escapes);
         }
-        code.offsets.push(code.lens.len() as u32);
-        code.esc_offsets.push(code.escapes.len() as u32);
-        code
+        r.seg_offsets.push(r.segs.len() as u32);
+        r.offsets.push(r.lens.len() as u32);
+        r.esc_offsets.push(r.escapes.len() as u32);
+        r
     }
 
-    /// Fill `buf` (at least strip width + 4 long) with the steps of (row `y`, strip `s`).
-    #[inline]
+    /// SLM pixels written per frame by [`Runs::fill`] (the sum of the segment lengths).
+    #[cfg(test)]
+    fn coded_pixels(&self) -> usize {
+        self.segs.iter().map(|s| (s[1] - s[0]) as usize).sum()
+    }
+
+    /// Update `buf` (at least strip width + 4 long) to the steps of (row `y`, strip `s`): every
+    /// pixel when the row is coded whole, else only its segments, the rest being the row filled
+    /// before it in the job (the caller keeps the job's order).
+    #[inline(always)]
     fn fill(&self, y: usize, s: usize, steps: &[u32], outside: u32, buf: &mut [u32]) {
         let k = y * self.nstrips + s;
-        let (a, b) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
+        let segs = &self.segs[self.seg_offsets[k] as usize..self.seg_offsets[k + 1] as usize];
+        let mut r = self.offsets[k] as usize;
         let mut esc = self.escapes[self.esc_offsets[k] as usize..].iter();
-        let mut start = 0usize;
-        let mut cam = 0u32;
-        for (&l, &d) in self.lens[a..b].iter().zip(&self.deltas[a..b]) {
-            cam = if d == ESCAPE {
-                *esc.next().expect("escape entry")
-            } else {
-                cam.wrapping_add(d as i32 as u32)
-            };
-            let v = if cam == OUTSIDE {
-                outside
-            } else {
-                steps[cam as usize]
-            };
+        for &[x0, x1, nr] in segs {
+            let (x0, x1, nr) = (x0 as usize, x1 as usize, nr as usize);
             // Runs are short (about the SLM-to-camera scale, ~3 px): whole 4-wide stores that
-            // may spill into the next run, which then overwrites them; `buf` has 4 of padding.
-            let e = start + l as usize;
-            let mut x = start;
-            while x < e {
-                buf[x..x + 4].copy_from_slice(&[v; 4]);
-                x += 4;
+            // may spill into the next run, which then overwrites them; the spill past the
+            // segment's end is undone (`buf` has 4 of padding).
+            let keep: [u32; 4] = buf[x1..x1 + 4].try_into().expect("4 of padding");
+            let mut x = x0;
+            let mut cam = 0u32;
+            for (&l, &d) in self.lens[r..r + nr].iter().zip(&self.deltas[r..r + nr]) {
+                cam = if d == ESCAPE {
+                    *esc.next().expect("escape entry")
+                } else {
+                    cam.wrapping_add(d as i32 as u32)
+                };
+                let v = if cam == OUTSIDE {
+                    outside
+                } else {
+                    steps[cam as usize]
+                };
+                let e = x + l as usize;
+                let mut p = x;
+                while p < e {
+                    buf[p..p + 4].copy_from_slice(&[v; 4]);
+                    p += 4;
+                }
+                x = e;
             }
-            start = e;
+            buf[x1..x1 + 4].copy_from_slice(&keep);
+            r += nr;
         }
     }
 }
@@ -809,6 +928,73 @@ fn split_strips<T>(half: &mut [T], w: usize, strip_w: usize, nstrips: usize) -> 
         }
     }
     parts
+}
+
+/// One job of the row-axis render: one half (rows below or above the anchor) of one strip.
+struct RowJob<'a> {
+    runs: &'a Runs,
+    steps: &'a [u32],
+    outside: u32,
+    anchor: usize,
+    strip: usize,
+    n: usize,
+}
+
+impl RowJob<'_> {
+    /// [`RowJob::run`], compiled for AVX2 when the CPU has it (same integer arithmetic).
+    fn run_dispatch<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 is available (checked just above).
+                return unsafe { self.run_avx2(is_lower, rows, emit) };
+            }
+        }
+        self.run(is_lower, rows, emit)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+        self.run(is_lower, rows, emit)
+    }
+
+    /// Accumulate outwards from the anchor: the buffer keeps the previous row's steps, so each
+    /// fill writes only the row's changed segments; accumulation and output are one pass.
+    #[inline(always)]
+    fn run<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+        let n = self.n;
+        let mut phase = vec![0u32; n];
+        let mut buf = vec![0u32; n + 4];
+        let (runs, a, s) = (self.runs, self.anchor, self.strip);
+        if is_lower {
+            // rows[k] is SLM row a + k; row a has phase 0.
+            for (k, dst) in rows.iter_mut().enumerate() {
+                let dst = &mut dst[..n];
+                if k == 0 {
+                    for d in dst.iter_mut() {
+                        *d = emit(0);
+                    }
+                    continue;
+                }
+                runs.fill(a + k, s, self.steps, self.outside, &mut buf);
+                for ((p, b), d) in phase.iter_mut().zip(&buf[..n]).zip(dst.iter_mut()) {
+                    *p = p.wrapping_add(*b);
+                    *d = emit(*p);
+                }
+            }
+        } else {
+            // rows[k] is SLM row k < a; phase(y - 1) = phase(y) - step(y).
+            for y in (1..=a).rev() {
+                runs.fill(y, s, self.steps, self.outside, &mut buf);
+                let dst = &mut rows[y - 1][..n];
+                for ((p, b), d) in phase.iter_mut().zip(&buf[..n]).zip(dst.iter_mut()) {
+                    *p = p.wrapping_sub(*b);
+                    *d = emit(*p);
+                }
+            }
+        }
+    }
 }
 
 /// The generic kernel: for every SLM pixel, the accumulated fixed-point phase, mapped by `emit`
@@ -865,33 +1051,15 @@ fn render_generic<T: Send + Copy + Default>(
                 })
                 .collect();
             jobs.into_par_iter().for_each(|(is_lower, s, n, mut rows)| {
-                let mut phase = vec![0u32; n];
-                let mut buf = vec![0u32; n + 4];
-                if is_lower {
-                    // rows[k] is SLM row a + k; row a has phase 0.
-                    for (k, dst) in rows.iter_mut().enumerate() {
-                        if k > 0 {
-                            runs.fill(a + k, s, st, outside, &mut buf);
-                            for (p, s) in phase.iter_mut().zip(&buf[..n]) {
-                                *p = p.wrapping_add(*s);
-                            }
-                        }
-                        for (d, p) in dst.iter_mut().zip(&phase) {
-                            *d = emit(*p);
-                        }
-                    }
-                } else {
-                    // rows[k] is SLM row k < a; phase(y - 1) = phase(y) - step(y).
-                    for y in (1..=a).rev() {
-                        runs.fill(y, s, st, outside, &mut buf);
-                        for (p, s) in phase.iter_mut().zip(&buf[..n]) {
-                            *p = p.wrapping_sub(*s);
-                        }
-                        for (d, p) in rows[y - 1].iter_mut().zip(&phase) {
-                            *d = emit(*p);
-                        }
-                    }
-                }
+                let job = RowJob {
+                    runs,
+                    steps: st,
+                    outside,
+                    anchor: a,
+                    strip: s,
+                    n,
+                };
+                job.run_dispatch(is_lower, &mut rows, &emit);
             });
         }
         RampAxis::Cols => {
@@ -1222,6 +1390,47 @@ mod tests {
     }
 
     #[test]
+    fn row_patches_match_the_twin_on_rotated_perspective_warps() {
+        // Rotated (about 3 and -8 degrees), perspective, 2.9 SLM px per camera px, partly off the
+        // SLM: rows differ from their predecessors in short segments (column-boundary moves) and
+        // long ones (camera-row changes), and in escapes to and from the outside.
+        let map = RampMap::centre(2.0, 11.93);
+        let f = smooth_focus(240, 150);
+        for (k, (rot, persp)) in [(0.05f64, 2e-5), (-0.14, -3e-5)].into_iter().enumerate() {
+            let (c, s) = (2.9 * rot.cos(), 2.9 * rot.sin());
+            let hm = Matrix3::new(c, -s, 20.0, s, c, 15.0 - 30.0 * k as f64, persp, -persp, 1.0);
+            let g = SlmGeometry::new(700, 450, RampAxis::Rows);
+            let warp = Warp::new(&hm, (240, 150), &g).unwrap();
+            let coded = warp.runs.coded_pixels();
+            assert!(
+                coded < 700 * 450 * 6 / 10,
+                "patches should cover well under the frame: {coded} of {}",
+                700 * 450
+            );
+            let (steps, _) =
+                focus_to_increments(&f, &map, (0.0, 4.0), RampMode::Continuous, false).unwrap();
+            let outside = slm::cycles_to_fixed(-0.031);
+            let fast = render_phase(&g, &warp, &steps, outside).unwrap();
+            let slow = render_naive_phase(
+                &g,
+                &warp,
+                &f,
+                &map,
+                (0.0, 4.0),
+                RampMode::Continuous,
+                -0.031,
+            )
+            .unwrap();
+            let worst = fast
+                .iter()
+                .zip(&slow)
+                .map(|(a, b)| circ(slm::fixed_to_cycles(*a), *b))
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-5, "case {k}: worst {worst}");
+        }
+    }
+
+    #[test]
     fn grey_output_is_the_lut_of_the_phase() {
         let (g, hm) = setup(200, 150);
         let map = RampMap::centre(2.0, 11.93);
@@ -1371,7 +1580,7 @@ pub mod bench {
     /// per-frame pattern (focus map -> steps -> warp -> phase -> grey) with the warp prepared for
     /// the homography, linear grey response (2 pi at grey 256: the shift path); the same with a
     /// non-linear grey table (the gather path); the same including the preparation for a new
-    /// homography; the render stage alone (linear).
+    /// homography; the render stage alone (linear); the focus-to-steps stage alone.
     pub fn run(runs: usize) -> Vec<(String, String, f64)> {
         let gen = prototype_generator();
         let focus = prototype_focus_map();
@@ -1412,6 +1621,18 @@ pub mod bench {
                 .expect("generate");
             std::hint::black_box(&out);
         });
+        let steps_only = median_ms(runs, || {
+            focus_to_increments_into(
+                std::hint::black_box(&focus),
+                &gen.map,
+                gen.range_d,
+                gen.mode,
+                false,
+                &mut scratch,
+            )
+            .expect("steps");
+            std::hint::black_box(&scratch);
+        });
         let (steps, _) =
             focus_to_increments(&focus, &gen.map, gen.range_d, gen.mode, false).expect("steps");
         let render_only = median_ms(runs, || {
@@ -1431,7 +1652,8 @@ pub mod bench {
             ("slm_pattern".into(), size.clone(), full),
             ("slm_pattern_table_lut".into(), size.clone(), table),
             ("slm_pattern_new_homography".into(), size.clone(), cold),
-            ("slm_pattern_render_only".into(), size, render_only),
+            ("slm_pattern_render_only".into(), size.clone(), render_only),
+            ("slm_pattern_steps_only".into(), size, steps_only),
         ]
     }
 }
