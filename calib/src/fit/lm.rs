@@ -11,8 +11,21 @@
 //! problem, e.g. a sampling guard) counts as a failed step.
 //!
 //! # Termination
-//! Relative cost decrease below `ftol` over an accepted step, or a step below `xtol` relative to
-//! the parameters, or no acceptable step after `max_retries` increases of `lambda`.
+//! - `abs_tol`: an accepted step whose cost decrease is below `abs_tol` while the quadratic model
+//!   predicted it well (gain ratio above 1/2) and the damping is small (`lambda <= 1e-2`). For a
+//!   weighted least-squares cost in chi^2 units (`C = chi^2 / 2`) such a step moved the parameters
+//!   by about `sqrt(2 abs_tol)` standard errors, and the error left after it is of second order
+//!   in that: with the default `0.05` (a 0.3-sigma step) the remaining error is far below a
+//!   hundredth of a sigma, so further iterations would only chase noise. The normal equations are
+//!   then not re-assembled at the accepted point (the caller evaluates what it needs there), which
+//!   saves one Jacobian per fit. `abs_tol = 0` switches the rule off for costs in other units.
+//! - Relative cost decrease below `ftol` over an accepted step, or a step below `xtol` relative to
+//!   the parameters.
+//! - No acceptable step after `max_retries` increases of `lambda`.
+//!
+//! # Warm start
+//! [`LevenbergMarquardt::with_initial`] hands the solver normal equations the caller already has
+//! at the starting point (e.g. from an identifiability check), saving the first assembly.
 
 use argmin::core::{
     CostFunction, Error, IterState, Jacobian, Problem, Solver, State, TerminationReason,
@@ -40,6 +53,8 @@ pub struct LevenbergMarquardt {
     pub max_retries: usize,
     pub ftol: f64,
     pub xtol: f64,
+    /// Absolute cost decrease below which a well-predicted step ends the fit (see the module docs).
+    pub abs_tol: f64,
     converged: Option<TerminationReason>,
     normal: Option<NormalEquations>,
 }
@@ -53,9 +68,18 @@ impl Default for LevenbergMarquardt {
             max_retries: 12,
             ftol: 1e-10,
             xtol: 1e-10,
+            abs_tol: 0.05,
             converged: None,
             normal: None,
         }
+    }
+}
+
+impl LevenbergMarquardt {
+    /// Start from normal equations already assembled at the initial parameters.
+    pub fn with_initial(mut self, ne: NormalEquations) -> Self {
+        self.normal = Some(ne);
+        self
     }
 }
 
@@ -77,7 +101,10 @@ where
             .get_param()
             .cloned()
             .ok_or_else(|| Error::msg("LevenbergMarquardt needs an initial parameter vector"))?;
-        let ne = problem.jacobian(&p)?;
+        let ne = match self.normal.take() {
+            Some(ne) if ne.jtr.len() == p.len() => ne,
+            _ => problem.jacobian(&p)?,
+        };
         let cost = ne.cost;
         self.normal = Some(ne);
         Ok((state.param(p).cost(cost), None))
@@ -111,15 +138,26 @@ where
             let trial = &p + &delta;
             match problem.cost(&trial) {
                 Ok(c) if c.is_finite() && c < cost0 => {
+                    // Decrease predicted by the quadratic model: -(g.d + d.A.d / 2).
+                    let predicted = -(ne.jtr.dot(&delta) + 0.5 * delta.dot(&(&ne.jtj * &delta)));
+                    let actual = cost0 - c;
+                    let lambda_used = self.lambda;
                     self.lambda = (self.lambda / self.down).max(1e-12);
-                    let rel_f = (cost0 - c) / cost0.max(1e-300);
+                    let rel_f = actual / cost0.max(1e-300);
                     let rel_x = delta.norm() / p.norm().max(1e-300);
-                    if rel_f < self.ftol || rel_x < self.xtol {
+                    let settled = actual < self.abs_tol
+                        && lambda_used <= 1e-2
+                        && predicted > 0.0
+                        && actual > 0.5 * predicted;
+                    if rel_f < self.ftol || rel_x < self.xtol || settled {
                         self.converged = Some(TerminationReason::SolverConverged);
                     }
-                    self.normal = Some(problem.jacobian(&trial)?);
                     let mut kv = KV::new();
                     kv.insert("lambda", self.lambda.into());
+                    if self.converged.is_some() {
+                        return Ok((state.param(trial).cost(c), Some(kv)));
+                    }
+                    self.normal = Some(problem.jacobian(&trial)?);
                     return Ok((state.param(trial).cost(c), Some(kv)));
                 }
                 _ => self.lambda *= self.up,
@@ -171,7 +209,11 @@ mod tests {
 
     #[test]
     fn solves_rosenbrock_from_a_far_start() {
-        let res = Executor::new(Rosen, LevenbergMarquardt::default())
+        let lm = LevenbergMarquardt {
+            abs_tol: 0.0,
+            ..Default::default()
+        };
+        let res = Executor::new(Rosen, lm)
             .configure(|s| s.param(DVector::from_vec(vec![-1.2, 1.0])).max_iters(200))
             .run()
             .unwrap();

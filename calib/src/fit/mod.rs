@@ -22,6 +22,8 @@
 //! Frames the sampling cannot represent at the start (the pupil grid's guard) are excluded and
 //! listed, instead of being fitted with a wrong PSF.
 
+pub mod dotgrid;
+pub mod field;
 pub mod ladder;
 pub mod lm;
 pub mod study;
@@ -625,98 +627,145 @@ impl StackProblem {
         Ok(psf.iter().map(|p| u.amp[a] * p + u.bg[a]).collect())
     }
 
-    /// Normal equations in scaled parameters, and the cost; `weights_from_model` uses
+    /// Normal equations in scaled parameters, and the cost; `fisher_weights` uses
     /// `1/(m/g + sigma^2)` (the Fisher information) instead of the data-based weights.
     pub fn normal_equations(
         &self,
         p: &DVector<f64>,
         fisher_weights: bool,
     ) -> Result<NormalEquations, ModelError> {
+        let (ne, _) = self.assemble(p, fisher_weights, false)?;
+        Ok(ne)
+    }
+
+    /// The data-weighted normal equations and, from the same Jacobian in the same pass, the
+    /// Fisher information `J^T W(model) J` (scaled parameters) at `p`.
+    pub fn normal_equations_and_fisher(
+        &self,
+        p: &DVector<f64>,
+    ) -> Result<(NormalEquations, DMatrix<f64>), ModelError> {
+        let (ne, f) = self.assemble(p, false, true)?;
+        Ok((ne, f.expect("requested")))
+    }
+
+    /// One pass over the frames: per frame the forward-mode Jacobian, accumulated into the
+    /// normal equations (weights from the data, or from the model with `fisher_weights`) and,
+    /// with `also_fisher`, into the Fisher information too. Frames are folded into one
+    /// accumulator per rayon job, not one matrix per frame.
+    fn assemble(
+        &self,
+        p: &DVector<f64>,
+        fisher_weights: bool,
+        also_fisher: bool,
+    ) -> Result<(NormalEquations, Option<DMatrix<f64>>), ModelError> {
         let u = self.unpack(p);
         let np = self.n_params();
         let nf = self.n_free();
         let ncols_model = N_SYSTEM_SCALARS + self.model.n_zernike() + 2;
         let gain = self.stack.manifest.camera.gain_e_per_adu.unwrap_or(1.0);
-        let parts: Vec<Result<(DMatrix<f64>, DVector<f64>, f64), ModelError>> =
-            (0..self.active.len())
-                .into_par_iter()
-                .map_init(Default::default, |ws, a| {
-                    let f = &self.stack.frames[self.active[a]];
-                    let (psf, jac) =
-                        self.model
-                            .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), ws)?;
-                    // Local columns: free system params, source x, y, amplitude, background.
-                    let idx: Vec<usize> = (0..nf)
-                        .chain([
-                            self.src_index(f.source),
-                            self.src_index(f.source) + 1,
-                            self.frame_index(a),
-                            self.frame_index(a) + 1,
-                        ])
-                        .collect();
-                    let nl = idx.len();
-                    let mut jtj = DMatrix::<f64>::zeros(nl, nl);
-                    let mut jtr = DVector::<f64>::zeros(nl);
-                    let mut cost = 0.0;
-                    let mut row = vec![0.0; nl];
-                    for px in 0..psf.len() {
-                        let m = u.amp[a] * psf[px] + u.bg[a];
-                        let w = if fisher_weights {
-                            if f.weights[px] > 0.0 {
-                                1.0 / (m.max(0.0) / gain + f.read_var)
-                            } else {
-                                0.0
-                            }
-                        } else {
-                            f.weights[px]
-                        };
-                        if w == 0.0 {
-                            continue;
-                        }
-                        let r = m - f.counts[px];
-                        cost += 0.5 * w * r * r;
-                        for (k, &i) in self.free.iter().enumerate() {
-                            row[k] = u.amp[a] * jac[i][px] * self.scale[k];
-                        }
-                        row[nf] = u.amp[a] * jac[ncols_model - 2][px] * self.scale[idx[nf]];
-                        row[nf + 1] = u.amp[a] * jac[ncols_model - 1][px] * self.scale[idx[nf + 1]];
-                        row[nf + 2] = psf[px] * self.scale[idx[nf + 2]];
-                        row[nf + 3] = self.scale[idx[nf + 3]];
-                        for i in 0..nl {
-                            jtr[i] += w * row[i] * r;
-                            let wi = w * row[i];
-                            for j in i..nl {
-                                jtj[(i, j)] += wi * row[j];
-                            }
-                        }
-                    }
-                    // Scatter to global.
-                    let mut g = DMatrix::<f64>::zeros(0, 0);
-                    let _ = &mut g;
-                    let mut big = DMatrix::<f64>::zeros(np, np);
-                    let mut bigr = DVector::<f64>::zeros(np);
-                    for i in 0..nl {
-                        bigr[idx[i]] += jtr[i];
-                        for j in i..nl {
-                            big[(idx[i], idx[j])] += jtj[(i, j)];
-                            if i != j {
-                                big[(idx[j], idx[i])] += jtj[(i, j)];
-                            }
-                        }
-                    }
-                    Ok((big, bigr, cost))
-                })
-                .collect();
-        let mut jtj = DMatrix::<f64>::zeros(np, np);
-        let mut jtr = DVector::<f64>::zeros(np);
-        let mut cost = 0.0;
-        for p in parts {
-            let (a, b, c) = p?;
-            jtj += a;
-            jtr += b;
-            cost += c;
+        struct Acc {
+            jtj: DMatrix<f64>,
+            jtr: DVector<f64>,
+            fisher: Option<DMatrix<f64>>,
+            cost: f64,
+            ws: svaf_model::psf::pupil::PupilWorkspace,
         }
-        Ok(NormalEquations { jtj, jtr, cost })
+        let new_acc = || Acc {
+            jtj: DMatrix::zeros(np, np),
+            jtr: DVector::zeros(np),
+            fisher: also_fisher.then(|| DMatrix::zeros(np, np)),
+            cost: 0.0,
+            ws: Default::default(),
+        };
+        let frame = |mut acc: Acc, a: usize| -> Result<Acc, ModelError> {
+            let f = &self.stack.frames[self.active[a]];
+            let (psf, jac) = self
+                .model
+                .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), &mut acc.ws)?;
+            // Local columns: free system params, source x, y, amplitude, background.
+            let idx: Vec<usize> = (0..nf)
+                .chain([
+                    self.src_index(f.source),
+                    self.src_index(f.source) + 1,
+                    self.frame_index(a),
+                    self.frame_index(a) + 1,
+                ])
+                .collect();
+            let nl = idx.len();
+            let mut jtj = DMatrix::<f64>::zeros(nl, nl);
+            let mut fis = DMatrix::<f64>::zeros(nl, if also_fisher { nl } else { 0 });
+            let mut jtr = DVector::<f64>::zeros(nl);
+            let mut row = vec![0.0; nl];
+            for px in 0..psf.len() {
+                if f.weights[px] <= 0.0 {
+                    continue;
+                }
+                let m = u.amp[a] * psf[px] + u.bg[a];
+                let w_model = 1.0 / (m.max(0.0) / gain + f.read_var);
+                let w = if fisher_weights { w_model } else { f.weights[px] };
+                let r = m - f.counts[px];
+                acc.cost += 0.5 * w * r * r;
+                for (k, &i) in self.free.iter().enumerate() {
+                    row[k] = u.amp[a] * jac[i][px] * self.scale[k];
+                }
+                row[nf] = u.amp[a] * jac[ncols_model - 2][px] * self.scale[idx[nf]];
+                row[nf + 1] = u.amp[a] * jac[ncols_model - 1][px] * self.scale[idx[nf + 1]];
+                row[nf + 2] = psf[px] * self.scale[idx[nf + 2]];
+                row[nf + 3] = self.scale[idx[nf + 3]];
+                for i in 0..nl {
+                    jtr[i] += w * row[i] * r;
+                    let wi = w * row[i];
+                    for j in i..nl {
+                        jtj[(i, j)] += wi * row[j];
+                    }
+                }
+                if also_fisher {
+                    for i in 0..nl {
+                        let wi = w_model * row[i];
+                        for j in i..nl {
+                            fis[(i, j)] += wi * row[j];
+                        }
+                    }
+                }
+            }
+            // Scatter the upper triangle to the global (symmetric) matrices.
+            for i in 0..nl {
+                acc.jtr[idx[i]] += jtr[i];
+                for j in i..nl {
+                    acc.jtj[(idx[i], idx[j])] += jtj[(i, j)];
+                    if i != j {
+                        acc.jtj[(idx[j], idx[i])] += jtj[(i, j)];
+                    }
+                    if let Some(fm) = acc.fisher.as_mut() {
+                        fm[(idx[i], idx[j])] += fis[(i, j)];
+                        if i != j {
+                            fm[(idx[j], idx[i])] += fis[(i, j)];
+                        }
+                    }
+                }
+            }
+            Ok(acc)
+        };
+        let total = (0..self.active.len())
+            .into_par_iter()
+            .try_fold(new_acc, frame)
+            .try_reduce(new_acc, |mut a, b| {
+                a.jtj += b.jtj;
+                a.jtr += b.jtr;
+                a.cost += b.cost;
+                if let (Some(x), Some(y)) = (a.fisher.as_mut(), b.fisher) {
+                    *x += y;
+                }
+                Ok(a)
+            })?;
+        Ok((
+            NormalEquations {
+                jtj: total.jtj,
+                jtr: total.jtr,
+                cost: total.cost,
+            },
+            total.fisher,
+        ))
     }
 
     /// Gradient of the cost in scaled parameters from the frames' backward passes.
@@ -811,6 +860,32 @@ impl Jacobian for StackProblem {
     type Jacobian = NormalEquations;
     fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
         Ok(self.normal_equations(p, false)?)
+    }
+}
+
+/// The stack problem for Levenberg-Marquardt, keeping the Fisher information of the last
+/// linearisation point (assembled in the same pass as the normal equations), so that the
+/// uncertainty does not need another Jacobian after the fit.
+struct FisherTracked<'a> {
+    inner: &'a StackProblem,
+    last: std::sync::Arc<std::sync::Mutex<Option<(DVector<f64>, DMatrix<f64>)>>>,
+}
+
+impl CostFunction for FisherTracked<'_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, p: &DVector<f64>) -> Result<f64, ArgminError> {
+        Ok(self.inner.cost_of(p)?)
+    }
+}
+
+impl Jacobian for FisherTracked<'_> {
+    type Param = DVector<f64>;
+    type Jacobian = NormalEquations;
+    fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
+        let (ne, fisher) = self.inner.normal_equations_and_fisher(p)?;
+        *self.last.lock().expect("fisher lock") = Some((p.clone(), fisher));
+        Ok(ne)
     }
 }
 
@@ -1049,9 +1124,26 @@ pub fn fit_stack(
     let problem = build(free.clone())?;
     let p0 = DVector::zeros(problem.n_params());
     let observer = ProgressObserver { f: progress };
+    let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
     let (p, iterations, termination) = match opts.solver {
         SolverKind::LevenbergMarquardt => {
-            let res = Executor::new(problem, LevenbergMarquardt::default())
+            // The identifiability probe's normal equations restricted to the free parameters are
+            // the solver's first ones (same point, same scaling).
+            let keep: Vec<usize> = free
+                .iter()
+                .copied()
+                .chain(n_sys_all..probe.n_params())
+                .collect();
+            let ne_start = NormalEquations {
+                jtj: ne0.jtj.select_rows(&keep).select_columns(&keep),
+                jtr: ne0.jtr.select_rows(&keep),
+                cost: ne0.cost,
+            };
+            let tracked = FisherTracked {
+                inner: &problem,
+                last: last_fisher.clone(),
+            };
+            let res = Executor::new(tracked, LevenbergMarquardt::default().with_initial(ne_start))
                 .configure(|s| s.param(p0).max_iters(opts.max_iters))
                 .add_observer(observer, argmin::core::observers::ObserverMode::Always)
                 .run()
@@ -1121,8 +1213,13 @@ pub fn fit_stack(
     };
     // The solvers may keep the problem (argmin's line search takes it); rebuild the same one.
     let problem = build(free.clone())?;
-    // Uncertainty from the Fisher information at the optimum.
-    let ne = problem.normal_equations(&p, true)?;
+    // Uncertainty from the Fisher information at the optimum. Levenberg-Marquardt's last
+    // linearisation point is within its settling step (about 0.3 sigma, see `lm`) of the
+    // optimum, and its Fisher information was assembled there; other solvers assemble it anew.
+    let fisher = match last_fisher.lock().expect("fisher lock").take() {
+        Some((_, f)) => f,
+        None => problem.normal_equations(&p, true)?.jtj,
+    };
     let np = problem.n_params();
     let n_px: usize = problem
         .active
@@ -1138,7 +1235,7 @@ pub fn fit_stack(
     let chi2 = 2.0 * problem.cost_of(&p)?;
     let dof = (n_px as f64 - np as f64).max(1.0);
     let chi2_dof = chi2 / dof;
-    let cov_s = ne.jtj.clone().try_inverse().ok_or_else(|| {
+    let cov_s = fisher.try_inverse().ok_or_else(|| {
         FitError::NotIdentifiable("the Fisher information at the optimum is singular".into())
     })?;
     let inflate = chi2_dof.max(1.0);
