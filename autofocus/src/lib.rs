@@ -30,15 +30,21 @@
 //! assert_eq!(out.captures, cam.captures());
 //! assert_eq!(out.depth_d.size(), (48, 32));
 //! ```
+pub mod baselines;
 pub mod camera;
 pub mod cdaf;
 pub mod conv;
+pub mod disparity;
 pub mod error;
 pub mod focus;
 pub mod geometric_kernel;
 pub mod image;
 pub mod kernel;
 pub mod metrics;
+pub mod pdaf;
+pub mod regions;
+pub mod model_kernel;
+pub mod mtf;
 pub mod replay;
 pub mod scenes;
 pub mod simulator;
