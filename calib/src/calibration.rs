@@ -86,6 +86,15 @@ pub struct FieldTerms {
     /// Sensor size the field terms refer to, (cols, rows).
     #[serde(default)]
     pub sensor_size_px: Option<(usize, usize)>,
+    /// Dot grids: the Seidel field terms of the Zernike coefficients, waves at the design
+    /// wavelength, keyed by term (`z4_h2`, `z5_2hxhy`, `z6_hx2_hy2`, `z7_hy`, `z8_hx`; see
+    /// `fit::field`). A dot at field position `h` has `zernike_j = static_j + sum coef * b(h)`.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub zernike_field_waves: BTreeMap<String, Estimate>,
+    /// Dot grids: the field normalisation `h = (x - cx, y - cy) / field_radius_px` (the half
+    /// diagonal of the sensor), pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_radius_px: Option<f64>,
 }
 
 /// The whole calibration file.

@@ -7,3 +7,4 @@ pub mod manifest;
 pub mod pattern;
 pub mod register;
 pub mod simulate;
+pub mod simulate_dotgrid;

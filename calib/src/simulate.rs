@@ -7,7 +7,8 @@
 //! dark frame, `manifest.toml` (with the *nominal* optics, the fit's starting point) and
 //! `truth.toml` (a copy of the input, the exact truth).
 //!
-//! Dot grids (many sources per image) are not simulated yet.
+//! Dot grids (`kind = "dot_grid"`, many sources per image) are simulated by
+//! [`crate::simulate_dotgrid`].
 
 use crate::io::{self, IoError};
 use crate::manifest::{CameraSection, FrameEntry, Kind, Manifest, OpticsSection, SlmSection};
@@ -88,6 +89,12 @@ pub struct Truth {
     pub truth: TruthParams,
     pub detector: Detector,
     pub stack: StackSpec,
+    /// Dot grids only (`kind = "dot_grid"`): the dots' layout.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<crate::simulate_dotgrid::GridSpec>,
+    /// Dot grids only: the true field terms (waves; see `fit::field`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<crate::simulate_dotgrid::FieldTruth>,
 }
 
 /// Errors of the simulator.
@@ -149,7 +156,7 @@ impl Truth {
         ))
     }
 
-    fn manifest(&self) -> Manifest {
+    pub(crate) fn manifest(&self) -> Manifest {
         Manifest {
             kind: self.kind,
             optics: self.optics.clone(),
@@ -168,11 +175,8 @@ pub fn simulate(
     out: &Path,
     force: bool,
 ) -> Result<usize, SimulateError> {
-    if truth.kind != Kind::PsfStack {
-        return Err(SimulateError::Truth {
-            path: "truth.toml".into(),
-            message: "kind = \"dot_grid\" is not simulated yet; expected \"psf_stack\"".into(),
-        });
+    if truth.kind == Kind::DotGrid {
+        return crate::simulate_dotgrid::simulate_dot_grid(truth, truth_text, out, force);
     }
     if out.join("manifest.toml").exists() && !force {
         return Err(IoError::Exists {

@@ -24,6 +24,8 @@
 
 pub mod dotgrid;
 pub mod field;
+pub mod dotgrid;
+pub mod field;
 pub mod ladder;
 pub mod lm;
 pub mod study;

@@ -1,4 +1,4 @@
-//! `svaf-calib fit`: calibrate the model from a measured PSF stack.
+//! `svaf-calib fit`: calibrate the model from a measured PSF stack (dot grids: `fit_dotgrid`).
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -32,6 +32,19 @@ pub struct FitArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// Dot grids: ROI size per dot, pixels.
+    #[arg(long, default_value_t = 48)]
+    pub grid_crop: usize,
+    /// Dot grids: pupil samples of the model.
+    #[arg(long, default_value_t = 96)]
+    pub grid_pupil_n: usize,
+    /// Dot grids: DFT length as a multiple of the pupil samples (4 is faster but biases the
+    /// focus gain by about 4 sigma on the shipped sample; see calib/src/fit/dotgrid.rs).
+    #[arg(long, default_value_t = 6)]
+    pub grid_fft_factor: usize,
+    /// Dot grids: fit no field terms (static aberrations only).
+    #[arg(long)]
+    pub no_field: bool,
 }
 
 /// The fitted model: Zernike terms and sampling (shared by `fit` and `fit-study`).
@@ -87,6 +100,11 @@ pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
 }
 
 pub fn run(args: FitArgs) -> Result<()> {
+    if let Ok(m) = svaf_calib::manifest::Manifest::load(&args.dir) {
+        if m.kind == svaf_calib::manifest::Kind::DotGrid {
+            return super::fit_dotgrid::run(&args);
+        }
+    }
     let solver = match args.solver.as_str() {
         "lm" => svaf_calib::fit::SolverKind::LevenbergMarquardt,
         "lbfgs" => svaf_calib::fit::SolverKind::Lbfgs,

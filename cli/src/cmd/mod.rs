@@ -6,6 +6,7 @@ pub mod bench_af;
 pub mod bench_slm;
 pub mod common;
 pub mod fit;
+pub mod fit_dotgrid;
 pub mod fit_study;
 pub mod lut;
 pub mod pattern;
