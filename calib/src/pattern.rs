@@ -343,14 +343,14 @@ pub fn focus_to_increments_into(
                 max: f64::NEG_INFINITY,
                 first_nan: None,
             };
-            // Statistics (rarely non-zero): a cheap branch-free count first.
-            let (lo32, hi32) = (lo as f32, hi as f32);
-            let (mut nan, mut below, mut above) = (0u32, 0u32, 0u32);
-            for &d in src {
-                nan += d.is_nan() as u32;
-                below += (d < lo32) as u32;
-                above += (d > hi32) as u32;
-            }
+            // Statistics (rarely non-zero): a cheap branch-free count, fused with the steps on
+            // the common path.
+            let fused = mode == RampMode::Continuous && map.field.is_none();
+            let (nan, below, above) = if fused {
+                kernels::steps(dst, src, offset, scale, (lo, hi), (lo as f32, hi as f32))
+            } else {
+                kernels::count(src, lo as f32, hi as f32)
+            };
             st.rep = ClipReport {
                 nan: nan as usize,
                 below: below as usize,
@@ -382,20 +382,7 @@ pub fn focus_to_increments_into(
                         *o = slm::cycles_to_fixed(nu);
                     }
                 }
-                RampMode::Continuous => {
-                    // round((d - offset) / gain * 2^32) modulo 2^32, branch-free: adding
-                    // 1.5 * 2^52 leaves the rounded integer (two's complement, so wrapping) in
-                    // the low mantissa bits (|value| < 2^51). Vectorises; no libm rounding.
-                    const MAGIC: f64 = 6_755_399_441_055_744.0;
-                    for (o, &d) in dst.iter_mut().zip(src) {
-                        let d = d as f64;
-                        #[allow(clippy::eq_op)]
-                        let dc = if d == d { d } else { offset };
-                        let dc = if dc < lo { lo } else { dc };
-                        let dc = if dc > hi { hi } else { dc };
-                        *o = ((dc - offset) * scale + MAGIC).to_bits() as u32;
-                    }
-                }
+                RampMode::Continuous => {} // done above (fused with the counts)
                 RampMode::IntegerPeriod { max_period_px } => {
                     for (k, (o, &d)) in dst.iter_mut().zip(src).enumerate() {
                         let i = c * chunk + k;
@@ -444,6 +431,77 @@ pub fn focus_to_increments_into(
         }
     }
     Ok(rep)
+}
+
+/// Stage-1 loops, compiled for AVX2 when the CPU has it (same arithmetic, wider lanes).
+mod kernels {
+    /// `pub fn NAME(args) -> R { body }`, dispatched at run time to an AVX2 build of the body.
+    macro_rules! dispatch {
+        ($(#[$m:meta])* fn $name:ident($($a:ident: $t:ty),*) -> $r:ty $body:block) => {
+            $(#[$m])*
+            pub(super) fn $name($($a: $t),*) -> $r {
+                #[inline(always)]
+                fn generic($($a: $t),*) -> $r $body
+                #[cfg(target_arch = "x86_64")]
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($a: $t),*) -> $r {
+                    generic($($a),*)
+                }
+                #[cfg(target_arch = "x86_64")]
+                {
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: AVX2 is available (checked just above).
+                        return unsafe { avx2($($a),*) };
+                    }
+                }
+                generic($($a),*)
+            }
+        };
+    }
+
+    dispatch! {
+        /// NaN, below-`lo` and above-`hi` counts (branch-free).
+        fn count(src: &[f32], lo: f32, hi: f32) -> (u32, u32, u32) {
+            let (mut nan, mut below, mut above) = (0u32, 0u32, 0u32);
+            for &d in src {
+                nan += d.is_nan() as u32;
+                below += (d < lo) as u32;
+                above += (d > hi) as u32;
+            }
+            (nan, below, above)
+        }
+    }
+
+    dispatch! {
+        /// `round((clamp(d, lo, hi) - offset) * scale)` modulo `2^32`; NaN gives 0 (the rest
+        /// focus). Branch-free: adding 1.5 * 2^52 leaves the rounded integer (two's complement,
+        /// so wrapping) in the low mantissa bits (|value| < 2^51). Vectorises; no libm rounding.
+        /// Also returns [`count`]'s counts against `range32` (one pass over the chunk).
+        fn steps(
+            dst: &mut [u32],
+            src: &[f32],
+            offset: f64,
+            scale: f64,
+            range: (f64, f64),
+            range32: (f32, f32)
+        ) -> (u32, u32, u32) {
+            const MAGIC: f64 = 6_755_399_441_055_744.0;
+            let (lo, hi) = range;
+            let (mut nan, mut below, mut above) = (0u32, 0u32, 0u32);
+            for (o, &d) in dst.iter_mut().zip(src) {
+                nan += d.is_nan() as u32;
+                below += (d < range32.0) as u32;
+                above += (d > range32.1) as u32;
+                let d = d as f64;
+                #[allow(clippy::eq_op)]
+                let dc = if d == d { d } else { offset };
+                let dc = if dc < lo { lo } else { dc };
+                let dc = if dc > hi { hi } else { dc };
+                *o = ((dc - offset) * scale + MAGIC).to_bits() as u32;
+            }
+            (nan, below, above)
+        }
+    }
 }
 
 /// The inverse homography, validated against the SLM and camera sizes.
@@ -941,15 +999,28 @@ struct RowJob<'a> {
 }
 
 impl RowJob<'_> {
-    /// [`RowJob::run`], compiled for AVX2 when the CPU has it (same integer arithmetic).
+    /// [`RowJob::run`], compiled for AVX-512 (BW: one instruction narrows 16 phases to bytes) or
+    /// AVX2 when the CPU has them (same integer arithmetic, wider lanes).
     fn run_dispatch<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+            {
+                // SAFETY: AVX-512 F/BW/VL are available (checked just above).
+                return unsafe { self.run_avx512(is_lower, rows, emit) };
+            }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: AVX2 is available (checked just above).
                 return unsafe { self.run_avx2(is_lower, rows, emit) };
             }
         }
+        self.run(is_lower, rows, emit)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+    unsafe fn run_avx512<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
         self.run(is_lower, rows, emit)
     }
 
