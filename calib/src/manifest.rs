@@ -19,6 +19,14 @@ pub struct OpticsSection {
     pub c0_m2: f64,
     pub stop_radius_mm: f64,
     pub plate_aperture_radius_mm: f64,
+    /// Optional nominal focus offset (dioptres focused at zero ramp): the start of
+    /// `svaf-calib fit --start nominal|global` (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus_offset_d: Option<f64>,
+    /// Optional nominal focus gain, dioptres per cycle/px (default: from C0 and the focal
+    /// lengths, optics.md s. 2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus_gain_d_per_cpx: Option<f64>,
 }
 
 /// `[camera]`.
@@ -165,6 +173,21 @@ impl Manifest {
             ),
             ("slm.pixel_pitch_um", self.slm.pixel_pitch_um, 0.1, 100.0),
         ];
+        for (key, v, lo, hi) in [
+            ("optics.focus_offset_d", self.optics.focus_offset_d, -100.0, 100.0),
+            (
+                "optics.focus_gain_d_per_cpx",
+                self.optics.focus_gain_d_per_cpx,
+                -1e4,
+                1e4,
+            ),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= lo && v <= hi) {
+                    return Err(bad(key, v, &format!("a number in [{lo}, {hi}]")));
+                }
+            }
+        }
         for (key, v, lo, hi) in positive {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return Err(bad(key, v, &format!("a number in [{lo}, {hi}]")));

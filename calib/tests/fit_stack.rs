@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
-use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
+use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions, SolverKind, StartKind};
 use svaf_calib::simulate::{simulate, Truth};
 
 const TRUTH: &str = r#"
@@ -189,4 +189,140 @@ fn adjoint_gradient_of_the_stack_cost_equals_the_normal_equations_gradient() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_file(&tpath).unwrap();
+}
+
+/// A simulated stack of `TRUTH` in a temporary folder; removed by [`Simulated::drop`].
+struct Simulated {
+    dir: std::path::PathBuf,
+    tpath: std::path::PathBuf,
+}
+
+impl Simulated {
+    fn new(seed: u64, tag: &str) -> Self {
+        let text = TRUTH.replace("SEED", &seed.to_string());
+        let dir = std::env::temp_dir().join(format!("svaf-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let tpath = dir.with_extension("toml");
+        std::fs::write(&tpath, &text).unwrap();
+        simulate(&Truth::load(&tpath).unwrap(), &text, &dir, false).unwrap();
+        Self { dir, tpath }
+    }
+}
+
+impl Drop for Simulated {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+        let _ = std::fs::remove_file(&self.tpath);
+    }
+}
+
+fn small_opts(noll: Vec<usize>) -> FitOptions {
+    FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll,
+        max_iters: 60,
+        ..Default::default()
+    }
+}
+
+/// (value, sigma) of a named parameter.
+fn get(r: &svaf_calib::fit::FitResult, name: &str) -> (f64, f64) {
+    let k = r.names.iter().position(|n| n == name).expect(name);
+    (r.values[k], r.sigma[k])
+}
+
+const MAP: [&str; 3] = ["c0_m2", "focus_offset_d", "focus_gain_d_per_cpx"];
+
+#[test]
+fn converges_from_nominal_values_far_from_the_truth() {
+    // The issue's start: nominal C0 off by +-30 %, offset by +-1 D, gain by +-20 %, zero
+    // aberrations. Every corner of that box must reach the optimum the fit finds from the
+    // truth's own nominal values (same data), within a tenth of a sigma.
+    let sim = Simulated::new(21, "far");
+    let opts = small_opts(vec![5, 8]);
+    let base = prepare(&sim.dir, &opts).unwrap();
+    let (c0, off, gain) = (0.0201, 1.9, 12.3);
+    let fit_from = |fc: f64, do_: f64, fg: f64, start: StartKind| {
+        let mut s = base.clone();
+        s.manifest.optics.c0_m2 = c0 * fc;
+        s.manifest.optics.focus_offset_d = Some(off + do_);
+        s.manifest.optics.focus_gain_d_per_cpx = Some(gain * fg);
+        let o = FitOptions {
+            start,
+            max_evals: 400,
+            ..opts.clone()
+        };
+        fit_stack(s, &o, Arc::new(|_, _| {})).unwrap()
+    };
+    let reference = fit_from(1.0, 0.0, 1.0, StartKind::Nominal);
+    assert!(reference.chi2_dof < 1.3, "reference chi2/dof {}", reference.chi2_dof);
+    for fc in [0.7, 1.3] {
+        for do_ in [-1.0, 1.0] {
+            for fg in [0.8, 1.2] {
+                let r = fit_from(fc, do_, fg, StartKind::Coarse);
+                for n in MAP {
+                    let (v, _) = get(&r, n);
+                    let (v0, s0) = get(&reference, n);
+                    assert!(
+                        ((v - v0) / s0).abs() < 0.1,
+                        "start C0 x{fc}, offset {do_:+} D, gain x{fg}: {n} = {v} vs {v0} (sigma {s0})"
+                    );
+                }
+            }
+        }
+    }
+    // The global start (NLopt MLSL) reaches it too from the farthest corner without the data's
+    // coarse focus map.
+    let r = fit_from(1.3, 1.0, 1.2, StartKind::Global);
+    for n in MAP {
+        let (v, _) = get(&r, n);
+        let (v0, s0) = get(&reference, n);
+        assert!(((v - v0) / s0).abs() < 0.1, "global start: {n} = {v} vs {v0} (sigma {s0})");
+    }
+}
+
+#[test]
+fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
+    let sim = Simulated::new(23, "bobyqa");
+    let opts = small_opts(vec![]);
+    let stack = prepare(&sim.dir, &opts).unwrap();
+    let lm = fit_stack(stack.clone(), &opts, Arc::new(|_, _| {})).unwrap();
+    let bo = fit_stack(
+        stack,
+        &FitOptions {
+            solver: SolverKind::NloptBobyqa,
+            ..opts
+        },
+        Arc::new(|_, _| {}),
+    )
+    .unwrap();
+    for n in MAP.iter().chain(&["plate_rotation_rad", "cp1_radius_m"]) {
+        let (v, s) = get(&bo, n);
+        let (v0, s0) = get(&lm, n);
+        assert!(((v - v0) / s0).abs() < 0.2, "{n}: BOBYQA {v} vs LM {v0} (sigma {s0})");
+        assert!((s / s0 - 1.0).abs() < 0.05, "{n}: sigma {s} vs {s0}");
+    }
+}
+
+#[test]
+fn variable_projection_solves_amplitude_and_background_exactly() {
+    // At the projected point the full cost equals the projected cost, and moving any frame's
+    // amplitude or background away from it raises the cost (the 2x2 solve is the minimum).
+    let sim = Simulated::new(25, "varpro");
+    let opts = small_opts(vec![5]);
+    let stack = prepare(&sim.dir, &opts).unwrap();
+    let problem = svaf_calib::fit::stack_problem_at_start(&stack, &opts).unwrap();
+    let proj = svaf_calib::fit::global::Projected { problem: &problem };
+    let q: Vec<f64> = (0..proj.n()).map(|i| 0.2 * ((i as f64) * 1.3).cos()).collect();
+    let (p, c) = proj.expand(&q).unwrap();
+    let full = problem.cost_of(&p).unwrap();
+    assert!((full - c).abs() <= 1e-9 * c, "projected {c} vs full {full}");
+    for k in proj.n()..p.len() {
+        for h in [-1e-3, 1e-3] {
+            let mut p2 = p.clone();
+            p2[k] += h;
+            assert!(problem.cost_of(&p2).unwrap() > full, "parameter {k} step {h}");
+        }
+    }
 }

@@ -24,8 +24,7 @@
 
 pub mod dotgrid;
 pub mod field;
-pub mod dotgrid;
-pub mod field;
+pub mod global;
 pub mod ladder;
 pub mod lm;
 pub mod study;
@@ -79,6 +78,25 @@ pub struct FitOptions {
     pub max_iters: u64,
     /// The solver.
     pub solver: SolverKind,
+    /// Where the fit starts.
+    pub start: StartKind,
+    /// Evaluation budget of the global start ([`StartKind::Global`]) and of BOBYQA.
+    pub max_evals: u32,
+}
+
+/// Where a fit starts (module docs, step 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StartKind {
+    /// Focus offset and gain from the data (best focus per ramp, then a line); C0, the plate
+    /// rotation and the CP1 radius at the manifest's nominal values; aberrations zero.
+    #[default]
+    Coarse,
+    /// Everything at the manifest's nominal values (`optics.focus_offset_d`, default 0, and
+    /// `optics.focus_gain_d_per_cpx`, default from C0); aberrations zero.
+    Nominal,
+    /// The nominal start, then NLopt's MLSL over C0, offset and gain ([`global`]), then the
+    /// local solver from the best point.
+    Global,
 }
 
 /// Which solver minimises the weighted least-squares cost.
@@ -93,6 +111,8 @@ pub enum SolverKind {
     /// NLopt's L-BFGS (`NLOPT_LD_LBFGS`) on the same adjoint gradient: the C library as an
     /// independent alternative.
     NloptLbfgs,
+    /// NLopt's BOBYQA (derivative-free) on the variable-projection cost ([`global::bobyqa`]).
+    NloptBobyqa,
 }
 
 impl Default for FitOptions {
@@ -103,6 +123,8 @@ impl Default for FitOptions {
             noll: (5..=11).collect(),
             max_iters: 60,
             solver: SolverKind::LevenbergMarquardt,
+            start: StartKind::Coarse,
+            max_evals: 3000,
         }
     }
 }
@@ -1005,15 +1027,40 @@ pub struct Start {
 /// Compute the starting point of a fit (see the module docs, step 2).
 pub fn start(stack: &PreparedStack, opts: &FitOptions) -> Result<Start, FitError> {
     let optics = stack.manifest.optics_config();
+    let nominal_gain = stack
+        .manifest
+        .optics
+        .focus_gain_d_per_cpx
+        .unwrap_or(optics.nominal_focus_gain_d_per_cpx());
+    let (off0, gain0) = match opts.start {
+        StartKind::Coarse => {
+            let (o, g, _) = coarse_start(stack, nominal_gain);
+            (o, g)
+        }
+        StartKind::Nominal | StartKind::Global => (
+            stack.manifest.optics.focus_offset_d.unwrap_or(0.0),
+            nominal_gain,
+        ),
+    };
+    let mut sys0 = SystemParams::nominal(&optics, off0, opts.noll.len());
+    sys0.focus_gain_d_per_cpx = gain0;
+    start_at(stack, opts, sys0)
+}
+
+/// The starting point at given system parameters: the frames the sampling can represent there
+/// (the others excluded, with the reason) and the parameter scales.
+pub fn start_at(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    sys0: SystemParams,
+) -> Result<Start, FitError> {
+    let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
         SamplingSpec::new(opts.pupil_n, stack.crop),
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;
-    let (off0, gain0, _) = coarse_start(stack, optics.nominal_focus_gain_d_per_cpx());
-    let mut sys0 = SystemParams::nominal(&optics, off0, opts.noll.len());
-    sys0.focus_gain_d_per_cpx = gain0;
     // Exclude frames the sampling cannot represent at the start.
     let mut active = Vec::new();
     let mut excluded = Vec::new();
@@ -1111,7 +1158,21 @@ pub fn fit_stack(
 ) -> Result<FitResult, FitError> {
     let t0 = std::time::Instant::now();
     let optics = stack.manifest.optics_config();
-    let st = start(&stack, opts)?;
+    let mut st = start(&stack, opts)?;
+    let mut global_evals = 0;
+    if opts.start == StartKind::Global {
+        let all: Vec<usize> = (0..N_SYSTEM_SCALARS + opts.noll.len()).collect();
+        let problem = build_problem(&stack, opts, &st, all)?;
+        let g = global::global_start(
+            &problem,
+            global::GlobalBox::default(),
+            opts.max_evals,
+            &|e, c| (progress)(e, c),
+        );
+        global_evals = g.evaluations;
+        // Restart there, so that frames the nominal start could not model come back.
+        st = start_at(&stack, opts, problem.unpack(&g.p).sys)?;
+    }
     let excluded = st.excluded.clone();
     let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
     let build = |free: Vec<usize>| build_problem(&stack, opts, &st, free);
@@ -1128,6 +1189,12 @@ pub fn fit_stack(
     let observer = ProgressObserver { f: progress };
     let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
     let (p, iterations, termination) = match opts.solver {
+        SolverKind::NloptBobyqa => {
+            let o = global::bobyqa(&problem, &p0, 50.0, opts.max_evals, &|e, c| {
+                (observer.f)(e, c)
+            });
+            (o.p, o.evaluations, o.termination)
+        }
         SolverKind::LevenbergMarquardt => {
             // The identifiability probe's normal equations restricted to the free parameters are
             // the solver's first ones (same point, same scaling).
@@ -1204,7 +1271,7 @@ pub fn fit_stack(
             );
             let _ = opt.set_maxeval((opts.max_iters * 20) as u32);
             let _ = opt.set_ftol_rel(1e-13);
-            let mut x = vec![0.0; n];
+            let mut x: Vec<f64> = p0.iter().copied().collect();
             let term = match opt.optimize(&mut x) {
                 Ok((state, _)) => format!("NLopt: {state:?}"),
                 Err((state, _)) => format!("NLopt stopped: {state:?}"),
@@ -1287,7 +1354,9 @@ pub fn fit_stack(
                 .join(",")
         ),
         fit: serde_json::json!({
-            "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs", SolverKind::NloptLbfgs => "nlopt-lbfgs" },
+            "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs", SolverKind::NloptLbfgs => "nlopt-lbfgs", SolverKind::NloptBobyqa => "nlopt-bobyqa" },
+            "start": match opts.start { StartKind::Coarse => "coarse", StartKind::Nominal => "nominal", StartKind::Global => "global" },
+            "global_start_evaluations": global_evals,
             "iterations": iterations,
             "termination": termination,
             "chi2_per_dof": chi2_dof,

@@ -23,9 +23,18 @@ pub struct FitArgs {
     #[arg(long, default_value_t = 60)]
     pub max_iters: u64,
     /// Solver: `lm` (Levenberg-Marquardt, forward-mode Jacobian), `lbfgs` (argmin's L-BFGS on
-    /// the adjoint gradient) or `nlopt-lbfgs` (NLopt's L-BFGS on the same gradient).
+    /// the adjoint gradient), `nlopt-lbfgs` (NLopt's L-BFGS on the same gradient) or
+    /// `nlopt-bobyqa` (NLopt's derivative-free BOBYQA on the variable-projection cost).
     #[arg(long, default_value = "lm")]
     pub solver: String,
+    /// Start: `coarse` (focus map from the data's sharpness, the rest nominal), `nominal` (the
+    /// manifest's nominal values only) or `global` (nominal, then NLopt's MLSL over C0, focus
+    /// offset and gain).
+    #[arg(long, default_value = "coarse")]
+    pub start: String,
+    /// Evaluation budget of the global start and of BOBYQA.
+    #[arg(long, default_value_t = 3000)]
+    pub max_evals: u32,
     /// Known truth (a simulator's truth.toml): also print errors and the Cramer-Rao bound.
     #[arg(long)]
     pub truth: Option<PathBuf>,
@@ -109,8 +118,17 @@ pub fn run(args: FitArgs) -> Result<()> {
         "lm" => svaf_calib::fit::SolverKind::LevenbergMarquardt,
         "lbfgs" => svaf_calib::fit::SolverKind::Lbfgs,
         "nlopt-lbfgs" => svaf_calib::fit::SolverKind::NloptLbfgs,
+        "nlopt-bobyqa" => svaf_calib::fit::SolverKind::NloptBobyqa,
         other => anyhow::bail!(
-            "--solver: `{other}` is not available; expected `lm`, `lbfgs` or `nlopt-lbfgs`"
+            "--solver: `{other}` is not available; expected `lm`, `lbfgs`, `nlopt-lbfgs` or `nlopt-bobyqa`"
+        ),
+    };
+    let start = match args.start.as_str() {
+        "coarse" => svaf_calib::fit::StartKind::Coarse,
+        "nominal" => svaf_calib::fit::StartKind::Nominal,
+        "global" => svaf_calib::fit::StartKind::Global,
+        other => anyhow::bail!(
+            "--start: `{other}` is not available; expected `coarse`, `nominal` or `global`"
         ),
     };
     let calib_path = args.out.join("calib.json");
@@ -130,6 +148,8 @@ pub fn run(args: FitArgs) -> Result<()> {
         args.model.options(args.max_iters)?
     };
     opts.solver = solver;
+    opts.start = start;
+    opts.max_evals = args.max_evals;
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(

@@ -1,0 +1,261 @@
+//! NLopt on the variable-projection cost: a global start and a derivative-free fit.
+//!
+//! # Variable projection
+//! Each frame's amplitude and background enter the model linearly (`counts = a psf + b`), so
+//! for given system parameters and source positions the best `(a, b)` of every frame is a 2x2
+//! weighted least-squares solve. The projected cost `C*(q) = min_{a,b} C(q, a, b)` depends only on
+//! the nonlinear parameters `q` (the free system parameters and the source positions, in the
+//! problem's scaled units), which takes the dimension of a 27-frame stack from 70 to 14 and lets
+//! methods without derivatives work.
+//!
+//! # Global start ([`global_start`])
+//! NLopt's MLSL with a low-discrepancy sequence (`G_MLSL_LDS`) and BOBYQA as its local
+//! optimiser, over a box in C0, the focus offset and the focus gain around the start (the other
+//! parameters held at their start values, aberrations at zero): for a nominal start far from the
+//! truth, or a stack whose per-ramp sharpness peaks do not fall inside the depth range so that
+//! the data-driven coarse start has nothing to go on. The best point is handed to the local
+//! solver. Cost: a few hundred projected evaluations (one forward pass per frame each).
+//!
+//! # Derivative-free fit ([`bobyqa`])
+//! BOBYQA (`LN_BOBYQA`, Powell's quadratic-model trust region) on all nonlinear parameters: an
+//! independent check of the gradient-based solvers that needs no adjoint. It is slower (hundreds
+//! of evaluations for 14 parameters) and stops on a relative cost tolerance; the uncertainty
+//! then comes from the Fisher information at its optimum like for the other solvers.
+//!
+//! # Failure behaviour
+//! A point the model refuses (sampling guard, radius out of range) costs `+inf`, so both
+//! methods step back from it. NLopt's own stop reason is reported as the termination text.
+
+use super::StackProblem;
+use nalgebra::DVector;
+use rayon::prelude::*;
+use svaf_model::PsfModel;
+
+/// The problem seen through variable projection: `q` holds the scaled free system parameters
+/// and source positions; amplitudes and backgrounds are solved for.
+pub struct Projected<'a> {
+    pub problem: &'a StackProblem,
+}
+
+impl<'a> Projected<'a> {
+    /// Number of nonlinear parameters.
+    pub fn n(&self) -> usize {
+        self.problem.n_free() + 2 * self.problem.stack.n_sources
+    }
+
+    /// The full scaled parameter vector for `q`, with every frame's amplitude and background at
+    /// its weighted least-squares value, and the cost there. `Err` when the model refuses `q`.
+    pub fn expand(&self, q: &[f64]) -> Result<(DVector<f64>, f64), svaf_model::ModelError> {
+        let pr = self.problem;
+        let nq = self.n();
+        let mut p = DVector::zeros(pr.n_params());
+        p.rows_mut(0, nq).copy_from_slice(q);
+        let u = pr.unpack(&p);
+        let solved: Vec<Result<(f64, f64, f64), svaf_model::ModelError>> = (0..pr.active.len())
+            .into_par_iter()
+            .map_init(Default::default, |ws, a| {
+                let f = &pr.stack.frames[pr.active[a]];
+                let psf = pr.model.forward(&u.sys, &f.frame, pr.centre(&u, f), ws)?;
+                // Weighted normal equations of (a, b).
+                let (mut s11, mut s12, mut s22, mut t1, mut t2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+                for ((m, d), w) in psf.iter().zip(&f.counts).zip(&f.weights) {
+                    s11 += w * m * m;
+                    s12 += w * m;
+                    s22 += w;
+                    t1 += w * m * d;
+                    t2 += w * d;
+                }
+                let det = s11 * s22 - s12 * s12;
+                let (amp, bg) = if det.abs() > 1e-300 {
+                    ((t1 * s22 - t2 * s12) / det, (s11 * t2 - s12 * t1) / det)
+                } else {
+                    (f.flux0, f.background0)
+                };
+                let cost = psf
+                    .iter()
+                    .zip(&f.counts)
+                    .zip(&f.weights)
+                    .map(|((m, d), w)| 0.5 * w * (amp * m + bg - d).powi(2))
+                    .sum::<f64>();
+                Ok((amp, bg, cost))
+            })
+            .collect();
+        let mut total = 0.0;
+        for (a, r) in solved.into_iter().enumerate() {
+            let (amp, bg, c) = r?;
+            let k = pr.frame_index(a);
+            p[k] = (amp - pr.theta0[k]) / pr.scale[k];
+            p[k + 1] = (bg - pr.theta0[k + 1]) / pr.scale[k + 1];
+            total += c;
+        }
+        Ok((p, total))
+    }
+
+    /// The projected cost, `+inf` where the model refuses `q`.
+    pub fn cost(&self, q: &[f64]) -> f64 {
+        self.expand(q).map(|(_, c)| c).unwrap_or(f64::INFINITY)
+    }
+}
+
+/// Outcome of an NLopt run: the full scaled parameter vector, evaluations, termination text.
+pub struct NloptOutcome {
+    pub p: DVector<f64>,
+    pub evaluations: u64,
+    pub termination: String,
+}
+
+fn run_nlopt(
+    proj: &Projected,
+    algorithm: nlopt::Algorithm,
+    lower: &[f64],
+    upper: &[f64],
+    q0: Vec<f64>,
+    max_evals: u32,
+    local: Option<nlopt::Algorithm>,
+    // Applied to a subset of q: `map(x) -> q`.
+    map: &dyn Fn(&[f64]) -> Vec<f64>,
+    progress: &dyn Fn(u64, f64),
+) -> NloptOutcome {
+    let n = lower.len();
+    let evals = std::cell::Cell::new(0u64);
+    let best = std::cell::Cell::new(f64::INFINITY);
+    let c_ref = proj.cost(&map(&q0)).max(1e-300);
+    let obj = |x: &[f64], _g: Option<&mut [f64]>, _: &mut ()| -> f64 {
+        evals.set(evals.get() + 1);
+        let c = proj.cost(&map(x));
+        if c < best.get() {
+            best.set(c);
+        }
+        progress(evals.get(), best.get());
+        c / c_ref
+    };
+    let mut opt = nlopt::Nlopt::new(algorithm, n, obj, nlopt::Target::Minimize, ());
+    let _ = opt.set_lower_bounds(lower);
+    let _ = opt.set_upper_bounds(upper);
+    let _ = opt.set_maxeval(max_evals);
+    // Stop when the cost (chi^2 / 2) changes by less than 1e-4 between iterations; the cost is
+    // handed to NLopt divided by its starting value.
+    let _ = opt.set_ftol_abs(1e-4 / c_ref);
+    let _ = opt.set_xtol_rel(1e-10);
+    if local.is_none() {
+        let _ = opt.set_initial_step1(0.5);
+    }
+    if let Some(alg) = local {
+        let mut l = opt.get_local_optimizer(alg);
+        let _ = l.set_ftol_rel(1e-6);
+        let _ = l.set_xtol_rel(1e-4);
+        let _ = opt.set_local_optimizer(l);
+    }
+    let mut x = q0;
+    let termination = match opt.optimize(&mut x) {
+        Ok((state, _)) => format!("NLopt: {state:?}"),
+        Err((state, _)) => format!("NLopt stopped: {state:?}"),
+    };
+    drop(opt);
+    let q = map(&x);
+    let p = proj
+        .expand(&q)
+        .map(|(p, _)| p)
+        .unwrap_or_else(|_| DVector::zeros(proj.problem.n_params()));
+    NloptOutcome {
+        p,
+        evaluations: evals.get(),
+        termination,
+    }
+}
+
+/// Half-widths of the global search box, in physical units around the start.
+#[derive(Debug, Clone, Copy)]
+pub struct GlobalBox {
+    /// Relative half-width in C0 (0.5 = +-50 %).
+    pub c0_rel: f64,
+    /// Half-width in the focus offset, dioptres.
+    pub offset_d: f64,
+    /// Relative half-width in the focus gain.
+    pub gain_rel: f64,
+}
+
+impl Default for GlobalBox {
+    fn default() -> Self {
+        Self {
+            c0_rel: 0.5,
+            offset_d: 2.0,
+            gain_rel: 0.4,
+        }
+    }
+}
+
+/// MLSL (low-discrepancy starts, BOBYQA local searches) over C0, the focus offset and the focus
+/// gain within `bx` around the problem's start, the remaining parameters at their start values.
+/// Returns the full scaled parameter vector of the best point found.
+pub fn global_start(
+    problem: &StackProblem,
+    bx: GlobalBox,
+    max_evals: u32,
+    progress: &dyn Fn(u64, f64),
+) -> NloptOutcome {
+    let proj = Projected { problem };
+    let names = problem.names();
+    let nq = proj.n();
+    let q_start = vec![0.0; nq];
+    let find = |n: &str| names.iter().position(|x| x == n);
+    let dims: Vec<(usize, f64)> = [
+        ("c0_m2", bx.c0_rel * problem.theta0[find("c0_m2").unwrap_or(0)].abs()),
+        ("focus_offset_d", bx.offset_d),
+        (
+            "focus_gain_d_per_cpx",
+            bx.gain_rel * problem.theta0[find("focus_gain_d_per_cpx").unwrap_or(0)].abs(),
+        ),
+    ]
+    .iter()
+    .filter_map(|(n, half)| find(n).map(|k| (k, half / problem.scale[k])))
+    .collect();
+    let lower: Vec<f64> = dims.iter().map(|d| -d.1).collect();
+    let upper: Vec<f64> = dims.iter().map(|d| d.1).collect();
+    let map = |x: &[f64]| {
+        let mut q = q_start.clone();
+        for (v, d) in x.iter().zip(&dims) {
+            q[d.0] = *v;
+        }
+        q
+    };
+    run_nlopt(
+        &proj,
+        nlopt::Algorithm::GMlslLds,
+        &lower,
+        &upper,
+        vec![0.0; dims.len()],
+        max_evals,
+        Some(nlopt::Algorithm::Bobyqa),
+        &map,
+        progress,
+    )
+}
+
+/// BOBYQA on every nonlinear parameter from the scaled start `p0` (a box of +-`half_width`
+/// scaled units around it), amplitudes and backgrounds by projection.
+pub fn bobyqa(
+    problem: &StackProblem,
+    p0: &DVector<f64>,
+    half_width: f64,
+    max_evals: u32,
+    progress: &dyn Fn(u64, f64),
+) -> NloptOutcome {
+    let proj = Projected { problem };
+    let nq = proj.n();
+    let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
+    let lower: Vec<f64> = q0.iter().map(|q| q - half_width).collect();
+    let upper: Vec<f64> = q0.iter().map(|q| q + half_width).collect();
+    let map = |x: &[f64]| x.to_vec();
+    run_nlopt(
+        &proj,
+        nlopt::Algorithm::Bobyqa,
+        &lower,
+        &upper,
+        q0,
+        max_evals,
+        None,
+        &map,
+        progress,
+    )
+}
