@@ -40,6 +40,8 @@ enum Command {
     Pattern(cmd::pattern::PatternArgs),
     /// Benchmark of the SLM pattern generator.
     BenchSlm(cmd::bench_slm::BenchSlmArgs),
+    /// Fixed, seeded evaluation suite: charts, CSVs and report.md (issue 7).
+    Evaluate(cmd::evaluate::EvaluateArgs),
 }
 
 fn main() {
@@ -56,6 +58,7 @@ fn main() {
         Command::Lut(a) => cmd::lut::run(a),
         Command::Pattern(a) => cmd::pattern::run(a),
         Command::BenchSlm(a) => cmd::bench_slm::run(a),
+        Command::Evaluate(a) => cmd::evaluate::run(a),
     };
     if let Err(err) = result {
         eprintln!("error: {err}");

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_af;
 pub mod bench_slm;
 pub mod common;
+pub mod evaluate;
 pub mod fit;
 pub mod fit_dotgrid;
 pub mod fit_study;
