@@ -16,6 +16,12 @@
 //!   "field_terms": {...}, "model": "...", "fit": {...}
 //! }
 //! ```
+//! `field_terms` (from dot grids) holds `field_curvature_d_per_px2` and `sensor_size_px`, which
+//! the LUT and pattern stages read, and the Seidel terms they come from:
+//! `"zernike_field_waves": {"z4_h2": {"value": 0.3, "sigma": 3e-4}, "z5_2hxhy": ..., "z6_hx2_hy2":
+//! ..., "z7_hy": ..., "z8_hx": ...}` (waves; `{"identifiable": false}` when the grid cannot tell)
+//! and `"field_radius_px"`, the half diagonal that normalises the field position (`fit::field`).
+//! Both keys are absent for a PSF stack, so version-1 readers are unaffected.
 //! Zernike keys are Noll indices; values are waves at the design wavelength. A calibration made
 //! from the nominal optics figures alone ([`Calibration::nominal`]) has every sigma `0`.
 
