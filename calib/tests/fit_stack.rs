@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
+
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions, SolverKind, StartKind};
 use svaf_calib::simulate::{simulate, Truth};
 
@@ -148,6 +149,15 @@ fn model_ladder_picks_the_terms_the_data_hold() {
         .map(|f| format!("{}: BIC {:.1}", f.rung.name, f.bic))
         .collect();
     assert_eq!(fits[best].rung.name, "z5-8", "{names:?}");
+    // The geometric rung (rays) cannot describe diffraction-limited PSFs near focus.
+    let geo = svaf_calib::fit::ladder::fit_geometric(&stack, &opts, Arc::new(|_, _| {})).unwrap();
+    assert!(geo.chi2.is_finite() && geo.values.iter().all(|v| v.is_finite()));
+    assert!(
+        geo.bic - fits[best].bic > 10.0,
+        "geometric BIC {} vs chosen {}",
+        geo.bic,
+        fits[best].bic
+    );
     assert!(
         fits[0].bic - fits[best].bic > 10.0,
         "defocus-only must be strongly rejected: {names:?}"
@@ -256,7 +266,11 @@ fn converges_from_nominal_values_far_from_the_truth() {
         fit_stack(s, &o, Arc::new(|_, _| {})).unwrap()
     };
     let reference = fit_from(1.0, 0.0, 1.0, StartKind::Nominal);
-    assert!(reference.chi2_dof < 1.3, "reference chi2/dof {}", reference.chi2_dof);
+    assert!(
+        reference.chi2_dof < 1.3,
+        "reference chi2/dof {}",
+        reference.chi2_dof
+    );
     for fc in [0.7, 1.3] {
         for do_ in [-1.0, 1.0] {
             for fg in [0.8, 1.2] {
@@ -278,7 +292,10 @@ fn converges_from_nominal_values_far_from_the_truth() {
     for n in MAP {
         let (v, _) = get(&r, n);
         let (v0, s0) = get(&reference, n);
-        assert!(((v - v0) / s0).abs() < 0.1, "global start: {n} = {v} vs {v0} (sigma {s0})");
+        assert!(
+            ((v - v0) / s0).abs() < 0.1,
+            "global start: {n} = {v} vs {v0} (sigma {s0})"
+        );
     }
 }
 
@@ -300,7 +317,10 @@ fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
     for n in MAP.iter().chain(&["plate_rotation_rad", "cp1_radius_m"]) {
         let (v, s) = get(&bo, n);
         let (v0, s0) = get(&lm, n);
-        assert!(((v - v0) / s0).abs() < 0.2, "{n}: BOBYQA {v} vs LM {v0} (sigma {s0})");
+        assert!(
+            ((v - v0) / s0).abs() < 0.2,
+            "{n}: BOBYQA {v} vs LM {v0} (sigma {s0})"
+        );
         assert!((s / s0 - 1.0).abs() < 0.05, "{n}: sigma {s} vs {s0}");
     }
 }
@@ -313,8 +333,10 @@ fn variable_projection_solves_amplitude_and_background_exactly() {
     let opts = small_opts(vec![5]);
     let stack = prepare(&sim.dir, &opts).unwrap();
     let problem = svaf_calib::fit::stack_problem_at_start(&stack, &opts).unwrap();
-    let proj = svaf_calib::fit::global::Projected { problem: &problem };
-    let q: Vec<f64> = (0..proj.n()).map(|i| 0.2 * ((i as f64) * 1.3).cos()).collect();
+    let proj = svaf_calib::fit::global::Projected::new(&problem);
+    let q: Vec<f64> = (0..proj.n())
+        .map(|i| 0.2 * ((i as f64) * 1.3).cos())
+        .collect();
     let (p, c) = proj.expand(&q).unwrap();
     let full = problem.cost_of(&p).unwrap();
     assert!((full - c).abs() <= 1e-9 * c, "projected {c} vs full {full}");
@@ -322,7 +344,10 @@ fn variable_projection_solves_amplitude_and_background_exactly() {
         for h in [-1e-3, 1e-3] {
             let mut p2 = p.clone();
             p2[k] += h;
-            assert!(problem.cost_of(&p2).unwrap() > full, "parameter {k} step {h}");
+            assert!(
+                problem.cost_of(&p2).unwrap() > full,
+                "parameter {k} step {h}"
+            );
         }
     }
 }

@@ -29,15 +29,33 @@
 use super::StackProblem;
 use nalgebra::DVector;
 use rayon::prelude::*;
-use svaf_model::PsfModel;
+use svaf_model::{PsfModel, PupilPsf};
 
 /// The problem seen through variable projection: `q` holds the scaled free system parameters
-/// and source positions; amplitudes and backgrounds are solved for.
-pub struct Projected<'a> {
+/// and source positions; amplitudes and backgrounds are solved for. The PSF comes from `model`:
+/// the problem's own pupil model, or another level with the same parameters (the geometric
+/// rung of the model ladder).
+pub struct Projected<'a, M: PsfModel = PupilPsf> {
     pub problem: &'a StackProblem,
+    pub model: &'a M,
 }
 
-impl<'a> Projected<'a> {
+impl<'a> Projected<'a, PupilPsf> {
+    /// Projection of `problem` with its own pupil model.
+    pub fn new(problem: &'a StackProblem) -> Self {
+        Self {
+            problem,
+            model: &problem.model,
+        }
+    }
+}
+
+impl<'a, M: PsfModel> Projected<'a, M> {
+    /// Projection of `problem` with the PSF of `model`.
+    pub fn with_model(problem: &'a StackProblem, model: &'a M) -> Self {
+        Self { problem, model }
+    }
+
     /// Number of nonlinear parameters.
     pub fn n(&self) -> usize {
         self.problem.n_free() + 2 * self.problem.stack.n_sources
@@ -55,7 +73,7 @@ impl<'a> Projected<'a> {
             .into_par_iter()
             .map_init(Default::default, |ws, a| {
                 let f = &pr.stack.frames[pr.active[a]];
-                let psf = pr.model.forward(&u.sys, &f.frame, pr.centre(&u, f), ws)?;
+                let psf = self.model.forward(&u.sys, &f.frame, pr.centre(&u, f), ws)?;
                 // Weighted normal equations of (a, b).
                 let (mut s11, mut s12, mut s22, mut t1, mut t2) = (0.0, 0.0, 0.0, 0.0, 0.0);
                 for ((m, d), w) in psf.iter().zip(&f.counts).zip(&f.weights) {
@@ -104,8 +122,8 @@ pub struct NloptOutcome {
     pub termination: String,
 }
 
-fn run_nlopt(
-    proj: &Projected,
+fn run_nlopt<M: PsfModel>(
+    proj: &Projected<M>,
     algorithm: nlopt::Algorithm,
     lower: &[f64],
     upper: &[f64],
@@ -194,13 +212,16 @@ pub fn global_start(
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
 ) -> NloptOutcome {
-    let proj = Projected { problem };
+    let proj = Projected::new(problem);
     let names = problem.names();
     let nq = proj.n();
     let q_start = vec![0.0; nq];
     let find = |n: &str| names.iter().position(|x| x == n);
     let dims: Vec<(usize, f64)> = [
-        ("c0_m2", bx.c0_rel * problem.theta0[find("c0_m2").unwrap_or(0)].abs()),
+        (
+            "c0_m2",
+            bx.c0_rel * problem.theta0[find("c0_m2").unwrap_or(0)].abs(),
+        ),
         ("focus_offset_d", bx.offset_d),
         (
             "focus_gain_d_per_cpx",
@@ -241,14 +262,30 @@ pub fn bobyqa(
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
 ) -> NloptOutcome {
-    let proj = Projected { problem };
+    bobyqa_with(
+        &Projected::new(problem),
+        p0,
+        half_width,
+        max_evals,
+        progress,
+    )
+}
+
+/// [`bobyqa`] with the PSF of another model level.
+pub fn bobyqa_with<M: PsfModel>(
+    proj: &Projected<M>,
+    p0: &DVector<f64>,
+    half_width: f64,
+    max_evals: u32,
+    progress: &dyn Fn(u64, f64),
+) -> NloptOutcome {
     let nq = proj.n();
     let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
     let lower: Vec<f64> = q0.iter().map(|q| q - half_width).collect();
     let upper: Vec<f64> = q0.iter().map(|q| q + half_width).collect();
     let map = |x: &[f64]| x.to_vec();
     run_nlopt(
-        &proj,
+        proj,
         nlopt::Algorithm::Bobyqa,
         &lower,
         &upper,

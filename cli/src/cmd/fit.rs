@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
-use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
+use svaf_calib::fit::ladder::{default_ladder, fit_geometric, fit_ladder};
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
 use svaf_calib::simulate::Truth;
 
@@ -173,12 +173,28 @@ pub fn run(args: FitArgs) -> Result<()> {
     let mut selection = serde_json::Value::Null;
     let res = if auto {
         let rungs = default_ladder();
+        let geo = fit_geometric(&stack, &opts, progress.clone())?;
         let (fits, best) = fit_ladder(&stack, &opts, &rungs, progress)?;
         bar.finish_and_clear();
         println!("model ladder (BIC = chi2 + k ln N; lowest wins, delta above 10 is very strong evidence):");
         println!(
             "{:>10} {:>6} {:>14} {:>10} {:>14} {:>12} {:>8}",
             "model", "k", "chi2", "chi2/dof", "BIC", "delta BIC", "time s"
+        );
+        println!(
+            "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
+            "geometric",
+            geo.n_params,
+            geo.chi2,
+            geo.chi2_dof,
+            geo.bic,
+            geo.bic - fits[best].bic,
+            geo.seconds,
+            if geo.bic < fits[best].bic {
+                "  <- lowest BIC: rays suffice here; calib.json holds the best pupil rung"
+            } else {
+                ""
+            }
         );
         for (i, f) in fits.iter().enumerate() {
             println!(
@@ -196,6 +212,13 @@ pub fn run(args: FitArgs) -> Result<()> {
         selection = serde_json::json!({
             "criterion": "BIC = chi2 + k ln N",
             "chosen": fits[best].rung.name,
+            "geometric": {
+                "model": "geometric", "k": geo.n_params, "n_pixels": geo.n_pixels,
+                "chi2": geo.chi2, "chi2_per_dof": geo.chi2_dof, "bic": geo.bic,
+                "delta_bic": geo.bic - fits[best].bic, "seconds": geo.seconds,
+                "evaluations": geo.evaluations,
+                "parameters": geo.names.iter().zip(&geo.values).map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
+            },
             "rungs": fits.iter().map(|f| serde_json::json!({
                 "model": f.rung.name, "noll": f.rung.noll, "k": f.n_params, "n_pixels": f.n_pixels,
                 "chi2": f.chi2, "chi2_per_dof": f.result.chi2_dof, "bic": f.bic,
