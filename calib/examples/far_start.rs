@@ -12,11 +12,21 @@ fn main() {
         let t = std::time::Instant::now();
         match fit_stack(s, &opts, Arc::new(|_, _| {})) {
             Ok(r) => {
-                let g = |n: &str| r.names.iter().position(|x| x == n).map(|k| (r.values[k], r.sigma[k]));
+                let g = |n: &str| {
+                    r.names
+                        .iter()
+                        .position(|x| x == n)
+                        .map(|k| (r.values[k], r.sigma[k]))
+                };
                 println!(
                     "c0 x{f}: c0 {:?} off {:?} gain {:?} chi2/dof {:.3} iters {} {:.2}s {}",
-                    g("c0_m2"), g("focus_offset_d"), g("focus_gain_d_per_cpx"), r.chi2_dof, r.iterations,
-                    t.elapsed().as_secs_f64(), r.termination
+                    g("c0_m2"),
+                    g("focus_offset_d"),
+                    g("focus_gain_d_per_cpx"),
+                    r.chi2_dof,
+                    r.iterations,
+                    t.elapsed().as_secs_f64(),
+                    r.termination
                 );
             }
             Err(e) => println!("c0 x{f}: error {e}"),

@@ -23,7 +23,9 @@ fn main() {
     let r = fit_stack(
         stack,
         &opts,
-        Arc::new(move |i, c| eprintln!("iter {i} cost {c:.6} at {:.3}s", t.elapsed().as_secs_f64())),
+        Arc::new(move |i, c| {
+            eprintln!("iter {i} cost {c:.6} at {:.3}s", t.elapsed().as_secs_f64())
+        }),
     )
     .unwrap();
     eprintln!(

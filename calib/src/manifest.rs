@@ -174,7 +174,12 @@ impl Manifest {
             ("slm.pixel_pitch_um", self.slm.pixel_pitch_um, 0.1, 100.0),
         ];
         for (key, v, lo, hi) in [
-            ("optics.focus_offset_d", self.optics.focus_offset_d, -100.0, 100.0),
+            (
+                "optics.focus_offset_d",
+                self.optics.focus_offset_d,
+                -100.0,
+                100.0,
+            ),
             (
                 "optics.focus_gain_d_per_cpx",
                 self.optics.focus_gain_d_per_cpx,

@@ -703,9 +703,9 @@ impl StackProblem {
         };
         let frame = |mut acc: Acc, a: usize| -> Result<Acc, ModelError> {
             let f = &self.stack.frames[self.active[a]];
-            let (psf, jac) = self
-                .model
-                .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), &mut acc.ws)?;
+            let (psf, jac) =
+                self.model
+                    .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), &mut acc.ws)?;
             // Local columns: free system params, source x, y, amplitude, background.
             let idx: Vec<usize> = (0..nf)
                 .chain([
@@ -726,7 +726,11 @@ impl StackProblem {
                 }
                 let m = u.amp[a] * psf[px] + u.bg[a];
                 let w_model = 1.0 / (m.max(0.0) / gain + f.read_var);
-                let w = if fisher_weights { w_model } else { f.weights[px] };
+                let w = if fisher_weights {
+                    w_model
+                } else {
+                    f.weights[px]
+                };
                 let r = m - f.counts[px];
                 acc.cost += 0.5 * w * r * r;
                 for (k, &i) in self.free.iter().enumerate() {
@@ -1212,11 +1216,14 @@ pub fn fit_stack(
                 inner: &problem,
                 last: last_fisher.clone(),
             };
-            let res = Executor::new(tracked, LevenbergMarquardt::default().with_initial(ne_start))
-                .configure(|s| s.param(p0).max_iters(opts.max_iters))
-                .add_observer(observer, argmin::core::observers::ObserverMode::Always)
-                .run()
-                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let res = Executor::new(
+                tracked,
+                LevenbergMarquardt::default().with_initial(ne_start),
+            )
+            .configure(|s| s.param(p0).max_iters(opts.max_iters))
+            .add_observer(observer, argmin::core::observers::ObserverMode::Always)
+            .run()
+            .map_err(|e| FitError::Solver(e.to_string()))?;
             outcome(&res.state)
         }
         SolverKind::Lbfgs => {
