@@ -136,6 +136,10 @@ pub fn lab_exact(rgb: [u8; 3]) -> [f64; 3] {
 fn lab_chunk(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512 F is available (checked just above).
+            return unsafe { lab_chunk_avx512(px, l, a, b, t) };
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is available (checked just above).
             return unsafe { lab_chunk_avx2(px, l, a, b, t) };
@@ -145,28 +149,70 @@ fn lab_chunk(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTabl
 }
 
 #[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn lab_chunk_avx512(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
+    lab_chunk_generic(px, l, a, b, t)
+}
+
+#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn lab_chunk_avx2(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
     lab_chunk_generic(px, l, a, b, t)
 }
 
+/// Cube root for `t` in `(LAB_EPS, 1.1]` (other inputs give finite garbage or NaN, which the
+/// caller's select discards): a bit-level first guess (within 4 %) and three Newton steps, all
+/// lane-wise arithmetic so the loop vectorises.
+#[inline(always)]
+fn cbrt_newton(t: f32) -> f32 {
+    let mut y = f32::from_bits(t.to_bits() / 3 + 0x2a51_4067);
+    for _ in 0..3 {
+        y = (2.0 / 3.0) * y + (1.0 / 3.0) * t / (y * y);
+    }
+    y
+}
+
+#[inline(always)]
+fn lab_f_fast(t: f32) -> f32 {
+    let c = cbrt_newton(t);
+    let lin = 7.787 * t + 16.0 / 116.0;
+    if t > LAB_EPS {
+        c
+    } else {
+        lin
+    }
+}
+
 #[inline(always)]
 fn lab_chunk_generic(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: &LabTables) {
+    // Blocks: the table look-ups (linearisation) first, then the arithmetic, which vectorises.
+    const B: usize = 64;
     let n = l.len();
-    let (a, b) = (&mut a[..n], &mut b[..n]);
-    for (i, p) in px.chunks_exact(3).take(n).enumerate() {
-        let (r, g, bb) = (
-            t.lin[p[0] as usize],
-            t.lin[p[1] as usize],
-            t.lin[p[2] as usize],
+    let (mut r, mut g, mut bl) = ([0.0f32; B], [0.0f32; B], [0.0f32; B]);
+    let mut start = 0;
+    while start < n {
+        let m = B.min(n - start);
+        for (i, p) in px[start * 3..(start + m) * 3].chunks_exact(3).enumerate() {
+            r[i] = t.lin[p[0] as usize];
+            g[i] = t.lin[p[1] as usize];
+            bl[i] = t.lin[p[2] as usize];
+        }
+        let (lo, ao, bo) = (
+            &mut l[start..start + m],
+            &mut a[start..start + m],
+            &mut b[start..start + m],
         );
-        let x = (0.412453 * r + 0.357580 * g + 0.180423 * bb) * (1.0 / 0.950456);
-        let y = 0.212671 * r + 0.715160 * g + 0.072169 * bb;
-        let z = (0.019334 * r + 0.119193 * g + 0.950227 * bb) * (1.0 / 1.088754);
-        let (fx, fy, fz) = (lab_f(x, &t.cbrt), lab_f(y, &t.cbrt), lab_f(z, &t.cbrt));
-        l[i] = 116.0 * fy - 16.0;
-        a[i] = 500.0 * (fx - fy);
-        b[i] = 200.0 * (fy - fz);
+        for i in 0..m {
+            let (r, g, bb) = (r[i], g[i], bl[i]);
+            let x = (0.412453 * r + 0.357580 * g + 0.180423 * bb) * (1.0 / 0.950456);
+            let y = 0.212671 * r + 0.715160 * g + 0.072169 * bb;
+            let z = (0.019334 * r + 0.119193 * g + 0.950227 * bb) * (1.0 / 1.088754);
+            let (fx, fy, fz) = (lab_f_fast(x), lab_f_fast(y), lab_f_fast(z));
+            lo[i] = 116.0 * fy - 16.0;
+            ao[i] = 500.0 * (fx - fy);
+            bo[i] = 200.0 * (fy - fz);
+        }
+        start += m;
     }
 }
 
@@ -302,9 +348,11 @@ impl Slic {
         }
         let mut centres = self.initial_centres(lab);
         let mut labels = vec![0u32; w * h];
-        for _ in 0..self.max_iter.max(1) {
-            labels = self.assign(lab, &centres);
-            centres = update_centres(lab, &labels, &centres);
+        let p = Padded::new(lab);
+        let iters = self.max_iter.max(1);
+        for it in 0..iters {
+            // The last round's update is not needed (only its labels are).
+            centres = self.assign_fused(&p, &centres, &mut labels, it + 1 < iters);
         }
         if self.enforce_connectivity {
             let min_size = (self.min_size_factor * (w * h) as f32 / centres.len() as f32) as usize;
@@ -323,61 +371,78 @@ impl Slic {
     /// One assignment step (fast, banded, parallel). Pixels that no window reaches (possible
     /// only when centres drift far) take the nearest centre over all, by the same distance.
     pub fn assign(&self, lab: &LabImage, centres: &[Centre]) -> Vec<u32> {
-        let (w, h) = (lab.width, lab.height);
+        let p = Padded::new(lab);
+        let mut labels = vec![0u32; lab.width * lab.height];
+        self.assign_fused(&p, centres, &mut labels, false);
+        labels
+    }
+
+    /// One assignment step and the centre update of its result in one pass (the update sums each
+    /// band while it is in cache): labels into `labels`, the new centres returned (centres
+    /// without pixels keep their old value, as in [`update_centres`]). With `sums == false` the
+    /// update is skipped and the old centres are returned.
+    fn assign_fused(
+        &self,
+        p: &Padded,
+        centres: &[Centre],
+        labels: &mut [u32],
+        sums: bool,
+    ) -> Vec<Centre> {
+        let (w, h) = (p.width, p.height);
         let s = self.step(w, h);
         let wsp = self.spatial_weight(w, h);
-        let xs: Vec<f32> = (0..w).map(|x| x as f32).collect();
-        let mut dbuf = vec![f32::INFINITY; w * h];
-        let mut labels = vec![u32::MAX; w * h];
-        let band = 16usize;
-        let row_fn = row_kernel();
-        dbuf.par_chunks_mut(band * w)
-            .zip(labels.par_chunks_mut(band * w))
+        let nk = if sums { centres.len() } else { 0 };
+        // Per centre: its integer windows, computed once.
+        let wins: Vec<[u32; 4]> = centres
+            .iter()
+            .map(|c| {
+                let (x0, x1) = window(c.x, s, w);
+                let (y0, y1) = window(c.y, s, h);
+                [x0 as u32, x1 as u32, y0 as u32, y1 as u32]
+            })
+            .collect();
+        let acc = labels
+            .par_chunks_mut(BAND * w)
             .enumerate()
-            .for_each(|(bi, (dist_b, lab_b))| {
-                let r0 = bi * band;
-                let r1 = r0 + dist_b.len() / w;
-                for (k, c) in centres.iter().enumerate() {
-                    let (y0, y1) = window(c.y, s, h);
-                    let (y0, y1) = (y0.max(r0), y1.min(r1));
-                    if y0 >= y1 {
-                        continue;
+            .fold(
+                || BandState::new(p.stride, nk),
+                |mut st, (bi, out)| {
+                    band_dispatch(p, centres, &wins, wsp, bi * BAND, out, &mut st);
+                    st
+                },
+            )
+            .map(|st| st.acc)
+            .reduce(
+                || vec![[0.0f64; 6]; nk],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(&b) {
+                        for t in 0..6 {
+                            x[t] += y[t];
+                        }
                     }
-                    let (x0, x1) = window(c.x, s, w);
-                    if x0 >= x1 {
-                        continue;
-                    }
-                    let xr = &xs[x0..x1];
-                    for y in y0..y1 {
-                        let dy = y as f32 - c.y;
-                        let wdy2 = wsp * (dy * dy);
-                        let row = y * w;
-                        let o = (y - r0) * w;
-                        let rows = Rows {
-                            l: &lab.l[row + x0..row + x1],
-                            a: &lab.a[row + x0..row + x1],
-                            b: &lab.b[row + x0..row + x1],
-                            x: xr,
-                        };
-                        row_fn(
-                            lab.grey,
-                            &rows,
-                            &mut dist_b[o + x0..o + x1],
-                            &mut lab_b[o + x0..o + x1],
-                            c,
-                            k as u32,
-                            wsp,
-                            wdy2,
-                        );
+                    a
+                },
+            );
+        if !sums {
+            return centres.to_vec();
+        }
+        acc.iter()
+            .zip(centres)
+            .map(|(s, o)| {
+                if s[5] == 0.0 {
+                    *o
+                } else {
+                    let n = s[5];
+                    Centre {
+                        l: (s[0] / n) as f32,
+                        a: (s[1] / n) as f32,
+                        b: (s[2] / n) as f32,
+                        x: (s[3] / n) as f32,
+                        y: (s[4] / n) as f32,
                     }
                 }
-            });
-        for (i, l) in labels.iter_mut().enumerate() {
-            if *l == u32::MAX {
-                *l = nearest_any(lab, centres, i % w, i / w, wsp);
-            }
-        }
-        labels
+            })
+            .collect()
     }
 
     /// Brute-force twin of [`Slic::assign`]: per pixel, the best centre among all whose window
@@ -421,84 +486,300 @@ impl Slic {
     }
 }
 
-struct Rows<'a> {
-    l: &'a [f32],
-    a: &'a [f32],
-    b: &'a [f32],
-    x: &'a [f32],
+/// Rows per band of the parallel assignment.
+const BAND: usize = 16;
+/// Vector width the padded rows are laid out for (16 f32 lanes: AVX-512; AVX2 does two halves).
+const LANES: usize = 16;
+
+/// The Lab planes with every row padded to `stride` (a multiple of [`LANES`], at least
+/// `LANES` more than the width), so that a centre's window rounded up to whole vectors stays
+/// inside its row; padding lanes and lanes past the window are masked by `x < x1`.
+struct Padded {
+    width: usize,
+    height: usize,
+    stride: usize,
+    l: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+    /// `xs[x] = x` over the whole stride.
+    xs: Vec<f32>,
+    grey: bool,
 }
 
-type RowFn = fn(bool, &Rows, &mut [f32], &mut [u32], &Centre, u32, f32, f32);
-
-/// The row update, compiled for AVX2 when the CPU has it (same arithmetic, wider lanes).
-fn row_kernel() -> RowFn {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return |g, r, d, k, c, kk, wsp, wdy2| {
-                // SAFETY: AVX2 is available (checked when this pointer was chosen).
-                unsafe { row_update_avx2(g, r, d, k, c, kk, wsp, wdy2) }
-            };
+impl Padded {
+    fn new(lab: &LabImage) -> Self {
+        let (w, h) = (lab.width, lab.height);
+        let stride = w.div_ceil(LANES) * LANES + LANES;
+        let pad = |src: &[f32]| -> Vec<f32> {
+            let mut v = vec![0.0f32; stride * h];
+            v.par_chunks_mut(stride)
+                .zip(src.par_chunks(w.max(1)))
+                .for_each(|(d, s)| d[..w].copy_from_slice(s));
+            v
+        };
+        let (a, b) = if lab.grey {
+            (Vec::new(), Vec::new())
+        } else {
+            (pad(&lab.a), pad(&lab.b))
+        };
+        Self {
+            width: w,
+            height: h,
+            stride,
+            l: pad(&lab.l),
+            a,
+            b,
+            xs: (0..stride).map(|x| x as f32).collect(),
+            grey: lab.grey,
         }
     }
-    row_update
+}
+
+/// Per-thread scratch of the banded assignment: the band's distances and labels (padded rows)
+/// and the running centre sums `[l, a, b, x, y, n]`.
+struct BandState {
+    dist: Vec<f32>,
+    lab: Vec<u32>,
+    acc: Vec<[f64; 6]>,
+}
+
+impl BandState {
+    fn new(stride: usize, k: usize) -> Self {
+        Self {
+            dist: vec![f32::INFINITY; BAND * stride],
+            lab: vec![u32::MAX; BAND * stride],
+            acc: vec![[0.0; 6]; k],
+        }
+    }
+}
+
+/// [`band`], compiled for AVX-512 or AVX2 when the CPU has them (same arithmetic in the same
+/// order, wider lanes: results are bit-identical to the baseline build).
+fn band_dispatch(
+    p: &Padded,
+    centres: &[Centre],
+    wins: &[[u32; 4]],
+    wsp: f32,
+    r0: usize,
+    out: &mut [u32],
+    st: &mut BandState,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512 F is available (checked just above).
+            return unsafe { band_avx512(p, centres, wins, wsp, r0, out, st) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked just above).
+            return unsafe { band_avx2(p, centres, wins, wsp, r0, out, st) };
+        }
+    }
+    band(p, centres, wins, wsp, r0, out, st)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn band_avx512(
+    p: &Padded,
+    centres: &[Centre],
+    wins: &[[u32; 4]],
+    wsp: f32,
+    r0: usize,
+    out: &mut [u32],
+    st: &mut BandState,
+) {
+    band(p, centres, wins, wsp, r0, out, st)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn row_update_avx2(
-    grey: bool,
-    r: &Rows,
-    d: &mut [f32],
-    lab: &mut [u32],
-    c: &Centre,
-    k: u32,
+unsafe fn band_avx2(
+    p: &Padded,
+    centres: &[Centre],
+    wins: &[[u32; 4]],
     wsp: f32,
-    wdy2: f32,
+    r0: usize,
+    out: &mut [u32],
+    st: &mut BandState,
 ) {
-    row_update(grey, r, d, lab, c, k, wsp, wdy2)
+    band(p, centres, wins, wsp, r0, out, st)
 }
 
+/// Assign the rows `r0..` of one band (`out`: their labels, `width` per row), then add the
+/// band's pixels to the centre sums when `st.acc` is not empty.
+#[inline(always)]
+fn band(
+    p: &Padded,
+    centres: &[Centre],
+    wins: &[[u32; 4]],
+    wsp: f32,
+    r0: usize,
+    out: &mut [u32],
+    st: &mut BandState,
+) {
+    let (w, stride) = (p.width, p.stride);
+    let nrows = out.len() / w;
+    let r1 = r0 + nrows;
+    let dist = &mut st.dist[..nrows * stride];
+    let labs = &mut st.lab[..nrows * stride];
+    dist.fill(f32::INFINITY);
+    labs.fill(u32::MAX);
+    for (k, (c, win)) in centres.iter().zip(wins).enumerate() {
+        let (y0, y1) = ((win[2] as usize).max(r0), (win[3] as usize).min(r1));
+        let (x0, x1) = (win[0] as usize, win[1] as usize);
+        if y0 >= y1 || x0 >= x1 {
+            continue;
+        }
+        let span = (x1 - x0).div_ceil(LANES) * LANES;
+        let x1f = x1 as f32;
+        let xr = &p.xs[x0..x0 + span];
+        for y in y0..y1 {
+            let dy = y as f32 - c.y;
+            let wdy2 = wsp * (dy * dy);
+            let src = y * stride + x0;
+            let o = (y - r0) * stride + x0;
+            let d = &mut dist[o..o + span];
+            let kk = &mut labs[o..o + span];
+            if p.grey {
+                let l = &p.l[src..src + span];
+                row_lanes(xr, l, l, l, d, kk, c, k as u32, wsp, wdy2, x1f, true);
+            } else {
+                let (l, a, b) = (
+                    &p.l[src..src + span],
+                    &p.a[src..src + span],
+                    &p.b[src..src + span],
+                );
+                row_lanes(xr, l, a, b, d, kk, c, k as u32, wsp, wdy2, x1f, false);
+            }
+        }
+    }
+    for (r, orow) in out.chunks_mut(w).enumerate() {
+        let y = r0 + r;
+        let lrow = &mut labs[r * stride..r * stride + w];
+        if lrow.contains(&u32::MAX) {
+            for (x, l) in lrow.iter_mut().enumerate() {
+                if *l == u32::MAX {
+                    *l = nearest_any_padded(p, centres, x, y, wsp);
+                }
+            }
+        }
+        orow.copy_from_slice(lrow);
+        if st.acc.is_empty() {
+            continue;
+        }
+        // Centre sums run by run (labels come in runs along a row): Lab in f32 partial sums
+        // of 8 lanes per run (runs are at most a window wide, ~2S px), x and y in closed form.
+        let base = y * stride;
+        let (pl, pa, pb) = (&p.l[base..base + w], &p.a, &p.b);
+        let mut x = 0usize;
+        while x < w {
+            let k = lrow[x];
+            let mut e = x + 1;
+            while e < w && lrow[e] == k {
+                e += 1;
+            }
+            let sl = sum_f32(&pl[x..e]);
+            let (sa, sb) = if p.grey {
+                (0.0, 0.0)
+            } else {
+                (sum_f32(&pa[base + x..base + e]), sum_f32(&pb[base + x..base + e]))
+            };
+            let n = (e - x) as f64;
+            let s = &mut st.acc[k as usize];
+            s[0] += sl;
+            s[1] += sa;
+            s[2] += sb;
+            s[3] += (x + e - 1) as f64 * n * 0.5;
+            s[4] += y as f64 * n;
+            s[5] += n;
+            x = e;
+        }
+    }
+}
+
+/// One centre over one padded row span (all slices a multiple of [`LANES`] long): lanes with
+/// `x < x1f` take the centre where its distance is strictly lower (ties keep the lower index,
+/// as the brute force does). `grey`: the chroma terms are zero (`a`, `b` are not read).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row_update(
-    grey: bool,
-    r: &Rows,
-    drow: &mut [f32],
-    krow: &mut [u32],
+fn row_lanes(
+    xr: &[f32],
+    l: &[f32],
+    a: &[f32],
+    b: &[f32],
+    d: &mut [f32],
+    kk: &mut [u32],
     c: &Centre,
     k: u32,
     wsp: f32,
     wdy2: f32,
+    x1f: f32,
+    grey: bool,
 ) {
-    let n = drow.len();
-    let (lrow, xr) = (&r.l[..n], &r.x[..n]);
-    let krow = &mut krow[..n];
-    if grey {
-        for i in 0..n {
-            let dx = xr[i] - c.x;
-            let v = dist(lrow[i] - c.l, 0.0, 0.0, wsp * (dx * dx), wdy2);
-            let better = v < drow[i];
-            drow[i] = if better { v } else { drow[i] };
-            krow[i] = if better { k } else { krow[i] };
-        }
-    } else {
-        let (arow, brow) = (&r.a[..n], &r.b[..n]);
-        for i in 0..n {
-            let dx = xr[i] - c.x;
-            let v = dist(
-                lrow[i] - c.l,
-                arow[i] - c.a,
-                brow[i] - c.b,
-                wsp * (dx * dx),
-                wdy2,
-            );
-            let better = v < drow[i];
-            drow[i] = if better { v } else { drow[i] };
-            krow[i] = if better { k } else { krow[i] };
+    let it = xr
+        .chunks_exact(LANES)
+        .zip(l.chunks_exact(LANES))
+        .zip(a.chunks_exact(LANES))
+        .zip(b.chunks_exact(LANES))
+        .zip(d.chunks_exact_mut(LANES))
+        .zip(kk.chunks_exact_mut(LANES));
+    for (((((xc, lc), ac), bc), dc), kc) in it {
+        let xc: &[f32; LANES] = xc.try_into().expect("lanes");
+        let lc: &[f32; LANES] = lc.try_into().expect("lanes");
+        let ac: &[f32; LANES] = ac.try_into().expect("lanes");
+        let bc: &[f32; LANES] = bc.try_into().expect("lanes");
+        let dc: &mut [f32; LANES] = dc.try_into().expect("lanes");
+        let kc: &mut [u32; LANES] = kc.try_into().expect("lanes");
+        for i in 0..LANES {
+            let dx = xc[i] - c.x;
+            let v = if grey {
+                dist(lc[i] - c.l, 0.0, 0.0, wsp * (dx * dx), wdy2)
+            } else {
+                dist(lc[i] - c.l, ac[i] - c.a, bc[i] - c.b, wsp * (dx * dx), wdy2)
+            };
+            let v = if xc[i] < x1f { v } else { f32::INFINITY };
+            let (dd, kv) = (dc[i], kc[i]);
+            let better = v < dd;
+            dc[i] = if better { v } else { dd };
+            kc[i] = if better { k } else { kv };
         }
     }
+}
+
+/// Sum in 8 f32 lanes (vectorises), returned as f64.
+#[inline(always)]
+fn sum_f32(v: &[f32]) -> f64 {
+    let mut acc = [0.0f32; 8];
+    let mut it = v.chunks_exact(8);
+    for c in &mut it {
+        for i in 0..8 {
+            acc[i] += c[i];
+        }
+    }
+    let tail: f32 = it.remainder().iter().sum();
+    acc.iter().map(|&v| v as f64).sum::<f64>() + tail as f64
+}
+
+fn nearest_any_padded(p: &Padded, centres: &[Centre], x: usize, y: usize, wsp: f32) -> u32 {
+    let i = y * p.stride + x;
+    let (a, b) = if p.grey { (0.0, 0.0) } else { (p.a[i], p.b[i]) };
+    let mut best = (f32::INFINITY, 0u32);
+    for (k, c) in centres.iter().enumerate() {
+        let dx = x as f32 - c.x;
+        let dy = y as f32 - c.y;
+        let v = dist(
+            p.l[i] - c.l,
+            a - c.a,
+            b - c.b,
+            wsp * dx * dx,
+            wsp * dy * dy,
+        );
+        if v < best.0 {
+            best = (v, k as u32);
+        }
+    }
+    best.1
 }
 
 fn nearest_any(lab: &LabImage, centres: &[Centre], x: usize, y: usize, wsp: f32) -> u32 {
@@ -674,7 +955,15 @@ pub fn enforce_connectivity(labels: &[u32], w: usize, h: usize, min_size: usize)
             out[y * w + x0 as usize..y * w + x1 as usize].fill(fin[root[r] as usize]);
         }
     }
-    Segmentation::compact(out, w, h)
+    // Already compact: labels are handed out in raster order of the components' first runs,
+    // and a merged piece takes an earlier label, so `next` labels appear in first-appearance
+    // order (what `Segmentation::compact` would produce; the flood-fill twin's test checks it).
+    Segmentation {
+        width: w,
+        height: h,
+        labels: out,
+        n_labels: next as usize,
+    }
 }
 
 /// Flood-fill twin of [`enforce_connectivity`].
@@ -771,7 +1060,18 @@ mod tests {
                 .max((e[1] - lab.a[i] as f64).abs())
                 .max((e[2] - lab.b[i] as f64).abs());
         }
-        assert!(err < 1e-2, "max Lab error {err}");
+        assert!(err < 1e-3, "max Lab error {err}");
+    }
+
+    #[test]
+    fn newton_cube_root_is_f32_accurate_over_the_lab_range() {
+        let mut worst = 0.0f64;
+        for k in 0..=20000 {
+            let t = LAB_EPS as f64 + (1.1 - LAB_EPS as f64) * k as f64 / 20000.0;
+            let got = cbrt_newton(t as f32) as f64;
+            worst = worst.max((got - t.cbrt()).abs() / t.cbrt());
+        }
+        assert!(worst < 1e-6, "relative error {worst}");
     }
 
     #[test]
@@ -797,6 +1097,34 @@ mod tests {
             slic.assign(&lab, &centres),
             slic.assign_brute_force(&lab, &centres)
         );
+    }
+
+    #[test]
+    fn fused_update_matches_update_centres() {
+        // Width not a multiple of the lane count, windows clipped at every border.
+        let img = random_rgb(83, 61, 5);
+        let grey = crate::image::rgb_to_linear_grey(&img);
+        for lab in [LabImage::from_rgb8(&img), LabImage::from_linear_grey(&grey)] {
+            let slic = Slic {
+                n_segments: 40,
+                ..Slic::default()
+            };
+            let p = Padded::new(&lab);
+            let mut c = slic.initial_centres(&lab);
+            for _ in 0..3 {
+                let mut labels = vec![0u32; 83 * 61];
+                let fused = slic.assign_fused(&p, &c, &mut labels, true);
+                assert_eq!(labels, slic.assign_brute_force(&lab, &c));
+                let slow = update_centres(&lab, &labels, &c);
+                for (a, b) in fused.iter().zip(&slow) {
+                    let d = [a.l - b.l, a.a - b.a, a.b - b.b, a.x - b.x, a.y - b.y];
+                    assert!(d.iter().all(|v| v.abs() < 1e-3), "{a:?} vs {b:?}");
+                }
+                // Centres move between rounds (the test exercises changing windows).
+                assert!(slow.iter().zip(&c).any(|(a, b)| (a.x - b.x).abs() > 0.1));
+                c = slow;
+            }
+        }
     }
 
     #[test]
