@@ -57,6 +57,7 @@ image_size = 144
 pupil_n = 64
 "#;
 
+#[allow(clippy::needless_range_loop)]
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     let seeds: u64 = a.get(1).map(|s| s.parse().unwrap()).unwrap_or(20);
@@ -126,15 +127,18 @@ fn main() {
         secs[secs.len() / 2],
         chi[chi.len() / 2]
     );
-    println!("| parameter | within 2 sigma | mean err/sigma | median sigma/CRB | max sigma/CRB |");
-    println!("| --- | --- | --- | --- | --- |");
+    println!("| parameter | within 2 sigma | mean err/sigma | std err/sigma | median sigma/CRB | max sigma/CRB |");
+    println!("| --- | --- | --- | --- | --- | --- |");
     for (name, v) in &rows {
         let within = v.iter().filter(|e| e.0.abs() < 2.0).count() as f64 / v.len() as f64;
         let mean = v.iter().map(|e| e.0).sum::<f64>() / v.len() as f64;
+        let sd = (v.iter().map(|e| (e.0 - mean).powi(2)).sum::<f64>()
+            / (v.len().max(2) - 1) as f64)
+            .sqrt();
         let mut r: Vec<f64> = v.iter().map(|e| e.1).collect();
         r.sort_by(|a, b| a.partial_cmp(b).unwrap());
         println!(
-            "| {name} | {:.0} % | {mean:+.2} | {:.3} | {:.3} |",
+            "| {name} | {:.0} % | {mean:+.2} | {sd:.2} | {:.3} | {:.3} |",
             100.0 * within,
             r[r.len() / 2],
             r[r.len() - 1]

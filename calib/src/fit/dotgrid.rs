@@ -853,6 +853,7 @@ impl GridProblem {
 
     /// Normal equations in scaled parameters and the cost; `fisher_weights` uses the model-based
     /// weights `1/(m/g + sigma^2)` (the Fisher information) instead of the data's.
+    #[allow(clippy::needless_range_loop)]
     pub fn normal_equations(
         &self,
         p: &DVector<f64>,
@@ -1086,11 +1087,9 @@ pub fn fit_dot_grid(
     let mut free_field: Vec<usize> = Vec::new();
     if opts.field {
         let geo = field_geometry_check(&grid);
-        for t in 0..fnames.len() {
+        for (t, name) in fnames.iter().enumerate() {
             match geo.iter().find(|g| g.0 == t) {
-                Some((_, why)) => {
-                    not_identifiable.push((format!("field.{}", fnames[t]), why.clone()))
-                }
+                Some((_, why)) => not_identifiable.push((format!("field.{name}"), why.clone())),
                 None => free_field.push(t),
             }
         }
