@@ -66,21 +66,30 @@ fn tr(v: f64, log: bool) -> f64 {
     }
 }
 
-fn fmt_tick(v: f64, log: bool) -> String {
-    if log {
-        let x = 10f64.powf(v);
-        if x >= 100.0 {
-            format!("{x:.0}")
-        } else if x >= 1.0 {
-            format!("{x:.3}").trim_end_matches('0').trim_end_matches('.').to_string()
-        } else {
-            format!("{x:.1e}")
-        }
-    } else if v.abs() >= 1000.0 || (v != 0.0 && v.abs() < 0.01) {
-        format!("{v:.1e}")
+fn trim(s: String) -> String {
+    if s.contains('.') && !s.contains('e') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
     } else {
-        format!("{v:.3}").trim_end_matches('0').trim_end_matches('.').to_string()
+        s
     }
+}
+
+fn fmt_tick(v: f64, log: bool) -> String {
+    let x = if log { 10f64.powf(v) } else { v };
+    let a = x.abs();
+    trim(if a == 0.0 {
+        "0".into()
+    } else if a >= 1000.0 || a < 0.01 {
+        format!("{x:.1e}")
+    } else if a >= 100.0 {
+        format!("{x:.0}")
+    } else if a >= 10.0 {
+        format!("{x:.1}")
+    } else if a >= 1.0 {
+        format!("{x:.2}")
+    } else {
+        format!("{x:.3}")
+    })
 }
 
 /// Render `c` to PNG bytes (900 x 560).
