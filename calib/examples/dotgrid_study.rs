@@ -86,7 +86,7 @@ fn main() {
         let res = fit_dot_grid(grid.clone(), &opts, Arc::new(|_, _| {})).unwrap();
         let (sys, noll) = truth.system().unwrap();
         let field = truth.field.clone().unwrap().coefs();
-        let crb = cramer_rao_grid(&grid, &opts, &res, &sys, &noll, &field).unwrap();
+        let crb = cramer_rao_grid(&opts, &res, &sys, &noll, &field).unwrap();
         let mn = opts.model_noll();
         let sn = SystemParams::names(&mn);
         let fnames = Seidel.names();

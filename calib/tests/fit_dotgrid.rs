@@ -121,7 +121,7 @@ fn recovers_the_field_terms_within_two_sigma_of_the_truth() {
     );
     let (sys, noll) = truth.system().unwrap();
     let field = truth.field.clone().unwrap().coefs();
-    let crb = cramer_rao_grid(&grid, &o, &res, &sys, &noll, &field).unwrap();
+    let crb = cramer_rao_grid(&o, &res, &sys, &noll, &field).unwrap();
     assert!(
         (0.9..1.15).contains(&res.chi2_dof),
         "chi2/dof {}",

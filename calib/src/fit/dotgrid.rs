@@ -29,6 +29,8 @@
 //!    the dots (standard deviation below [`MIN_FIELD_SPREAD`]: the field is too small); then any
 //!    parameter along a null direction of the Fisher information at the start is held fixed, as
 //!    for the stack.
+//!    Observations the sampling cannot represent at the start (the pupil grid's aliasing guard)
+//!    are excluded and listed in `fit.observations_excluded`.
 //! 5. Uncertainty: `Cov = F^{-1} max(1, chi2/dof)` at the optimum (model-based weights); with a
 //!    known truth the Cramer-Rao bound for the same data ([`cramer_rao_grid`]).
 //!
@@ -970,6 +972,10 @@ pub struct DotGridResult {
     pub seconds: f64,
     /// Parameters held fixed, with the reason.
     pub not_identifiable: Vec<(String, String)>,
+    /// Observations left out (the sampling guard at the start), with the reason.
+    pub excluded: Vec<(String, String)>,
+    /// The observations fitted (after exclusions), in the order of the nuisance parameters.
+    pub grid: PreparedGrid,
     pub unpacked: GridUnpacked,
     pub free_sys: Vec<usize>,
     pub free_field: Vec<usize>,
@@ -1079,6 +1085,52 @@ pub fn fit_dot_grid(
     let mut sys0 = SystemParams::nominal(&optics, off0, noll.len());
     sys0.focus_gain_d_per_cpx = gain0;
     let field0 = vec![0.0; Seidel.len()];
+    // Observations the sampling cannot represent at the start (the pupil grid's guard) are
+    // excluded and listed, as for the stack.
+    let mut grid = grid;
+    let mut excluded: Vec<(String, String)> = Vec::new();
+    {
+        let probe = GridProblem::new(
+            grid.clone(),
+            opts,
+            sys0.clone(),
+            field0.clone(),
+            Vec::new(),
+            Vec::new(),
+        )?;
+        let u0 = probe.unpack(&DVector::zeros(probe.n_params()));
+        let status: Vec<Result<(), ModelError>> = (0..grid.obs.len())
+            .into_par_iter()
+            .map(|o| probe.model_obs(&u0, o).map(|_| ()))
+            .collect();
+        let mut keep = Vec::new();
+        for (o, st) in status.into_iter().enumerate() {
+            match st {
+                Ok(()) => keep.push(o),
+                Err(e @ ModelError::Aliasing { .. }) => {
+                    let ob = &grid.obs[o];
+                    excluded.push((
+                        format!("{}/dot[{}]", grid.files[ob.frame], ob.dot),
+                        e.to_string(),
+                    ));
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if keep.is_empty() {
+            return Err(FitError::NotIdentifiable(format!(
+                "no observation can be modelled at pupil_n = {}; raise --grid-pupil-n (excluded: {:?})",
+                opts.pupil_n, excluded
+            )));
+        }
+        let obs = std::mem::take(&mut grid.obs);
+        grid.obs = obs
+            .into_iter()
+            .enumerate()
+            .filter(|(o, _)| keep.contains(o))
+            .map(|(_, ob)| ob)
+            .collect();
+    }
     // Static Z4 is never fitted (the map carries defocus); it is not "not identifiable" either.
     let static_ok =
         |i: usize| i < N_SYSTEM_SCALARS || opts.noll.contains(&noll[i - N_SYSTEM_SCALARS]);
@@ -1248,6 +1300,8 @@ pub fn fit_dot_grid(
             "dof": dof,
             "seconds": t0.elapsed().as_secs_f64(),
             "frames_used": grid.frames.len(),
+            "observations_used": grid.obs.len(),
+            "observations_excluded": excluded.iter().map(|(n, r)| serde_json::json!({"observation": n, "reason": r})).collect::<Vec<_>>(),
             "dots": grid.dots.len(),
             "dots_found_per_frame": grid.dots_found,
             "crop_px": grid.crop,
@@ -1270,17 +1324,19 @@ pub fn fit_dot_grid(
         termination,
         seconds: t0.elapsed().as_secs_f64(),
         not_identifiable,
+        excluded,
+        grid: grid.clone(),
         unpacked: u,
         free_sys,
         free_field,
     })
 }
 
-/// Cramer-Rao bound (1 sigma, same order as `result.names`) for the same data, at the true
+/// Cramer-Rao bound (1 sigma, same order as `result.names`) for the same data (the fit's
+/// observations, `result.grid`), at the true
 /// system `truth` (over any Noll list; missing terms zero), the true field terms `field_truth`
 /// (Seidel order) and the fit's nuisance values.
 pub fn cramer_rao_grid(
-    grid: &PreparedGrid,
     opts: &DotGridOptions,
     result: &DotGridResult,
     truth: &SystemParams,
@@ -1300,7 +1356,7 @@ pub fn cramer_rao_grid(
         })
         .collect();
     let mut problem = GridProblem::new(
-        grid.clone(),
+        result.grid.clone(),
         opts,
         sys.clone(),
         field_truth.to_vec(),

@@ -76,13 +76,16 @@ pub fn run(args: &FitArgs) -> Result<()> {
         None => None,
     };
     let crb = match &truth {
-        Some((s, noll, f)) => Some(cramer_rao_grid(&grid, &opts, &res, s, noll, f)?),
+        Some((s, noll, f)) => Some(cramer_rao_grid(&opts, &res, s, noll, f)?),
         None => None,
     };
     println!(
         "{} after {} iterations ({}), {:.2} s; chi2/dof = {:.3}",
         res.calibration.model, res.iterations, res.termination, res.seconds, res.chi2_dof
     );
+    for (o, why) in &res.excluded {
+        println!("  excluded {o}: {why}");
+    }
     for (n, why) in &res.not_identifiable {
         println!("  {n}: not identifiable ({why})");
     }
@@ -143,7 +146,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     ) {
         println!("ramp-to-dioptre map at the field centre: D = {o:.4} + {g:.4} * nu");
     }
-    residual_figure(&fig_path, &grid, &opts, &res, args.force)?;
+    residual_figure(&fig_path, &res.grid, &opts, &res, args.force)?;
     let mut cal = res.calibration.clone();
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c[..n_show].to_vec());
