@@ -623,8 +623,8 @@ fn band(
     let r1 = r0 + nrows;
     let dist = &mut st.dist[..nrows * stride];
     let labs = &mut st.lab[..nrows * stride];
+    // Labels need no reset: a pixel is unassigned while its distance is infinite.
     dist.fill(f32::INFINITY);
-    labs.fill(u32::MAX);
     for (k, (c, win)) in centres.iter().zip(wins).enumerate() {
         let (y0, y1) = ((win[2] as usize).max(r0), (win[3] as usize).min(r1));
         let (x0, x1) = (win[0] as usize, win[1] as usize);
@@ -657,9 +657,10 @@ fn band(
     for (r, orow) in out.chunks_mut(w).enumerate() {
         let y = r0 + r;
         let lrow = &mut labs[r * stride..r * stride + w];
-        if lrow.contains(&u32::MAX) {
-            for (x, l) in lrow.iter_mut().enumerate() {
-                if *l == u32::MAX {
+        let drow = &dist[r * stride..r * stride + w];
+        if drow.iter().fold(false, |a, &d| a | (d == f32::INFINITY)) {
+            for (x, (l, &d)) in lrow.iter_mut().zip(drow).enumerate() {
+                if d == f32::INFINITY {
                     *l = nearest_any_padded(p, centres, x, y, wsp);
                 }
             }
@@ -675,10 +676,7 @@ fn band(
         let mut x = 0usize;
         while x < w {
             let k = lrow[x];
-            let mut e = x + 1;
-            while e < w && lrow[e] == k {
-                e += 1;
-            }
+            let e = run_end(lrow, x);
             let sl = sum_f32(&pl[x..e]);
             let (sa, sb) = if p.grey {
                 (0.0, 0.0)
@@ -745,6 +743,21 @@ fn row_lanes(
             kc[i] = if better { k } else { kv };
         }
     }
+}
+
+/// End of the run of values equal to `r[x0]` that starts at `x0` (blocks of 8 compared at once:
+/// runs are tens of pixels long).
+#[inline(always)]
+fn run_end(r: &[u32], x0: usize) -> usize {
+    let v = r[x0];
+    let mut x = x0 + 1;
+    while x + 8 <= r.len() && r[x..x + 8].iter().fold(true, |a, &q| a & (q == v)) {
+        x += 8;
+    }
+    while x < r.len() && r[x] == v {
+        x += 1;
+    }
+    x
 }
 
 /// Sum in 8 f32 lanes (vectorises), returned as f64.
@@ -875,11 +888,10 @@ pub fn enforce_connectivity(labels: &[u32], w: usize, h: usize, min_size: usize)
         row_start.push(runs.len());
         let r = &labels[y * w..(y + 1) * w];
         let mut x0 = 0usize;
-        for x in 1..=w {
-            if x == w || r[x] != r[x0] {
-                runs.push((x0 as u32, x as u32, r[x0]));
-                x0 = x;
-            }
+        while x0 < w {
+            let x = run_end(r, x0);
+            runs.push((x0 as u32, x as u32, r[x0]));
+            x0 = x;
         }
     }
     row_start.push(runs.len());
