@@ -72,6 +72,11 @@ pub struct StackSpec {
     /// Pupil samples of the rendering model.
     #[serde(default = "default_pupil")]
     pub pupil_n: usize,
+    /// DFT length of the rendering model as a multiple of `pupil_n` (default 2, the fit's own
+    /// default; render finer than the fit, e.g. 8, to test a fit without the "inverse crime" of
+    /// simulating with the fitted model's own sampling).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render_fft_factor: Option<usize>,
 }
 
 fn default_pupil() -> usize {
@@ -190,7 +195,10 @@ pub fn simulate(
     let n = truth.stack.image_size;
     let model = PupilPsf::new(
         optics,
-        SamplingSpec::new(truth.stack.pupil_n, n),
+        SamplingSpec {
+            fft_n: truth.stack.render_fft_factor.unwrap_or(2).max(2) * truth.stack.pupil_n,
+            ..SamplingSpec::new(truth.stack.pupil_n, n)
+        },
         Spectrum::mono(optics.wavelength_m),
         &noll,
     )?;

@@ -70,21 +70,34 @@ impl SamplingSpec {
     }
 }
 
-/// Antiderivative of the unit hat function max(0, 1 - |t|).
-fn hat_integral(t: f64) -> f64 {
-    if t <= -1.0 {
-        0.0
-    } else if t <= 0.0 {
-        0.5 * (t + 1.0) * (t + 1.0)
-    } else if t < 1.0 {
-        1.0 - 0.5 * (1.0 - t) * (1.0 - t)
+/// Keys' cubic convolution kernel (`a = -1/2`): interpolates exactly up to quadratics, with a
+/// flat passband (the linear hat's response is `sinc^2`, 0.81 at half the Nyquist rate).
+pub const KEYS_A: f64 = -0.5;
+
+/// Antiderivative of Keys' cubic convolution kernel, from -inf to `t`.
+pub fn keys_integral(t: f64) -> f64 {
+    let a = KEYS_A;
+    let x = t.abs();
+    let half = if x >= 2.0 {
+        0.5
+    } else if x <= 1.0 {
+        (a + 2.0) * x.powi(4) / 4.0 - (a + 3.0) * x.powi(3) / 3.0 + x
     } else {
-        1.0
+        let f = |s: f64| a * s.powi(4) / 4.0 - 5.0 * a * s.powi(3) / 3.0 + 4.0 * a * s * s - 4.0 * a * s;
+        (a + 2.0) / 4.0 - (a + 3.0) / 3.0 + 1.0 + f(x) - f(1.0)
+    };
+    if t >= 0.0 {
+        0.5 + half
+    } else {
+        0.5 - half
     }
 }
 
 /// Pixel integration along one axis: pixel `m` collects `sum_k w[m][k] I_k` from the fine samples,
-/// where `w` integrates the piecewise-linear interpolant of the samples over the pixel's width.
+/// where `w` integrates the cubic-convolution (Keys) interpolant of the samples over the pixel's
+/// width. At `fft_n = 2 pupil_n` the intensity is sampled at exactly its Nyquist rate; the
+/// piecewise-linear interpolant used before misfit an in-focus PSF against an 8x reference by
+/// several sigma in the focus gain, the cubic one does not (see the calibration README).
 /// The weights of a fine sample over a full tiling of pixels sum to one (energy is conserved).
 #[derive(Debug, Clone)]
 pub struct PixelAxis {
@@ -100,8 +113,8 @@ impl PixelAxis {
     /// Weights for `n_px` pixels of pitch `pitch_m`, centred on u = 0, fine spacing `du_m`.
     pub fn new(n_px: usize, pitch_m: f64, du_m: f64, fft_n: usize) -> Result<Self, ModelError> {
         let centre = (n_px as f64 - 1.0) / 2.0;
-        let lo = (-centre * pitch_m - 0.5 * pitch_m) / du_m - 1.0;
-        let hi = ((n_px as f64 - 1.0 - centre) * pitch_m + 0.5 * pitch_m) / du_m + 1.0;
+        let lo = (-centre * pitch_m - 0.5 * pitch_m) / du_m - 2.0;
+        let hi = ((n_px as f64 - 1.0 - centre) * pitch_m + 0.5 * pitch_m) / du_m + 2.0;
         let k_min = lo.floor() as i64;
         let k_max = hi.ceil() as i64;
         let half = (fft_n / 2) as i64;
@@ -124,12 +137,12 @@ impl PixelAxis {
             let c = (m as f64 - centre) * pitch_m;
             let a = (c - 0.5 * pitch_m) / du_m;
             let b = (c + 0.5 * pitch_m) / du_m;
-            let k0 = (a.floor() as i64 - 1).max(k_min);
-            let k1 = (b.ceil() as i64 + 1).min(k_max);
+            let k0 = (a.floor() as i64 - 2).max(k_min);
+            let k1 = (b.ceil() as i64 + 2).min(k_max);
             let mut w = Vec::with_capacity((k1 - k0 + 1) as usize);
             for k in k0..=k1 {
                 let kf = k as f64;
-                w.push(hat_integral(b - kf) - hat_integral(a - kf));
+                w.push(keys_integral(b - kf) - keys_integral(a - kf));
             }
             taps.push(((k0 - k_min) as usize, w));
         }

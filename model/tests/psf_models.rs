@@ -376,7 +376,8 @@ fn fft_psf_equals_direct_dft_sum() {
     };
     // Bins of the fine window: recover k_min from the crop geometry as the model does.
     let du = 530e-9 * o.relay_focal_m / (32.0 * 2.0 * o.stop_radius_m / n as f64);
-    let lo = (-2.5 * o.camera_pitch_m - 0.5 * o.camera_pitch_m) / du - 1.0;
+    // Two fine samples of margin: the support of the cubic-convolution pixel integration.
+    let lo = (-2.5 * o.camera_pitch_m - 0.5 * o.camera_pitch_m) / du - 2.0;
     let k_min = lo.floor() as i64;
     for r in 0..fr {
         for c in 0..fc {

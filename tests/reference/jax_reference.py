@@ -14,7 +14,7 @@ model/src/psf/pupil.rs), vectorised with jax.numpy, float64 throughout, gradient
     (x', y') = R(-theta) (x, y), s' = R(-theta) (0, s), theta = pi/4 - psi
     E      = fft2(zero-padded A exp(i 2 pi W / lambda)), gathered at the crop's window bins
     I      = |E|^2 / (fft_n^2 sum A_stop^2)
-    PSF    = sum_lambda w_lambda Wy I Wx^T          piecewise-linear pixel integration
+    PSF    = sum_lambda w_lambda Wy I Wx^T          cubic-convolution (Keys) pixel integration
     m      = amplitude PSF + background
     WLS    = 1/2 sum w (m - d)^2                    Poisson NLL = sum w (m - d ln m)
 
@@ -117,38 +117,43 @@ def zernike(j, x, y):
 
 
 # --------------------------------------------------------------------------------------------
-# Pixel integration: piecewise-linear interpolant of the fine samples integrated over each pixel.
+# Pixel integration: cubic-convolution (Keys, a = -1/2) interpolant of the fine samples
+# integrated over each pixel.
 # --------------------------------------------------------------------------------------------
-def hat_antiderivative(t):
-    """Integral from -inf to t of the unit hat max(0, 1 - |t|)."""
+KEYS_A = -0.5
+
+
+def keys_antiderivative(t):
+    """Integral from -inf to t of Keys' cubic convolution kernel (a = -1/2)."""
+    a = KEYS_A
     t = np.asarray(t, dtype=np.float64)
-    return np.where(
-        t <= -1.0,
-        0.0,
-        np.where(
-            t <= 0.0,
-            0.5 * (t + 1.0) ** 2,
-            np.where(t < 1.0, 1.0 - 0.5 * (1.0 - t) ** 2, 1.0),
-        ),
-    )
+    x = np.abs(t)
+    inner = (a + 2.0) * x**4 / 4.0 - (a + 3.0) * x**3 / 3.0 + x
+
+    def f(s):
+        return a * s**4 / 4.0 - 5.0 * a * s**3 / 3.0 + 4.0 * a * s * s - 4.0 * a * s
+
+    outer = (a + 2.0) / 4.0 - (a + 3.0) / 3.0 + 1.0 + f(x) - f(1.0)
+    half = np.where(x >= 2.0, 0.5, np.where(x <= 1.0, inner, outer))
+    return np.where(t >= 0.0, 0.5 + half, 0.5 - half)
 
 
 def pixel_weights(n_px, pitch, du, fft_n):
     """Dense weight matrix (n_px x n_k) and the DFT bins of its fine samples.
 
     Pixel m spans [c_m - p/2, c_m + p/2], c_m = (m - (n_px - 1)/2) p; the fine sample k sits at
-    u = k du. Weight = H(b - k) - H(a - k) with a, b the pixel edges in fine units."""
+    u = k du. Weight = K(b - k) - K(a - k) (K: Keys antiderivative) with a, b the pixel edges in fine units."""
     centre = (n_px - 1) / 2.0
     c = (np.arange(n_px, dtype=np.float64) - centre) * pitch
     a = (c - 0.5 * pitch) / du
     b = (c + 0.5 * pitch) / du
-    k_lo = int(math.floor(a.min())) - 1
-    k_hi = int(math.ceil(b.max())) + 1
+    k_lo = int(math.floor(a.min())) - 2
+    k_hi = int(math.ceil(b.max())) + 2
     if not (k_lo > -(fft_n // 2) and k_hi < fft_n // 2):
         raise ValueError("crop does not fit the DFT field of view")
     k = np.arange(k_lo, k_hi + 1, dtype=np.int64)
     kf = k.astype(np.float64)
-    w = hat_antiderivative(b[:, None] - kf[None, :]) - hat_antiderivative(a[:, None] - kf[None, :])
+    w = keys_antiderivative(b[:, None] - kf[None, :]) - keys_antiderivative(a[:, None] - kf[None, :])
     return w, np.mod(k, fft_n)
 
 

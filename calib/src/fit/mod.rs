@@ -82,6 +82,18 @@ pub struct FitOptions {
     pub start: StartKind,
     /// Evaluation budget of the global start ([`StartKind::Global`]) and of BOBYQA.
     pub max_evals: u32,
+    /// DFT length as a multiple of `pupil_n` (at least 2: the intensity's Nyquist rate).
+    pub fft_factor: usize,
+}
+
+impl FitOptions {
+    /// The model's sampling for a square crop.
+    pub fn sampling(&self, crop: usize) -> SamplingSpec {
+        SamplingSpec {
+            fft_n: self.fft_factor.max(2) * self.pupil_n,
+            ..SamplingSpec::new(self.pupil_n, crop)
+        }
+    }
 }
 
 /// Where a fit starts (module docs, step 2).
@@ -125,6 +137,7 @@ impl Default for FitOptions {
             solver: SolverKind::LevenbergMarquardt,
             start: StartKind::Coarse,
             max_evals: 3000,
+            fft_factor: 2,
         }
     }
 }
@@ -1061,7 +1074,7 @@ pub fn start_at(
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
-        SamplingSpec::new(opts.pupil_n, stack.crop),
+        opts.sampling(stack.crop),
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;
@@ -1128,7 +1141,7 @@ pub fn build_problem(
     Ok(StackProblem {
         model: PupilPsf::new(
             optics,
-            SamplingSpec::new(opts.pupil_n, stack.crop),
+            opts.sampling(stack.crop),
             Spectrum::mono(optics.wavelength_m),
             &opts.noll,
         )?,
@@ -1352,8 +1365,13 @@ pub fn fit_stack(
         },
         field_terms: FieldTerms::default(),
         model: format!(
-            "pupil-n{}-z{}",
+            "pupil-n{}{}-z{}",
             opts.pupil_n,
+            if opts.fft_factor > 2 {
+                format!("-fft{}x", opts.fft_factor)
+            } else {
+                String::new()
+            },
             opts.noll
                 .iter()
                 .map(|j| j.to_string())
@@ -1410,7 +1428,7 @@ pub fn cramer_rao(
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
-        SamplingSpec::new(opts.pupil_n, stack.crop),
+        opts.sampling(stack.crop),
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;

@@ -69,6 +69,11 @@ pub struct FitModelArgs {
     /// Crop size in pixels.
     #[arg(long, default_value_t = 64)]
     pub crop: usize,
+    /// DFT length as a multiple of the pupil samples (2 = the intensity's Nyquist rate; finer
+    /// sampling integrates in-focus PSFs over the pixels more exactly, at about 2.5x the cost
+    /// per doubling).
+    #[arg(long, default_value_t = 2)]
+    pub fft_factor: usize,
 }
 
 impl FitModelArgs {
@@ -79,6 +84,7 @@ impl FitModelArgs {
             crop: self.crop,
             noll: parse_noll(&self.zernike)?,
             max_iters,
+            fft_factor: self.fft_factor,
             ..Default::default()
         })
     }
@@ -142,6 +148,7 @@ pub fn run(args: FitArgs) -> Result<()> {
             crop: args.model.crop,
             noll: Vec::new(),
             max_iters: args.max_iters,
+            fft_factor: args.model.fft_factor,
             ..Default::default()
         }
     } else {
