@@ -13,12 +13,24 @@
 //!   consecutive.
 //!
 //! # Implementation
-//! CIELAB from 8-bit sRGB uses a linearisation table and a tabulated cube root (error below 1e-3
-//! in L, bounded by a test against the f64 formula); grey images use `L` only. The assignment
-//! runs over horizontal bands in parallel (each band owns its rows of the distance and label
-//! buffers, every centre touching the band scans its rows), with an inner loop over a contiguous
-//! row span that the compiler vectorises. A brute-force per-pixel twin
-//! ([`Slic::assign_brute_force`]) is compared against it in tests.
+//! CIELAB from 8-bit sRGB: a 256-entry linearisation table, then (in blocks of 64 pixels, so the
+//! arithmetic vectorises) the XYZ matrix and the cube root by a bit-level first guess and three
+//! Newton steps (relative error < 1e-6, tested; Lab error < 1e-3 against the f64 formula, tested).
+//! Grey images use `L` only (tabulated cube root). The planes are copied once per segmentation
+//! into rows padded to whole 16-lane vectors (`Padded`), so every centre's window, rounded up,
+//! is whole vectors; lanes past the window are masked to an infinite distance. The assignment
+//! runs over bands of 16 rows in parallel (each thread has its own band distance buffer; every
+//! centre touching the band scans its rows), compiled for AVX-512 or AVX2 at run time with the
+//! same arithmetic in the same order as the brute-force twin ([`Slic::assign_brute_force`]),
+//! so labels are bit-identical (tested). The centre update is fused into the same pass: each
+//! band, still in cache, adds its label runs to the centre sums (Lab in f32 partial sums per run,
+//! x and y in closed form, totals in f64); a test bounds the difference to [`update_centres`]
+//! (the f64 per-pixel twin) by 1e-3. No early stop: `max_iter` rounds are always run.
+//!
+//! Measured (`svaf-calib autofocus bench`, which runs scikit-image 0.26 in the same run; K=1000,
+//! m=10, 10 iterations, 1224x1024): before, 122 ms (quiet) / 230 ms (loaded); after, 86-132 ms
+//! while other sessions built (2-4 CPU-bound processes on the 2 cores), scikit-image 1727 ms in
+//! the 132 ms run (1/13.1). Boundary recall unchanged at 0.7230 (scikit-image 0.7353, -1.7 %).
 //!
 //! # Failure behaviour
 //! `n_segments` is clamped to `[1, N]`; an empty image gives an empty segmentation.
