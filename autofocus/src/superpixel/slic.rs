@@ -28,9 +28,10 @@
 //! (the f64 per-pixel twin) by 1e-3. No early stop: `max_iter` rounds are always run.
 //!
 //! Measured (`svaf-calib autofocus bench`, which runs scikit-image 0.26 in the same run; K=1000,
-//! m=10, 10 iterations, 1224x1024): before, 122 ms (quiet) / 230 ms (loaded); after, 86-132 ms
-//! while other sessions built (2-4 CPU-bound processes on the 2 cores), scikit-image 1727 ms in
-//! the 132 ms run (1/13.1). Boundary recall unchanged at 0.7230 (scikit-image 0.7353, -1.7 %).
+//! m=10, 10 iterations, 1224x1024): before, 122 ms (quiet) / 230 ms (loaded); after, 83 ms
+//! against scikit-image's 1029 ms in the same run (1/12.3, load average 2.6) and 132 ms against
+//! 1727 ms (1/13.1, load 4.3), other sessions building. Target 1/20: not reached. Boundary
+//! recall unchanged at 0.7230 (scikit-image 0.7353, -1.7 %).
 //!
 //! # Failure behaviour
 //! `n_segments` is clamped to `[1, N]`; an empty image gives an empty segmentation.

@@ -47,9 +47,9 @@ pub struct FitArgs {
     /// Dot grids: pupil samples of the model.
     #[arg(long, default_value_t = 96)]
     pub grid_pupil_n: usize,
-    /// Dot grids: DFT length as a multiple of the pupil samples (4 is faster but biases the
-    /// focus gain by about 4 sigma on the shipped sample; see calib/src/fit/dotgrid.rs).
-    #[arg(long, default_value_t = 6)]
+    /// Dot grids: DFT length as a multiple of the pupil samples (2 misfits the coma of the
+    /// shipped sample by up to 9 sigma; see calib/src/fit/dotgrid.rs).
+    #[arg(long, default_value_t = 4)]
     pub grid_fft_factor: usize,
     /// Dot grids: fit no field terms (static aberrations only).
     #[arg(long)]
