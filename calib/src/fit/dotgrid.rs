@@ -35,14 +35,16 @@
 //!    known truth the Cramer-Rao bound for the same data ([`cramer_rao_grid`]).
 //!
 //! # Sampling
-//! The default model samples the sensor-plane intensity at `fft_n = 6 pupil_n` (three times the
-//! PSF stack's 2x). The intensity is linearly interpolated between fine samples before pixel
-//! integration, and 2x is exactly Nyquist, so the model's error depends on the fine grid and on
-//! where each ROI sits on the pixel grid (which a dot grid's ROIs cannot share with a simulator
-//! or the real lens). Measured against a reference at `fft_n = 8 pupil_n`, an in-focus PSF with
-//! 1e5 photons on a 48-pixel crop misfits by a summed chi2 of 945 at 2x, 149 at 3x and 35 at 4x.
-//! On the shipped sample (rendered at 8x) the fitted gain is off by -3.9 sigma at 4x, -0.5 sigma
-//! at 6x and +0.7 sigma at 8x, at 16, 40 and 79 s. The simulator renders dot grids at 8x.
+//! The default model samples the sensor-plane intensity at `fft_n = 4 pupil_n` (twice the PSF
+//! stack's 2x). With the model's former linear pixel integration, an in-focus PSF with 1e5
+//! photons on a 48-pixel crop misfit a reference at `fft_n = 8 pupil_n` by a summed chi2 of 945
+//! at 2x, 149 at 3x and 35 at 4x, and the fitted gain on the shipped grid was off by -3.9 sigma
+//! at 4x and -0.5 sigma at 6x. The model now integrates by cubic convolution (commit 14fbf81).
+//! On the regenerated sample (rendered at 8x), 2x still misfits the coma (`zernike[8]` +9.5
+//! sigma, `zernike[9]` -3.7 sigma), while 4x puts all 17 system and field parameters within
+//! 2 sigma (gain -0.4 sigma) in 21 s. The ROIs of a dot grid cannot sit on the pixel grid the
+//! way the simulator's crops did, so the fit must not rely on sharing the renderer's sampling.
+//! The simulator renders dot grids at 8x.
 
 use super::field::{curvature_d_per_px2, dot_zernike, FieldFrame, FieldModel, Seidel};
 use super::lm::{LevenbergMarquardt, NormalEquations};
@@ -74,7 +76,7 @@ pub const MIN_PEAK_FRACTION: f64 = 0.1;
 pub struct DotGridOptions {
     /// Pupil samples of the level-2 model.
     pub pupil_n: usize,
-    /// DFT length as a multiple of `pupil_n` (module docs: 6 by default).
+    /// DFT length as a multiple of `pupil_n` (module docs: 4 by default).
     pub fft_factor: usize,
     /// ROI size per dot, pixels.
     pub crop: usize,
@@ -92,7 +94,7 @@ impl Default for DotGridOptions {
     fn default() -> Self {
         Self {
             pupil_n: 96,
-            fft_factor: 6,
+            fft_factor: 4,
             crop: 48,
             noll: (5..=11).collect(),
             field: true,
