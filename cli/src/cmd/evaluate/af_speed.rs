@@ -17,7 +17,7 @@ use svaf_autofocus::cdaf::Variant;
 use svaf_autofocus::{metrics, scenes};
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
-    let (w, h) = if ctx.quick { (96, 72) } else { (320, 240) };
+    let (w, h) = if ctx.quick { (96, 72) } else { (256, 192) };
     let scene = scenes::step_edge(w, h, 0.8, 3.1, 12);
     let truth = scene.depth_d.clone();
     let s = setup(scene, 4);
@@ -37,7 +37,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         p.n_segments = n;
         let st = s.clone();
         runs.push((
-            "CDAF 3-capture, superpixels".into(),
+            "CDAF 3-capture: superpixels".into(),
             format!("{n} superpixels"),
             Box::new(move || cdaf_curve(&st, &p)),
         ));
@@ -47,7 +47,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         p.measure = m.into();
         let st = s.clone();
         runs.push((
-            "CDAF 3-capture, focus measure".into(),
+            "CDAF 3-capture: focus measure".into(),
             m.to_string(),
             Box::new(move || cdaf_curve(&st, &p)),
         ));
@@ -58,7 +58,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         p.iterations = it;
         let st = s.clone();
         runs.push((
-            "CDAF 3-capture, iterations".into(),
+            "CDAF 3-capture: iterations".into(),
             format!("{it} iterations"),
             Box::new(move || cdaf_curve(&st, &p)),
         ));

@@ -35,7 +35,7 @@ pub fn scenes(ctx: &Ctx) -> Result<(Vec<(String, Scene)>, Vec<String>)> {
     let q = ctx.quick;
     let mut notes = vec![];
     let mut v = vec![];
-    let crop = if q { 192 } else { 768 };
+    let crop = if q { 192 } else { 512 };
     match Scene::load(&ctx.robot) {
         Ok(s) => {
             let (w, h) = s.texture.size();
@@ -54,10 +54,10 @@ pub fn scenes(ctx: &Ctx) -> Result<(Vec<(String, Scene)>, Vec<String>)> {
             ctx.robot.display()
         )),
     }
-    let (w, h) = if q { (96, 72) } else { (320, 240) };
+    let (w, h) = if q { (96, 72) } else { (256, 192) };
     v.push(("tilted plane".into(), scenes::tilted_plane(w, h, 1.0, 3.0, 11)));
     v.push(("step edge".into(), scenes::step_edge(w, h, 0.8, 3.1, 12)));
-    let t = if q { 96 } else { 288 };
+    let t = if q { 96 } else { 224 };
     v.push(("textureless".into(), scenes::textureless(t, t, 13).0));
     Ok((v, notes))
 }
@@ -86,7 +86,7 @@ struct Row {
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let (sc, notes) = scenes(ctx)?;
-    let seeds: Vec<u64> = if ctx.quick { vec![1] } else { vec![1, 2] };
+    let seeds: Vec<u64> = vec![1];
     let mut rows: Vec<Row> = vec![];
     let total = (sc.len() * seeds.len()) as f64;
     let mut done = 0.0;

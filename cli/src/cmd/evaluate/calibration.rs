@@ -165,16 +165,15 @@ fn configs(quick: bool) -> Vec<Config> {
         c("z5-11", z511.clone(), lm, "lm", 1),
         c("z5-11", z511.clone(), lm, "lm", 2),
     ];
-    for it in [20, 60, 200] {
+    for it in [10, 20] {
         v.push(c("z5-11", z511.clone(), SolverKind::Lbfgs, "lbfgs", it));
         v.push(c("z5-11", z511.clone(), SolverKind::NloptLbfgs, "nlopt-lbfgs", it));
     }
-    v.push(c("z5-11", z511, SolverKind::NloptBobyqa, "nlopt-bobyqa", 200));
     v
 }
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
-    let seeds: Vec<u64> = if ctx.quick { vec![1] } else { vec![1, 2] };
+    let seeds: Vec<u64> = vec![1];
     let cfgs = configs(ctx.quick);
     let mut raw = Table::new(
         "calibration_fits",

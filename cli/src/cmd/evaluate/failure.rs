@@ -43,7 +43,7 @@ fn grid(quick: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let (wells, contrasts, ranges) = grid(ctx.quick);
-    let (w, h) = if ctx.quick { (64, 48) } else { (128, 96) };
+    let (w, h) = if ctx.quick { (64, 48) } else { (96, 72) };
     let mut table = Table::new(
         "failure_autofocus",
         &[
@@ -172,11 +172,11 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     }
     // Calibration convergence.
     let dists: Vec<f64> = if ctx.quick {
-        vec![0.0, 4.0, 16.0]
+        vec![0.0, 16.0]
     } else {
-        vec![0.0, 1.0, 2.0, 4.0, 8.0, 16.0]
+        vec![0.0, 2.0, 4.0, 8.0, 16.0]
     };
-    let trials = if ctx.quick { 2 } else { 4 };
+    let trials = 2;
     ctx.progress(0.8, "4: calibration convergence");
     let s: StudyStack = study_stack(ctx, 1)?;
     let crb = crb_reference(&s)?;
@@ -220,7 +220,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
                 let p0 = nalgebra::DVector::zeros(problem.n_params());
                 let probe = build_problem(&s.stack, &opts, &st, (0..5 + noll.len()).collect())?;
                 let res = Executor::new(problem, LevenbergMarquardt::default())
-                    .configure(|c| c.param(p0).max_iters(60))
+                    .configure(|c| c.param(p0).max_iters(30))
                     .run()
                     .map_err(|e| anyhow::anyhow!("LM: {e}"))?;
                 let best = res

@@ -93,9 +93,11 @@ impl Table {
             rows: vec![],
         }
     }
+    /// Add a row; a comma inside a cell becomes a semicolon (the CSV is unquoted).
     pub fn push(&mut self, row: Vec<String>) {
         debug_assert_eq!(row.len(), self.header.len());
-        self.rows.push(row);
+        self.rows
+            .push(row.into_iter().map(|c| c.replace(',', ";")).collect());
     }
     pub fn csv(&self) -> String {
         let mut s = self.header.join(",");
@@ -178,6 +180,8 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
             "--sections: expected numbers 1-6, got {n}"
         );
     }
+    // Fail before the work if the report would be refused at the end.
+    svaf_calib::io::check_writable(&a.out.join("report.md"), a.force)?;
     let bar = ProgressBar::new(1000 * chosen.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] section {msg}")
@@ -198,6 +202,7 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         let t = Instant::now();
         let mut o = fun(&ctx).with_context(|| format!("evaluation section {n}"))?;
         o.seconds = t.elapsed().as_secs_f64();
+        ctx.bar.println(format!("section {n}: {:.1} s", o.seconds));
         outs.push((*n, o));
     }
     ctx.bar.finish_and_clear();
