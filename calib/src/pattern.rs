@@ -1015,7 +1015,12 @@ struct RowJob<'a> {
 impl RowJob<'_> {
     /// [`RowJob::run`], compiled for AVX-512 (BW: one instruction narrows 16 phases to bytes) or
     /// AVX2 when the CPU has them (same integer arithmetic, wider lanes).
-    fn run_dispatch<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+    fn run_dispatch<T: Copy>(
+        &self,
+        is_lower: bool,
+        rows: &mut [&mut [T]],
+        emit: &impl Fn(u32) -> T,
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512bw")
@@ -1034,13 +1039,23 @@ impl RowJob<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
-    unsafe fn run_avx512<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+    unsafe fn run_avx512<T: Copy>(
+        &self,
+        is_lower: bool,
+        rows: &mut [&mut [T]],
+        emit: &impl Fn(u32) -> T,
+    ) {
         self.run(is_lower, rows, emit)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn run_avx2<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+    unsafe fn run_avx2<T: Copy>(
+        &self,
+        is_lower: bool,
+        rows: &mut [&mut [T]],
+        emit: &impl Fn(u32) -> T,
+    ) {
         self.run(is_lower, rows, emit)
     }
 
@@ -1483,7 +1498,17 @@ mod tests {
         let f = smooth_focus(240, 150);
         for (k, (rot, persp)) in [(0.05f64, 2e-5), (-0.14, -3e-5)].into_iter().enumerate() {
             let (c, s) = (2.9 * rot.cos(), 2.9 * rot.sin());
-            let hm = Matrix3::new(c, -s, 20.0, s, c, 15.0 - 30.0 * k as f64, persp, -persp, 1.0);
+            let hm = Matrix3::new(
+                c,
+                -s,
+                20.0,
+                s,
+                c,
+                15.0 - 30.0 * k as f64,
+                persp,
+                -persp,
+                1.0,
+            );
             let g = SlmGeometry::new(700, 450, RampAxis::Rows);
             let warp = Warp::new(&hm, (240, 150), &g).unwrap();
             let coded = warp.runs.coded_pixels();

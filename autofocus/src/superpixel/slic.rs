@@ -694,7 +694,10 @@ fn band(
             let (sa, sb) = if p.grey {
                 (0.0, 0.0)
             } else {
-                (sum_f32(&pa[base + x..base + e]), sum_f32(&pb[base + x..base + e]))
+                (
+                    sum_f32(&pa[base + x..base + e]),
+                    sum_f32(&pb[base + x..base + e]),
+                )
             };
             let n = (e - x) as f64;
             let s = &mut st.acc[k as usize];
@@ -794,13 +797,7 @@ fn nearest_any_padded(p: &Padded, centres: &[Centre], x: usize, y: usize, wsp: f
     for (k, c) in centres.iter().enumerate() {
         let dx = x as f32 - c.x;
         let dy = y as f32 - c.y;
-        let v = dist(
-            p.l[i] - c.l,
-            a - c.a,
-            b - c.b,
-            wsp * dx * dx,
-            wsp * dy * dy,
-        );
+        let v = dist(p.l[i] - c.l, a - c.a, b - c.b, wsp * dx * dx, wsp * dy * dy);
         if v < best.0 {
             best = (v, k as u32);
         }

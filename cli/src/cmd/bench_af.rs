@@ -152,11 +152,7 @@ pub fn bench_autofocus() -> Vec<(String, String, f64)> {
                 sk_ms,
             ));
         }
-        Err(e) => out.push((
-            "skimage slic (not run)".into(),
-            format!("{e:#}"),
-            f64::NAN,
-        )),
+        Err(e) => out.push(("skimage slic (not run)".into(), format!("{e:#}"), f64::NAN)),
     }
     let ms = median_ms(3, || {
         let mut cam = camera(scenes::step_edge(256, 256, 0.8, 3.1, 2));
@@ -185,9 +181,13 @@ fn skimage_python() -> anyhow::Result<std::path::PathBuf> {
         cands.push(p.into());
     }
     cands.extend(
-        [".venv-skimage/bin/python", "/tmp/skenv/bin/python", "python3"]
-            .iter()
-            .map(std::path::PathBuf::from),
+        [
+            ".venv-skimage/bin/python",
+            "/tmp/skenv/bin/python",
+            "python3",
+        ]
+        .iter()
+        .map(std::path::PathBuf::from),
     );
     for c in &cands {
         let ok = std::process::Command::new(c)
@@ -211,7 +211,10 @@ fn skimage_python() -> anyhow::Result<std::path::PathBuf> {
 fn skimage_slic(rgb: &image::RgbImage, max_iter: usize) -> anyhow::Result<(f64, Vec<u32>)> {
     use anyhow::Context;
     let py = skimage_python()?;
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../autofocus/benches/slic_skimage.py");
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../autofocus/benches/slic_skimage.py"
+    );
     let dir = std::env::temp_dir().join(format!("svaf_bench_slic_{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let res = (|| {
