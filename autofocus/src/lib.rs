@@ -35,6 +35,7 @@ pub mod camera;
 pub mod cdaf;
 pub mod conv;
 pub mod disparity;
+pub mod dual_pixel;
 pub mod error;
 pub mod focus;
 pub mod geometric_kernel;

@@ -4,7 +4,7 @@
 //! Cost: `O(w h (2 max + 1))`, one plain loop per shift and pixel in `f64`. Use it in tests and
 //! on small images; it finds the global minimum of the cost by construction.
 
-use super::{check_inputs, finish, noise_sigma, prior, texture_energy};
+use super::{check_inputs, finish, noise_sigma, prior};
 use super::{DisparityEstimator, DisparityParams, RegionDisparity};
 use crate::error::Result;
 use crate::image::GreyImage;
@@ -48,7 +48,6 @@ impl DisparityEstimator for BruteForce {
                 }
             }
         }
-        let tex = texture_energy(left, right, regions, sigma);
         let sizes = regions.sizes();
         Ok((0..nr)
             .map(|r| {
@@ -78,7 +77,7 @@ impl DisparityEstimator for BruteForce {
                     }
                 }
                 let Some((k0, _)) = best else {
-                    return finish(0, [None; 3], 0.0, (0.0, 0), sigma, m, n, p);
+                    return finish(0, [None; 3], |_| None, sigma, m, n, p);
                 };
                 let at = |k: i64| {
                     if k < 0 || k >= nd as i64 {
@@ -87,13 +86,19 @@ impl DisparityEstimator for BruteForce {
                         cost(k as usize)
                     }
                 };
-                let raw = sum[r * nd + k0] / cnt[r * nd + k0] as f64;
+                let raw = |d: i64| -> Option<f64> {
+                    let k = d + m;
+                    if k < 0 || k >= nd as i64 {
+                        return None;
+                    }
+                    let i = r * nd + k as usize;
+                    (cnt[i] > 0).then(|| sum[i] / cnt[i] as f64)
+                };
                 let k0i = k0 as i64;
                 finish(
                     k0i - m,
                     [at(k0i - 1), at(k0i), at(k0i + 1)],
                     raw,
-                    tex[r],
                     sigma,
                     m,
                     n,

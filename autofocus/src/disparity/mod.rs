@@ -65,7 +65,7 @@ impl Default for DisparityParams {
             max_disparity_px: 64,
             noise_sigma: None,
             sigma_floor: 1e-3,
-            sigma_ref_px: 0.1,
+            sigma_ref_px: 0.25,
             prior: 1.0,
         }
     }
@@ -159,53 +159,18 @@ pub(crate) fn prior(d: f64, max: f64, sigma: f64, n: usize, weight: f64) -> f64 
     weight * 32.0 * sigma * sigma * (d / max) * (d / max) / (n as f64).sqrt()
 }
 
-/// Signal part of the mean squared horizontal gradient per region (central differences of
-/// both views, noise `sigma^2 / 2` removed, minus twice its sampling error): `S` of the module
-/// docs. Plain loop; both estimators use it.
-pub(crate) fn texture_energy(
-    left: &GreyImage,
-    right: &GreyImage,
-    regions: &Segmentation,
-    sigma: f64,
-) -> Vec<(f64, usize)> {
-    let (w, h) = left.size();
-    let mut acc = vec![(0.0f64, 0usize); regions.n_labels];
-    for y in 0..h {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            let gl = 0.5 * (left.data[i + 1] - left.data[i - 1]) as f64;
-            let gr = 0.5 * (right.data[i + 1] - right.data[i - 1]) as f64;
-            let a = &mut acc[regions.labels[i] as usize];
-            a.0 += 0.5 * (gl * gl + gr * gr);
-            a.1 += 1;
-        }
-    }
-    let noise = 0.5 * sigma * sigma;
-    acc.into_iter()
-        .map(|(s, n)| {
-            if n == 0 {
-                return (0.0, 0);
-            }
-            let mean = s / n as f64;
-            // Sampling error of a mean of n squared Gaussians of variance `noise`:
-            // noise * sqrt(2 / n) (two views averaged, neighbouring gradients correlated:
-            // taken as independent, then doubled).
-            let err = noise * (2.0 / n as f64).sqrt();
-            ((mean - noise - 2.0 * err).max(0.0), n)
-        })
-        .collect()
-}
+/// Offsets from the integer minimum at which the confidence reads the cost curve.
+pub(crate) const SPAN_OFFSETS: [i64; 6] = [-16, -8, -4, 4, 8, 16];
 
-/// Sub-pixel refinement and confidence from the (penalised) costs around the integer minimum.
+/// Sub-pixel refinement and confidence around the integer minimum `d0`.
 ///
-/// `c` = costs at `d0 - 1, d0, d0 + 1` (`None` where outside the search range), `texture` from
-/// [`texture_energy`], `sigma` the noise, `raw_min` the unpenalised mean cost at `d0`.
-#[allow(clippy::too_many_arguments)]
+/// `c` = penalised costs at `d0 - 1, d0, d0 + 1` (`None` outside the search range) for the
+/// parabola; `raw(d)` = the unpenalised mean cost at shift `d` (at least for `d0 + -16..=16`
+/// in the steps of [`SPAN_OFFSETS`] and `+-1, +-2`), `sigma` the noise, `n_px` the region size.
 pub(crate) fn finish(
     d0: i64,
     c: [Option<f64>; 3],
-    raw_min: f64,
-    texture: (f64, usize),
+    raw: impl Fn(i64) -> Option<f64>,
     sigma: f64,
     max: i64,
     n_px: usize,
@@ -219,12 +184,27 @@ pub(crate) fn finish(
         }
     }
     let at_limit = d0.abs() >= max;
-    let (s, n) = texture;
-    let sigma_px = if s > 0.0 && n > 0 {
-        (2.0 * sigma * sigma / (n as f64 * s)).sqrt()
-    } else {
-        f64::INFINITY
-    };
+    let s2 = sigma * sigma;
+    let n = n_px.max(1) as f64;
+    let mut sigma_px = f64::INFINITY;
+    let c0 = raw(d0);
+    if let Some(c0) = c0 {
+        for k in [1i64, 2, 4, 8, 16] {
+            let (Some(cm), Some(cp)) = (raw(d0 - k), raw(d0 + k)) else {
+                continue;
+            };
+            let kf = k as f64;
+            let a = (cm + cp - 2.0 * c0) / (2.0 * kf * kf);
+            // Noise of a cost difference: the cross term of the two views' noise, and the
+            // texture-noise term (both of a mean over n pixels).
+            let nu0 = 2.4 * s2 / n.sqrt();
+            if a * kf * kf <= 3.0 * nu0 {
+                continue; // the dip is not significant at this span
+            }
+            let nu = ((nu0 * nu0) + 8.0 * s2 * a * kf * kf / n).sqrt();
+            sigma_px = sigma_px.min(nu / (2.0 * std::f64::consts::SQRT_2 * a * kf));
+        }
+    }
     let mut confidence = 1.0 / (1.0 + (sigma_px / p.sigma_ref_px).powi(2));
     if at_limit {
         confidence *= 0.5;
@@ -233,7 +213,7 @@ pub(crate) fn finish(
         disparity_px: d0 as f64 + delta,
         confidence,
         sigma_px,
-        match_ratio: raw_min / (2.0 * sigma * sigma),
+        match_ratio: c0.unwrap_or(0.0) / (2.0 * s2),
         at_limit,
         n_px,
     }
@@ -296,7 +276,7 @@ mod tests {
                 a.disparity_px,
                 b.disparity_px
             );
-            assert!(a.confidence > 0.9 && (a.confidence - b.confidence).abs() < 1e-9);
+            assert!(a.confidence > 0.9 && (a.confidence - b.confidence).abs() < 1e-6);
         }
     }
 

@@ -26,7 +26,7 @@
 //! confidence, as for any block matcher); a textureless region gets the prior's 0 and a low
 //! confidence.
 
-use super::{check_inputs, finish, noise_sigma, prior, texture_energy};
+use super::{check_inputs, finish, noise_sigma, prior};
 use super::{DisparityEstimator, DisparityParams, RegionDisparity};
 use crate::error::Result;
 use crate::image::GreyImage;
@@ -71,7 +71,20 @@ fn window_costs(
     lim: i64,
     active: &[bool],
 ) -> (Vec<f64>, Vec<u32>) {
-    let nk = (2 * hw + 1) as usize;
+    let offsets: Vec<i64> = (-hw..=hw).collect();
+    offset_costs(lv, nr, centres, &offsets, lim, active)
+}
+
+/// Like [`window_costs`] for arbitrary shifts `centres[r] + offsets[k]`.
+fn offset_costs(
+    lv: &Level,
+    nr: usize,
+    centres: &[i64],
+    offsets: &[i64],
+    lim: i64,
+    active: &[bool],
+) -> (Vec<f64>, Vec<u32>) {
+    let nk = offsets.len();
     let (w, h) = (lv.w, lv.h);
     let threads = rayon::current_num_threads().max(1);
     let rows_per = h.div_ceil(threads * 2).max(1);
@@ -94,7 +107,7 @@ fn window_costs(
                     let r = lab as usize;
                     if active[r] {
                         for k in 0..nk {
-                            let d = centres[r] - hw + k as i64;
+                            let d = centres[r] + offsets[k];
                             if d.abs() > lim {
                                 continue;
                             }
@@ -178,6 +191,74 @@ impl Costs<'_> {
     }
 }
 
+/// One level's search with re-centring (see the module docs).
+struct SearchLevel<'a> {
+    lv: &'a Level,
+    nr: usize,
+    hw: i64,
+    lim: i64,
+    sigma: f64,
+    n_k: &'a [usize],
+    prior: f64,
+}
+
+type Searched = (Vec<i64>, Vec<Option<i64>>, Vec<f64>, Vec<u32>);
+
+impl SearchLevel<'_> {
+    fn costs<'b>(&self, sum: &'b [f64], cnt: &'b [u32]) -> Costs<'b> {
+        Costs {
+            sum,
+            cnt,
+            nk: (2 * self.hw + 1) as usize,
+            hw: self.hw,
+            lim: self.lim as f64,
+            sigma: self.sigma,
+            weight: self.prior,
+        }
+    }
+
+    /// Windows of `+-hw` around `centres`, re-centred up to 4 times on a window edge.
+    fn search(&self, mut centres: Vec<i64>) -> Searched {
+        let (nr, hw, lim) = (self.nr, self.hw, self.lim);
+        let all = vec![true; nr];
+        let (mut sum, mut cnt) = window_costs(self.lv, nr, &centres, hw, lim, &all);
+        let nk = (2 * hw + 1) as usize;
+        let mut best: Vec<Option<i64>> = vec![None; nr];
+        for round in 0..5 {
+            let costs = self.costs(&sum, &cnt);
+            let mut again = vec![false; nr];
+            for r in 0..nr {
+                let b = costs.argmin(r, centres[r], self.n_k[r]);
+                best[r] = b;
+                if let Some(kb) = b {
+                    let d = centres[r] - hw + kb;
+                    let on_edge = kb == 0 || kb == nk as i64 - 1;
+                    if on_edge && d.abs() < lim && round < 4 {
+                        again[r] = true;
+                    }
+                }
+            }
+            if !again.iter().any(|&a| a) {
+                break;
+            }
+            // Re-centre the regions on their window edge and recompute them only.
+            for r in 0..nr {
+                if again[r] {
+                    centres[r] = centres[r] - hw + best[r].expect("again implies a minimum");
+                }
+            }
+            let (s2, c2) = window_costs(self.lv, nr, &centres, hw, lim, &again);
+            for r in 0..nr {
+                if again[r] {
+                    sum[r * nk..(r + 1) * nk].copy_from_slice(&s2[r * nk..(r + 1) * nk]);
+                    cnt[r * nk..(r + 1) * nk].copy_from_slice(&c2[r * nk..(r + 1) * nk]);
+                }
+            }
+        }
+        (centres, best, sum, cnt)
+    }
+}
+
 impl DisparityEstimator for Pyramid {
     fn name(&self) -> &'static str {
         "pyramid"
@@ -243,7 +324,7 @@ impl DisparityEstimator for Pyramid {
             for &l in &lv.labels {
                 n_k[l as usize] += 1;
             }
-            let mut centres: Vec<i64> = if k == kmax {
+            let centres: Vec<i64> = if k == kmax {
                 vec![0; nr]
             } else {
                 d_sub
@@ -251,45 +332,31 @@ impl DisparityEstimator for Pyramid {
                     .map(|&d| ((2.0 * d).round() as i64).clamp(-lim, lim))
                     .collect()
             };
-            let (mut sum, mut cnt) = window_costs(lv, nr, &centres, hw, lim, &all);
             let nk = (2 * hw + 1) as usize;
-            let mut best: Vec<Option<i64>> = vec![None; nr];
-            for round in 0..5 {
-                let costs = Costs {
-                    sum: &sum,
-                    cnt: &cnt,
-                    nk,
-                    hw,
-                    lim: lim as f64,
-                    sigma: sig_k,
-                    weight: p.prior,
-                };
-                let mut again = vec![false; nr];
+            let sp = SearchLevel { lv, nr, hw, lim, sigma: sig_k, n_k: &n_k, prior: p.prior };
+            let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres);
+            if k == 0 && kmax > 0 {
+                // Second hypothesis: the basin around zero (the focus the loop just set). A
+                // region of fine texture is nearly flat at the coarse levels, whose minimum can
+                // then sit in a wrong basin; the lower penalised cost of the two wins.
+                let (c0, b0, s0, n0) = sp.search(vec![0; nr]);
                 for r in 0..nr {
-                    let b = costs.argmin(r, centres[r], n_k[r]);
-                    best[r] = b;
-                    if let Some(kb) = b {
-                        let d = centres[r] - hw + kb;
-                        let on_edge = kb == 0 || kb == nk as i64 - 1;
-                        if on_edge && d.abs() < lim && round < 4 {
-                            again[r] = true;
-                        }
-                    }
-                }
-                if !again.iter().any(|&a| a) {
-                    break;
-                }
-                // Re-centre the regions on their window edge and recompute them only.
-                for r in 0..nr {
-                    if again[r] {
-                        centres[r] = centres[r] - hw + best[r].expect("again implies a minimum");
-                    }
-                }
-                let (s2, c2) = window_costs(lv, nr, &centres, hw, lim, &again);
-                for r in 0..nr {
-                    if again[r] {
-                        sum[r * nk..(r + 1) * nk].copy_from_slice(&s2[r * nk..(r + 1) * nk]);
-                        cnt[r * nk..(r + 1) * nk].copy_from_slice(&c2[r * nk..(r + 1) * nk]);
+                    let val = |c: &[i64], b: &[Option<i64>], s: &[f64], n: &[u32]| {
+                        let costs = sp.costs(s, n);
+                        b[r].and_then(|kb| costs.at(r, c[r], kb, n_k[r]))
+                    };
+                    let cur = val(&centres, &best, &sum, &cnt);
+                    let alt = val(&c0, &b0, &s0, &n0);
+                    let take = match (cur, alt) {
+                        (None, Some(_)) => true,
+                        (Some(x), Some(y)) => y < x,
+                        _ => false,
+                    };
+                    if take {
+                        centres[r] = c0[r];
+                        best[r] = b0[r];
+                        sum[r * nk..(r + 1) * nk].copy_from_slice(&s0[r * nk..(r + 1) * nk]);
+                        cnt[r * nk..(r + 1) * nk].copy_from_slice(&n0[r * nk..(r + 1) * nk]);
                     }
                 }
             }
@@ -324,22 +391,33 @@ impl DisparityEstimator for Pyramid {
                     };
                 }
             } else {
-                let tex = texture_energy(left, right, regions, sigma);
+                let fin: Vec<i64> = (0..nr)
+                    .map(|r| best[r].map_or(0, |kb| centres[r] - hw + kb))
+                    .collect();
+                let (ss, sc) = offset_costs(lv, nr, &fin, &super::SPAN_OFFSETS, lim, &all);
+                let no = super::SPAN_OFFSETS.len();
                 result = (0..nr)
                     .map(|r| match best[r] {
-                        None => finish(0, [None; 3], 0.0, (0.0, 0), sigma, m, n_k[r], p),
+                        None => finish(0, [None; 3], |_| None, sigma, m, n_k[r], p),
                         Some(kb) => {
-                            let i = r * nk + kb as usize;
-                            let raw = sum[i] / cnt[i] as f64;
+                            let raw = |d: i64| -> Option<f64> {
+                                let k = d - (centres[r] - hw);
+                                if (0..nk as i64).contains(&k) {
+                                    let i = r * nk + k as usize;
+                                    return (cnt[i] > 0).then(|| sum[i] / cnt[i] as f64);
+                                }
+                                let o = super::SPAN_OFFSETS.iter().position(|&o| o == d - fin[r])?;
+                                let i = r * no + o;
+                                (sc[i] > 0).then(|| ss[i] / sc[i] as f64)
+                            };
                             finish(
-                                centres[r] - hw + kb,
+                                fin[r],
                                 [
                                     costs.at(r, centres[r], kb - 1, n_k[r]),
                                     costs.at(r, centres[r], kb, n_k[r]),
                                     costs.at(r, centres[r], kb + 1, n_k[r]),
                                 ],
                                 raw,
-                                tex[r],
                                 sigma,
                                 m,
                                 n_k[r],

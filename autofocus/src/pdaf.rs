@@ -1,0 +1,823 @@
+//! Spatially-varying phase-detection autofocus (PDAF) and its real-time loop (optics.md s. 5, 7).
+//!
+//! # Disparity to defocus: the gain from the model
+//! A point at depth `D` under focus `F` is blurred by the aperture scaled by `D - F`: pupil
+//! point `(x, y)` (metres in P2) lands at sensor offset `k (D - F) (x, y)` pixels with
+//! `k = f0 (f_obj/f0)^2 / pitch` ([`crate::geometric_kernel::GeometricKernel::scale_px_per_d_m`]).
+//! The left/right views see the halves `x < 0` / `x > 0` of the aperture, so their blurs are
+//! centred at `k (D - F) (-c, +c)` where `c` is the x-centroid of the right half. The aperture is
+//! the stop (radius R2) intersected with CP1's image (radius R1) shifted by `s = lambda f0 nu`
+//! along y, so `c` depends on the ramp `nu`, i.e. on the focus itself. In closed form, with the
+//! half-width `w(y) = min(sqrt(R2^2 - y^2), sqrt(R1^2 - (y - s)^2))`:
+//! `c = int w(y)^2 dy / area`, piecewise polynomial ([`half_pupil_centroid_m`]).
+//! The disparity gain is `g(nu) = 2 k c(nu)` px per dioptre ([`DisparityGain`]): 26.8 px/D at
+//! rest for the prototype figures (`4 R / (3 pi)` for a round stop), less where the clipped
+//! aperture narrows. It comes from the calibration's optics, `cp1_radius_m` and ramp map, not
+//! from a tuned constant. Tested against the centroids of the simulator's half-pupil kernels.
+//!
+//! Sign (checked against the simulator): the right view moves by `+g (D - F)` relative to the
+//! left one (see [`crate::disparity`]); a positive disparity means "focus nearer" (increase F).
+//! The estimate `F + d / g` is exact only in the linear range: far from focus the half-pupil
+//! blurs differ in shape and wipe out fine texture, so `|d|` is underestimated (the prior of the
+//! estimator pulls it towards 0), but its sign stays right, and the loop converges anyway.
+//!
+//! # The loop ([`PdafLoop::step`])
+//! 1. Capture with the current focus map (dual-pixel views required).
+//! 2. Regions: SLIC superpixels of the capture ([`crate::regions`]), disparity per superpixel,
+//!    neighbours of similar brightness and disparity merged, disparity re-estimated per merged
+//!    region (each region alone).
+//! 3. Per region: `F_r` = mean current focus over its pixels; `delta = d / g(F_r)`, clamped to
+//!    `+-max_step_d`; new focus `F_r + delta` (clamped to the working range). Regions with a
+//!    confidence below the threshold take the median new focus of confident neighbours.
+//! 4. Write the SLM pattern from the new focus map (optional [`svaf_calib::pattern::Generator`]).
+//! 5. Repeat until the RMS update over confident pixels is below `tolerance_d`, or
+//!    `max_captures`.
+//! The depth estimate after a capture is the new focus map. The all-in-focus image is the last
+//! capture (taken at the previous estimate).
+//!
+//! # Flags (never a silent divergence)
+//! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
+//! neighbours), saturated (more than `saturated_fraction` of the region's pixels at or above
+//! `saturation_level`: confidence scaled by the unsaturated share squared), beyond the linear
+//! range (minimum on the search limit or step clamped), oscillating (the update reversed the
+//! previous one without shrinking to half of it: the step is halved; a mis-registered SLM makes
+//! depth-edge bands do this). The run ends with a [`Status`]: converged, out of captures, no
+//! texture anywhere, or oscillating. In tracking ([`track`]) a frame is flagged `lagging` when
+//! the measured update stays above `lag_tolerance_d` for two frames in a row: the scene moves
+//! faster than the loop follows.
+
+use crate::camera::{Camera, Capture};
+use crate::disparity::{self, DisparityEstimator, DisparityParams, RegionDisparity};
+use crate::error::{out_of_range, AfError, Result};
+use crate::image::GreyImage;
+use crate::regions::{self, RegionParams};
+use crate::simulator::Scene;
+use crate::superpixel::Segmentation;
+use std::time::Instant;
+use svaf_calib::calibration::Calibration;
+use svaf_calib::pattern::{CameraSteps, FocusMap, Generator};
+use svaf_model::OpticsConfig;
+
+/// x-centroid (metres) of the right half (`x > 0`) of the aperture: the stop disk of radius
+/// `stop_radius_m` at the origin intersected with CP1's image, radius `cp1_radius_m`, shifted by
+/// `shift_m` along y. Closed form (module docs); 0 when the disks do not overlap.
+pub fn half_pupil_centroid_m(stop_radius_m: f64, cp1_radius_m: f64, shift_m: f64) -> f64 {
+    let (r2, r1, s) = (stop_radius_m, cp1_radius_m, shift_m.abs());
+    let area = svaf_model::aperture::disk_intersection_area(r1, r2, s);
+    if area <= 0.0 {
+        return 0.0;
+    }
+    let ya = (-r2).max(s - r1);
+    let yb = r2.min(s + r1);
+    if yb <= ya {
+        return 0.0;
+    }
+    // int w^2 dy: below y* the CP1 chord is the narrower, above it the stop's.
+    let f1 = |y: f64| r1 * r1 * y - (y - s).powi(3) / 3.0;
+    let f2 = |y: f64| r2 * r2 * y - y.powi(3) / 3.0;
+    let ys = if s > 0.0 {
+        ((r2 * r2 - r1 * r1 + s * s) / (2.0 * s)).clamp(ya, yb)
+    } else if r1 <= r2 {
+        yb // concentric: the CP1 disk is the narrower everywhere
+    } else {
+        ya
+    };
+    let integral = (f1(ys) - f1(ya)) + (f2(yb) - f2(ys));
+    integral / area
+}
+
+/// The disparity gain of the calibrated model: px of disparity per dioptre of defocus.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisparityGain {
+    /// Optics (stop, relay, objective, pitches, wavelength).
+    pub optics: OpticsConfig,
+    /// Radius of CP1's image in P2, metres.
+    pub cp1_radius_m: f64,
+    /// Focus at zero ramp, dioptres.
+    pub focus_offset_d: f64,
+    /// Dioptres per (cycle per SLM pixel).
+    pub focus_gain_d_per_cpx: f64,
+}
+
+impl DisparityGain {
+    /// From a calibration (its optics, `cp1_radius_m` and ramp-to-focus map).
+    ///
+    /// Errors: [`AfError::NotIdentified`] for a parameter the calibration lacks, out of range for
+    /// a zero or non-finite focus gain.
+    pub fn from_calibration(c: &Calibration) -> Result<Self> {
+        let get = |v: Option<f64>, name: &str| {
+            v.ok_or_else(|| AfError::NotIdentified { field: name.into() })
+        };
+        let p = &c.parameters;
+        let g = Self {
+            optics: c.optics,
+            cp1_radius_m: get(p.cp1_radius_m.value(), "cp1_radius_m")?,
+            focus_offset_d: get(p.focus_offset_d.value(), "focus_offset_d")?,
+            focus_gain_d_per_cpx: get(p.focus_gain_d_per_cpx.value(), "focus_gain_d_per_cpx")?,
+        };
+        if !(g.focus_gain_d_per_cpx.is_finite() && g.focus_gain_d_per_cpx != 0.0) {
+            return Err(out_of_range(
+                "focus_gain_d_per_cpx",
+                "a finite non-zero gain",
+                g.focus_gain_d_per_cpx,
+            ));
+        }
+        Ok(g)
+    }
+
+    /// Ramp (cycles per SLM px) realising focus `focus_d`.
+    pub fn ramp_for_focus(&self, focus_d: f64) -> f64 {
+        (focus_d - self.focus_offset_d) / self.focus_gain_d_per_cpx
+    }
+
+    /// Sensor px per (dioptre * pupil metre).
+    pub fn scale_px_per_d_m(&self) -> f64 {
+        self.optics.relay_focal_m * self.optics.defocus_scale() / self.optics.camera_pitch_m
+    }
+
+    /// Disparity gain (px per dioptre) at ramp `ramp_cycles_per_px`.
+    pub fn px_per_d(&self, ramp_cycles_per_px: f64) -> f64 {
+        let s = self
+            .optics
+            .shift_m(ramp_cycles_per_px, self.optics.wavelength_m);
+        2.0 * self.scale_px_per_d_m()
+            * half_pupil_centroid_m(self.optics.stop_radius_m, self.cp1_radius_m, s)
+    }
+
+    /// Disparity gain (px per dioptre) when the focus is `focus_d`.
+    pub fn px_per_d_at_focus(&self, focus_d: f64) -> f64 {
+        self.px_per_d(self.ramp_for_focus(focus_d))
+    }
+}
+
+/// Per-pixel flag bits of [`Step::flags`] / [`PdafOutput::flags`].
+pub mod flags {
+    /// Confidence below threshold: focus filled from neighbours.
+    pub const LOW_TEXTURE: u8 = 1;
+    /// Region largely saturated.
+    pub const SATURATED: u8 = 2;
+    /// Disparity on the search limit or step clamped: beyond the linear range.
+    pub const BEYOND_LINEAR: u8 = 4;
+    /// The update reversed the previous one without shrinking: step halved.
+    pub const OSCILLATING: u8 = 8;
+}
+
+/// Loop settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PdafParams {
+    /// Captures at most.
+    pub max_captures: usize,
+    /// Stop when the RMS focus update over confident pixels is below this, dioptres.
+    pub tolerance_d: f64,
+    /// Initial uniform focus; `None`: the middle of the working range.
+    pub start_focus_d: Option<f64>,
+    /// Disparity estimator name ([`disparity::NAMES`]).
+    pub estimator: String,
+    /// Estimator settings; `max_disparity_px == 0` sizes the search to the working range.
+    pub disparity: DisparityParams,
+    /// Regions.
+    pub regions: RegionParams,
+    /// Regions below this confidence take their focus from neighbours.
+    pub confidence_threshold: f64,
+    /// Largest focus change per step, dioptres.
+    pub max_step_d: f64,
+    /// Image value (sum of the views, full scale 1) at or above which a pixel is saturated.
+    pub saturation_level: f64,
+    /// Saturated share above which a region is flagged.
+    pub saturated_fraction: f64,
+    /// Tracking: measured RMS update above which a frame counts as not followed, dioptres.
+    pub lag_tolerance_d: f64,
+    /// Segment every capture anew (else: segment the first capture, merge, and keep those
+    /// regions, so every region keeps one focus and its disparity stays a single shift).
+    pub resegment: bool,
+}
+
+impl Default for PdafParams {
+    fn default() -> Self {
+        Self {
+            max_captures: 4,
+            tolerance_d: 0.01,
+            start_focus_d: None,
+            estimator: "pyramid".into(),
+            disparity: DisparityParams {
+                max_disparity_px: 0,
+                ..DisparityParams::default()
+            },
+            regions: RegionParams::default(),
+            confidence_threshold: 0.3,
+            max_step_d: 2.0,
+            saturation_level: 0.99,
+            saturated_fraction: 0.2,
+            lag_tolerance_d: 0.1,
+            resegment: false,
+        }
+    }
+}
+
+/// Wall time of each stage of one step, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Noise estimate and SLIC superpixels.
+    pub regions_ms: f64,
+    /// Disparity of the superpixels.
+    pub estimate_ms: f64,
+    /// Merging and the re-estimate per merged region.
+    pub merge_ms: f64,
+    /// Gain, update, neighbour fill, focus map.
+    pub update_ms: f64,
+    /// SLM pattern.
+    pub pattern_ms: f64,
+}
+
+impl StageTimes {
+    /// Sum of the stages.
+    pub fn total_ms(&self) -> f64 {
+        self.regions_ms + self.estimate_ms + self.merge_ms + self.update_ms + self.pattern_ms
+    }
+}
+
+/// One step of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// Captures so far (camera count).
+    pub captures: usize,
+    /// Depth estimate after this step (= the new focus map), dioptres.
+    pub depth_d: GreyImage,
+    /// Confidence per pixel.
+    pub confidence: GreyImage,
+    /// Flag bits per pixel ([`flags`]).
+    pub flags: Vec<u8>,
+    /// The capture's image (sum of the views).
+    pub image: GreyImage,
+    /// RMS of the focus update over confident pixels, dioptres.
+    pub rms_update_d: f64,
+    /// Share of pixels in confident regions.
+    pub confident_fraction: f64,
+    /// Regions after merging.
+    pub n_regions: usize,
+    /// Superpixels before merging.
+    pub n_superpixels: usize,
+    /// Noise sigma used (one view).
+    pub noise_sigma: f64,
+    /// Stage times.
+    pub times: StageTimes,
+}
+
+impl Step {
+    /// Share of pixels carrying flag bit `bit`.
+    pub fn flag_fraction(&self, bit: u8) -> f64 {
+        self.flags.iter().filter(|&&f| f & bit != 0).count() as f64 / self.flags.len().max(1) as f64
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Status {
+    /// RMS update below the tolerance.
+    Converged,
+    /// Out of captures before converging.
+    MaxCaptures,
+    /// No region had enough texture to estimate.
+    NoTexture,
+    /// Out of captures with over 10 % of the pixels oscillating.
+    Oscillating,
+}
+
+/// The loop state: the focus map and what the next step needs.
+pub struct PdafLoop {
+    /// Settings.
+    pub params: PdafParams,
+    /// The model's disparity gain.
+    pub gain: DisparityGain,
+    /// Current focus map (dioptres per camera pixel).
+    pub focus_d: GreyImage,
+    range: (f64, f64),
+    estimator: Box<dyn DisparityEstimator>,
+    prev_update: Vec<f32>,
+    pattern: Option<(Generator, CameraSteps, Vec<u8>)>,
+    regions: Option<(Segmentation, usize)>,
+}
+
+impl std::fmt::Debug for PdafLoop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PdafLoop")
+            .field("params", &self.params)
+            .field("gain", &self.gain)
+            .field("size", &self.focus_d.size())
+            .field("range", &self.range)
+            .finish()
+    }
+}
+
+impl PdafLoop {
+    /// A loop for a camera of `size` over `range_d`.
+    ///
+    /// Errors: an unknown estimator, an empty range, a start focus outside it, or non-positive
+    /// settings.
+    pub fn new(
+        size: (usize, usize),
+        range_d: (f64, f64),
+        gain: DisparityGain,
+        mut params: PdafParams,
+    ) -> Result<Self> {
+        let estimator = disparity::by_name(&params.estimator)?;
+        let (lo, hi) = range_d;
+        if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+            return Err(out_of_range(
+                "working_range_d",
+                "finite lo < hi",
+                format!("{lo}..{hi}"),
+            ));
+        }
+        let start = params.start_focus_d.unwrap_or(0.5 * (lo + hi));
+        if !(lo..=hi).contains(&start) {
+            return Err(out_of_range(
+                "start_focus_d",
+                format!("within the working range {lo}..{hi} D"),
+                start,
+            ));
+        }
+        if params.max_captures == 0 {
+            return Err(out_of_range("max_captures", ">= 1", 0));
+        }
+        if !(params.max_step_d > 0.0) {
+            return Err(out_of_range("max_step_d", "> 0", params.max_step_d));
+        }
+        if params.disparity.max_disparity_px == 0 {
+            // Cover the largest defocus of the range at the largest gain, plus a margin.
+            let g = (0..=8)
+                .map(|i| gain.px_per_d_at_focus(lo + (hi - lo) * i as f64 / 8.0))
+                .fold(0.0f64, f64::max);
+            let need = (g * (hi - lo)).ceil() as usize + 4;
+            params.disparity.max_disparity_px = need.clamp(4, (size.0 / 4).max(4));
+        }
+        Ok(Self {
+            params,
+            gain,
+            focus_d: GreyImage::filled(size.0, size.1, start as f32),
+            range: range_d,
+            estimator,
+            prev_update: vec![0.0; size.0 * size.1],
+            pattern: None,
+            regions: None,
+        })
+    }
+
+    /// Also write an SLM pattern every step (its camera size must be the loop's).
+    pub fn with_pattern(mut self, generator: Generator) -> Self {
+        let n = generator.geom.width * generator.geom.height;
+        self.pattern = Some((
+            generator,
+            CameraSteps {
+                width: 0,
+                height: 0,
+                steps: Vec::new(),
+            },
+            vec![0u8; n],
+        ));
+        self
+    }
+
+    /// The last SLM pattern written (8-bit, SLM row-major), if a generator is attached.
+    pub fn pattern(&self) -> Option<&[u8]> {
+        self.pattern.as_ref().map(|p| p.2.as_slice())
+    }
+
+    /// The regions kept from the first capture (with the superpixel count before merging).
+    pub fn regions(&self) -> Option<&Segmentation> {
+        self.regions.as_ref().map(|r| &r.0)
+    }
+
+    /// Forget the kept regions: the next step segments its capture anew (a scene change).
+    pub fn reset_regions(&mut self) {
+        self.regions = None;
+    }
+
+    /// Capture with the current focus map, then [`PdafLoop::update`].
+    pub fn step<C: Camera + ?Sized>(&mut self, cam: &mut C) -> Result<Step> {
+        if cam.size() != self.focus_d.size() {
+            return Err(AfError::SizeMismatch {
+                what: "camera vs PDAF focus map".into(),
+                expected: format!("{:?}", self.focus_d.size()),
+                got: format!("{:?}", cam.size()),
+            });
+        }
+        let cap = cam.capture(&self.focus_d)?;
+        let mut s = self.update(&cap)?;
+        s.captures = cam.captures();
+        Ok(s)
+    }
+
+    /// Estimate from one dual-pixel capture taken with the current focus map, update the focus
+    /// map and write the pattern (the per-frame work without the capture itself).
+    pub fn update(&mut self, cap: &Capture) -> Result<Step> {
+        let (left, right) = match (&cap.left, &cap.right) {
+            (Some(l), Some(r)) => (l, r),
+            _ => {
+                return Err(out_of_range(
+                    "capture views",
+                    "a dual-pixel capture (left and right views)",
+                    "a capture without dual-pixel views",
+                ))
+            }
+        };
+        left.check_same_size(&cap.image, "left view vs capture image")?;
+        left.check_same_size(&self.focus_d, "dual-pixel views vs focus map")?;
+        let p = self.params.clone();
+        let (w, h) = left.size();
+        let t0 = Instant::now();
+        let sigma = noise_of(left).max(p.disparity.sigma_floor);
+        let dp = DisparityParams {
+            noise_sigma: Some(sigma),
+            ..p.disparity
+        };
+        let kept = if p.resegment { None } else { self.regions.clone() };
+        let (seg, est, n_super, t1, t2) = if let Some((seg, n_super)) = kept {
+            let t1 = Instant::now();
+            let est = self.estimator.estimate(left, right, &seg, &dp)?;
+            (seg, est, n_super, t1, Instant::now())
+        } else {
+            let seg0 = regions::superpixels(&cap.image, &p.regions);
+            let t1 = Instant::now();
+            let est0 = self.estimator.estimate(left, right, &seg0, &dp)?;
+            let t2 = Instant::now();
+            let n_super = seg0.n_labels;
+            let (seg, est) = if p.regions.merge {
+                let (m, _) = regions::merge(&seg0, &cap.image, &est0, &p.regions);
+                if m.n_labels < seg0.n_labels {
+                    let e = self.estimator.estimate(left, right, &m, &dp)?;
+                    (m, e)
+                } else {
+                    (seg0, est0)
+                }
+            } else {
+                (seg0, est0)
+            };
+            self.regions = Some((seg.clone(), n_super));
+            (seg, est, n_super, t1, t2)
+        };
+        let t3 = Instant::now();
+        let out = self.apply(&seg, &est, &cap.image)?;
+        let t4 = Instant::now();
+        if let Some((gen, scratch, buf)) = &mut self.pattern {
+            let fm = FocusMap {
+                width: w,
+                height: h,
+                dioptres: self.focus_d.data.clone(),
+            };
+            gen.generate_with(&fm, false, scratch, buf).map_err(|e| {
+                out_of_range("SLM pattern", "a pattern for the focus map", e.to_string())
+            })?;
+        }
+        let t5 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        Ok(Step {
+            captures: 0,
+            depth_d: self.focus_d.clone(),
+            confidence: out.0,
+            flags: out.1,
+            image: cap.image.clone(),
+            rms_update_d: out.2,
+            confident_fraction: out.3,
+            n_regions: seg.n_labels,
+            n_superpixels: n_super,
+            noise_sigma: sigma,
+            times: StageTimes {
+                regions_ms: ms(t0, t1),
+                estimate_ms: ms(t1, t2),
+                merge_ms: ms(t2, t3),
+                update_ms: ms(t3, t4),
+                pattern_ms: ms(t4, t5),
+            },
+        })
+    }
+
+    /// Region estimates -> new focus map. Returns (confidence, flags, rms update, confident
+    /// share).
+    fn apply(
+        &mut self,
+        seg: &Segmentation,
+        est: &[RegionDisparity],
+        image: &GreyImage,
+    ) -> Result<(GreyImage, Vec<u8>, f64, f64)> {
+        let p = &self.params;
+        let n = seg.n_labels;
+        let (lo, hi) = self.range;
+        let mut sum_f = vec![0.0f64; n];
+        let mut sum_prev = vec![0.0f64; n];
+        let mut sat = vec![0usize; n];
+        let mut cnt = vec![0usize; n];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let l = l as usize;
+            sum_f[l] += self.focus_d.data[i] as f64;
+            sum_prev[l] += self.prev_update[i] as f64;
+            cnt[l] += 1;
+            if image.data[i] as f64 >= p.saturation_level {
+                sat[l] += 1;
+            }
+        }
+        let mut fl = vec![0u8; n];
+        let mut conf = vec![0.0f64; n];
+        let mut newf = vec![0.0f64; n];
+        let mut cur = vec![0.0f64; n];
+        for r in 0..n {
+            let c = cnt[r].max(1) as f64;
+            let f_r = sum_f[r] / c;
+            cur[r] = f_r;
+            let e = &est[r];
+            let mut cf = e.confidence;
+            let sat_share = sat[r] as f64 / c;
+            if sat_share > p.saturated_fraction {
+                fl[r] |= flags::SATURATED;
+                cf *= (1.0 - sat_share).powi(2);
+            }
+            let g = self.gain.px_per_d_at_focus(f_r);
+            let mut delta = if g > 0.0 { e.disparity_px / g } else { 0.0 };
+            if e.at_limit || delta.abs() > p.max_step_d {
+                fl[r] |= flags::BEYOND_LINEAR;
+                delta = delta.clamp(-p.max_step_d, p.max_step_d);
+            }
+            let prev = sum_prev[r] / c;
+            if prev * delta < 0.0 && delta.abs() > 0.5 * prev.abs() && delta.abs() > p.tolerance_d
+            {
+                fl[r] |= flags::OSCILLATING;
+                delta *= 0.5;
+            }
+            if cf < p.confidence_threshold {
+                fl[r] |= flags::LOW_TEXTURE;
+            }
+            conf[r] = cf;
+            newf[r] = (f_r + delta).clamp(lo, hi);
+        }
+        let filled = crate::cdaf::fill_low_confidence(seg, &newf, &conf, p.confidence_threshold);
+        let mut sq = 0.0f64;
+        let mut nconf = 0usize;
+        let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
+        let mut pix_flags = vec![0u8; seg.labels.len()];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let l = l as usize;
+            // A region nobody could fill keeps its focus.
+            let f = if conf[l] >= p.confidence_threshold || filled[l] != newf[l] {
+                filled[l]
+            } else {
+                cur[l]
+            };
+            let old = self.focus_d.data[i] as f64;
+            self.prev_update[i] = (f - old) as f32;
+            self.focus_d.data[i] = f as f32;
+            confidence.data[i] = conf[l] as f32;
+            pix_flags[i] = fl[l];
+            if conf[l] >= p.confidence_threshold {
+                sq += (newf[l] - cur[l]).powi(2);
+                nconf += 1;
+            }
+        }
+        let rms = if nconf > 0 {
+            (sq / nconf as f64).sqrt()
+        } else {
+            f64::NAN
+        };
+        Ok((
+            confidence,
+            pix_flags,
+            rms,
+            nconf as f64 / seg.labels.len().max(1) as f64,
+        ))
+    }
+}
+
+/// Noise sigma of one view (Immerkaer), from the central quarter of a large image.
+fn noise_of(view: &GreyImage) -> f64 {
+    let (w, h) = view.size();
+    if w * h > 256 * 256 {
+        crate::cdaf::estimate_noise_sigma(&view.crop(w / 4, h / 4, w / 2, h / 2))
+    } else {
+        crate::cdaf::estimate_noise_sigma(view)
+    }
+}
+
+/// Result of [`run`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PdafOutput {
+    /// Depth estimate (dioptres).
+    pub depth_d: GreyImage,
+    /// Confidence per pixel (last step).
+    pub confidence: GreyImage,
+    /// Flag bits per pixel (last step).
+    pub flags: Vec<u8>,
+    /// The last capture (taken at the previous estimate).
+    pub all_in_focus: GreyImage,
+    /// Captures used.
+    pub captures: usize,
+    /// How the run ended.
+    pub status: Status,
+    /// Every step.
+    pub history: Vec<Step>,
+    /// Last SLM pattern, when a generator was attached.
+    pub pattern: Option<Vec<u8>>,
+}
+
+/// Run the loop on `cam` until converged or out of captures.
+///
+/// Errors: camera errors, a camera without dual-pixel views, bad settings.
+pub fn run<C: Camera + ?Sized>(
+    cam: &mut C,
+    gain: DisparityGain,
+    params: &PdafParams,
+    generator: Option<Generator>,
+) -> Result<PdafOutput> {
+    let mut lp = PdafLoop::new(cam.size(), cam.working_range_d(), gain, params.clone())?;
+    if let Some(g) = generator {
+        lp = lp.with_pattern(g);
+    }
+    let mut history: Vec<Step> = Vec::new();
+    let mut status = Status::MaxCaptures;
+    for _ in 0..params.max_captures {
+        let s = lp.step(cam)?;
+        let done = s.rms_update_d < params.tolerance_d;
+        let none = s.confident_fraction == 0.0;
+        history.push(s);
+        if none {
+            status = Status::NoTexture;
+            break;
+        }
+        if done {
+            status = Status::Converged;
+            break;
+        }
+    }
+    let last = history.last().expect("at least one capture");
+    if status == Status::MaxCaptures && last.flag_fraction(flags::OSCILLATING) > 0.1 {
+        status = Status::Oscillating;
+    }
+    Ok(PdafOutput {
+        depth_d: last.depth_d.clone(),
+        confidence: last.confidence.clone(),
+        flags: last.flags.clone(),
+        all_in_focus: last.image.clone(),
+        captures: cam.captures(),
+        status,
+        pattern: lp.pattern().map(|p| p.to_vec()),
+        history,
+    })
+}
+
+/// One frame of [`track`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameReport {
+    /// Frame index.
+    pub frame: usize,
+    /// RMSE of the focus the frame was captured with against its true depth (how well focus
+    /// follows), dioptres; `None` without truth.
+    pub focus_rmse_d: Option<f64>,
+    /// RMSE of the estimate after the frame against the frame's true depth.
+    pub estimate_rmse_d: Option<f64>,
+    /// Measured RMS update (needs no truth).
+    pub rms_update_d: f64,
+    /// The measured update stayed above `lag_tolerance_d` for this and the previous frame.
+    pub lagging: bool,
+}
+
+/// Follow a moving scene: one capture per frame, each frame's estimate sets the next frame's
+/// focus. `frames` yields a camera per frame (the scene at that time) and its true depth.
+pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
+    lp: &mut PdafLoop,
+    frames: I,
+) -> Result<Vec<FrameReport>> {
+    let mut out: Vec<FrameReport> = Vec::new();
+    for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
+        let focus_rmse_d = truth
+            .as_ref()
+            .map(|t| crate::metrics::rmse(&lp.focus_d, t));
+        let s = lp.step(&mut cam)?;
+        let estimate_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&s.depth_d, t));
+        let over = !(s.rms_update_d <= lp.params.lag_tolerance_d);
+        let lagging = over
+            && out
+                .last()
+                .is_some_and(|f| !(f.rms_update_d <= lp.params.lag_tolerance_d));
+        out.push(FrameReport {
+            frame: i,
+            focus_rmse_d,
+            estimate_rmse_d,
+            rms_update_d: s.rms_update_d,
+            lagging,
+        });
+    }
+    Ok(out)
+}
+
+/// A dynamic test scene at frame `t`: a textured background plane at `bg_d` and a textured
+/// square of side `size_px` at `obj_d` whose left edge is at `x0_px + speed_px * t` (wrapping
+/// around the width), vertically centred.
+#[allow(clippy::too_many_arguments)]
+pub fn moving_square(
+    w: usize,
+    h: usize,
+    t: usize,
+    size_px: usize,
+    x0_px: f64,
+    speed_px: f64,
+    bg_d: f32,
+    obj_d: f32,
+    seed: u64,
+) -> Scene {
+    let bg = crate::scenes::texture(w, h, seed);
+    let fg = crate::scenes::texture(size_px.max(1), size_px.max(1), seed + 77);
+    let left = (x0_px + speed_px * t as f64).rem_euclid(w as f64) as usize;
+    let top = h.saturating_sub(size_px) / 2;
+    let inside = |x: usize, y: usize| -> Option<(usize, usize)> {
+        let dx = (x + w - left) % w;
+        let dy = y.checked_sub(top)?;
+        (dx < size_px && dy < size_px).then_some((dx, dy))
+    };
+    Scene {
+        texture: GreyImage::from_fn(w, h, |x, y| match inside(x, y) {
+            Some((i, j)) => fg.get(i, j),
+            None => bg.get(x, y),
+        }),
+        depth_d: GreyImage::from_fn(w, h, |x, y| {
+            if inside(x, y).is_some() {
+                obj_d
+            } else {
+                bg_d
+            }
+        }),
+    }
+}
+
+/// A camera whose SLM is mis-registered: the focus it realises at pixel `(x, y)` is the one
+/// requested at `(x - dx, y - dy)` (a homography off by a translation; edges replicated).
+#[derive(Debug)]
+pub struct MisregisteredCamera<C: Camera> {
+    /// The camera.
+    pub inner: C,
+    /// Offset in camera pixels.
+    pub offset_px: (i64, i64),
+}
+
+impl<C: Camera> Camera for MisregisteredCamera<C> {
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+    fn working_range_d(&self) -> (f64, f64) {
+        self.inner.working_range_d()
+    }
+    fn capture(&mut self, focus_map_d: &GreyImage) -> Result<Capture> {
+        let (w, h) = focus_map_d.size();
+        let (dx, dy) = self.offset_px;
+        let shifted = GreyImage::from_fn(w, h, |x, y| {
+            let xs = (x as i64 - dx).clamp(0, w as i64 - 1) as usize;
+            let ys = (y as i64 - dy).clamp(0, h as i64 - 1) as usize;
+            focus_map_d.get(xs, ys)
+        });
+        self.inner.capture(&shifted)
+    }
+    fn captures(&self) -> usize {
+        self.inner.captures()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Centroid of the right half-aperture by sampling the pupil on a fine grid.
+    fn centroid_sampled(r2: f64, r1: f64, s: f64) -> f64 {
+        let n = 1200;
+        let lim = r1.max(r2) + s.abs();
+        let (mut sx, mut c) = (0.0, 0.0);
+        for j in 0..n {
+            let y = -lim + 2.0 * lim * (j as f64 + 0.5) / n as f64;
+            for i in 0..n / 2 {
+                let x = lim * (i as f64 + 0.5) / (n / 2) as f64;
+                if x * x + y * y <= r2 * r2 && x * x + (y - s) * (y - s) <= r1 * r1 {
+                    sx += x;
+                    c += 1.0;
+                }
+            }
+        }
+        if c == 0.0 {
+            0.0
+        } else {
+            sx / c
+        }
+    }
+
+    #[test]
+    fn half_pupil_centroid_matches_sampling() {
+        for &(r2, r1) in &[(1.0, 1.0), (1.0, 1.3), (1.2, 1.0)] {
+            for &s in &[0.0, 0.2, -0.5, 0.9, 1.6] {
+                let want = centroid_sampled(r2, r1, s);
+                let got = half_pupil_centroid_m(r2, r1, s);
+                assert!(
+                    (got - want).abs() < 2e-3 * r2,
+                    "r2 {r2} r1 {r1} s {s}: {got} vs {want}"
+                );
+            }
+        }
+        // Round stop: 4 R / (3 pi).
+        let c = half_pupil_centroid_m(1.0, 1.0, 0.0);
+        assert!((c - 4.0 / (3.0 * std::f64::consts::PI)).abs() < 1e-12);
+    }
+}

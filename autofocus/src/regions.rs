@@ -1,0 +1,222 @@
+//! Regions for phase-detection autofocus: superpixels merged by brightness and disparity.
+//!
+//! Disparity is ambiguous at depth edges: a window straddling an edge sees two shifts. So the
+//! PDAF loop estimates each region's disparity alone (only its own pixels enter its cost, see
+//! [`crate::disparity`]) over regions that should not straddle depth edges:
+//!
+//! 1. [`superpixels`]: SLIC on the grey capture, optionally at reduced resolution
+//!    (`downsample` x `downsample` block means; labels upsampled by nearest neighbour, so region
+//!    boundaries are accurate to `downsample` px). At 1224x1024 SLIC at full resolution takes
+//!    ~60 ms (README), beyond a 33 ms frame; at 1/2 resolution it is ~4x cheaper.
+//! 2. Per-superpixel disparity (the caller runs an estimator).
+//! 3. [`merge`]: adjacent superpixels are joined (union-find) when both are confident, their
+//!    mean brightness differs by less than `merge_brightness_tol` (relative) and their
+//!    disparities agree within `merge_disparity_tol_px` plus twice their combined predicted error.
+//!    A merged region has more pixels, so its estimate is more precise; superpixels of different
+//!    depth (disparity) stay apart even when their brightness is alike.
+//!
+//! Failure behaviour: a superpixel that straddles a depth edge (SLIC follows brightness, and a
+//! blurred capture has soft edges) takes a shift between the two sides; the loop re-segments
+//! every capture, and captures get sharper as the focus converges, so the edge error shrinks
+//! with the iterations (measured in the README).
+
+use crate::disparity::RegionDisparity;
+use crate::image::GreyImage;
+use crate::superpixel::{Segmentation, Slic};
+
+/// Segmentation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionParams {
+    /// SLIC superpixel count (at full resolution).
+    pub n_segments: usize,
+    /// SLIC compactness.
+    pub compactness: f32,
+    /// SLIC k-means rounds.
+    pub slic_iterations: usize,
+    /// SLIC runs on `downsample x downsample` block means (1 = full resolution).
+    pub downsample: usize,
+    /// Merge superpixels of similar disparity and brightness.
+    pub merge: bool,
+    /// Relative mean-brightness difference below which neighbours may merge.
+    pub merge_brightness_tol: f64,
+    /// Disparity difference (px) below which neighbours may merge (plus 2 sigma).
+    pub merge_disparity_tol_px: f64,
+    /// Both neighbours need at least this confidence to merge.
+    pub merge_min_confidence: f64,
+}
+
+impl Default for RegionParams {
+    fn default() -> Self {
+        Self {
+            n_segments: 600,
+            compactness: 10.0,
+            slic_iterations: 3,
+            downsample: 2,
+            merge: true,
+            merge_brightness_tol: 0.1,
+            merge_disparity_tol_px: 0.3,
+            merge_min_confidence: 0.5,
+        }
+    }
+}
+
+/// Block means of `f x f` (the last partial blocks dropped).
+pub fn downsample_mean(img: &GreyImage, f: usize) -> GreyImage {
+    if f <= 1 {
+        return img.clone();
+    }
+    let (w2, h2) = ((img.width / f).max(1), (img.height / f).max(1));
+    let norm = 1.0 / (f * f) as f32;
+    GreyImage::from_fn(w2, h2, |x, y| {
+        let mut s = 0.0f32;
+        for j in 0..f {
+            for i in 0..f {
+                let xx = (x * f + i).min(img.width - 1);
+                let yy = (y * f + j).min(img.height - 1);
+                s += img.get(xx, yy);
+            }
+        }
+        s * norm
+    })
+}
+
+/// SLIC superpixels of `image` (see the module docs).
+pub fn superpixels(image: &GreyImage, p: &RegionParams) -> Segmentation {
+    let f = p.downsample.max(1);
+    let small = downsample_mean(image, f);
+    let slic = Slic {
+        n_segments: p.n_segments.max(1),
+        compactness: p.compactness,
+        max_iter: p.slic_iterations,
+        ..Slic::default()
+    };
+    let seg = slic.segment_grey(&small);
+    if f == 1 {
+        return seg;
+    }
+    let (w, h) = image.size();
+    let labels = (0..w * h)
+        .map(|i| {
+            let x = ((i % w) / f).min(small.width - 1);
+            let y = ((i / w) / f).min(small.height - 1);
+            seg.labels[y * small.width + x]
+        })
+        .collect();
+    Segmentation::compact(labels, w, h)
+}
+
+/// Mean of `image` over each label.
+pub fn mean_per_region(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
+    let mut s = vec![(0.0f64, 0usize); seg.n_labels];
+    for (&l, &v) in seg.labels.iter().zip(&image.data) {
+        s[l as usize].0 += v as f64;
+        s[l as usize].1 += 1;
+    }
+    s.into_iter().map(|(a, n)| a / n.max(1) as f64).collect()
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        parent[i as usize] = parent[parent[i as usize] as usize];
+        i = parent[i as usize];
+    }
+    i
+}
+
+/// Merge adjacent superpixels of similar brightness and disparity (see the module docs).
+/// Returns the merged segmentation (labels compacted) and, for every old label, its new one.
+pub fn merge(
+    seg: &Segmentation,
+    image: &GreyImage,
+    est: &[RegionDisparity],
+    p: &RegionParams,
+) -> (Segmentation, Vec<u32>) {
+    let n = seg.n_labels;
+    let mean = mean_per_region(seg, image);
+    let adj = seg.adjacency();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    for a in 0..n {
+        for &b in &adj[a] {
+            let b = b as usize;
+            if b <= a {
+                continue;
+            }
+            let (ea, eb) = (&est[a], &est[b]);
+            if ea.confidence < p.merge_min_confidence || eb.confidence < p.merge_min_confidence {
+                continue;
+            }
+            let level = 0.5 * (mean[a] + mean[b]).abs().max(1e-6);
+            if (mean[a] - mean[b]).abs() > p.merge_brightness_tol * level {
+                continue;
+            }
+            let tol = p.merge_disparity_tol_px
+                + 2.0 * (ea.sigma_px.powi(2) + eb.sigma_px.powi(2)).sqrt();
+            if (ea.disparity_px - eb.disparity_px).abs() > tol {
+                continue;
+            }
+            let (ra, rb) = (find(&mut parent, a as u32), find(&mut parent, b as u32));
+            if ra != rb {
+                parent[ra.max(rb) as usize] = ra.min(rb);
+            }
+        }
+    }
+    let roots: Vec<u32> = (0..n as u32).map(|i| find(&mut parent, i)).collect();
+    let labels: Vec<u32> = seg.labels.iter().map(|&l| roots[l as usize]).collect();
+    let merged = Segmentation::compact(labels, seg.width, seg.height);
+    // Old label -> new label, read off any pixel of the old label.
+    let mut map = vec![0u32; n];
+    for (&old, &new) in seg.labels.iter().zip(&merged.labels) {
+        map[old as usize] = new;
+    }
+    (merged, map)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn est(d: f64, c: f64) -> RegionDisparity {
+        RegionDisparity {
+            disparity_px: d,
+            confidence: c,
+            sigma_px: 0.01,
+            match_ratio: 1.0,
+            at_limit: false,
+            n_px: 100,
+        }
+    }
+
+    #[test]
+    fn merge_joins_only_similar_confident_neighbours() {
+        // Four vertical stripes: 0 and 1 alike (merge), 2 differs in disparity, 3 in
+        // brightness, and 3 is not confident either.
+        let (w, h) = (40, 10);
+        let labels = (0..w * h).map(|i| ((i % w) / 10) as u32).collect();
+        let seg = Segmentation {
+            width: w,
+            height: h,
+            labels,
+            n_labels: 4,
+        };
+        let img = GreyImage::from_fn(w, h, |x, _| if x >= 30 { 0.9 } else { 0.5 });
+        let e = [est(1.0, 0.9), est(1.1, 0.9), est(3.0, 0.9), est(3.0, 0.2)];
+        let (m, map) = merge(&seg, &img, &e, &RegionParams::default());
+        assert_eq!(m.n_labels, 3);
+        assert_eq!(map[0], map[1]);
+        assert_ne!(map[1], map[2]);
+        assert_ne!(map[2], map[3]);
+    }
+
+    #[test]
+    fn downsampled_superpixels_cover_the_image() {
+        let img = crate::scenes::texture(64, 48, 2);
+        let p = RegionParams {
+            n_segments: 12,
+            ..Default::default()
+        };
+        let seg = superpixels(&img, &p);
+        assert_eq!((seg.width, seg.height), (64, 48));
+        assert!(seg.n_labels >= 6 && seg.n_labels <= 30, "{}", seg.n_labels);
+        assert!(seg.sizes().iter().all(|&s| s > 0));
+    }
+}
