@@ -18,20 +18,23 @@
 //! `sqrt(n)`). The integer minimum is refined by a parabola through its neighbours.
 //!
 //! # Confidence
-//! The precision of the minimum of an SSD cost is `sigma_d^2 = 2 sigma^2 / (n S)`, where `S` is
-//! the mean squared horizontal gradient of the views with its noise part (`sigma^2 / 2` for the
-//! central difference) removed and further reduced by twice its own sampling error, so that pure
-//! noise has `S = 0`. Confidence is `1 / (1 + (sigma_d / sigma_ref)^2)` (`sigma_ref` = 0.1 px by
-//! default), halved when the minimum sits on the search limit. At low texture it falls to 0
-//! while the estimate stays near 0 (the prior). `match_ratio = C(d*) / (2 sigma^2)` is near 1
-//! when the views differ by a shift plus noise; large values mean the half-pupil blurs differ
-//! in shape (far beyond focus: only the sign is reliable) or the region is occluded/saturated.
+//! From the cost curve around the integer minimum `d0`, at spans `k = 1, 2, 4, 8, 16` px: the
+//! curvature `a_k = (C(d0-k) + C(d0+k) - 2 C(d0)) / (2 k^2)` is kept where the dip `a_k k^2`
+//! exceeds 3 times the noise of a cost difference (`nu0 = 2.4 sigma^2 / sqrt(n)`); the vertex
+//! precision at that span is `nu / (2 sqrt(2) a_k k)` with `nu^2 = nu0^2 + 8 sigma^2 a_k k^2 / n`,
+//! and `sigma_px` is the best span's. Wide spans keep blurred (defocused) texture, whose
+//! pixel-scale gradients are below the noise, usable. Confidence is
+//! `1 / (1 + (sigma_px / sigma_ref)^2)` (`sigma_ref` = 0.25 px), halved on the search limit. A
+//! textureless region has no significant dip: confidence 0, and the prior keeps its value
+//! near 0. `match_ratio = C(d0) / (2 sigma^2)` is near 1 when the views differ by a shift plus
+//! noise.
 //!
 //! # Estimators
 //! * [`brute_force::BruteForce`]: every integer shift in `[-max, max]` at full resolution, a
 //!   plain per-pixel loop (the slow twin).
 //! * [`pyramid::Pyramid`]: coarse-to-fine over a 2x2-mean pyramid: exhaustive at the coarsest
-//!   level, then `+-3` px around twice the previous estimate at each finer level; row runs of
+//!   level, then `+-3` px around twice the previous estimate at each finer level (and, at full
+//!   resolution, also around 0; the lower cost wins); row runs of
 //!   one label are accumulated with vectorisable inner loops, rows in parallel.
 
 pub mod brute_force;
