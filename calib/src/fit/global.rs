@@ -156,7 +156,7 @@ fn run_nlopt<M: PsfModel>(
     let _ = opt.set_ftol_abs(1e-4 / c_ref);
     let _ = opt.set_xtol_rel(1e-10);
     if local.is_none() {
-        let _ = opt.set_initial_step1(0.5);
+        let _ = opt.set_initial_step1(0.1);
     }
     if let Some(alg) = local {
         let mut l = opt.get_local_optimizer(alg);
@@ -281,8 +281,21 @@ pub fn bobyqa_with<M: PsfModel>(
 ) -> NloptOutcome {
     let nq = proj.n();
     let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
-    let lower: Vec<f64> = q0.iter().map(|q| q - half_width).collect();
-    let upper: Vec<f64> = q0.iter().map(|q| q + half_width).collect();
+    // The CP1 radius only matters while the CP1 disk clips the stop: keep it within +-10 % of
+    // its start, beyond which the cost is flat and the search loses its way (measured: BOBYQA
+    // ended at +40 % with a singular Fisher information).
+    let names = proj.problem.names();
+    let half: Vec<f64> = (0..nq)
+        .map(|k| {
+            if names[k] == "cp1_radius_m" {
+                half_width.min(1.0)
+            } else {
+                half_width
+            }
+        })
+        .collect();
+    let lower: Vec<f64> = q0.iter().zip(&half).map(|(q, h)| q - h).collect();
+    let upper: Vec<f64> = q0.iter().zip(&half).map(|(q, h)| q + h).collect();
     let map = |x: &[f64]| x.to_vec();
     run_nlopt(
         proj,

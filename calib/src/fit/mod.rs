@@ -83,6 +83,9 @@ pub struct FitOptions {
     /// Evaluation budget of the global start ([`StartKind::Global`]) and of BOBYQA.
     pub max_evals: u32,
     /// DFT length as a multiple of `pupil_n` (at least 2: the intensity's Nyquist rate).
+    /// Default 3: against PSFs rendered at 8x, a 2x fit leaves residual biases of up to 2 sigma
+    /// (coma, the focus gain) even with the cubic pixel integration; 3x does not (50-seed study
+    /// in `measurements/studies/`).
     pub fft_factor: usize,
 }
 
@@ -137,7 +140,7 @@ impl Default for FitOptions {
             solver: SolverKind::LevenbergMarquardt,
             start: StartKind::Coarse,
             max_evals: 3000,
-            fft_factor: 2,
+            fft_factor: 3,
         }
     }
 }
@@ -1207,7 +1210,7 @@ pub fn fit_stack(
     let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
     let (p, iterations, termination) = match opts.solver {
         SolverKind::NloptBobyqa => {
-            let o = global::bobyqa(&problem, &p0, 50.0, opts.max_evals, &|e, c| {
+            let o = global::bobyqa(&problem, &p0, 10.0, opts.max_evals, &|e, c| {
                 (observer.f)(e, c)
             });
             (o.p, o.evaluations, o.termination)
@@ -1324,8 +1327,26 @@ pub fn fit_stack(
     let chi2 = 2.0 * problem.cost_of(&p)?;
     let dof = (n_px as f64 - np as f64).max(1.0);
     let chi2_dof = chi2 / dof;
-    let cov_s = fisher.try_inverse().ok_or_else(|| {
-        FitError::NotIdentifiable("the Fisher information at the optimum is singular".into())
+    let degenerate = |f: &DMatrix<f64>| -> String {
+        let probe = NormalEquations {
+            jtj: f.clone(),
+            jtr: DVector::zeros(f.nrows()),
+            cost: 0.0,
+        };
+        let names = problem.names();
+        unidentifiable(&probe, problem.n_free())
+            .iter()
+            .map(|&i| names[i].clone())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let cov_s = fisher.clone().try_inverse().ok_or_else(|| {
+        FitError::NotIdentifiable(format!(
+            "the Fisher information at the optimum is singular (degenerate there: {}); \
+             the solver ended where the data do not constrain these parameters: try --solver lm \
+             or fewer free terms",
+            degenerate(&fisher)
+        ))
     })?;
     let inflate = chi2_dof.max(1.0);
     let theta = problem.theta(&p);
@@ -1367,7 +1388,7 @@ pub fn fit_stack(
         model: format!(
             "pupil-n{}{}-z{}",
             opts.pupil_n,
-            if opts.fft_factor > 2 {
+            if opts.fft_factor != 2 {
                 format!("-fft{}x", opts.fft_factor)
             } else {
                 String::new()

@@ -69,10 +69,10 @@ pub struct FitModelArgs {
     /// Crop size in pixels.
     #[arg(long, default_value_t = 64)]
     pub crop: usize,
-    /// DFT length as a multiple of the pupil samples (2 = the intensity's Nyquist rate; finer
-    /// sampling integrates in-focus PSFs over the pixels more exactly, at about 2.5x the cost
-    /// per doubling).
-    #[arg(long, default_value_t = 2)]
+    /// DFT length as a multiple of the pupil samples (2 = the intensity's Nyquist rate). The
+    /// default 3 fits data rendered at 8x without bias (README, calibration); 2 is about 1.8x
+    /// faster and biases the focus gain and coma by up to 2 sigma.
+    #[arg(long, default_value_t = 3)]
     pub fft_factor: usize,
 }
 
