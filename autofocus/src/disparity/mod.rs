@@ -20,7 +20,7 @@
 //! # Confidence
 //! From the cost curve around the integer minimum `d0`, at spans `k = 1, 2, 4, 8, 16` px: the
 //! curvature `a_k = (C(d0-k) + C(d0+k) - 2 C(d0)) / (2 k^2)` is kept where the dip `a_k k^2`
-//! exceeds 3 times the noise of a cost difference (`nu0 = 2.4 sigma^2 / sqrt(n)`); the vertex
+//! exceeds 8 times the noise of a cost difference (3 times let pure noise through) (`nu0 = 2.4 sigma^2 / sqrt(n)`); the vertex
 //! precision at that span is `nu / (2 sqrt(2) a_k k)` with `nu^2 = nu0^2 + 8 sigma^2 a_k k^2 / n`,
 //! and `sigma_px` is the best span's. Wide spans keep blurred (defocused) texture, whose
 //! pixel-scale gradients are below the noise, usable. Confidence is
@@ -201,7 +201,7 @@ pub(crate) fn finish(
             // Noise of a cost difference: the cross term of the two views' noise, and the
             // texture-noise term (both of a mean over n pixels).
             let nu0 = 2.4 * s2 / n.sqrt();
-            if a * kf * kf <= 3.0 * nu0 {
+            if a * kf * kf <= 8.0 * nu0 {
                 continue; // the dip is not significant at this span
             }
             let nu = ((nu0 * nu0) + 8.0 * s2 * a * kf * kf / n).sqrt();
