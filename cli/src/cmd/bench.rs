@@ -313,34 +313,38 @@ pupil_n = 128
     let dir = std::env::temp_dir().join(format!("svaf-bench-fit-{}", std::process::id()));
     let t: svaf_calib::simulate::Truth = toml::from_str(&truth)?;
     svaf_calib::simulate::simulate(&t, &truth, &dir, true)?;
-    let opts = svaf_calib::fit::FitOptions {
-        pupil_n: 128,
-        crop: 64,
-        noll: (5..=19).collect(),
-        max_iters: 60,
-        ..Default::default()
-    };
-    let stack = svaf_calib::fit::prepare(&dir, &opts)?;
-    let mut last = None;
-    let m = median_ms(repeats, || {
-        last = Some(
-            svaf_calib::fit::fit_stack(stack.clone(), &opts, std::sync::Arc::new(|_, _| {}))
-                .expect("benchmark fit"),
+    // The default sampling (3x, unbiased against an 8x render) and the Nyquist-rate 2x.
+    for fft_factor in [3usize, 2] {
+        let opts = svaf_calib::fit::FitOptions {
+            pupil_n: 128,
+            crop: 64,
+            noll: (5..=19).collect(),
+            max_iters: 60,
+            fft_factor,
+            ..Default::default()
+        };
+        let stack = svaf_calib::fit::prepare(&dir, &opts)?;
+        let mut last = None;
+        let m = median_ms(repeats, || {
+            last = Some(
+                svaf_calib::fit::fit_stack(stack.clone(), &opts, std::sync::Arc::new(|_, _| {}))
+                    .expect("benchmark fit"),
+            );
+        });
+        let r = last.expect("ran");
+        emit(
+            "fit_psf_stack",
+            &format!("21x5_frames_crop64_pupil128_fft{fft_factor}x_z15"),
+            m,
+            &format!(
+                ", \"iterations\": {}, \"chi2_dof\": {:.3}, \"frames_used\": {}, \"threads\": {}",
+                r.iterations,
+                r.chi2_dof,
+                r.calibration.fit["frames_used"],
+                rayon::current_num_threads()
+            ),
         );
-    });
-    let r = last.expect("ran");
+    }
     let _ = std::fs::remove_dir_all(&dir);
-    emit(
-        "fit_psf_stack",
-        "21x5_frames_crop64_pupil128_z15",
-        m,
-        &format!(
-            ", \"iterations\": {}, \"chi2_dof\": {:.3}, \"frames_used\": {}, \"threads\": {}",
-            r.iterations,
-            r.chi2_dof,
-            r.calibration.fit["frames_used"],
-            rayon::current_num_threads()
-        ),
-    );
     Ok(())
 }
