@@ -209,30 +209,11 @@ pub fn simulate(
         centre + rng.gen_range(-0.5..0.5),
     ]);
     let d = &truth.detector;
-    let full = ((1u64 << truth.camera.bit_depth) - 1) as f64;
-    let read = Normal::new(0.0, d.read_noise_e.max(0.0)).map_err(|e| SimulateError::Truth {
+    let det = Digitiser::new(truth, n * n, &mut rng).map_err(|message| SimulateError::Truth {
         path: "truth.toml".into(),
-        message: format!("detector.read_noise_e: {e}"),
+        message,
     })?;
-    let hot: Vec<usize> = (0..d.hot_pixels).map(|_| rng.gen_range(0..n * n)).collect();
-    let digitise = |electrons: &[f64], rng: &mut rand_chacha::ChaCha8Rng| -> Vec<u16> {
-        electrons
-            .iter()
-            .enumerate()
-            .map(|(i, &mean)| {
-                let photons = if mean > 0.0 {
-                    Poisson::new(mean).unwrap().sample(rng)
-                } else {
-                    0.0
-                };
-                let mut adu = (photons + read.sample(rng)) / d.gain_e_per_adu + d.dark_offset_adu;
-                if hot.contains(&i) {
-                    adu = full;
-                }
-                adu.round().clamp(0.0, full) as u16
-            })
-            .collect()
-    };
+    let digitise = |e: &[f64], rng: &mut rand_chacha::ChaCha8Rng| det.digitise(e, rng);
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let dark = digitise(&vec![0.0; n * n], &mut rng);
     files.push((
@@ -294,4 +275,61 @@ pub fn simulate(
     // The manifest goes last: a folder without it is visibly incomplete.
     io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
     Ok(idx)
+}
+
+/// The detector of both simulators: Poisson photon noise, Gaussian read noise, gain, dark offset,
+/// hot pixels (stuck at full scale), rounding to the bit depth and saturation.
+pub(crate) struct Digitiser<'a> {
+    d: &'a Detector,
+    full: f64,
+    read: Normal<f64>,
+    hot: Vec<usize>,
+}
+
+impl<'a> Digitiser<'a> {
+    /// The detector of `truth` for images of `n_pixels` pixels; hot pixels drawn from `rng`.
+    /// `Err` names the bad `detector` key.
+    pub(crate) fn new(
+        truth: &'a Truth,
+        n_pixels: usize,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Self, String> {
+        let d = &truth.detector;
+        let read = Normal::new(0.0, d.read_noise_e.max(0.0))
+            .map_err(|e| format!("detector.read_noise_e: {e}"))?;
+        let hot = (0..d.hot_pixels)
+            .map(|_| rng.gen_range(0..n_pixels))
+            .collect();
+        Ok(Self {
+            d,
+            full: ((1u64 << truth.camera.bit_depth) - 1) as f64,
+            read,
+            hot,
+        })
+    }
+
+    /// Counts (ADU) of an image of mean `electrons` per pixel.
+    pub(crate) fn digitise(
+        &self,
+        electrons: &[f64],
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Vec<u16> {
+        electrons
+            .iter()
+            .enumerate()
+            .map(|(i, &mean)| {
+                let photons = if mean > 0.0 {
+                    Poisson::new(mean).unwrap().sample(rng)
+                } else {
+                    0.0
+                };
+                let mut adu =
+                    (photons + self.read.sample(rng)) / self.d.gain_e_per_adu + self.d.dark_offset_adu;
+                if self.hot.contains(&i) {
+                    adu = self.full;
+                }
+                adu.round().clamp(0.0, self.full) as u16
+            })
+            .collect()
+    }
 }

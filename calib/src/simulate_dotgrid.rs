@@ -18,7 +18,6 @@ use crate::io::{self, IoError};
 use crate::manifest::FrameEntry;
 use crate::simulate::{SimulateError, Truth};
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal, Poisson};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use svaf_model::{Frame, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View};
@@ -200,28 +199,8 @@ pub fn simulate_dot_grid(
         .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(truth.detector.seed ^ 0x5eed_d075);
     let d = &truth.detector;
-    let full = ((1u64 << truth.camera.bit_depth) - 1) as f64;
-    let read = Normal::new(0.0, d.read_noise_e.max(0.0))
-        .map_err(|e| bad(format!("detector.read_noise_e: {e}")))?;
-    let hot: Vec<usize> = (0..d.hot_pixels).map(|_| rng.gen_range(0..n * n)).collect();
-    let digitise = |electrons: &[f64], rng: &mut rand_chacha::ChaCha8Rng| -> Vec<u16> {
-        electrons
-            .iter()
-            .enumerate()
-            .map(|(i, &mean)| {
-                let photons = if mean > 0.0 {
-                    Poisson::new(mean).unwrap().sample(rng)
-                } else {
-                    0.0
-                };
-                let mut adu = (photons + read.sample(rng)) / d.gain_e_per_adu + d.dark_offset_adu;
-                if hot.contains(&i) {
-                    adu = full;
-                }
-                adu.round().clamp(0.0, full) as u16
-            })
-            .collect()
-    };
+    let det = crate::simulate::Digitiser::new(truth, n * n, &mut rng).map_err(bad)?;
+    let digitise = |e: &[f64], rng: &mut rand_chacha::ChaCha8Rng| det.digitise(e, rng);
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let dark = digitise(&vec![0.0; n * n], &mut rng);
     files.push((

@@ -554,49 +554,17 @@ pub fn coarse_map(grid: &PreparedGrid, nominal_gain: f64) -> (f64, f64) {
         sharp[o.frame] += o.sharpness;
         n[o.frame] += 1.0;
     }
-    let mut ramps: Vec<f64> = grid.frames.iter().map(|f| f.ramp_cycles_per_px).collect();
-    ramps.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    ramps.dedup();
-    let mut best = Vec::new();
-    for &nu in &ramps {
-        let mut pts: Vec<(f64, f64)> = (0..nf)
-            .filter(|&i| grid.frames[i].ramp_cycles_per_px == nu)
-            .map(|i| (grid.frames[i].object_d, sharp[i] / n[i].max(1.0)))
-            .collect();
-        pts.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
-        let Some((k, _)) = pts
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1 .1.partial_cmp(&b.1 .1).unwrap())
-        else {
-            continue;
-        };
-        let mut d = pts[k].0;
-        if k > 0 && k + 1 < pts.len() {
-            let (x0, y0) = pts[k - 1];
-            let (x1, y1) = pts[k];
-            let (x2, y2) = pts[k + 1];
-            let den = (x0 - x1) * (x0 - x2) * (x1 - x2);
-            let a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den;
-            let b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den;
-            if a < 0.0 {
-                d = (-b / (2.0 * a)).clamp(x0, x2);
-            }
-        }
-        best.push((nu, d));
-    }
-    if best.len() >= 2 {
-        let m = best.len() as f64;
-        let mx = best.iter().map(|p| p.0).sum::<f64>() / m;
-        let my = best.iter().map(|p| p.1).sum::<f64>() / m;
-        let sxy: f64 = best.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-        let sxx: f64 = best.iter().map(|p| (p.0 - mx).powi(2)).sum();
-        let gain = if sxx > 0.0 { sxy / sxx } else { nominal_gain };
-        (my - gain * mx, gain)
-    } else {
-        let (nu, d) = best.first().copied().unwrap_or((0.0, 0.0));
-        (d - nominal_gain * nu, nominal_gain)
-    }
+    let samples: Vec<(f64, f64, f64)> = (0..nf)
+        .map(|i| {
+            (
+                grid.frames[i].ramp_cycles_per_px,
+                grid.frames[i].object_d,
+                sharp[i] / n[i].max(1.0),
+            )
+        })
+        .collect();
+    let (offset, gain, _) = super::focus_line(&samples, nominal_gain);
+    (offset, gain)
 }
 
 /// The dot-grid least-squares problem. Parameters are scaled: `theta = theta0 + scale * p`, laid

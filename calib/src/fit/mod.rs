@@ -507,20 +507,29 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
 /// Coarse focus map from the data: per ramp, the depth of best sharpness (parabola-refined),
 /// then a least-squares line. Returns (offset, gain, per-ramp best focus).
 pub fn coarse_start(stack: &PreparedStack, nominal_gain: f64) -> (f64, f64, Vec<(f64, f64)>) {
-    let mut ramps: Vec<f64> = stack
+    let samples: Vec<(f64, f64, f64)> = stack
         .frames
         .iter()
-        .map(|f| f.frame.ramp_cycles_per_px)
+        .map(|f| (f.frame.ramp_cycles_per_px, f.frame.object_d, f.sharpness))
         .collect();
+    focus_line(&samples, nominal_gain)
+}
+
+/// The focus map from `(ramp, object depth, sharpness)` samples: per ramp the depth of best
+/// sharpness (a parabola through the sharpest depth and its neighbours), then a least-squares
+/// line `depth = offset + gain * ramp` through those. With a single ramp the gain is
+/// `nominal_gain`. Returns (offset, gain, per-ramp best focus). Shared by the PSF-stack and the
+/// dot-grid starts.
+pub fn focus_line(samples: &[(f64, f64, f64)], nominal_gain: f64) -> (f64, f64, Vec<(f64, f64)>) {
+    let mut ramps: Vec<f64> = samples.iter().map(|s| s.0).collect();
     ramps.sort_by(|a, b| a.partial_cmp(b).unwrap());
     ramps.dedup();
     let mut best = Vec::new();
     for &nu in &ramps {
-        let mut pts: Vec<(f64, f64)> = stack
-            .frames
+        let mut pts: Vec<(f64, f64)> = samples
             .iter()
-            .filter(|f| f.frame.ramp_cycles_per_px == nu)
-            .map(|f| (f.frame.object_d, f.sharpness))
+            .filter(|s| s.0 == nu)
+            .map(|s| (s.1, s.2))
             .collect();
         pts.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
         let Some((k, _)) = pts
@@ -553,12 +562,8 @@ pub fn coarse_start(stack: &PreparedStack, nominal_gain: f64) -> (f64, f64, Vec<
         let gain = if sxx > 0.0 { sxy / sxx } else { nominal_gain };
         (my - gain * mx, gain, best)
     } else {
-        let d = best.first().map(|p| p.1).unwrap_or(0.0);
-        (
-            d - nominal_gain * best.first().map(|p| p.0).unwrap_or(0.0),
-            nominal_gain,
-            best,
-        )
+        let (nu, d) = best.first().copied().unwrap_or((0.0, 0.0));
+        (d - nominal_gain * nu, nominal_gain, best)
     }
 }
 
