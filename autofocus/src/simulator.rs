@@ -462,6 +462,10 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 }
             });
         }
+        if part != PupilPart::Full {
+            // Each half of the (x-symmetric) aperture passes half of the light.
+            out.par_iter_mut().for_each(|o| *o *= 0.5);
+        }
         *self.scratch.lock().expect("scratch poisoned") = Some((cl, al, cov));
         GreyImage::from_vec(w, h, out)
     }
@@ -523,9 +527,18 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         let n = g.pixels.len() as f64;
         let depth = g.sum_depth / n;
         let focus = g.sum_focus / n;
-        let kernel = self
+        let mut kernel = self
             .kernel
             .kernel(depth - focus, self.ramp_for_focus(focus), part);
+        if part != PupilPart::Full {
+            // A half-pupil view: occlusion is the fraction of *its* rays an occluder blocks, so
+            // the layer's alpha is blurred by the half kernel at unit sum; the view's half of
+            // the light is applied once at the end of `render_work`.
+            let sum: f32 = kernel.data.iter().sum();
+            if sum > 0.0 {
+                kernel.data.iter_mut().for_each(|v| *v /= sum);
+            }
+        }
         let gain = self.gain(focus);
         let tex = &self.work.texture.data;
         let radius = self.kernel.blur_radius_px(depth - focus);
@@ -1165,6 +1178,49 @@ mod tests {
             s / n
         };
         assert!(cx(&l) < 19.0 && cx(&r) > 21.0, "{} {}", cx(&l), cx(&r));
+    }
+
+    #[test]
+    fn dual_pixel_views_hold_half_the_light_with_coverage_normalisation() {
+        // The default configuration (coverage normalisation, mirrored border) on a textured
+        // two-depth scene: each view holds half of the image, the views sum to the full-pupil
+        // image, and an occluder hides the background in each view as in the full image.
+        let (w, h) = (48, 48);
+        let mut tex = GreyImage::filled(w, h, 0.0);
+        let mut depth = GreyImage::filled(w, h, 1.5);
+        for y in 0..h {
+            for x in 0..w {
+                *tex.get_mut(x, y) = 0.3 + 0.2 * (((x * 7 + y * 3) % 11) as f32 / 11.0);
+                if x >= 24 {
+                    *depth.get_mut(x, y) = 2.8;
+                }
+            }
+        }
+        let scene = Scene::new(tex, depth).unwrap();
+        let c = SimulatedCamera::new(
+            scene,
+            GeometricKernel::new(OpticsConfig::prototype()),
+            &calib(),
+            SimConfig {
+                noise: None,
+                ..SimConfig::default()
+            },
+        )
+        .unwrap();
+        let focus = GreyImage::filled(w, h, 2.0);
+        let full = c.render(&focus, PupilPart::Full).unwrap();
+        let l = c.render(&focus, PupilPart::Left).unwrap();
+        let r = c.render(&focus, PupilPart::Right).unwrap();
+        let mean = |im: &GreyImage| im.data.iter().map(|v| *v as f64).sum::<f64>() / im.data.len() as f64;
+        assert!((mean(&l) / mean(&full) - 0.5).abs() < 0.02, "{} vs {}", mean(&l), mean(&full));
+        assert!((mean(&r) / mean(&full) - 0.5).abs() < 0.02, "{} vs {}", mean(&r), mean(&full));
+        let worst = full
+            .data
+            .iter()
+            .zip(l.data.iter().zip(&r.data))
+            .map(|(f, (a, b))| ((f - a - b) / f).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 0.05, "views sum to the full image within {worst}");
     }
 
     #[test]
