@@ -1,7 +1,7 @@
 //! A dual-pixel simulated camera whose half-pupil views composite occlusions correctly.
 //!
-//! # Why not `SimConfig::dual_pixel`
-//! The layered simulator blurs each layer's colour *and* its alpha with the view's kernel. A
+//! # Why not `SimConfig::dual_pixel` (history: the simulator is fixed the same way now)
+//! The layered simulator blurred each layer's colour *and* its alpha with the view's kernel. A
 //! half-pupil kernel carries half the light (it sums to 0.5), so a view's layer alpha is 0.5
 //! inside an opaque object: the background then shows through a foreground object at half
 //! strength, and the coverage normalisation (default on) divides the 0.5 away, so each view
@@ -95,11 +95,9 @@ impl<K: BlurKernel> DualPixelCamera<K> {
 
     /// The noiseless view (`Left`/`Right`: half the light; `Full`: the whole image).
     pub fn render(&self, focus_map_d: &GreyImage, part: PupilPart) -> Result<GreyImage> {
-        let mut img = self.sim.render(focus_map_d, part)?;
-        if part != PupilPart::Full {
-            img.data.iter_mut().for_each(|v| *v *= 0.5);
-        }
-        Ok(img)
+        // The simulator's half-pupil views hold half the light themselves (since its
+        // dual-pixel fix); the kernel here already sums to one.
+        self.sim.render(focus_map_d, part)
     }
 }
 
@@ -114,8 +112,9 @@ impl<K: BlurKernel> Camera for DualPixelCamera<K> {
         let index = self.captures as u64;
         let mut views = Vec::with_capacity(2);
         for (part, s) in [(PupilPart::Left, 1u64), (PupilPart::Right, 2u64)] {
-            // Rendered at whole-pixel level: the photodiode's own full scale.
+            // At the photodiode's own full scale (the simulator returns half the light).
             let mut img = self.sim.render(focus_map_d, part)?;
+            img.data.iter_mut().for_each(|v| *v *= 2.0);
             if let Some(n) = &self.noise {
                 let half = NoiseModel {
                     full_well_e: n.full_well_e * 0.5,
