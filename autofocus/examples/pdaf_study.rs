@@ -5,9 +5,9 @@
 //! confident pixels, RMS update, status; then the dynamic-scene and failure-mode tables.
 
 use std::path::PathBuf;
+use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafParams};
-use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
 use svaf_autofocus::{metrics, scenes, GreyImage};
 use svaf_calib::calibration::Calibration;
@@ -73,25 +73,49 @@ fn main() {
         .nth(1)
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("../shared/data/scenes/robot"));
-    let nseg: usize = std::env::var("PDAF_SEG").ok().and_then(|s| s.parse().ok()).unwrap_or(600);
-    let p = PdafParams { regions: svaf_autofocus::regions::RegionParams { n_segments: nseg, ..Default::default() }, ..PdafParams::default() };
+    let nseg: usize = std::env::var("PDAF_SEG")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(600);
+    let p = PdafParams {
+        regions: svaf_autofocus::regions::RegionParams {
+            n_segments: nseg,
+            ..Default::default()
+        },
+        ..PdafParams::default()
+    };
     println!("| scene | start (D) | captures | depth RMSE (D) | RMSE confident (share) | RMS update (D) | regions / superpixels |");
     println!("| --- | --- | --- | --- | --- | --- | --- |");
     let only = std::env::var("PDAF_ONLY").unwrap_or_default();
     let want = |s: &str| only.is_empty() || s.contains(&only);
     if want("plane") {
         for (d, start) in [(3.2f32, 2.0), (1.3, 2.0), (3.6, 0.0), (0.4, 4.0)] {
-            study(&format!("plane 192x128 at {d} D"), scenes::tilted_plane(192, 128, d, d, 6), start, &p);
+            study(
+                &format!("plane 192x128 at {d} D"),
+                scenes::tilted_plane(192, 128, d, d, 6),
+                start,
+                &p,
+            );
         }
     }
     if want("tilted") {
         for start in [2.0, 0.0, 4.0] {
-            study("tilted plane 256x192 (1-3 D)", scenes::tilted_plane(256, 192, 1.0, 3.0, 4), start, &p);
+            study(
+                "tilted plane 256x192 (1-3 D)",
+                scenes::tilted_plane(256, 192, 1.0, 3.0, 4),
+                start,
+                &p,
+            );
         }
     }
     if want("step") {
         for start in [2.0, 0.0, 4.0] {
-            study("step edge 256x192 (0.8|3.1 D)", scenes::step_edge(256, 192, 0.8, 3.1, 5), start, &p);
+            study(
+                "step edge 256x192 (0.8|3.1 D)",
+                scenes::step_edge(256, 192, 0.8, 3.1, 5),
+                start,
+                &p,
+            );
         }
     }
     if want("robot") {

@@ -33,7 +33,10 @@ impl<K: BlurKernel> BlurKernel for WholeHalf<K> {
     fn kernel(&self, defocus_d: f64, ramp_cycles_per_px: f64, part: PupilPart) -> Kernel {
         let mut k = self.0.kernel(defocus_d, ramp_cycles_per_px, part);
         if part != PupilPart::Full {
-            let full = self.0.kernel(defocus_d, ramp_cycles_per_px, PupilPart::Full).sum();
+            let full = self
+                .0
+                .kernel(defocus_d, ramp_cycles_per_px, PupilPart::Full)
+                .sum();
             let s = k.sum();
             if s > 0.0 && full > 0.0 {
                 let f = (full / s) as f32;
@@ -130,7 +133,12 @@ impl<K: BlurKernel> Camera for DualPixelCamera<K> {
         let image = GreyImage {
             width: left.width,
             height: left.height,
-            data: left.data.iter().zip(&right.data).map(|(a, b)| a + b).collect(),
+            data: left
+                .data
+                .iter()
+                .zip(&right.data)
+                .map(|(a, b)| a + b)
+                .collect(),
         };
         self.captures += 1;
         Ok(Capture {

@@ -26,8 +26,7 @@ use svaf_calib::calibration::{Calibration, Estimate};
 use svaf_model::psf::geometric::GeometricPsf;
 use svaf_model::psf::relay::{physical_focus_gain, RelayChain};
 use svaf_model::{
-    Frame, ModelError, OpticsConfig, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams,
-    View,
+    Frame, ModelError, OpticsConfig, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View,
 };
 
 /// Which model level.
@@ -170,27 +169,25 @@ impl BlurKernel for ModelKernel {
     fn kernel(&self, defocus_d: f64, ramp_cycles_per_px: f64, part: PupilPart) -> Kernel {
         let n = self.crop;
         let half = (n as i64 - 1) / 2;
-        let res = self
-            .psf(defocus_d, ramp_cycles_per_px, part)
-            .and_then(|p| {
-                // Light lost outside the crop would be hidden by the normalisation: refuse.
-                let sum: f64 = p.iter().sum();
-                let expect = self.throughput(ramp_cycles_per_px)
-                    * if part == PupilPart::Full { 1.0 } else { 0.5 };
-                if sum < 0.95 * expect {
-                    Err(ModelError::OutOfRange {
-                        name: "defocus_d (PSF crop)".into(),
-                        got: defocus_d,
-                        expected: format!(
-                            "a blur inside the {n}x{n} crop (it holds {:.3} of the light, \
+        let res = self.psf(defocus_d, ramp_cycles_per_px, part).and_then(|p| {
+            // Light lost outside the crop would be hidden by the normalisation: refuse.
+            let sum: f64 = p.iter().sum();
+            let expect = self.throughput(ramp_cycles_per_px)
+                * if part == PupilPart::Full { 1.0 } else { 0.5 };
+            if sum < 0.95 * expect {
+                Err(ModelError::OutOfRange {
+                    name: "defocus_d (PSF crop)".into(),
+                    got: defocus_d,
+                    expected: format!(
+                        "a blur inside the {n}x{n} crop (it holds {:.3} of the light, \
                              expected {:.3})",
-                            sum, expect
-                        ),
-                    })
-                } else {
-                    Ok(p)
-                }
-            });
+                        sum, expect
+                    ),
+                })
+            } else {
+                Ok(p)
+            }
+        });
         match res {
             Ok(p) => {
                 let full_sum: f64 = match part {
@@ -271,7 +268,10 @@ mod tests {
                 };
                 let kg = g.kernel(d, r, PupilPart::Full);
                 let (a, b) = (m2(&k), m2(&kg));
-                assert!((a / b - 1.0).abs() < 0.2, "{level:?} d {d}: rms radius {a} vs {b}");
+                assert!(
+                    (a / b - 1.0).abs() < 0.2,
+                    "{level:?} d {d}: rms radius {a} vs {b}"
+                );
             }
         }
     }

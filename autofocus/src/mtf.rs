@@ -130,13 +130,19 @@ mod tests {
 
     #[test]
     fn a_known_sinusoid_has_its_modulation() {
-        for (f, a, b, phase) in [(0.05, 0.5, 0.2, 0.3), (0.21, 0.3, 0.1, 1.7), (0.4, 0.6, 0.5, 0.0)]
-        {
+        for (f, a, b, phase) in [
+            (0.05, 0.5, 0.2, 0.3),
+            (0.21, 0.3, 0.1, 1.7),
+            (0.4, 0.6, 0.5, 0.0),
+        ] {
             let p: Vec<f64> = (0..77)
                 .map(|x| a + b * (2.0 * std::f64::consts::PI * f * x as f64 + phase).cos())
                 .collect();
             let (ma, mb) = fit_sinusoid(&p, f);
-            assert!((ma - a).abs() < 1e-12 && (mb - b).abs() < 1e-12, "{f}: {ma} {mb}");
+            assert!(
+                (ma - a).abs() < 1e-12 && (mb - b).abs() < 1e-12,
+                "{f}: {ma} {mb}"
+            );
         }
     }
 

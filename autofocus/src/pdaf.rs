@@ -431,7 +431,11 @@ impl PdafLoop {
             noise_sigma: Some(sigma),
             ..p.disparity
         };
-        let kept = if p.resegment { None } else { self.regions.clone() };
+        let kept = if p.resegment {
+            None
+        } else {
+            self.regions.clone()
+        };
         let (seg, est, n_super, t1, t2) = if let Some((seg, n_super)) = kept {
             let t1 = Instant::now();
             let est = self.estimator.estimate(left, right, &seg, &dp)?;
@@ -538,8 +542,7 @@ impl PdafLoop {
                 delta = delta.clamp(-p.max_step_d, p.max_step_d);
             }
             let prev = sum_prev[r] / c;
-            if prev * delta < 0.0 && delta.abs() > 0.5 * prev.abs() && delta.abs() > p.tolerance_d
-            {
+            if prev * delta < 0.0 && delta.abs() > 0.5 * prev.abs() && delta.abs() > p.tolerance_d {
                 fl[r] |= flags::OSCILLATING;
                 delta *= 0.5;
             }
@@ -686,9 +689,7 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
 ) -> Result<Vec<FrameReport>> {
     let mut out: Vec<FrameReport> = Vec::new();
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
-        let focus_rmse_d = truth
-            .as_ref()
-            .map(|t| crate::metrics::rmse(&lp.focus_d, t));
+        let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&lp.focus_d, t));
         let s = lp.step(&mut cam)?;
         let estimate_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&s.depth_d, t));
         let over = !(s.rms_update_d <= lp.params.lag_tolerance_d);
@@ -736,13 +737,17 @@ pub fn moving_square(
             Some((i, j)) => fg.get(i, j),
             None => bg.get(x, y),
         }),
-        depth_d: GreyImage::from_fn(w, h, |x, y| {
-            if inside(x, y).is_some() {
-                obj_d
-            } else {
-                bg_d
-            }
-        }),
+        depth_d: GreyImage::from_fn(
+            w,
+            h,
+            |x, y| {
+                if inside(x, y).is_some() {
+                    obj_d
+                } else {
+                    bg_d
+                }
+            },
+        ),
     }
 }
 

@@ -149,8 +149,8 @@ pub fn merge(
             if (mean[a] - mean[b]).abs() > p.merge_brightness_tol * level {
                 continue;
             }
-            let tol = p.merge_disparity_tol_px
-                + 2.0 * (ea.sigma_px.powi(2) + eb.sigma_px.powi(2)).sqrt();
+            let tol =
+                p.merge_disparity_tol_px + 2.0 * (ea.sigma_px.powi(2) + eb.sigma_px.powi(2)).sqrt();
             if (ea.disparity_px - eb.disparity_px).abs() > tol {
                 continue;
             }

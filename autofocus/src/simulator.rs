@@ -1211,9 +1211,20 @@ mod tests {
         let full = c.render(&focus, PupilPart::Full).unwrap();
         let l = c.render(&focus, PupilPart::Left).unwrap();
         let r = c.render(&focus, PupilPart::Right).unwrap();
-        let mean = |im: &GreyImage| im.data.iter().map(|v| *v as f64).sum::<f64>() / im.data.len() as f64;
-        assert!((mean(&l) / mean(&full) - 0.5).abs() < 0.02, "{} vs {}", mean(&l), mean(&full));
-        assert!((mean(&r) / mean(&full) - 0.5).abs() < 0.02, "{} vs {}", mean(&r), mean(&full));
+        let mean =
+            |im: &GreyImage| im.data.iter().map(|v| *v as f64).sum::<f64>() / im.data.len() as f64;
+        assert!(
+            (mean(&l) / mean(&full) - 0.5).abs() < 0.02,
+            "{} vs {}",
+            mean(&l),
+            mean(&full)
+        );
+        assert!(
+            (mean(&r) / mean(&full) - 0.5).abs() < 0.02,
+            "{} vs {}",
+            mean(&r),
+            mean(&full)
+        );
         let worst = full
             .data
             .iter()

@@ -35,11 +35,20 @@ fn grid(w: usize, h: usize, bw: usize, bh: usize) -> Segmentation {
 
 fn dual_camera(scene: Scene, noise: bool) -> DualPixelCamera<GeometricKernel> {
     let cfg = SimConfig {
-        noise: if noise { Some(Default::default()) } else { None },
+        noise: if noise {
+            Some(Default::default())
+        } else {
+            None
+        },
         ..SimConfig::default()
     };
-    DualPixelCamera::new(scene, GeometricKernel::new(OpticsConfig::prototype()), &calib(), cfg)
-        .unwrap()
+    DualPixelCamera::new(
+        scene,
+        GeometricKernel::new(OpticsConfig::prototype()),
+        &calib(),
+        cfg,
+    )
+    .unwrap()
 }
 
 /// A band-limited texture evaluated exactly at any x: sum of sinusoids below 0.35 cycles/px.
@@ -148,7 +157,12 @@ fn sign_convention_matches_the_simulator() {
             ..Default::default()
         };
         let e = Pyramid
-            .estimate(cap.left.as_ref().unwrap(), cap.right.as_ref().unwrap(), &seg, &p)
+            .estimate(
+                cap.left.as_ref().unwrap(),
+                cap.right.as_ref().unwrap(),
+                &seg,
+                &p,
+            )
             .unwrap();
         let want = gain().px_per_d_at_focus(focus as f64) * (depth - focus) as f64;
         assert!(
@@ -286,6 +300,12 @@ fn dual_pixel_views_sum_to_the_image_and_carry_half_the_light() {
 #[test]
 fn regions_follow_the_capture() {
     let img = scenes::texture(64, 48, 1);
-    let seg = regions::superpixels(&img, &RegionParams { n_segments: 10, ..Default::default() });
+    let seg = regions::superpixels(
+        &img,
+        &RegionParams {
+            n_segments: 10,
+            ..Default::default()
+        },
+    );
     assert!(seg.n_labels >= 4);
 }

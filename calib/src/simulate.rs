@@ -323,8 +323,8 @@ impl<'a> Digitiser<'a> {
                 } else {
                     0.0
                 };
-                let mut adu =
-                    (photons + self.read.sample(rng)) / self.d.gain_e_per_adu + self.d.dark_offset_adu;
+                let mut adu = (photons + self.read.sample(rng)) / self.d.gain_e_per_adu
+                    + self.d.dark_offset_adu;
                 if self.hot.contains(&i) {
                     adu = self.full;
                 }

@@ -98,7 +98,11 @@ fn quick_report_matches_its_csvs_and_is_finite() {
             assert_eq!(row.len(), csv[0].len(), "{name} row {r}: ragged");
             for (c, cell) in row.iter().enumerate() {
                 if is_number(cell) {
-                    let v: f64 = if cell == "inf" { f64::INFINITY } else { cell.parse().unwrap() };
+                    let v: f64 = if cell == "inf" {
+                        f64::INFINITY
+                    } else {
+                        cell.parse().unwrap()
+                    };
                     // The only infinite value allowed: a PSNR of identical images.
                     assert!(
                         v.is_finite() || (v == f64::INFINITY && csv[0][c].contains("psnr")),
@@ -134,7 +138,11 @@ fn quick_report_matches_its_csvs_and_is_finite() {
                 .map(|r| r[4].parse().unwrap())
                 .collect();
             assert_eq!(want.len(), 1, "{fam} {cap} {scene}");
-            assert!((v - want[0]).abs() < 0.006, "{fam} {cap} {scene}: {v} vs {}", want[0]);
+            assert!(
+                (v - want[0]).abs() < 0.006,
+                "{fam} {cap} {scene}: {v} vs {}",
+                want[0]
+            );
         }
         let mean: f64 = row[2].parse().unwrap();
         assert!(
@@ -143,7 +151,14 @@ fn quick_report_matches_its_csvs_and_is_finite() {
         );
     }
     // Section 1 has every method family, PDAF included.
-    for fam in ["PDAF", "CDAF 3-capture", "CDAF 2-capture", "focal stack", "focal sweep", "small aperture"] {
+    for fam in [
+        "PDAF",
+        "CDAF 3-capture",
+        "CDAF 2-capture",
+        "focal stack",
+        "focal sweep",
+        "small aperture",
+    ] {
         assert!(summary.iter().any(|r| r[0] == fam), "{fam} missing");
     }
     // Charts referenced by the report exist and decode.

@@ -83,7 +83,9 @@ pub fn keys_integral(t: f64) -> f64 {
     } else if x <= 1.0 {
         (a + 2.0) * x.powi(4) / 4.0 - (a + 3.0) * x.powi(3) / 3.0 + x
     } else {
-        let f = |s: f64| a * s.powi(4) / 4.0 - 5.0 * a * s.powi(3) / 3.0 + 4.0 * a * s * s - 4.0 * a * s;
+        let f = |s: f64| {
+            a * s.powi(4) / 4.0 - 5.0 * a * s.powi(3) / 3.0 + 4.0 * a * s * s - 4.0 * a * s
+        };
         (a + 2.0) / 4.0 - (a + 3.0) / 3.0 + 1.0 + f(x) - f(1.0)
     };
     if t >= 0.0 {

@@ -114,7 +114,11 @@ mod tests {
             optics: OpticsConfig::prototype(),
             calib: Calibration::nominal(OpticsConfig::prototype(), 2.0),
             config: SimConfig {
-                noise: if noise { Some(Default::default()) } else { None },
+                noise: if noise {
+                    Some(Default::default())
+                } else {
+                    None
+                },
                 ..SimConfig::default()
             },
         }
@@ -145,7 +149,11 @@ mod tests {
             .iter()
             .filter(|&&d| (d - 2.5).abs() < 1e-6)
             .count();
-        assert_eq!(picked_right, 64 * 48, "every pixel from the in-focus capture");
+        assert_eq!(
+            picked_right,
+            64 * 48,
+            "every pixel from the in-focus capture"
+        );
         assert!(crate::metrics::rmse(&out.all_in_focus, &sharp) < 1e-7);
     }
 
@@ -154,8 +162,16 @@ mod tests {
         // Left half sharp in capture 0, right half sharp in capture 1.
         let t = crate::scenes::texture(40, 20, 5);
         let blur = box_blur(&t, 3);
-        let a = GreyImage::from_fn(40, 20, |x, y| if x < 20 { t.get(x, y) } else { blur.get(x, y) });
-        let b = GreyImage::from_fn(40, 20, |x, y| if x < 20 { blur.get(x, y) } else { t.get(x, y) });
+        let a = GreyImage::from_fn(
+            40,
+            20,
+            |x, y| if x < 20 { t.get(x, y) } else { blur.get(x, y) },
+        );
+        let b = GreyImage::from_fn(
+            40,
+            20,
+            |x, y| if x < 20 { blur.get(x, y) } else { t.get(x, y) },
+        );
         let (m, idx) = merge(&[a, b], 2);
         for y in 0..20 {
             for x in [0usize, 5, 15, 25, 35, 39] {

@@ -56,8 +56,16 @@ pub fn sweep_kernel(
         .collect();
     let min_dx = ks.iter().map(|k| k.min_dx).min().unwrap_or(0);
     let min_dy = ks.iter().map(|k| k.min_dy).min().unwrap_or(0);
-    let max_dx = ks.iter().map(|k| k.min_dx + k.width as i64).max().unwrap_or(1);
-    let max_dy = ks.iter().map(|k| k.min_dy + k.height as i64).max().unwrap_or(1);
+    let max_dx = ks
+        .iter()
+        .map(|k| k.min_dx + k.width as i64)
+        .max()
+        .unwrap_or(1);
+    let max_dy = ks
+        .iter()
+        .map(|k| k.min_dy + k.height as i64)
+        .max()
+        .unwrap_or(1);
     let (w, h) = ((max_dx - min_dx) as usize, (max_dy - min_dy) as usize);
     let mut data = vec![0.0f64; w * h];
     for k in &ks {
@@ -172,7 +180,10 @@ pub fn wiener_deconvolve(img: &GreyImage, k: &Kernel, lambda: f64) -> GreyImage 
         (if p < n { p } else { 2 * n - 1 - p }) as usize
     };
     let padded = GreyImage::from_fn(w + 2 * m, h + 2 * m, |x, y| {
-        img.get(mirror(x as i64 - m as i64, w), mirror(y as i64 - m as i64, h))
+        img.get(
+            mirror(x as i64 - m as i64, w),
+            mirror(y as i64 - m as i64, h),
+        )
     });
     wiener_circular(&padded, k, lambda).crop(m, m, w, h)
 }
@@ -208,10 +219,16 @@ impl AllInFocusMethod for FocalSweep {
         if let Some(noise) = &setup.config.noise {
             apply_noise(&mut y, noise, setup.config.seed, 0x5EE9);
         }
-        let k = sweep_kernel(&cam.kernel, 0.5 * (lo + hi), &foci, &|f| cam.ramp_for_focus(f));
+        let k = sweep_kernel(&cam.kernel, 0.5 * (lo + hi), &foci, &|f| {
+            cam.ramp_for_focus(f)
+        });
         let sigma = estimate_noise_sigma(&y);
         let mean = y.mean();
-        let var = y.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>()
+        let var = y
+            .data
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
             / y.data.len().max(1) as f64;
         let lambda = (sigma * sigma / var.max(1e-12)).max(1e-6);
         Ok(AifResult {

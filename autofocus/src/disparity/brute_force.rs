@@ -66,9 +66,7 @@ impl DisparityEstimator for BruteForce {
                         let better = match best {
                             None => true,
                             Some((kb, cb)) => {
-                                c < cb
-                                    || (c == cb
-                                        && (k as i64 - m).abs() < (kb as i64 - m).abs())
+                                c < cb || (c == cb && (k as i64 - m).abs() < (kb as i64 - m).abs())
                             }
                         };
                         if better {

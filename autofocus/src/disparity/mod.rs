@@ -258,7 +258,9 @@ mod tests {
         let (w, h) = (160, 96);
         let tex = scenes::texture(w, h, 3);
         let seg = grid(w, h, 40, 48);
-        let shifts: Vec<i64> = (0..seg.n_labels as i64).map(|i| (i * 7 % 23) - 11).collect();
+        let shifts: Vec<i64> = (0..seg.n_labels as i64)
+            .map(|i| (i * 7 % 23) - 11)
+            .collect();
         let (l, r) = shifted_pair(&tex, &seg, &shifts);
         let p = DisparityParams {
             max_disparity_px: 16,

@@ -139,7 +139,9 @@ fn offset_costs(
         })
         .collect();
     let mut it = parts.into_iter();
-    let (mut sum, mut cnt) = it.next().unwrap_or_else(|| (vec![0.0; nr * nk], vec![0; nr * nk]));
+    let (mut sum, mut cnt) = it
+        .next()
+        .unwrap_or_else(|| (vec![0.0; nr * nk], vec![0; nr * nk]));
     for (s, c) in it {
         sum.iter_mut().zip(s).for_each(|(a, b)| *a += b);
         cnt.iter_mut().zip(c).for_each(|(a, b)| *a += b);
@@ -166,7 +168,13 @@ impl Costs<'_> {
         let i = r * self.nk + k as usize;
         (self.cnt[i] > 0).then(|| {
             self.sum[i] / self.cnt[i] as f64
-                + prior((centre - self.hw + k) as f64, self.lim, self.sigma, n, self.weight)
+                + prior(
+                    (centre - self.hw + k) as f64,
+                    self.lim,
+                    self.sigma,
+                    n,
+                    self.weight,
+                )
         })
     }
 
@@ -333,7 +341,15 @@ impl DisparityEstimator for Pyramid {
                     .collect()
             };
             let nk = (2 * hw + 1) as usize;
-            let sp = SearchLevel { lv, nr, hw, lim, sigma: sig_k, n_k: &n_k, prior: p.prior };
+            let sp = SearchLevel {
+                lv,
+                nr,
+                hw,
+                lim,
+                sigma: sig_k,
+                n_k: &n_k,
+                prior: p.prior,
+            };
             let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres);
             if k == 0 && kmax > 0 {
                 // Second hypothesis: the basin around zero (the focus the loop just set). A
@@ -406,7 +422,8 @@ impl DisparityEstimator for Pyramid {
                                     let i = r * nk + k as usize;
                                     return (cnt[i] > 0).then(|| sum[i] / cnt[i] as f64);
                                 }
-                                let o = super::SPAN_OFFSETS.iter().position(|&o| o == d - fin[r])?;
+                                let o =
+                                    super::SPAN_OFFSETS.iter().position(|&o| o == d - fin[r])?;
                                 let i = r * no + o;
                                 (sc[i] > 0).then(|| ss[i] / sc[i] as f64)
                             };

@@ -177,9 +177,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             "Step edge {w}x{h} (0.8 | 3.1 D), noise seed 4. CDAF default: {seg0} superpixels, \
              Tenengrad, {} iterations; PDAF default: {} superpixels, pyramid estimator, up to {} \
              captures. Times are single runs on a shared 2-core machine (simulation excluded).",
-            base.iterations,
-            pbase.regions.n_segments,
-            pbase.max_captures
+            base.iterations, pbase.regions.n_segments, pbase.max_captures
         ),
         charts: vec![(
             "af_time_vs_accuracy.png".into(),

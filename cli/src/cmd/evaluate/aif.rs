@@ -55,7 +55,10 @@ pub fn scenes(ctx: &Ctx) -> Result<(Vec<(String, Scene)>, Vec<String>)> {
         )),
     }
     let (w, h) = if q { (96, 72) } else { (256, 192) };
-    v.push(("tilted plane".into(), scenes::tilted_plane(w, h, 1.0, 3.0, 11)));
+    v.push((
+        "tilted plane".into(),
+        scenes::tilted_plane(w, h, 1.0, 3.0, 11),
+    ));
     v.push(("step edge".into(), scenes::step_edge(w, h, 0.8, 3.1, 12)));
     let t = if q { 96 } else { 224 };
     v.push(("textureless".into(), scenes::textureless(t, t, 13).0));
@@ -120,7 +123,12 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut by_key: BTreeMap<(String, String, String, usize), Vec<(f64, f64)>> = BTreeMap::new();
     for r in &rows {
         by_key
-            .entry((r.family.clone(), r.method.clone(), r.scene.clone(), r.captures))
+            .entry((
+                r.family.clone(),
+                r.method.clone(),
+                r.scene.clone(),
+                r.captures,
+            ))
             .or_default()
             .push((r.psnr, r.ssim));
     }
@@ -144,7 +152,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut fam_points: BTreeMap<String, Vec<(usize, f64, f64)>> = BTreeMap::new();
     let mut groups: BTreeMap<(String, usize), Vec<&Row>> = BTreeMap::new();
     for r in &rows {
-        groups.entry((r.family.clone(), r.captures)).or_default().push(r);
+        groups
+            .entry((r.family.clone(), r.captures))
+            .or_default()
+            .push(r);
     }
     for ((fam, cap), g) in &groups {
         let n = g.len() as f64;
@@ -152,11 +163,18 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         let ms = g.iter().map(|r| r.ssim).sum::<f64>() / n;
         let mut row = vec![fam.clone(), cap.to_string(), f(mp, 2), f(ms, 3)];
         for sn in &scene_names {
-            let v: Vec<f64> = g.iter().filter(|r| &r.scene == sn).map(|r| r.psnr).collect();
+            let v: Vec<f64> = g
+                .iter()
+                .filter(|r| &r.scene == sn)
+                .map(|r| r.psnr)
+                .collect();
             row.push(f(v.iter().sum::<f64>() / v.len().max(1) as f64, 2));
         }
         summary.push(row);
-        fam_points.entry(fam.clone()).or_default().push((*cap, mp, ms));
+        fam_points
+            .entry(fam.clone())
+            .or_default()
+            .push((*cap, mp, ms));
     }
     let mut psnr_series = vec![];
     let mut ssim_series = vec![];
@@ -204,7 +222,11 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     findings.push(format!(
         "Ordering by the best mean PSNR each method reaches: {}.",
         best.iter()
-            .map(|(fam, cap, p, s)| format!("{fam} {} dB / SSIM {} ({cap} photos)", f(*p, 2), f(*s, 3)))
+            .map(|(fam, cap, p, s)| format!(
+                "{fam} {} dB / SSIM {} ({cap} photos)",
+                f(*p, 2),
+                f(*s, 3)
+            ))
             .collect::<Vec<_>>()
             .join(" > ")
     ));
@@ -243,8 +265,16 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     findings.push(format!(
         "The paper found phase-based best, then contrast-based and the focal stack, focal sweep \
          worst. Agreeing pairs (best points): {}. Disagreeing: {}.",
-        if agree.is_empty() { "none".to_string() } else { agree.join("; ") },
-        if disagree.is_empty() { "none".to_string() } else { disagree.join("; ") },
+        if agree.is_empty() {
+            "none".to_string()
+        } else {
+            agree.join("; ")
+        },
+        if disagree.is_empty() {
+            "none".to_string()
+        } else {
+            disagree.join("; ")
+        },
     ));
     findings.push(
         "Why, from the mechanisms simulated here: PDAF measures defocus directly from one \
@@ -259,7 +289,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let same_budget: Vec<String> = [3usize, 5, 9, 15]
         .iter()
         .filter_map(|&n| {
-            let c = fam_points.get("CDAF 3-capture")?.iter().find(|p| p.0 == n)?;
+            let c = fam_points
+                .get("CDAF 3-capture")?
+                .iter()
+                .find(|p| p.0 == n)?;
             let s = fam_points.get("focal stack")?.iter().find(|p| p.0 == n)?;
             Some(format!(
                 "{n} photos: CDAF {} dB vs stack {} dB",
@@ -294,8 +327,16 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             seeds
         ),
         charts: vec![
-            ("aif_psnr.png".into(), chart_psnr, "AIF PSNR vs photos".into()),
-            ("aif_ssim.png".into(), chart_ssim, "AIF SSIM vs photos".into()),
+            (
+                "aif_psnr.png".into(),
+                chart_psnr,
+                "AIF PSNR vs photos".into(),
+            ),
+            (
+                "aif_ssim.png".into(),
+                chart_ssim,
+                "AIF SSIM vs photos".into(),
+            ),
         ],
         tables: vec![summary],
         raw: vec![raw],

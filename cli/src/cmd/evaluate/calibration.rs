@@ -167,7 +167,13 @@ fn configs(quick: bool) -> Vec<Config> {
     ];
     for it in [10, 20] {
         v.push(c("z5-11", z511.clone(), SolverKind::Lbfgs, "lbfgs", it));
-        v.push(c("z5-11", z511.clone(), SolverKind::NloptLbfgs, "nlopt-lbfgs", it));
+        v.push(c(
+            "z5-11",
+            z511.clone(),
+            SolverKind::NloptLbfgs,
+            "nlopt-lbfgs",
+            it,
+        ));
     }
     v
 }
@@ -178,8 +184,18 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut raw = Table::new(
         "calibration_fits",
         &[
-            "seed", "rung", "solver", "max_iters", "iterations", "fit_s", "chi2_dof",
-            "parameter", "estimate", "truth", "crb", "z",
+            "seed",
+            "rung",
+            "solver",
+            "max_iters",
+            "iterations",
+            "fit_s",
+            "chi2_dof",
+            "parameter",
+            "estimate",
+            "truth",
+            "crb",
+            "z",
         ],
     );
     // (config index) -> per seed (seconds, rms z, |gain z|, chi2)
@@ -188,7 +204,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let total = (seeds.len() * (cfgs.len() + 1)) as f64;
     let mut done = 0.0;
     for &seed in &seeds {
-        ctx.progress(done / total, &format!("2: seed {seed}, simulate + reference"));
+        ctx.progress(
+            done / total,
+            &format!("2: seed {seed}, simulate + reference"),
+        );
         let s = study_stack(ctx, seed)?;
         let crb = crb_reference(&s)?;
         crb_gain.push(crb.get("focus_gain_d_per_cpx").copied().unwrap_or(f64::NAN));
@@ -196,7 +215,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         for (k, c) in cfgs.iter().enumerate() {
             ctx.progress(
                 done / total,
-                &format!("2: seed {seed}, {} {} {}", c.rung, c.solver_name, c.max_iters),
+                &format!(
+                    "2: seed {seed}, {} {} {}",
+                    c.rung, c.solver_name, c.max_iters
+                ),
             );
             let opts = s.options(c.noll.clone(), c.solver, c.max_iters);
             let res = fit_stack(s.stack.clone(), &opts, Arc::new(|_, _| {}))
@@ -239,7 +261,12 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut table = Table::new(
         "calibration_summary",
         &[
-            "rung", "solver", "max_iters", "median_fit_s", "median_rms_z", "median_abs_gain_z",
+            "rung",
+            "solver",
+            "max_iters",
+            "median_fit_s",
+            "median_rms_z",
+            "median_abs_gain_z",
             "median_chi2_dof",
         ],
     );

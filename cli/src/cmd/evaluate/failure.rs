@@ -61,10 +61,19 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let total = (ranges.len() * wells.len() * contrasts.len()) as f64;
     let mut done = 0.0;
     for (ri, &range) in ranges.iter().enumerate() {
-        let base = scenes::tilted_plane(w, h, (2.0 - range / 2.0) as f32, (2.0 + range / 2.0) as f32, 31);
+        let base = scenes::tilted_plane(
+            w,
+            h,
+            (2.0 - range / 2.0) as f32,
+            (2.0 + range / 2.0) as f32,
+            31,
+        );
         for (wi, &well) in wells.iter().enumerate() {
             for (ci, &c) in contrasts.iter().enumerate() {
-                ctx.progress(0.8 * done / total, &format!("4: range {range} D, well {well}, contrast {c}"));
+                ctx.progress(
+                    0.8 * done / total,
+                    &format!("4: range {range} D, well {well}, contrast {c}"),
+                );
                 let tex = GreyImage {
                     data: base
                         .texture
@@ -194,7 +203,13 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     };
     let mut conv = Table::new(
         "failure_calibration",
-        &["distance", "trials", "converged", "success_rate", "median_iterations"],
+        &[
+            "distance",
+            "trials",
+            "converged",
+            "success_rate",
+            "median_iterations",
+        ],
     );
     let mut pts = vec![];
     for (di, &r) in dists.iter().enumerate() {

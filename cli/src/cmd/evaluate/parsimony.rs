@@ -107,12 +107,8 @@ fn surfaces(scene: &Scene, quick: bool) -> Vec<(&'static str, usize, GreyImage)>
         .into_iter()
         .map(|v| if v.is_empty() { 0.0 } else { median_f32(v) })
         .collect();
-    let sp = GreyImage::from_vec(
-        w,
-        h,
-        seg.labels.iter().map(|&l| med[l as usize]).collect(),
-    )
-    .expect("size");
+    let sp = GreyImage::from_vec(w, h, seg.labels.iter().map(|&l| med[l as usize]).collect())
+        .expect("size");
     vec![
         ("one plane", 1, plane),
         ("tilted plane", 3, poly_fit(d, 1)),
@@ -162,7 +158,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut findings = notes;
     let mut surf_series: Vec<Series> = vec![];
     for (k, (name, scene)) in sc.iter().enumerate() {
-        ctx.progress(0.6 * k as f64 / sc.len() as f64, &format!("6: surfaces, {name}"));
+        ctx.progress(
+            0.6 * k as f64 / sc.len() as f64,
+            &format!("6: surfaces, {name}"),
+        );
         let s = setup(scene.clone(), 3);
         let oracle = s.oracle()?;
         let (lo, hi) = s.config.working_range_d;
@@ -183,10 +182,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         }
         surf_series.push(Series::line(
             name.clone(),
-            res.iter()
-                .take(4)
-                .map(|r| (r.1 as f64, r.2))
-                .collect(),
+            res.iter().take(4).map(|r| (r.1 as f64, r.2)).collect(),
         ));
         let four = &res[..4];
         let best = four
@@ -257,7 +253,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let focus_list = [2.0, 1.8];
     let mut level_rows = vec![];
     for (fi, &focus) in focus_list.iter().enumerate() {
-        ctx.progress(0.6 + 0.4 * fi as f64 / 2.0, &format!("6: PSF levels, focus {focus} D"));
+        ctx.progress(
+            0.6 + 0.4 * fi as f64 / 2.0,
+            &format!("6: PSF levels, focus {focus} D"),
+        );
         let (ref_img, ref_t) = level_capture(&scene, mk(Level::Relay)?, &calib, focus)?;
         let ref_sharp = metrics::psnr(&ref_img, &sharp, 1.0);
         let mut caps: Vec<(String, GreyImage, f64)> = vec![];
@@ -307,7 +306,11 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             .all(|r| r.2.abs() <= 0.5)
     });
     let mean_t = |n: &str| {
-        let v: Vec<f64> = level_rows.iter().filter(|r| r.1 == n).map(|r| r.3).collect();
+        let v: Vec<f64> = level_rows
+            .iter()
+            .filter(|r| r.1 == n)
+            .map(|r| r.3)
+            .collect();
         v.iter().sum::<f64>() / v.len().max(1) as f64
     };
     let ref_t = level_rows.iter().map(|r| r.4).sum::<f64>() / level_rows.len().max(1) as f64;

@@ -30,7 +30,12 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let (freqs, strip, band, margin): (Vec<f64>, usize, usize, usize) = if ctx.quick {
         (vec![0.03, 0.1, 0.25], 48, 32, 6)
     } else {
-        (vec![0.02, 0.04, 0.06, 0.09, 0.13, 0.18, 0.25, 0.35], 96, 40, 8)
+        (
+            vec![0.02, 0.04, 0.06, 0.09, 0.13, 0.18, 0.25, 0.35],
+            96,
+            40,
+            8,
+        )
     };
     let depths = [1.0, 2.0, 3.0];
     let (scene, patches) = bar_target(strip, band, &freqs, &depths, margin);
@@ -60,7 +65,12 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let mut curves: BTreeMap<(usize, String), Vec<(f64, f64)>> = BTreeMap::new();
     for (name, img) in &results {
         for (p, m) in patches.iter().zip(mtf(img, &patches)) {
-            raw.push(vec![name.clone(), f(p.depth_d, 1), f(p.freq_cpp, 3), f(m, 4)]);
+            raw.push(vec![
+                name.clone(),
+                f(p.depth_d, 1),
+                f(p.freq_cpp, 3),
+                f(m, 4),
+            ]);
             let di = depths.iter().position(|d| *d == p.depth_d).expect("depth");
             curves
                 .entry((di, name.clone()))
@@ -96,7 +106,11 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         let mean = acc / depths.len() as f64;
         row.push(f(mean, 3));
         let res = highest_at_least(&worst, 0.5);
-        row.push(if res.is_finite() { f(res, 3) } else { "none".into() });
+        row.push(if res.is_finite() {
+            f(res, 3)
+        } else {
+            "none".into()
+        });
         means.push((name.clone(), mean));
         table.push(row);
     }
