@@ -23,7 +23,7 @@ fn camera(scene: Scene, noise: Option<NoiseModel>, seed: u64) -> DualPixelCamera
             dual_pixel: true,
             noise,
             seed,
-            normalize_coverage: std::env::var("PDAF_NORM").is_ok(),
+            normalize_coverage: std::env::var("PDAF_NONORM").is_err(),
             ..SimConfig::default()
         },
     )
@@ -80,6 +80,7 @@ fn main() {
     let p = PdafParams {
         regions: svaf_autofocus::regions::RegionParams {
             n_segments: nseg,
+            merge: std::env::var("PDAF_NOMERGE").is_err(),
             ..Default::default()
         },
         ..PdafParams::default()

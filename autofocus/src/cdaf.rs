@@ -544,10 +544,17 @@ mod tests {
         };
         let (c_flat, c_tex) = (mean(true), mean(false));
         assert!(c_flat < 0.6 * c_tex, "flat {c_flat} vs textured {c_tex}");
-        // Depth in flat areas stays within the scene's range (no wild values).
+        // Depth in flat areas stays near the scene's range (no wild values). Flat regions take
+        // their neighbours' depths, and a textured neighbour beside an occluding edge can itself
+        // be off by up to ~0.5 D: with the destination focus (optics.md s. 1) the nearer
+        // object's defocused light bleeds over it and shifts its contrast peak.
         for (i, &d) in out.depth_d.data.iter().enumerate() {
             if flat[i] {
-                assert!((0.9..=3.1).contains(&d), "flat pixel depth {d}");
+                assert!(
+                    (0.4..=3.6).contains(&d),
+                    "flat pixel {i} depth {d} confidence {}",
+                    out.confidence.data[i]
+                );
             }
         }
     }

@@ -162,6 +162,18 @@ impl BlurKernel for GeometricKernel {
             let dy = (j as i64 + min_dy) as f64;
             for i in 0..width {
                 let dx = (i as i64 + min_dx) as f64;
+                // The aperture (and each half of it) is convex: a pixel whose four corners lie
+                // inside it is inside it whole.
+                let corner =
+                    |ux: f64, uy: f64| self.in_aperture(ux * inv, (uy - tilt) * inv, s, part);
+                if corner(dx - 0.5, dy - 0.5)
+                    && corner(dx + 0.5, dy - 0.5)
+                    && corner(dx - 0.5, dy + 0.5)
+                    && corner(dx + 0.5, dy + 0.5)
+                {
+                    data[j * width + i] = ((ns * ns) as f64 * w_sample) as f32;
+                    continue;
+                }
                 let mut count = 0u32;
                 for b in 0..ns {
                     let uy = dy - 0.5 + (b as f64 + 0.5) * step;

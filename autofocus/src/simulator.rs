@@ -1,16 +1,26 @@
 //! Simulated Split-Lohmann camera: a scene (texture + dioptre map) seen through per-pixel focus.
 //!
 //! # Model
-//! * Each scene pixel at depth `D` (dioptres) under local focus `F` (the focus map at that pixel,
-//!   as the SLM realises it) spreads its light with the [`BlurKernel`] for defocus `D - F` and the
-//!   ramp `nu_px = (F - focus_offset_d) / focus_gain_d_per_cpx` (calibration map, optics.md s. 3):
-//!   the aperture shape and the lateral tilt follow the ramp.
-//! * Occlusion: pixels are grouped into depth layers (`depth_step_d`) and, within a layer, into
-//!   focus bins (`focus_step_d`). Each group's `texture * alpha` and `alpha` are blurred by its
-//!   kernel (defocus and ramp from the group's mean depth and mean focus, so a flat region is
-//!   exact) and layers are composited back to front (far = low dioptres first):
-//!   `I <- I (1 - A_l) + C_l`. Light leaving the sensor is lost; outside the scene is black.
-//! * Convolution: per group, on its bounding box, direct sum or FFT by estimated cost. With
+//! * The SLM is conjugate to the sensor (optics.md s. 1): light arriving at sensor pixel `q`
+//!   crossed the SLM where it sets `q`'s focus `F(q)`. So the focus is taken at the
+//!   **destination**: a scene pixel at depth `D` reaches `q` through the [`BlurKernel`] for
+//!   defocus `D - F(q)` and the ramp `nu_px = (F(q) - focus_offset_d) / focus_gain_d_per_cpx`
+//!   (calibration map, optics.md s. 3): the aperture shape and the lateral tilt follow the ramp.
+//!   A defocused near object therefore bleeds over an in-focus background, as in a real lens.
+//!   (Taking the focus at the source instead leaves a dark or doubled column in each
+//!   dual-pixel view wherever the focus changes, which PDAF reads as a disparity of the
+//!   stripe's width; a test guards against it.)
+//! * Occlusion: scene pixels are grouped into depth layers (`depth_step_d`), destination pixels
+//!   into focus bins (`focus_step_d`, each rendered at its mean focus). For every (layer, bin)
+//!   pair within reach, the layer's `texture * alpha` and `alpha` are blurred by the pair's
+//!   kernel over windows covering the bin (its bounding box, or runs of 64-px tiles where it
+//!   is sparse) and kept at the bin's pixels only; layers are composited back to front (far =
+//!   low dioptres first): `I <- I (1 - A_l) + C_l`. Light leaving the sensor is lost; outside
+//!   the scene is black. A uniform focus is one bin and one group per layer (a plain layered
+//!   render); a spatially varying focus costs about one group per (layer, bin, window):
+//!   measured on the 1024x1024 robot, 0.19-0.26 s uniform, ~1.0 s focused at every pixel's
+//!   own depth or on a 40-value block map.
+//! * Convolution: per group, on its sources' bounding box, direct sum or FFT by estimated cost. With
 //!   [`SimConfig::multires_radius_px`] set, a group whose blur radius exceeds it is blurred at a
 //!   coarser resolution (block averages, the kernel's exact block-to-block transfer, bilinear
 //!   upsampling): large blurs are smooth, and tests bound the error against full resolution.
@@ -35,6 +45,7 @@ use rand_distr::{Distribution, Normal, Poisson};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
 use svaf_calib::calibration::Calibration;
 
 /// A scene: linear grey texture and depth (dioptres) of the same size.
@@ -344,7 +355,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     /// Render the (padded) working scene with a focus map of its size.
     fn render_work(&self, focus_map_d: &GreyImage, part: PupilPart) -> Result<GreyImage> {
         let (w, h) = self.work.texture.size();
-        let groups = self.groups(focus_map_d);
+        let (groups, kernels, bins) = self.gather_groups(focus_map_d, part);
         let mut out = vec![0.0f32; w * h];
         // Layer accumulators (kept zeroed between layers) and the accumulated coverage, for
         // normalising away the light missing behind occluders; reused across captures.
@@ -371,35 +382,40 @@ impl<K: BlurKernel> SimulatedCamera<K> {
             }
             let results: Vec<Blurred> = groups[start..end]
                 .par_iter()
-                .map(|g| self.blur_group(g, part))
+                .zip(&kernels[start..end])
+                .map(|(g, k)| self.blur_group(g, k))
                 .collect();
-            let mut patches: Vec<Patch> = Vec::new();
+            let mut patches: Vec<(Patch, Dest)> = Vec::new();
             let mut scatters: Vec<(&Group, Kernel)> = Vec::new();
             for (g, r) in groups[start..end].iter().zip(results) {
                 match r {
-                    Blurred::Patch(p) => patches.push(p),
+                    Blurred::Patch(p) => patches.push((p, g.dest)),
                     Blurred::Scatter(k) => {
                         // Its footprint, as an (empty) patch, for the layer's bounding box.
-                        patches.push(Patch {
-                            x0: g.x0 as i64 + k.min_dx,
-                            y0: g.y0 as i64 + k.min_dy,
-                            width: g.x1 - g.x0 + k.width,
-                            height: g.y1 - g.y0 + k.height,
-                            a: Vec::new(),
-                            b: Vec::new(),
-                        });
+                        patches.push((
+                            Patch {
+                                x0: g.x0 as i64 + k.min_dx,
+                                y0: g.y0 as i64 + k.min_dy,
+                                width: g.x1 - g.x0 + k.width,
+                                height: g.y1 - g.y0 + k.height,
+                                a: Vec::new(),
+                                b: Vec::new(),
+                            },
+                            g.dest,
+                        ));
                         scatters.push((g, k));
                     }
                 }
             }
-            self.scatter_direct(&scatters, &mut cl, &mut al);
-            // Accumulate the layer (rows in parallel), then composite it over what lies behind.
+            self.scatter_direct(&scatters, &bins, &mut cl, &mut al);
+            // Accumulate the layer (rows in parallel) at each patch's destination pixels only,
+            // then composite it over what lies behind.
             let (mut bx0, mut by0, mut bx1, mut by1) = (w as i64, h as i64, 0i64, 0i64);
-            for p in &patches {
-                let x0 = p.x0.max(0);
-                let y0 = p.y0.max(0);
-                let x1 = (p.x0 + p.width as i64).min(w as i64);
-                let y1 = (p.y0 + p.height as i64).min(h as i64);
+            for (p, d) in &patches {
+                let x0 = p.x0.max(0).max(d.x0 as i64);
+                let y0 = p.y0.max(0).max(d.y0 as i64);
+                let x1 = (p.x0 + p.width as i64).min(w as i64).min(d.x1 as i64 + 1);
+                let y1 = (p.y0 + p.height as i64).min(h as i64).min(d.y1 as i64 + 1);
                 if x0 < x1 && y0 < y1 {
                     bx0 = bx0.min(x0);
                     by0 = by0.min(y0);
@@ -409,30 +425,40 @@ impl<K: BlurKernel> SimulatedCamera<K> {
             }
             cl.par_chunks_mut(w)
                 .zip(al.par_chunks_mut(w))
+                .zip(bins.par_chunks(w))
                 .enumerate()
-                .for_each(|(y, (crow, arow))| {
-                    let y = y as i64;
-                    for p in &patches {
-                        if p.a.is_empty() || y < p.y0 || y >= p.y0 + p.height as i64 {
+                .for_each(|(y, ((crow, arow), brow))| {
+                    let yi = y as i64;
+                    for (p, d) in &patches {
+                        if p.a.is_empty()
+                            || yi < p.y0
+                            || yi >= p.y0 + p.height as i64
+                            || y < d.y0
+                            || y > d.y1
+                        {
                             continue;
                         }
-                        let x0 = p.x0.max(0);
-                        let x1 = (p.x0 + p.width as i64).min(w as i64);
+                        let x0 = p.x0.max(0).max(d.x0 as i64);
+                        let x1 = (p.x0 + p.width as i64).min(w as i64).min(d.x1 as i64 + 1);
                         if x0 >= x1 {
                             continue;
                         }
-                        let pr = ((y - p.y0) as usize) * p.width;
+                        let pr = ((yi - p.y0) as usize) * p.width;
                         let s0 = pr + (x0 - p.x0) as usize;
                         let n = (x1 - x0) as usize;
                         let (x0, x1) = (x0 as usize, x1 as usize);
-                        crow[x0..x1]
+                        for ((((c, a), &pa), &pb), &b) in crow[x0..x1]
                             .iter_mut()
+                            .zip(arow[x0..x1].iter_mut())
                             .zip(&p.a[s0..s0 + n])
-                            .for_each(|(c, v)| *c += v);
-                        arow[x0..x1]
-                            .iter_mut()
                             .zip(&p.b[s0..s0 + n])
-                            .for_each(|(c, v)| *c += v);
+                            .zip(&brow[x0..x1])
+                        {
+                            if b == d.bin {
+                                *c += pa;
+                                *a += pb;
+                            }
+                        }
                     }
                 });
             if bx0 < bx1 {
@@ -492,56 +518,212 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         Ok(())
     }
 
-    /// Pixels grouped by (depth layer, focus bin), sorted far to near.
-    fn groups(&self, focus: &GreyImage) -> Vec<Group> {
-        let (w, _h) = self.work.texture.size();
+    /// Gather groups, sorted far to near, with their kernels, and the destination bin of every
+    /// working pixel.
+    ///
+    /// The SLM is conjugate to the sensor (optics.md s. 1): the focus that blurs the light
+    /// arriving at pixel `q` is the focus map at `q`, whatever pixel it came from. Destination
+    /// pixels are binned by focus (`focus_step_d`); each bin is covered by windows (its bounding
+    /// box, or runs of [`TILE`]-pixel tiles where it is sparse). A group is (depth layer, bin,
+    /// window): the layer's pixels that the kernel for (layer depth, bin focus) can carry into
+    /// the window, blurred with that kernel and kept only at the window's pixels of that bin.
+    fn gather_groups(
+        &self,
+        focus: &GreyImage,
+        part: PupilPart,
+    ) -> (Vec<Group>, Vec<Arc<Prepared>>, Vec<u32>) {
+        let (w, h) = self.work.texture.size();
         let ds = self.config.depth_step_d;
         let fs = self.config.focus_step_d;
-        let mut map: BTreeMap<(i64, i64), Group> = BTreeMap::new();
-        let depth = &self.work.depth_d.data;
-        let mut last_key = (i64::MIN, i64::MIN);
-        let mut last: Option<Group> = None;
-        for (i, (&d, &f)) in depth.iter().zip(&focus.data).enumerate() {
-            let key = (
-                (d as f64 / ds).round() as i64,
-                (f as f64 / fs).round() as i64,
+        let (ntx, nty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        // Destination bins.
+        struct Bin {
+            sum_f: f64,
+            n: usize,
+            bbox: (usize, usize, usize, usize),
+            tiles: Vec<bool>,
+        }
+        let mut keys: BTreeMap<i64, Bin> = BTreeMap::new();
+        let mut raw = vec![0i64; w * h];
+        for (i, &f) in focus.data.iter().enumerate() {
+            let key = (f as f64 / fs).round() as i64;
+            raw[i] = key;
+            let b = keys.entry(key).or_insert_with(|| Bin {
+                sum_f: 0.0,
+                n: 0,
+                bbox: (usize::MAX, usize::MAX, 0, 0),
+                tiles: vec![false; ntx * nty],
+            });
+            let (x, y) = (i % w, i / w);
+            b.sum_f += f as f64;
+            b.n += 1;
+            b.bbox = (
+                b.bbox.0.min(x),
+                b.bbox.1.min(y),
+                b.bbox.2.max(x),
+                b.bbox.3.max(y),
             );
-            if key != last_key {
-                if let Some(g) = last.take() {
-                    map.insert(last_key, g);
+            b.tiles[(y / TILE) * ntx + x / TILE] = true;
+        }
+        let index: BTreeMap<i64, u32> = keys
+            .keys()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        let bins: Vec<u32> = raw.iter().map(|k| index[k]).collect();
+        drop(raw);
+        // Windows per bin.
+        let mut bin_focus = Vec::new();
+        let mut windows: Vec<Vec<Dest>> = Vec::new();
+        for (bi, b) in keys.values().enumerate() {
+            let bin = bi as u32;
+            bin_focus.push(b.sum_f / b.n as f64);
+            let (x0, y0, x1, y1) = b.bbox;
+            let (tx0, ty0, tx1, ty1) = (x0 / TILE, y0 / TILE, x1 / TILE, y1 / TILE);
+            let occupied = b.tiles.iter().filter(|&&t| t).count();
+            let span = (tx1 - tx0 + 1) * (ty1 - ty0 + 1);
+            let mut ws = Vec::new();
+            if 2 * occupied >= span {
+                ws.push(Dest {
+                    bin,
+                    x0,
+                    y0,
+                    x1,
+                    y1,
+                });
+            } else {
+                for ty in ty0..=ty1 {
+                    let mut tx = tx0;
+                    while tx <= tx1 {
+                        if !b.tiles[ty * ntx + tx] {
+                            tx += 1;
+                            continue;
+                        }
+                        let run0 = tx;
+                        while tx <= tx1 && b.tiles[ty * ntx + tx] {
+                            tx += 1;
+                        }
+                        ws.push(Dest {
+                            bin,
+                            x0: (run0 * TILE).max(x0),
+                            y0: (ty * TILE).max(y0),
+                            x1: (tx * TILE - 1).min(x1),
+                            y1: ((ty + 1) * TILE - 1).min(y1),
+                        });
+                    }
                 }
-                last = Some(map.remove(&key).unwrap_or_else(|| Group::new(key.0)));
-                last_key = key;
             }
-            let g = last.as_mut().expect("group");
-            g.push(i, w, d as f64, f as f64);
+            windows.push(ws);
         }
-        if let Some(g) = last.take() {
-            map.insert(last_key, g);
+        // Depth layers (pixel indices ascending, so row ranges are slices).
+        struct Layer {
+            key: i64,
+            pixels: Vec<u32>,
+            sum_d: f64,
+            bbox: (usize, usize, usize, usize),
         }
-        map.into_values().collect()
+        let mut layers: BTreeMap<i64, Layer> = BTreeMap::new();
+        for (i, &d) in self.work.depth_d.data.iter().enumerate() {
+            let key = (d as f64 / ds).round() as i64;
+            let l = layers.entry(key).or_insert_with(|| Layer {
+                key,
+                pixels: Vec::new(),
+                sum_d: 0.0,
+                bbox: (usize::MAX, usize::MAX, 0, 0),
+            });
+            let (x, y) = (i % w, i / w);
+            l.pixels.push(i as u32);
+            l.sum_d += d as f64;
+            l.bbox = (
+                l.bbox.0.min(x),
+                l.bbox.1.min(y),
+                l.bbox.2.max(x),
+                l.bbox.3.max(y),
+            );
+        }
+        // Per-bin offset of an in-focus kernel (the tilt), to bound a kernel's reach cheaply.
+        let tilt_reach: Vec<f64> = bin_focus
+            .iter()
+            .map(|&f| {
+                self.kernel
+                    .kernel(0.0, self.ramp_for_focus(f), PupilPart::Full)
+                    .reach() as f64
+            })
+            .collect();
+        let bin_bbox: Vec<(usize, usize, usize, usize)> = keys.values().map(|b| b.bbox).collect();
+        let pairs: Vec<(&Layer, usize)> = layers
+            .values()
+            .flat_map(|l| (0..bin_focus.len()).map(move |b| (l, b)))
+            .filter(|&(l, b)| {
+                let depth = l.sum_d / l.pixels.len() as f64;
+                let r = (self.kernel.blur_radius_px(depth - bin_focus[b]) + tilt_reach[b] + 3.0)
+                    .ceil() as usize;
+                let (bx0, by0, bx1, by1) = bin_bbox[b];
+                let (lx0, ly0, lx1, ly1) = l.bbox;
+                lx0 <= bx1 + r && bx0 <= lx1 + r && ly0 <= by1 + r && by0 <= ly1 + r
+            })
+            .collect();
+        let made: Vec<Vec<(Group, Arc<Prepared>)>> = pairs
+            .par_iter()
+            .map(|&(l, b)| {
+                let n = l.pixels.len() as f64;
+                let depth = l.sum_d / n;
+                let f_b = bin_focus[b];
+                let mut k = self
+                    .kernel
+                    .kernel(depth - f_b, self.ramp_for_focus(f_b), part);
+                if part != PupilPart::Full {
+                    // A half-pupil view: occlusion is the fraction of *its* rays an occluder
+                    // blocks, so the layer's alpha is blurred by the half kernel at unit sum;
+                    // the view's half of the light is applied once at the end of `render_work`.
+                    let sum: f32 = k.data.iter().sum();
+                    if sum > 0.0 {
+                        k.data.iter_mut().for_each(|v| *v /= sum);
+                    }
+                }
+                let max_dx = k.min_dx + k.width as i64 - 1;
+                let max_dy = k.min_dy + k.height as i64 - 1;
+                let (min_dx, min_dy) = (k.min_dx, k.min_dy);
+                let prep = Arc::new(self.prepare(k, depth - f_b));
+                let mut out = Vec::new();
+                for d in &windows[b] {
+                    // Sources that can reach the window.
+                    let sx0 = (d.x0 as i64 - max_dx).max(l.bbox.0 as i64);
+                    let sx1 = (d.x1 as i64 - min_dx).min(l.bbox.2 as i64);
+                    let sy0 = (d.y0 as i64 - max_dy).max(l.bbox.1 as i64);
+                    let sy1 = (d.y1 as i64 - min_dy).min(l.bbox.3 as i64);
+                    if sx0 > sx1 || sy0 > sy1 {
+                        continue;
+                    }
+                    let i0 = l
+                        .pixels
+                        .partition_point(|&p| (p as usize) < sy0 as usize * w);
+                    let i1 = l
+                        .pixels
+                        .partition_point(|&p| (p as usize) < (sy1 as usize + 1) * w);
+                    let mut g = Group::new(l.key, *d);
+                    for &p in &l.pixels[i0..i1] {
+                        let x = (p as usize % w) as i64;
+                        if x >= sx0 && x <= sx1 {
+                            g.push(p as usize, w, depth, f_b);
+                        }
+                    }
+                    if !g.pixels.is_empty() {
+                        out.push((g, prep.clone()));
+                    }
+                }
+                out
+            })
+            .collect();
+        let (groups, kernels) = made.into_iter().flatten().unzip();
+        (groups, kernels, bins)
     }
 
-    fn blur_group(&self, g: &Group, part: PupilPart) -> Blurred {
-        let (w, _) = self.work.texture.size();
-        let n = g.pixels.len() as f64;
-        let depth = g.sum_depth / n;
-        let focus = g.sum_focus / n;
-        let mut kernel = self
-            .kernel
-            .kernel(depth - focus, self.ramp_for_focus(focus), part);
-        if part != PupilPart::Full {
-            // A half-pupil view: occlusion is the fraction of *its* rays an occluder blocks, so
-            // the layer's alpha is blurred by the half kernel at unit sum; the view's half of
-            // the light is applied once at the end of `render_work`.
-            let sum: f32 = kernel.data.iter().sum();
-            if sum > 0.0 {
-                kernel.data.iter_mut().for_each(|v| *v /= sum);
-            }
-        }
-        let gain = self.gain(focus);
-        let tex = &self.work.texture.data;
-        let radius = self.kernel.blur_radius_px(depth - focus);
+    /// A pair's kernel and, when its blur is large, its block-to-block kernel at 1/f
+    /// resolution (shared by the pair's windows).
+    fn prepare(&self, kernel: Kernel, defocus_d: f64) -> Prepared {
+        let radius = self.kernel.blur_radius_px(defocus_d);
+        let mut coarse = None;
         if let Some(r0) = self.config.multires_radius_px {
             if radius > r0 {
                 let mut f = 1usize;
@@ -549,14 +731,27 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     f *= 2;
                 }
                 if f > 1 {
-                    return Blurred::Patch(self.blur_coarse(g, &kernel, f));
+                    coarse = Some((f, block_kernel(&kernel, f)));
                 }
             }
         }
+        Prepared { kernel, coarse }
+    }
+
+    fn blur_group(&self, g: &Group, prep: &Prepared) -> Blurred {
+        let (w, _) = self.work.texture.size();
+        let n = g.pixels.len() as f64;
+        let focus = g.sum_focus / n;
+        let gain = self.gain(focus);
+        let tex = &self.work.texture.data;
+        if let Some((f, lk)) = &prep.coarse {
+            return Blurred::Patch(self.blur_coarse(g, lk, *f));
+        }
+        let kernel = &prep.kernel;
         let pw = g.x1 - g.x0 + 1;
         let ph = g.y1 - g.y0 + 1;
-        if !self.use_fft(g.pixels.len(), pw, ph, &kernel) {
-            return Blurred::Scatter(kernel);
+        if !self.use_fft(g.pixels.len(), pw, ph, kernel) {
+            return Blurred::Scatter(kernel.clone());
         }
         let mut a = vec![0.0f32; pw * ph];
         let mut b = vec![0.0f32; pw * ph];
@@ -568,12 +763,18 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         }
         Blurred::Patch(
             self.fft
-                .convolve(&a, &b, pw, ph, g.x0 as i64, g.y0 as i64, &kernel),
+                .convolve(&a, &b, pw, ph, g.x0 as i64, g.y0 as i64, kernel),
         )
     }
 
     /// Direct scatter of sparse groups into the layer buffers, output rows in parallel bands.
-    fn scatter_direct(&self, scatters: &[(&Group, Kernel)], cl: &mut [f32], al: &mut [f32]) {
+    fn scatter_direct(
+        &self,
+        scatters: &[(&Group, Kernel)],
+        bins: &[u32],
+        cl: &mut [f32],
+        al: &mut [f32],
+    ) {
         if scatters.is_empty() {
             return;
         }
@@ -600,28 +801,34 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     for &p in &g.pixels[i0..i1] {
                         let (x, y) = ((p as usize % w) as i64, (p as usize / w) as i64);
                         let t = tex[p as usize] * gain;
+                        let d = &g.dest;
                         for j in 0..k.height {
                             let ty = y + k.min_dy + j as i64;
-                            if ty < r0 || ty >= r1 {
+                            if ty < r0 || ty >= r1 || ty < d.y0 as i64 || ty > d.y1 as i64 {
                                 continue;
                             }
                             let tx0 = x + k.min_dx;
-                            let i_lo = (-tx0).max(0) as usize;
-                            let i_hi = ((w as i64 - tx0).min(k.width as i64)).max(0) as usize;
+                            let i_lo = (d.x0 as i64 - tx0).max(0) as usize;
+                            let i_hi =
+                                ((d.x1 as i64 + 1 - tx0).min(k.width as i64)).max(0) as usize;
                             if i_lo >= i_hi {
                                 continue;
                             }
                             let krow = &k.data[j * k.width + i_lo..j * k.width + i_hi];
                             let o = (ty - r0) as usize * w + (tx0 + i_lo as i64) as usize;
                             let n = i_hi - i_lo;
-                            cb[o..o + n]
+                            let go = ty as usize * w + (tx0 + i_lo as i64) as usize;
+                            for (((c, a), &kv), &b) in cb[o..o + n]
                                 .iter_mut()
+                                .zip(ab[o..o + n].iter_mut())
                                 .zip(krow)
-                                .for_each(|(c, &kv)| *c += t * kv);
-                            ab[o..o + n]
-                                .iter_mut()
-                                .zip(krow)
-                                .for_each(|(c, &kv)| *c += kv);
+                                .zip(&bins[go..go + n])
+                            {
+                                if b == d.bin {
+                                    *c += t * kv;
+                                    *a += kv;
+                                }
+                            }
                         }
                     }
                 }
@@ -665,8 +872,9 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         }
     }
 
-    /// Blur at 1/f resolution (f a power of two): block means, block-to-block kernel, bilinear up.
-    fn blur_coarse(&self, g: &Group, k: &Kernel, f: usize) -> Patch {
+    /// Blur at 1/f resolution (f a power of two): block means, the block-to-block kernel `lk`
+    /// ([`block_kernel`]), bilinear up.
+    fn blur_coarse(&self, g: &Group, lk: &Kernel, f: usize) -> Patch {
         let (w, _) = self.work.texture.size();
         let tex = &self.work.texture.data;
         let gain = {
@@ -696,42 +904,67 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 nonzero += 1;
             }
         }
-        // Block-to-block kernel: average over the source position t within its block.
-        let kmin_x = (k.min_dx).div_euclid(fi);
-        let kmin_y = (k.min_dy).div_euclid(fi);
-        let kmax_x = (k.min_dx + k.width as i64 - 1 + fi - 1).div_euclid(fi);
-        let kmax_y = (k.min_dy + k.height as i64 - 1 + fi - 1).div_euclid(fi);
-        let kw = (kmax_x - kmin_x + 1) as usize;
-        let kh = (kmax_y - kmin_y + 1) as usize;
-        let mut kd = vec![0.0f32; kw * kh];
-        // Separable in t: precompute, per offset d and source phase t, the target block.
-        for j in 0..k.height {
-            let dy = k.min_dy + j as i64;
-            for i in 0..k.width {
-                let v = k.data[j * k.width + i];
-                if v == 0.0 {
+        let low = self.blur_patch(&la, &lb, lw, lh, bx0, by0, lk, nonzero);
+        upsample_bilinear(&low, f)
+    }
+}
+
+/// A (layer, bin) pair's kernels, shared by its windows.
+struct Prepared {
+    kernel: Kernel,
+    /// Reduction factor and block-to-block kernel, for large blurs.
+    coarse: Option<(usize, Kernel)>,
+}
+
+/// Block-to-block kernel at 1/f resolution: the light a block of `f x f` source pixels (each
+/// carrying its block mean) sends to each target block, averaged over the source position `t`
+/// in its block. A fine offset `d` moves `t + d` into block `floor(d / f)` for `f - d mod f`
+/// of the `f` phases and into the next block for the rest, per axis: each tap feeds at most
+/// four blocks, O(kernel area).
+fn block_kernel(k: &Kernel, f: usize) -> Kernel {
+    let fi = f as i64;
+    let kmin_x = k.min_dx.div_euclid(fi);
+    let kmin_y = k.min_dy.div_euclid(fi);
+    let kmax_x = (k.min_dx + k.width as i64 - 1 + fi - 1).div_euclid(fi);
+    let kmax_y = (k.min_dy + k.height as i64 - 1 + fi - 1).div_euclid(fi);
+    let kw = (kmax_x - kmin_x + 1) as usize;
+    let kh = (kmax_y - kmin_y + 1) as usize;
+    let mut kd = vec![0.0f32; kw * kh];
+    let inv = 1.0 / (f * f) as f32;
+    for j in 0..k.height {
+        let dy = k.min_dy + j as i64;
+        let by = (dy.div_euclid(fi) - kmin_y) as usize;
+        let ry = dy.rem_euclid(fi);
+        let wy = [(fi - ry) as f32, ry as f32];
+        for i in 0..k.width {
+            let v = k.data[j * k.width + i];
+            if v == 0.0 {
+                continue;
+            }
+            let dx = k.min_dx + i as i64;
+            let bx = (dx.div_euclid(fi) - kmin_x) as usize;
+            let rx = dx.rem_euclid(fi);
+            let wx = [(fi - rx) as f32, rx as f32];
+            let vv = v * inv;
+            for (a, &wa) in wy.iter().enumerate() {
+                if wa == 0.0 {
                     continue;
                 }
-                let dx = k.min_dx + i as i64;
-                let vv = v * inv;
-                for ty in 0..fi {
-                    let by = (ty + dy).div_euclid(fi) - kmin_y;
-                    for tx in 0..fi {
-                        let bx = (tx + dx).div_euclid(fi) - kmin_x;
-                        kd[by as usize * kw + bx as usize] += vv;
+                let row = (by + a) * kw + bx;
+                for (b, &wb) in wx.iter().enumerate() {
+                    if wb != 0.0 {
+                        kd[row + b] += vv * wa * wb;
                     }
                 }
             }
         }
-        let lk = Kernel {
-            width: kw,
-            height: kh,
-            min_dx: kmin_x,
-            min_dy: kmin_y,
-            data: kd,
-        };
-        let low = self.blur_patch(&la, &lb, lw, lh, bx0, by0, &lk, nonzero);
-        upsample_bilinear(&low, f)
+    }
+    Kernel {
+        width: kw,
+        height: kh,
+        min_dx: kmin_x,
+        min_dy: kmin_y,
+        data: kd,
     }
 }
 
@@ -806,8 +1039,23 @@ enum Blurred {
     Scatter(Kernel),
 }
 
+/// Side of the tiles that cover a sparse destination bin, pixels.
+const TILE: usize = 64;
+
+/// Where a group's blurred light is kept: pixels of destination bin `bin` inside the window
+/// `x0..=x1, y0..=y1` (working-image pixels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Dest {
+    bin: u32,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
 struct Group {
     layer: i64,
+    dest: Dest,
     pixels: Vec<u32>,
     sum_depth: f64,
     sum_focus: f64,
@@ -818,9 +1066,10 @@ struct Group {
 }
 
 impl Group {
-    fn new(layer: i64) -> Self {
+    fn new(layer: i64, dest: Dest) -> Self {
         Self {
             layer,
+            dest,
             pixels: Vec::new(),
             sum_depth: 0.0,
             sum_focus: 0.0,
@@ -1054,51 +1303,153 @@ mod tests {
 
     #[test]
     fn in_focus_pixels_stay_sharp_next_to_defocused_ones() {
-        let (w, h) = (80, 48);
+        // Gather physics (optics.md s. 1): a pixel's focus blurs all light arriving there. The
+        // far side, focused at 1 D, is sharp beyond the reach of the near side's 0.5 D blur; the
+        // defocused near object's light bleeds over the background within that reach (as in a
+        // real lens); the near side, focused at 1.5 D and opaque, is sharp up to the edge.
+        let (w, h) = (112, 48);
         let tex = random_texture(w, h, 5);
-        let edge = 40;
-        let depth = GreyImage::from_fn(w, h, |x, _| if x < edge { 1.0 } else { 3.0 });
+        let edge = 56;
+        let (d_far, d_near) = (1.0f32, 1.5f32);
+        let depth = GreyImage::from_fn(w, h, |x, _| if x < edge { d_far } else { d_near });
         let scene = Scene::new(tex.clone(), depth.clone()).unwrap();
         let c = cam(scene, Some(12.0));
         // Spatially varying focus: every pixel at its own depth.
         let img = c.render(&depth, PupilPart::Full).unwrap();
         // References: the whole scene at one depth, focused there.
-        let near = cam(
-            Scene::new(tex.clone(), GreyImage::filled(w, h, 3.0)).unwrap(),
-            None,
-        )
-        .render(&GreyImage::filled(w, h, 3.0), PupilPart::Full)
-        .unwrap();
-        let far = cam(
-            Scene::new(tex.clone(), GreyImage::filled(w, h, 1.0)).unwrap(),
-            None,
-        )
-        .render(&GreyImage::filled(w, h, 1.0), PupilPart::Full)
-        .unwrap();
-        let mut err = 0.0f32;
+        let reference = |d: f32| {
+            cam(
+                Scene::new(tex.clone(), GreyImage::filled(w, h, d)).unwrap(),
+                None,
+            )
+            .render(&GreyImage::filled(w, h, d), PupilPart::Full)
+            .unwrap()
+        };
+        let (near, far) = (reference(d_near), reference(d_far));
+        let reach = c
+            .kernel
+            .kernel(
+                (d_near - d_far) as f64,
+                c.ramp_for_focus(d_far as f64),
+                PupilPart::Full,
+            )
+            .reach();
+        assert!(reach > 8 && reach + 12 < edge, "reach {reach}");
+        let (mut err, mut bleed, mut nb) = (0.0f32, 0.0f64, 0usize);
         for y in 4..h - 4 {
             for x in 0..w {
-                if x + 3 < edge {
+                if x + reach + 1 < edge {
                     err = err.max((img.get(x, y) - far.get(x, y)).abs());
                 } else if x > edge + 3 {
                     err = err.max((img.get(x, y) - near.get(x, y)).abs());
+                } else if x + 2 < edge && x + reach / 2 >= edge {
+                    bleed += (img.get(x, y) - far.get(x, y)).abs() as f64;
+                    nb += 1;
                 }
             }
         }
         assert!(err < 1e-4, "max error {err}");
+        assert!(
+            bleed / nb as f64 > 1e-3,
+            "no bleeding: {}",
+            bleed / nb as f64
+        );
         // And those references are sharp: a delta up to the tilt, variance near the texture's.
         let var = |im: &GreyImage| {
             let m = im.mean();
             im.data.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / im.data.len() as f64
         };
-        let inner = |im: &GreyImage| im.crop(4, 8, edge - 8, h - 16);
-        assert!(var(&inner(&img)) > 0.5 * var(&inner(&tex)));
+        let inner = |im: &GreyImage| im.crop(4, 8, edge - reach - 6, h - 16);
+        assert!(
+            var(&inner(&img)) > 0.45 * var(&inner(&tex)),
+            "{} vs {} reach {reach}",
+            var(&inner(&img)),
+            var(&inner(&tex))
+        );
         // Focusing everything at 1 D blurs the near half.
         let blurred = c
-            .render(&GreyImage::filled(w, h, 1.0), PupilPart::Full)
+            .render(&GreyImage::filled(w, h, d_far), PupilPart::Full)
             .unwrap();
         let right = |im: &GreyImage| im.crop(edge + 8, 8, w - edge - 12, h - 16);
         assert!(var(&right(&blurred)) < 0.1 * var(&right(&tex)));
+    }
+
+    /// The block-to-block kernel by brute force over every source phase (the slow twin).
+    fn block_kernel_naive(k: &Kernel, f: usize) -> Kernel {
+        let fi = f as i64;
+        let mut out = block_kernel(k, f);
+        out.data.iter_mut().for_each(|v| *v = 0.0);
+        let inv = 1.0 / (f * f) as f32;
+        for j in 0..k.height {
+            for i in 0..k.width {
+                let (dx, dy) = (k.min_dx + i as i64, k.min_dy + j as i64);
+                let v = k.data[j * k.width + i] * inv;
+                for ty in 0..fi {
+                    for tx in 0..fi {
+                        let by = (ty + dy).div_euclid(fi) - out.min_dy;
+                        let bx = (tx + dx).div_euclid(fi) - out.min_dx;
+                        out.data[by as usize * out.width + bx as usize] += v;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn block_kernel_matches_brute_force() {
+        let c = cam(
+            Scene::new(random_texture(8, 8, 1), GreyImage::filled(8, 8, 2.0)).unwrap(),
+            None,
+        );
+        for &(defocus, ramp, f) in &[(1.3, 0.1, 4usize), (-0.8, -0.2, 2), (2.5, 0.0, 8)] {
+            for part in [PupilPart::Full, PupilPart::Left] {
+                let k = c.kernel.kernel(defocus, ramp, part);
+                let (a, b) = (block_kernel(&k, f), block_kernel_naive(&k, f));
+                assert_eq!(
+                    (a.width, a.height, a.min_dx, a.min_dy),
+                    (b.width, b.height, b.min_dx, b.min_dy)
+                );
+                let err = a
+                    .data
+                    .iter()
+                    .zip(&b.data)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(err < 1e-7, "{defocus} {ramp} {f}: {err}");
+                assert!((a.sum() - k.sum()).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn piecewise_focus_on_a_plane_has_no_seams() {
+        // The scatter model (focus taken at the source) left a dark or doubled column in each
+        // dual-pixel view wherever the focus changed: the half kernels of the two sides move
+        // their light in opposite directions. Gathering at the destination leaves every pixel
+        // equal to the uniform-focus render of its own focus.
+        let (w, h) = (96, 40);
+        let tex = random_texture(w, h, 8);
+        let scene = Scene::new(tex, GreyImage::filled(w, h, 1.3)).unwrap();
+        let c = cam(scene, None);
+        let stripes = GreyImage::from_fn(w, h, |x, _| if (x / 24) % 2 == 0 { 1.35 } else { 1.25 });
+        for part in [PupilPart::Full, PupilPart::Left, PupilPart::Right] {
+            let img = c.render(&stripes, part).unwrap();
+            let a = c.render(&GreyImage::filled(w, h, 1.35), part).unwrap();
+            let b = c.render(&GreyImage::filled(w, h, 1.25), part).unwrap();
+            let mut err = 0.0f32;
+            for y in 0..h {
+                for x in 0..w {
+                    let want = if (x / 24) % 2 == 0 {
+                        a.get(x, y)
+                    } else {
+                        b.get(x, y)
+                    };
+                    err = err.max((img.get(x, y) - want).abs());
+                }
+            }
+            assert!(err < 1e-5, "{part:?}: max error {err}");
+        }
     }
 
     #[test]
