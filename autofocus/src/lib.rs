@@ -47,6 +47,7 @@ pub mod mtf;
 pub mod pdaf;
 pub mod regions;
 pub mod replay;
+pub mod replay_dual_pixel;
 pub mod scenes;
 pub mod simulator;
 pub mod superpixel;
