@@ -3,7 +3,9 @@
 //! to the Cramer-Rao bound, chi2/dof near 1).
 
 use std::sync::Arc;
-use svaf_calib::fit::ladder::{default_ladder, fit_ladder};
+use svaf_calib::fit::ladder::{
+    default_ladder, fit_ladder, holdout_difference, holdout_ladder, Rung,
+};
 
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions, SolverKind, StartKind};
 use svaf_calib::simulate::{simulate, Truth};
@@ -165,6 +167,99 @@ fn model_ladder_picks_the_terms_the_data_hold() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_file(&tpath).unwrap();
+}
+
+/// Simulate `TRUTH` with its Zernike line replaced by `zernike`, fit the rungs `names` of the
+/// default ladder and validate them on 3 held-out folds.
+fn ladder_with_holdout(
+    zernike: &str,
+    seed: u64,
+    names: &[&str],
+) -> (
+    Vec<svaf_calib::fit::ladder::RungFit>,
+    usize,
+    svaf_calib::fit::ladder::HoldOutSelection,
+) {
+    let text = TRUTH
+        .replace(r#"zernike = { "5" = 0.05, "8" = -0.03 }"#, zernike)
+        .replace("SEED", &seed.to_string());
+    assert!(text.contains(zernike));
+    let dir = std::env::temp_dir().join(format!("svaf-holdout-{seed}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tpath = dir.with_extension("toml");
+    std::fs::write(&tpath, &text).unwrap();
+    simulate(&Truth::load(&tpath).unwrap(), &text, &dir, false).unwrap();
+    let opts = FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll: vec![],
+        max_iters: 40,
+        ..Default::default()
+    };
+    let stack = prepare(&dir, &opts).unwrap();
+    let rungs: Vec<Rung> = default_ladder()
+        .into_iter()
+        .filter(|r| names.contains(&r.name.as_str()))
+        .collect();
+    assert_eq!(rungs.len(), names.len());
+    let (fits, best) = fit_ladder(&stack, &opts, &rungs, Arc::new(|_, _| {})).unwrap();
+    let h = holdout_ladder(&stack, &opts, &fits, 3, &|_| {}).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_file(&tpath).unwrap();
+    // Every frame is predicted by every rung, and predicting is worse than fitting.
+    for (f, r) in fits.iter().zip(&h.rungs) {
+        assert_eq!(r.n_frames, stack.frames.len(), "{}", f.rung.name);
+        assert!(
+            r.chi2 > f.chi2,
+            "{}: held-out chi2 {} vs in-sample {}",
+            f.rung.name,
+            r.chi2,
+            f.chi2
+        );
+    }
+    (fits, best, h)
+}
+
+#[test]
+fn held_out_frames_prefer_the_terms_the_data_hold() {
+    // Truth with terms up to Noll 11: held-out frames must prefer z5-11 over defocus only
+    // (far beyond the noise of the comparison) and over z5-8, and agree with BIC.
+    let (fits, best, h) = ladder_with_holdout(
+        r#"zernike = { "5" = 0.05, "6" = -0.02, "7" = 0.03, "8" = -0.03, "9" = 0.02, "10" = -0.02, "11" = 0.03 }"#,
+        31,
+        &["defocus", "z5-8", "z5-11"],
+    );
+    let table: Vec<String> = fits
+        .iter()
+        .zip(&h.rungs)
+        .zip(&h.delta_vs_best)
+        .map(|((f, r), d)| {
+            format!(
+                "{}: held-out {:.1} ({:+.1} +- {:.1})",
+                f.rung.name, r.chi2, d.0, d.1
+            )
+        })
+        .collect();
+    assert_eq!(fits[h.best].rung.name, "z5-11", "{table:?}");
+    assert_eq!(h.best, best, "held-out and BIC choices: {table:?}");
+    let (d, se) = holdout_difference(&h.rungs[0], &h.rungs[h.best]);
+    // The standard error is over frames (the misfit sits in the in-focus frames, so it is far
+    // larger than the pixel noise of the difference); 3.8 on this seed.
+    assert!(d > 3.0 * se && se > 0.0, "defocus vs z5-11: {d} +- {se}");
+}
+
+#[test]
+fn held_out_frames_do_not_prefer_terms_the_data_lack() {
+    // No aberrations: the largest rung must not predict held-out frames better than defocus
+    // only by more than two standard errors of the comparison.
+    let (fits, _, h) = ladder_with_holdout("zernike = {}", 33, &["defocus", "z5-22"]);
+    let (d, se) = holdout_difference(&h.rungs[0], &h.rungs[1]);
+    assert!(
+        d < 2.0 * se,
+        "defocus minus z5-22 held-out chi2 {d:.1} +- {se:.1} ({} vs {})",
+        fits[0].rung.name,
+        fits[1].rung.name
+    );
 }
 
 #[test]

@@ -61,15 +61,15 @@ impl<'a, M: PsfModel> Projected<'a, M> {
         self.problem.n_free() + 2 * self.problem.stack.n_sources
     }
 
-    /// The full scaled parameter vector for `q`, with every frame's amplitude and background at
-    /// its weighted least-squares value, and the cost there. `Err` when the model refuses `q`.
-    pub fn expand(&self, q: &[f64]) -> Result<(DVector<f64>, f64), svaf_model::ModelError> {
+    /// Per active frame at `q`: the weighted least-squares amplitude and background and the
+    /// frame's cost (`chi^2 / 2`) there. `Err` when the model refuses `q`.
+    pub fn frame_fits(&self, q: &[f64]) -> Result<Vec<(f64, f64, f64)>, svaf_model::ModelError> {
         let pr = self.problem;
         let nq = self.n();
         let mut p = DVector::zeros(pr.n_params());
         p.rows_mut(0, nq).copy_from_slice(q);
         let u = pr.unpack(&p);
-        let solved: Vec<Result<(f64, f64, f64), svaf_model::ModelError>> = (0..pr.active.len())
+        (0..pr.active.len())
             .into_par_iter()
             .map_init(Default::default, |ws, a| {
                 let f = &pr.stack.frames[pr.active[a]];
@@ -97,10 +97,18 @@ impl<'a, M: PsfModel> Projected<'a, M> {
                     .sum::<f64>();
                 Ok((amp, bg, cost))
             })
-            .collect();
+            .collect()
+    }
+
+    /// The full scaled parameter vector for `q`, with every frame's amplitude and background at
+    /// its weighted least-squares value, and the cost there. `Err` when the model refuses `q`.
+    pub fn expand(&self, q: &[f64]) -> Result<(DVector<f64>, f64), svaf_model::ModelError> {
+        let pr = self.problem;
+        let nq = self.n();
+        let mut p = DVector::zeros(pr.n_params());
+        p.rows_mut(0, nq).copy_from_slice(q);
         let mut total = 0.0;
-        for (a, r) in solved.into_iter().enumerate() {
-            let (amp, bg, c) = r?;
+        for (a, (amp, bg, c)) in self.frame_fits(q)?.into_iter().enumerate() {
             let k = pr.frame_index(a);
             p[k] = (amp - pr.theta0[k]) / pr.scale[k];
             p[k + 1] = (bg - pr.theta0[k + 1]) / pr.scale[k + 1];

@@ -1106,7 +1106,19 @@ pub fn start_at(
             excluded
         )));
     }
-    let sys_scale: Vec<f64> = SystemParams::names(&opts.noll)
+    let sys_scale = system_scales(opts, &sys0);
+    Ok(Start {
+        sys0,
+        active,
+        excluded,
+        sys_scale,
+    })
+}
+
+/// The scales of the flat system parameters at `sys0` (`theta = theta0 + scale p`): 10 % of
+/// C0, the CP1 radius and the gain, 0.1 D in the offset, 0.01 rad, 0.05 waves.
+fn system_scales(opts: &FitOptions, sys0: &SystemParams) -> Vec<f64> {
+    SystemParams::names(&opts.noll)
         .iter()
         .zip(&sys0.to_vec())
         .map(|(n, v)| match n.as_str() {
@@ -1115,13 +1127,7 @@ pub fn start_at(
             "plate_rotation_rad" => 0.01,
             _ => 0.05,
         })
-        .collect();
-    Ok(Start {
-        sys0,
-        active,
-        excluded,
-        sys_scale,
-    })
+        .collect()
 }
 
 /// The least-squares problem at `start` with the system parameters `free` fitted.

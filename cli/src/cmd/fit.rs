@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
-use svaf_calib::fit::ladder::{default_ladder, fit_geometric, fit_ladder};
+use svaf_calib::fit::ladder::{default_ladder, fit_geometric, fit_ladder, holdout_ladder};
 use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
 use svaf_calib::simulate::Truth;
 
@@ -35,6 +35,11 @@ pub struct FitArgs {
     /// Evaluation budget of the global start and of BOBYQA.
     #[arg(long, default_value_t = 3000)]
     pub max_evals: u32,
+    /// With `--zernike auto`: validate the ladder on held-out frames, this many folds (each
+    /// rung refitted on the other folds, warm-started, and scored on the fold it did not see);
+    /// 0 = BIC only.
+    #[arg(long, default_value_t = 0)]
+    pub holdout_folds: usize,
     /// Known truth (a simulator's truth.toml): also print errors and the Cramer-Rao bound.
     #[arg(long)]
     pub truth: Option<PathBuf>,
@@ -216,6 +221,68 @@ pub fn run(args: FitArgs) -> Result<()> {
                 if i == best { "  <- chosen" } else { "" }
             );
         }
+        let holdout = if args.holdout_folds > 0 {
+            let hb = ProgressBar::new(fits.len() as u64);
+            hb.set_style(
+                ProgressStyle::with_template("held-out refits {bar:30} {pos}/{len} rungs").unwrap(),
+            );
+            let h = holdout_ladder(&stack, &opts, &fits, args.holdout_folds, &|r| {
+                hb.set_position(r as u64)
+            })?;
+            hb.finish_and_clear();
+            println!(
+                "held-out frames ({} folds; each rung refitted without a fold, then predicting it; \
+                 delta against the lowest, +- its standard error over frames):",
+                h.folds
+            );
+            println!(
+                "{:>10} {:>8} {:>14} {:>10} {:>22} {:>8}",
+                "model", "frames", "held-out chi2", "chi2/dof", "delta chi2", "time s"
+            );
+            for (i, (f, r)) in fits.iter().zip(&h.rungs).enumerate() {
+                let (d, se) = h.delta_vs_best[i];
+                println!(
+                    "{:>10} {:>8} {:>14.1} {:>10.4} {:>22} {:>8.2}{}",
+                    f.rung.name,
+                    r.n_frames,
+                    r.chi2,
+                    r.chi2_dof,
+                    format!("{d:+.1} +- {se:.1}"),
+                    r.seconds,
+                    if i == h.best { "  <- lowest" } else { "" }
+                );
+            }
+            let agrees = h.best == best;
+            println!(
+                "held-out choice: {}; BIC choice: {} ({})",
+                fits[h.best].rung.name,
+                fits[best].rung.name,
+                if agrees {
+                    "they agree".to_string()
+                } else if h.supports(best, 2.0) {
+                    "BIC's choice is within 2 standard errors of the held-out lowest".to_string()
+                } else {
+                    "they disagree beyond 2 standard errors; calib.json keeps BIC's choice"
+                        .to_string()
+                }
+            );
+            serde_json::json!({
+                "folds": h.folds,
+                "assignment": "per source, frames sorted by (ramp, depth), frame r in fold r mod folds",
+                "refit": "Levenberg-Marquardt on the other folds, warm-started from the rung's full fit; held-out frames' amplitude and background by weighted least squares",
+                "chosen": fits[h.best].rung.name,
+                "agrees_with_bic": agrees,
+                "bic_choice_within_2se": h.supports(best, 2.0),
+                "rungs": fits.iter().zip(&h.rungs).zip(&h.delta_vs_best).map(|((f, r), (d, se))| serde_json::json!({
+                    "model": f.rung.name, "frames": r.n_frames, "n_pixels": r.n_pixels,
+                    "chi2": r.chi2, "chi2_per_dof": r.chi2_dof,
+                    "delta_chi2_vs_lowest": d, "delta_chi2_se": se,
+                    "iterations": r.iterations, "seconds": r.seconds,
+                })).collect::<Vec<_>>(),
+            })
+        } else {
+            serde_json::Value::Null
+        };
         selection = serde_json::json!({
             "criterion": "BIC = chi2 + k ln N",
             "chosen": fits[best].rung.name,
@@ -232,6 +299,9 @@ pub fn run(args: FitArgs) -> Result<()> {
                 "delta_bic": f.bic - fits[best].bic, "seconds": f.result.seconds,
             })).collect::<Vec<_>>(),
         });
+        if !holdout.is_null() {
+            selection["holdout"] = holdout;
+        }
         opts.noll = fits[best].rung.noll.clone();
         fits.into_iter().nth(best).expect("chosen rung").result
     } else {
