@@ -8,6 +8,9 @@
 //! * `confidence.png` (8-bit), `all_in_focus.png` (8-bit sRGB), `depth_color.png` (turbo map,
 //!   near = red).
 //!
+//! `pdaf --scene DIR | --replay DIR --out DIR` (phase detection on dual-pixel captures, see
+//! `pdaf.rs`) writes the same set through [`write_outputs`], plus its per-capture table.
+//!
 //! All outputs are written to a staging folder next to `--out` and renamed into place only when
 //! complete: a failed run leaves nothing behind. An existing `--out` is replaced only with
 //! `--force`.
@@ -36,6 +39,8 @@ pub struct AutofocusArgs {
 pub enum AutofocusCommand {
     /// Contrast-detection autofocus (the paper's superpixel search).
     Cdaf(CdafArgs),
+    /// Phase-detection autofocus on a simulated dual-pixel camera or replayed dual-pixel pairs.
+    Pdaf(super::pdaf::PdafArgs),
     /// Time the simulator, SLIC and CDAF (median milliseconds).
     Bench,
 }
@@ -85,6 +90,7 @@ pub struct CdafArgs {
 pub fn run(args: AutofocusArgs) -> Result<()> {
     match args.command {
         AutofocusCommand::Cdaf(a) => run_cdaf(a),
+        AutofocusCommand::Pdaf(a) => super::pdaf::run(a),
         AutofocusCommand::Bench => {
             for (kernel, size, ms) in super::bench_af::bench_autofocus() {
                 println!("{kernel:<28} {size:>12} {ms:>9.1} ms");
@@ -161,7 +167,12 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         (out, cam.working_range_d())
     };
     summary["captures"] = out.captures.into();
-    write_outputs(&a.out, a.force, &out, range, summary)?;
+    let maps = DepthMaps {
+        depth_d: &out.depth_d,
+        confidence: &out.confidence,
+        all_in_focus: &out.all_in_focus,
+    };
+    write_outputs(&a.out, a.force, &maps, range, summary, &[])?;
     println!(
         "cdaf: {} captures, outputs in {}",
         out.captures,
@@ -170,13 +181,25 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
     Ok(())
 }
 
-/// Write every output into a staging folder, then move it to `out`.
-fn write_outputs(
+/// The per-pixel results every autofocus command writes.
+pub(crate) struct DepthMaps<'a> {
+    /// Depth estimate, dioptres.
+    pub depth_d: &'a GreyImage,
+    /// Confidence in [0, 1].
+    pub confidence: &'a GreyImage,
+    /// All-in-focus image, linear.
+    pub all_in_focus: &'a GreyImage,
+}
+
+/// Write every output (plus `extra` files: name, bytes) into a staging folder, then move it to
+/// `out`.
+pub(crate) fn write_outputs(
     out: &Path,
     force: bool,
-    res: &cdaf::CdafOutput,
+    res: &DepthMaps,
     range: (f64, f64),
     mut summary: serde_json::Value,
+    extra: &[(String, Vec<u8>)],
 ) -> Result<()> {
     let parent = out
         .parent()
@@ -234,6 +257,9 @@ fn write_outputs(
             image::Rgb(turbo(t))
         });
         color.save(stage.join("depth_color.png"))?;
+        for (name, bytes) in extra {
+            std::fs::write(stage.join(name), bytes).with_context(|| format!("writing {name}"))?;
+        }
         std::fs::write(
             stage.join("depth.json"),
             serde_json::to_string_pretty(&summary)?,

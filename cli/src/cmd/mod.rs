@@ -10,6 +10,7 @@ pub mod fit;
 pub mod fit_dotgrid;
 pub mod fit_study;
 pub mod lut;
+pub mod pdaf;
 pub mod pattern;
 pub mod psf;
 pub mod register;

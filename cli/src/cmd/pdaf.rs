@@ -1,0 +1,352 @@
+//! `svaf-calib autofocus pdaf`: the phase-detection loop on a simulated dual-pixel camera
+//! (`--scene DIR`) or on replayed dual-pixel pairs (`--replay DIR`, the format of
+//! `svaf_autofocus::replay_dual_pixel`, documented in `measurements/README.md`).
+//!
+//! Writes the same outputs as `autofocus cdaf` (`depth.png` 16-bit with offset and scale in
+//! `depth.json`, `depth.npy`, `confidence.npy`/`.png`, `all_in_focus.png`, `depth_color.png`),
+//! plus, with `--pattern`, the final 8-bit SLM pattern `pattern.png`. `depth.json` also holds
+//! the per-capture table (`history`: RMS update, confident share, status, flag shares, stage
+//! times in ms, depth RMSE when the truth is known), which is printed too.
+//!
+//! Gain: the loop's disparity-to-defocus gain comes from `--calib` (or the nominal prototype
+//! calibration at `--focus-offset-d`); for a replay this must be the calibration of the camera
+//! that took the pairs (the shipped sample was rendered with the nominal one at 2 D).
+//!
+//! Pattern: the SLM geometry and camera-to-SLM homography come from `--homography`
+//! (`homography.json` of `svaf-calib register`, its camera size must be the image size); without
+//! it the prototype's 4000x2464 SLM and its registration (for 1224x1024) scaled to the image
+//! size. Linear grey response, 2 pi at grey 256, continuous ramps, the camera's working range.
+//!
+//! Failure: every error (bad folder, manifest, calibration, a focal-stack replay that has no
+//! dual-pixel views) is printed with its cause chain and the exit code is non-zero; outputs go
+//! to a staging folder renamed into place only when complete, and an existing `--out` is
+//! replaced only with `--force`.
+
+use super::autofocus::{write_outputs, DepthMaps};
+use super::slm_io::load_calibration;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use nalgebra::Matrix3;
+use std::path::PathBuf;
+use svaf_autofocus::dual_pixel::DualPixelCamera;
+use svaf_autofocus::geometric_kernel::GeometricKernel;
+use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafOutput, PdafParams, Status, Step};
+use svaf_autofocus::replay_dual_pixel::DualPixelReplay;
+use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
+use svaf_autofocus::{metrics, Camera, GreyImage};
+use svaf_calib::calibration::Calibration;
+use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
+use svaf_calib::register::HomographyFile;
+use svaf_model::slm::{PhaseLut, RampAxis};
+
+/// Arguments of `autofocus pdaf`.
+#[derive(Debug, Args)]
+pub struct PdafArgs {
+    /// Scene folder (texture.png + diopter.png) to simulate with a dual-pixel sensor.
+    #[arg(long, conflicts_with = "replay", required_unless_present = "replay")]
+    pub scene: Option<PathBuf>,
+    /// Dual-pixel replay folder (manifest.json of schema "svaf-replay-dual-pixel" + views).
+    #[arg(long)]
+    pub replay: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// Captures at most (default: the loop's).
+    #[arg(long)]
+    pub max_captures: Option<usize>,
+    /// Disparity estimator.
+    #[arg(long, default_value = "pyramid", value_parser = ["pyramid", "brute-force"])]
+    pub estimator: String,
+    /// SLIC superpixels of the first capture (default: the loop's).
+    #[arg(long)]
+    pub segments: Option<usize>,
+    /// Initial uniform focus, dioptres (default: the middle of the working range).
+    #[arg(long, allow_hyphen_values = true)]
+    pub start_focus_d: Option<f64>,
+    /// Stop when the RMS focus update over confident pixels is below this, dioptres (default:
+    /// the loop's).
+    #[arg(long)]
+    pub tolerance_d: Option<f64>,
+    /// Also write the final SLM pattern as `pattern.png`.
+    #[arg(long)]
+    pub pattern: bool,
+    /// `homography.json` for `--pattern` (default: the prototype's, scaled to the image).
+    #[arg(long, requires = "pattern")]
+    pub homography: Option<PathBuf>,
+    /// Calibration file (calib.json): the simulator's optics and the loop's disparity gain;
+    /// default: nominal.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Focus offset (dioptres at zero ramp) of the nominal calibration.
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    pub focus_offset_d: f64,
+    /// Detector noise seed (simulator).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulate without detector noise.
+    #[arg(long)]
+    pub noiseless: bool,
+}
+
+/// The SLM pattern generator for a camera of `size` over `range_d` (see the module docs).
+fn generator(
+    a: &PdafArgs,
+    cal: &Calibration,
+    size: (usize, usize),
+    range_d: (f64, f64),
+) -> Result<Generator> {
+    let map = RampMap::from_calibration(cal).context("ramp map of the calibration")?;
+    let (geom, h) = match &a.homography {
+        Some(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?;
+            let hdoc: HomographyFile = serde_json::from_slice(&bytes)
+                .with_context(|| format!("parsing `{}`", p.display()))?;
+            if hdoc.camera_size_px != size {
+                bail!(
+                    "{}: field `camera_size_px`: expected the image size {:?}, got {:?}",
+                    p.display(),
+                    size,
+                    hdoc.camera_size_px
+                );
+            }
+            let geom = SlmGeometry::new(hdoc.slm_size_px.0, hdoc.slm_size_px.1, RampAxis::Rows);
+            (geom, hdoc.matrix())
+        }
+        None => {
+            let s = Matrix3::new(
+                1224.0 / size.0 as f64,
+                0.0,
+                0.0,
+                0.0,
+                1024.0 / size.1 as f64,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            );
+            (
+                SlmGeometry::prototype(),
+                svaf_calib::pattern::bench::prototype_homography() * s,
+            )
+        }
+    };
+    let lut = PhaseLut::linear(12, 256.0)?;
+    Generator::new(geom, &h, size, map, range_d, RampMode::Continuous, lut)
+        .context("preparing the camera-to-SLM warp for --pattern")
+}
+
+/// Run `autofocus pdaf`.
+pub fn run(a: PdafArgs) -> Result<()> {
+    if a.out.exists() && !a.force {
+        bail!(
+            "output folder {} exists: expected a new path, or --force to replace it",
+            a.out.display()
+        );
+    }
+    let mut params = PdafParams {
+        estimator: a.estimator.clone(),
+        start_focus_d: a.start_focus_d,
+        ..PdafParams::default()
+    };
+    if let Some(n) = a.max_captures {
+        params.max_captures = n;
+    }
+    if let Some(t) = a.tolerance_d {
+        if !(t.is_finite() && t >= 0.0) {
+            bail!("--tolerance-d: expected a finite value >= 0 dioptres, got {t}");
+        }
+        params.tolerance_d = t;
+    }
+    if let Some(n) = a.segments {
+        if n == 0 {
+            bail!("--segments: expected at least 1, got 0");
+        }
+        params.regions.n_segments = n;
+    }
+    let (cal, prov) = load_calibration(a.calib.as_deref(), a.focus_offset_d, None)?;
+    let gain =
+        DisparityGain::from_calibration(&cal).context("disparity gain of the calibration")?;
+    let mut summary = serde_json::json!({
+        "command": "pdaf",
+        "estimator": params.estimator,
+        "segments": params.regions.n_segments,
+        "max_captures": params.max_captures,
+        "tolerance_d": params.tolerance_d,
+        "start_focus_d": params.start_focus_d,
+        "calibration_sha256": prov.calibration_sha256,
+    });
+    let slm_size;
+    let (out, range, truth) = if let Some(dir) = &a.scene {
+        let scene = Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?;
+        let config = SimConfig {
+            seed: a.seed,
+            noise: if a.noiseless {
+                None
+            } else {
+                Some(NoiseModel::default())
+            },
+            ..SimConfig::default()
+        };
+        let truth = scene.depth_d.clone();
+        let mut cam = DualPixelCamera::new(scene, GeometricKernel::new(cal.optics), &cal, config)
+            .context("dual-pixel camera for the scene")?;
+        let gen = prepare(&a, &cal, &cam)?;
+        slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
+        let out = pdaf::run(&mut cam, gain, &params, gen)?;
+        summary["source"] = serde_json::json!({"scene": dir, "seed": a.seed,
+            "noise": !a.noiseless});
+        (out, cam.working_range_d(), Some(truth))
+    } else {
+        let dir = a.replay.as_ref().context("expected --scene or --replay")?;
+        let mut cam = DualPixelReplay::open(dir)
+            .with_context(|| format!("opening dual-pixel replay folder {}", dir.display()))?;
+        let gen = prepare(&a, &cal, &cam)?;
+        slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
+        let truth = cam.truth_depth_d.clone();
+        let out = pdaf::run(&mut cam, gain, &params, gen)?;
+        summary["source"] = serde_json::json!({"replay": dir, "pairs": cam.pairs.len()});
+        (out, cam.working_range_d(), truth)
+    };
+    let rows: Vec<serde_json::Value> = out
+        .history
+        .iter()
+        .enumerate()
+        .map(|(i, s)| row(s, step_status(&out, i, params.tolerance_d), truth.as_ref()))
+        .collect();
+    print_table(&rows);
+    summary["captures"] = out.captures.into();
+    summary["status"] = serde_json::to_value(out.status)?;
+    summary["history"] = rows.into();
+    summary["working_range_d"] = serde_json::json!([range.0, range.1]);
+    if let Some(t) = &truth {
+        let mask: Vec<bool> = out
+            .flags
+            .iter()
+            .map(|&f| f & flags::LOW_TEXTURE == 0)
+            .collect();
+        summary["accuracy"] = serde_json::json!({
+            "depth_rmse_d": metrics::rmse(&out.depth_d, t),
+            "depth_rmse_confident_d": finite_or_null(metrics::rmse_masked(&out.depth_d, t, Some(&mask))),
+        });
+    }
+    let mut extra = Vec::new();
+    if let (Some(p), Some((w, h))) = (&out.pattern, slm_size) {
+        let img = image::GrayImage::from_raw(w as u32, h as u32, p.clone())
+            .context("SLM pattern buffer size")?;
+        let mut png = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+        extra.push(("pattern.png".to_string(), png));
+        summary["pattern_png"] = serde_json::json!({"width": w, "height": h,
+            "units": "8-bit grey, linear response with 2 pi at 256"});
+    }
+    let maps = DepthMaps {
+        depth_d: &out.depth_d,
+        confidence: &out.confidence,
+        all_in_focus: &out.all_in_focus,
+    };
+    write_outputs(&a.out, a.force, &maps, range, summary.clone(), &extra)?;
+    let rmse = summary["accuracy"]["depth_rmse_d"]
+        .as_f64()
+        .map(|v| format!(", depth RMSE {v:.3} D"))
+        .unwrap_or_default();
+    println!(
+        "pdaf: {} captures, {:?}{rmse}, outputs in {}",
+        out.captures,
+        out.status,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// The generator for `--pattern` (checked before the first capture).
+fn prepare(a: &PdafArgs, cal: &Calibration, cam: &dyn Camera) -> Result<Option<Generator>> {
+    if !a.pattern {
+        return Ok(None);
+    }
+    Ok(Some(generator(a, cal, cam.size(), cam.working_range_d())?))
+}
+
+/// The run's status as it stood after step `i`.
+fn step_status(out: &PdafOutput, i: usize, tol: f64) -> String {
+    let s = &out.history[i];
+    if i + 1 == out.history.len() {
+        format!("{:?}", out.status)
+    } else if s.confident_fraction == 0.0 {
+        format!("{:?}", Status::NoTexture)
+    } else if s.rms_update_d < tol {
+        format!("{:?}", Status::Converged)
+    } else {
+        "running".into()
+    }
+}
+
+fn finite_or_null(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        v.into()
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+/// One row of the per-capture table.
+fn row(s: &Step, status: String, truth: Option<&GreyImage>) -> serde_json::Value {
+    let t = &s.times;
+    serde_json::json!({
+        "captures": s.captures,
+        "rms_update_d": finite_or_null(s.rms_update_d),
+        "confident_fraction": s.confident_fraction,
+        "status": status,
+        "regions": s.n_regions,
+        "superpixels": s.n_superpixels,
+        "noise_sigma": s.noise_sigma,
+        "flag_fraction": {
+            "low_texture": s.flag_fraction(flags::LOW_TEXTURE),
+            "saturated": s.flag_fraction(flags::SATURATED),
+            "beyond_linear": s.flag_fraction(flags::BEYOND_LINEAR),
+            "oscillating": s.flag_fraction(flags::OSCILLATING),
+        },
+        "times_ms": {
+            "regions": t.regions_ms,
+            "estimate": t.estimate_ms,
+            "merge": t.merge_ms,
+            "update": t.update_ms,
+            "pattern": t.pattern_ms,
+            "total": t.total_ms(),
+        },
+        "depth_rmse_d": truth.map(|t| metrics::rmse(&s.depth_d, t)),
+    })
+}
+
+fn print_table(rows: &[serde_json::Value]) {
+    println!(
+        "{:>4} {:>10} {:>7} {:<11} {:>7} {:>6} {:>6} {:>6} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "cap", "rms_upd_D", "conf%", "status", "regions", "lowtx%", "sat%", "beyond%", "osc%",
+        "rmse_D", "reg_ms", "est_ms", "merge_ms", "upd_ms", "pat_ms"
+    );
+    for r in rows {
+        let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        let ff = &r["flag_fraction"];
+        let tm = &r["times_ms"];
+        println!(
+            "{:>4} {:>10.4} {:>7.1} {:<11} {:>7} {:>6.1} {:>6.1} {:>6.1} {:>6.1} {:>8.3} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+            r["captures"].as_u64().unwrap_or(0),
+            f(&r["rms_update_d"]),
+            100.0 * f(&r["confident_fraction"]),
+            r["status"].as_str().unwrap_or("?"),
+            r["regions"].as_u64().unwrap_or(0),
+            100.0 * f(&ff["low_texture"]),
+            100.0 * f(&ff["saturated"]),
+            100.0 * f(&ff["beyond_linear"]),
+            100.0 * f(&ff["oscillating"]),
+            f(&r["depth_rmse_d"]),
+            f(&tm["regions"]),
+            f(&tm["estimate"]),
+            f(&tm["merge"]),
+            f(&tm["update"]),
+            f(&tm["pattern"]),
+        );
+    }
+}

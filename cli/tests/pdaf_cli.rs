@@ -1,0 +1,278 @@
+//! CLI tests of `svaf-calib autofocus pdaf`: the shipped dual-pixel replay sample, a small
+//! simulated scene, outputs and their consistency, no overwrite without `--force`, and clear
+//! errors (nothing left behind) on a missing replay file and on a focal-stack replay folder.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use svaf_autofocus::{scenes, GreyImage};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
+}
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_dual_pixel")
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let o = bin().args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn run_err(args: &[&str]) -> String {
+    let o = bin().args(args).output().unwrap();
+    assert!(!o.status.success(), "{args:?} should fail");
+    assert_eq!(o.status.code(), Some(1), "{args:?}");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const OUTPUTS: [&str; 7] = [
+    "depth.png",
+    "depth.json",
+    "depth.npy",
+    "confidence.npy",
+    "confidence.png",
+    "all_in_focus.png",
+    "depth_color.png",
+];
+
+/// Check the outputs of one run: files, finite table, 16-bit depth against the `.npy`.
+fn check_outputs(out: &Path, size: (usize, usize)) -> serde_json::Value {
+    for f in OUTPUTS {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("depth.json")).unwrap()).unwrap();
+    let hist = meta["history"].as_array().unwrap();
+    let captures = meta["captures"].as_u64().unwrap() as usize;
+    assert!(captures >= 1);
+    assert_eq!(hist.len(), captures, "one row per capture");
+    for (i, r) in hist.iter().enumerate() {
+        assert_eq!(r["captures"].as_u64().unwrap() as usize, i + 1);
+        let conf = r["confident_fraction"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&conf));
+        if conf > 0.0 {
+            assert!(r["rms_update_d"].as_f64().unwrap().is_finite());
+        }
+        for k in ["regions", "estimate", "merge", "update", "pattern", "total"] {
+            let t = r["times_ms"][k].as_f64().unwrap();
+            assert!(t.is_finite() && t >= 0.0, "{k}: {t}");
+        }
+        for k in ["low_texture", "saturated", "beyond_linear", "oscillating"] {
+            let v = r["flag_fraction"][k].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{k}: {v}");
+        }
+        assert!(r["depth_rmse_d"].as_f64().unwrap().is_finite());
+    }
+    let status = meta["status"].as_str().unwrap();
+    assert!(
+        ["Converged", "MaxCaptures", "NoTexture", "Oscillating"].contains(&status),
+        "{status}"
+    );
+    assert_eq!(hist.last().unwrap()["status"], status);
+    let rmse = meta["accuracy"]["depth_rmse_d"].as_f64().unwrap();
+    assert!(rmse.is_finite() && rmse >= 0.0);
+    // The final row's RMSE is the run's.
+    assert!((hist.last().unwrap()["depth_rmse_d"].as_f64().unwrap() - rmse).abs() < 1e-9);
+    let arr: ndarray::Array2<f32> = ndarray_npy::read_npy(out.join("depth.npy")).unwrap();
+    assert_eq!(arr.dim(), (size.1, size.0));
+    assert!(arr.iter().all(|v| v.is_finite()));
+    let scale = meta["depth_png"]["scale_d_per_count"].as_f64().unwrap();
+    let offset = meta["depth_png"]["offset_d"].as_f64().unwrap();
+    let png = image::open(out.join("depth.png")).unwrap().to_luma16();
+    assert_eq!((png.width() as usize, png.height() as usize), size);
+    for (y, x) in [
+        (0usize, 0usize),
+        (size.1 / 2, size.0 / 3),
+        (size.1 - 1, size.0 - 1),
+    ] {
+        let d = offset + png.get_pixel(x as u32, y as u32)[0] as f64 * scale;
+        assert!((d - arr[[y, x]] as f64).abs() <= scale, "({x}, {y})");
+    }
+    meta
+}
+
+#[test]
+fn pdaf_on_the_shipped_replay_writes_outputs_pattern_and_respects_force() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("out");
+    let (s, o) = (sample(), out.to_str().unwrap().to_string());
+    let s = s.to_str().unwrap();
+    let args = [
+        "autofocus",
+        "pdaf",
+        "--replay",
+        s,
+        "--out",
+        &o,
+        "--segments",
+        "60",
+        "--max-captures",
+        "3",
+        "--pattern",
+    ];
+    let stdout = run_ok(&args);
+    assert!(stdout.contains("rms_upd_D"), "{stdout}");
+    assert!(stdout.contains("depth RMSE"), "{stdout}");
+    let meta = check_outputs(&out, (256, 192));
+    assert_eq!(meta["source"]["pairs"], 9);
+    assert_eq!(meta["estimator"], "pyramid");
+    let pat = image::open(out.join("pattern.png")).unwrap();
+    assert_eq!((pat.width(), pat.height()), (4000, 2464));
+    // The pattern varies (the focus map is not uniform after the first step).
+    let px = pat.to_luma8();
+    assert!(px.pixels().any(|p| p[0] != px.get_pixel(2000, 1232)[0]));
+    // Pattern time is measured when a pattern is written.
+    assert!(meta["history"][0]["times_ms"]["pattern"].as_f64().unwrap() > 0.0);
+
+    // No overwrite without --force; the old outputs stay.
+    let before = std::fs::read(out.join("depth.json")).unwrap();
+    let e = run_err(&args);
+    assert!(e.contains("--force"), "{e}");
+    assert_eq!(std::fs::read(out.join("depth.json")).unwrap(), before);
+    let mut forced = args.to_vec();
+    forced.retain(|a| *a != "--pattern");
+    forced.extend(["--force", "--estimator", "brute-force"]);
+    run_ok(&forced);
+    let meta = check_outputs(&out, (256, 192));
+    assert_eq!(meta["estimator"], "brute-force");
+    assert!(
+        !out.join("pattern.png").exists(),
+        "--force replaces the folder"
+    );
+}
+
+/// Write a scene folder: texture.png (8-bit sRGB grey) and diopter.png (16-bit, value/65535*4 D).
+fn write_scene(dir: &Path, tex: &GreyImage, depth: &GreyImage) {
+    std::fs::create_dir_all(dir).unwrap();
+    let t = image::GrayImage::from_fn(tex.width as u32, tex.height as u32, |x, y| {
+        let v = svaf_autofocus::image::linear_to_srgb(tex.get(x as usize, y as usize));
+        image::Luma([(v * 255.0).round() as u8])
+    });
+    t.save(dir.join("texture.png")).unwrap();
+    let d = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(
+        depth.width as u32,
+        depth.height as u32,
+        |x, y| image::Luma([(depth.get(x as usize, y as usize) / 4.0 * 65535.0).round() as u16]),
+    );
+    d.save(dir.join("diopter.png")).unwrap();
+}
+
+#[test]
+fn pdaf_on_a_simulated_scene_reports_the_error_against_its_depth() {
+    let t = tempfile::tempdir().unwrap();
+    let (w, h) = (128, 96);
+    let s = scenes::tilted_plane(w, h, 1.6, 2.6, 3);
+    let sd = t.path().join("scene");
+    write_scene(&sd, &s.texture, &s.depth_d);
+    let out = t.path().join("out");
+    let (sd, o) = (sd.to_str().unwrap(), out.to_str().unwrap());
+    let args = [
+        "autofocus",
+        "pdaf",
+        "--scene",
+        sd,
+        "--out",
+        o,
+        "--segments",
+        "24",
+        "--max-captures",
+        "2",
+        "--start-focus-d",
+        "2.0",
+        "--tolerance-d",
+        "0.001",
+        "--seed",
+        "3",
+    ];
+    run_ok(&args);
+    let meta = check_outputs(&out, (w, h));
+    assert_eq!(meta["source"]["seed"], 3);
+    assert_eq!(meta["start_focus_d"], 2.0);
+    assert!(meta["captures"].as_u64().unwrap() <= 2);
+    // The estimate is closer to the truth than the start (uniform 2 D), measured the same way.
+    let start_rmse = (s
+        .depth_d
+        .data
+        .iter()
+        .map(|&d| (d as f64 - 2.0).powi(2))
+        .sum::<f64>()
+        / (w * h) as f64)
+        .sqrt();
+    let rmse = meta["accuracy"]["depth_rmse_d"].as_f64().unwrap();
+    assert!(rmse < start_rmse, "{rmse} vs start {start_rmse}");
+    // A start focus outside the working range is refused before any output.
+    let out2 = t.path().join("out2");
+    let mut bad = args.to_vec();
+    bad[5] = out2.to_str().unwrap();
+    bad[11] = "9.0";
+    let e = run_err(&bad);
+    assert!(e.contains("start_focus_d"), "{e}");
+    assert!(!out2.exists());
+}
+
+/// No staging folders or outputs left in `parent` besides `keep`.
+fn assert_clean(parent: &Path, keep: &[&str]) {
+    let left: Vec<String> = std::fs::read_dir(parent)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !keep.contains(&n.as_str()))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn pdaf_errors_on_a_missing_replay_file_and_on_a_focal_stack() {
+    let t = tempfile::tempdir().unwrap();
+    // A copy of the sample with one view deleted.
+    let rep = t.path().join("rep");
+    std::fs::create_dir_all(&rep).unwrap();
+    for e in std::fs::read_dir(sample()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), rep.join(e.file_name())).unwrap();
+    }
+    std::fs::remove_file(rep.join("pair_04_f2.00_right.png")).unwrap();
+    let out = t.path().join("out");
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        rep.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("opening dual-pixel replay folder"), "{e}");
+    assert!(e.contains("pair_04_f2.00_right.png"), "{e}");
+    assert!(e.contains("caused by"), "whole chain: {e}");
+    assert_clean(t.path(), &["rep"]);
+    // The focal stack of the CDAF replay has no dual-pixel views.
+    let stack = Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_step_edge");
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        stack.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("schema") && e.contains("focal stack"), "{e}");
+    assert_clean(t.path(), &["rep"]);
+    // A missing calibration file.
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        sample().to_str().unwrap(),
+        "--calib",
+        t.path().join("nope.json").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("nope.json"), "{e}");
+    assert_clean(t.path(), &["rep"]);
+}
