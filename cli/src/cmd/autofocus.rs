@@ -41,7 +41,7 @@ pub enum AutofocusCommand {
     Cdaf(CdafArgs),
     /// Phase-detection autofocus on a simulated dual-pixel camera or replayed dual-pixel pairs.
     Pdaf(super::pdaf::PdafArgs),
-    /// Time the simulator, SLIC and CDAF (median milliseconds).
+    /// Time the simulator, SLIC, CDAF and a PDAF iteration (median milliseconds).
     Bench,
 }
 
@@ -93,6 +93,9 @@ pub fn run(args: AutofocusArgs) -> Result<()> {
         AutofocusCommand::Pdaf(a) => super::pdaf::run(a),
         AutofocusCommand::Bench => {
             for (kernel, size, ms) in super::bench_af::bench_autofocus() {
+                println!("{kernel:<28} {size:>12} {ms:>9.1} ms");
+            }
+            for (kernel, size, ms, _) in super::bench_pdaf::bench_pdaf(15) {
                 println!("{kernel:<28} {size:>12} {ms:>9.1} ms");
             }
             Ok(())

@@ -171,6 +171,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
         }
     }
+    if want("pdaf") || want("autofocus") {
+        for (kernel, size, ms, extra) in super::bench_pdaf::bench_pdaf(args.repeats) {
+            emit(&kernel, &size, ms, &extra);
+        }
+    }
     for pupil_n in [64usize, 128, 256] {
         // A 64x64 crop needs a field of view above 64 px: pupil 64 cannot hold it.
         let crop = if pupil_n == 64 { 48 } else { 64 };

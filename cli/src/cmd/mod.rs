@@ -3,6 +3,7 @@ pub mod aperture;
 pub mod autofocus;
 pub mod bench;
 pub mod bench_af;
+pub mod bench_pdaf;
 pub mod bench_slm;
 pub mod common;
 pub mod evaluate;
