@@ -396,10 +396,11 @@ fn converges_from_nominal_values_far_from_the_truth() {
 }
 
 #[test]
-fn derivative_free_bobyqa_comes_close_to_the_levenberg_marquardt_optimum() {
-    // BOBYQA (no derivatives) must get within 2 % of LM's chi2 from the same start. It does not
-    // always reach the optimum itself: on this stack it stops on its cost tolerance with C0
-    // about 14 sigma from LM's value (README, known gaps), so the parameters are not compared.
+fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
+    // BOBYQA (no derivatives in its iterations, whitened by the Fisher information at the
+    // start) must reach LM's optimum from the same start: every system parameter and the source
+    // position within 0.25 of LM's sigma (0.00-0.09 over seeds 1-5 and 23), and the same chi2. Before the whitening it stopped with
+    // C0 12.6 sigma and the source's y 17 sigma away (chi2/dof 1.0561 vs 1.0437).
     let sim = Simulated::new(23, "bobyqa");
     let opts = small_opts(vec![5, 8]);
     let stack = prepare(&sim.dir, &opts).unwrap();
@@ -414,10 +415,30 @@ fn derivative_free_bobyqa_comes_close_to_the_levenberg_marquardt_optimum() {
     )
     .unwrap();
     assert!(
-        bo.chi2_dof <= 1.02 * lm.chi2_dof && bo.chi2_dof >= lm.chi2_dof * 0.999,
+        (bo.chi2_dof - lm.chi2_dof).abs() <= 1e-4 * lm.chi2_dof,
         "BOBYQA chi2/dof {} vs LM {}",
         bo.chi2_dof,
         lm.chi2_dof
+    );
+    let mut compared = 0;
+    for (k, n) in lm.names.iter().enumerate() {
+        if n.ends_with(".amplitude") || n.ends_with(".background") {
+            continue;
+        }
+        let (v, _) = get(&bo, n);
+        let z = (v - lm.values[k]) / lm.sigma[k];
+        assert!(
+            z.abs() < 0.25,
+            "{n}: BOBYQA {v} vs LM {} ({z:+.3} LM sigma)",
+            lm.values[k]
+        );
+        compared += 1;
+    }
+    assert_eq!(
+        compared,
+        5 + 2 + 2,
+        "5 scalars, 2 Zernikes, the source: {:?}",
+        lm.names
     );
 }
 

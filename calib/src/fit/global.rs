@@ -16,11 +16,24 @@
 //! the data-driven coarse start has nothing to go on. The best point is handed to the local
 //! solver. Cost: a few hundred projected evaluations (one forward pass per frame each).
 //!
-//! # Derivative-free fit ([`bobyqa`])
+//! # Derivative-free fit ([`bobyqa_whitened`])
 //! BOBYQA (`LN_BOBYQA`, Powell's quadratic-model trust region) on all nonlinear parameters: an
-//! independent check of the gradient-based solvers that needs no adjoint. It is slower (hundreds
-//! of evaluations for 14 parameters) and stops on a relative cost tolerance; the uncertainty
-//! then comes from the Fisher information at its optimum like for the other solvers.
+//! independent check of the gradient-based solvers that needs no adjoint and no derivative in
+//! its iterations. In the problem's fixed scales (10 % of C0, 0.1 px, ...) the projected cost is
+//! badly conditioned: the standard errors differ by orders of magnitude between parameters and
+//! C0, the plate rotation and the source's y position are strongly correlated. BOBYQA's
+//! interpolation model then loses the valley, and its trust region shrinks to nothing short of
+//! the optimum. Measured on the `fit_stack` test's stack: it stopped at chi2/dof 1.0561 against
+//! LM's 1.0437, with C0 12.6 sigma, the source's y 17 sigma and the rotation 4 sigma from LM's
+//! values, after 933 evaluations, and at the same point with the cost tolerance switched off
+//! (801 evaluations). So the cost tolerance was not the cause. The fit therefore runs BOBYQA in
+//! coordinates whitened by the Fisher information at the start (the identifiability probe's,
+//! already assembled): one unit is one standard error along every direction, and it stops when
+//! its trust region is 0.01 of one (no cost tolerance: NLopt tests that one after every
+//! improving evaluation). Same stack: LM's optimum within 0.01 sigma in 367 evaluations.
+//! [`bobyqa`] (fixed scales, cost tolerance) remains for the geometric rung, which has no
+//! Jacobian. The uncertainty comes from the Fisher information at the optimum like for the
+//! other solvers.
 //!
 //! # Failure behaviour
 //! A point the model refuses (sampling guard, radius out of range) costs `+inf`, so both
@@ -140,6 +153,7 @@ fn run_nlopt<M: PsfModel>(
     local: Option<nlopt::Algorithm>,
     // Applied to a subset of q: `map(x) -> q`.
     map: &dyn Fn(&[f64]) -> Vec<f64>,
+    stops: Stops,
     progress: &dyn Fn(u64, f64),
 ) -> NloptOutcome {
     let n = lower.len();
@@ -159,12 +173,16 @@ fn run_nlopt<M: PsfModel>(
     let _ = opt.set_lower_bounds(lower);
     let _ = opt.set_upper_bounds(upper);
     let _ = opt.set_maxeval(max_evals);
-    // Stop when the cost (chi^2 / 2) changes by less than 1e-4 between iterations; the cost is
-    // handed to NLopt divided by its starting value.
-    let _ = opt.set_ftol_abs(1e-4 / c_ref);
+    // The cost is handed to NLopt divided by its starting value.
+    if let Some(f) = stops.ftol_abs {
+        let _ = opt.set_ftol_abs(f / c_ref);
+    }
     let _ = opt.set_xtol_rel(1e-10);
+    if let Some(x) = stops.xtol_abs {
+        let _ = opt.set_xtol_abs1(x);
+    }
     if local.is_none() {
-        let _ = opt.set_initial_step1(0.1);
+        let _ = opt.set_initial_step1(stops.initial_step);
     }
     if let Some(alg) = local {
         let mut l = opt.get_local_optimizer(alg);
@@ -189,6 +207,27 @@ fn run_nlopt<M: PsfModel>(
         termination,
     }
 }
+
+/// Stopping rules and first step of an NLopt run (in the optimiser's coordinates).
+#[derive(Debug, Clone, Copy)]
+struct Stops {
+    /// First step (BOBYQA's initial trust-region radius `rhobeg`).
+    initial_step: f64,
+    /// Stop when an improving evaluation lowers the cost (`chi^2 / 2`) by less than this.
+    /// NLopt's BOBYQA tests this after every improving evaluation, so along a poorly scaled
+    /// valley, where single steps gain little, it stops early.
+    ftol_abs: Option<f64>,
+    /// Stop when the trust region has shrunk to this (BOBYQA's `rhoend`).
+    xtol_abs: Option<f64>,
+}
+
+/// The stops of the unwhitened searches: a cost change below 1e-4 (chi^2 / 2), first step 0.1
+/// scaled units.
+const COST_STOPS: Stops = Stops {
+    initial_step: 0.1,
+    ftol_abs: Some(1e-4),
+    xtol_abs: None,
+};
 
 /// Half-widths of the global search box, in physical units around the start.
 #[derive(Debug, Clone, Copy)]
@@ -257,6 +296,7 @@ pub fn global_start(
         max_evals,
         Some(nlopt::Algorithm::Bobyqa),
         &map,
+        COST_STOPS,
         progress,
     )
 }
@@ -314,6 +354,54 @@ pub fn bobyqa_with<M: PsfModel>(
         max_evals,
         None,
         &map,
+        COST_STOPS,
         progress,
     )
+}
+
+/// BOBYQA on every nonlinear parameter from the scaled start `p0`, in coordinates whitened by
+/// the Fisher information `fisher` at `p0` (scaled parameters, all of them, amplitudes and
+/// backgrounds included): `q = q0 + L z` with `L L^T` the `q` block of `fisher^{-1}` (the
+/// covariance of `q` with the amplitudes and backgrounds profiled out, which is what the
+/// projected cost sees). Near the optimum the projected cost is then `|z - z*|^2 / 2 + const`:
+/// one unit of `z` is one standard error along every direction. BOBYQA starts with a trust
+/// region of `initial_sigma` and stops when it has shrunk to `final_sigma` standard errors; no
+/// cost tolerance (see [`Stops::ftol_abs`]). The box is +-`1e4` standard errors. `None` when
+/// `fisher` is not positive definite.
+pub fn bobyqa_whitened(
+    problem: &StackProblem,
+    p0: &DVector<f64>,
+    fisher: &nalgebra::DMatrix<f64>,
+    initial_sigma: f64,
+    final_sigma: f64,
+    max_evals: u32,
+    progress: &dyn Fn(u64, f64),
+) -> Option<NloptOutcome> {
+    let proj = Projected::new(problem);
+    let nq = proj.n();
+    let cov = fisher.clone().cholesky()?.inverse();
+    let l = cov.view((0, 0), (nq, nq)).clone_owned().cholesky()?.l();
+    let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
+    let map = |z: &[f64]| -> Vec<f64> {
+        let z = DVector::from_column_slice(z);
+        let d = &l * z;
+        q0.iter().zip(d.iter()).map(|(a, b)| a + b).collect()
+    };
+    let half = 1e4;
+    Some(run_nlopt(
+        &proj,
+        nlopt::Algorithm::Bobyqa,
+        &vec![-half; nq],
+        &vec![half; nq],
+        vec![0.0; nq],
+        max_evals,
+        None,
+        &map,
+        Stops {
+            initial_step: initial_sigma,
+            ftol_abs: None,
+            xtol_abs: Some(final_sigma),
+        },
+        progress,
+    ))
 }

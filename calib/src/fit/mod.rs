@@ -1221,9 +1221,28 @@ pub fn fit_stack(
     let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
     let (p, iterations, termination) = match opts.solver {
         SolverKind::NloptBobyqa => {
-            let o = global::bobyqa(&problem, &p0, 10.0, opts.max_evals, &|e, c| {
-                (observer.f)(e, c)
-            });
+            let keep: Vec<usize> = free
+                .iter()
+                .copied()
+                .chain(n_sys_all..probe.n_params())
+                .collect();
+            // Whitened by the identifiability probe's normal equations at the start (same point,
+            // same scaling): BOBYQA's iterations stay derivative-free, its coordinates are the
+            // start's standard errors ([`global::bobyqa_whitened`]).
+            let fisher = ne0.jtj.select_rows(&keep).select_columns(&keep);
+            let progress = |e, c| (observer.f)(e, c);
+            let o = match global::bobyqa_whitened(
+                &problem,
+                &p0,
+                &fisher,
+                1.0,
+                0.01,
+                opts.max_evals,
+                &progress,
+            ) {
+                Some(o) => o,
+                None => global::bobyqa(&problem, &p0, 10.0, opts.max_evals, &progress),
+            };
             (o.p, o.evaluations, o.termination)
         }
         SolverKind::LevenbergMarquardt => {
