@@ -635,6 +635,31 @@ mod tests {
     }
 
     #[test]
+    fn committed_sample_opens_with_its_truth() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_dual_pixel");
+        let rep = DualPixelReplay::open(&dir).unwrap();
+        assert_eq!(rep.size(), (256, 192));
+        assert_eq!(rep.working_range_d(), (0.0, 4.0));
+        let foci: Vec<f64> = rep.pairs.iter().map(|p| p.focus_d).collect();
+        assert_eq!(foci, (0..=8).map(|i| 0.5 * i as f64).collect::<Vec<_>>());
+        // The generator's scene: step edge, 0.8 D left of column 128, 3.1 D right of it.
+        let want = crate::scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
+        let truth = rep.truth_depth_d.as_ref().unwrap();
+        assert!(crate::metrics::rmse(truth, &want) < 1e-4);
+        // Views hold half the light: within [0, 0.5], image mean near the texture's.
+        for p in &rep.pairs {
+            for v in p.left.data.iter().chain(&p.right.data) {
+                assert!((0.0..=0.5).contains(v), "{v}");
+            }
+            let mean = (p.left.mean() + p.right.mean()) as f32;
+            let tex = crate::scenes::step_edge(256, 192, 0.8, 3.1, 5)
+                .texture
+                .mean() as f32;
+            assert!((mean - tex).abs() < 0.05, "{mean} vs {tex}");
+        }
+    }
+
+    #[test]
     fn writing_is_byte_identical() {
         let t = tempfile::tempdir().unwrap();
         let p = flat_pairs(8, 6);
