@@ -1,8 +1,12 @@
 //! Dot-grid accuracy study: simulate a 3x3 grid over many seeds, fit it, and report per
 //! parameter the fraction within 2 sigma of the truth and sigma / Cramer-Rao bound.
 //!
-//! `cargo run --release -p svaf-calib --example dotgrid_study -- SEEDS RENDER_FFT FIT_FFT`
-//! (defaults 20, 8, 6). The truth is `calib/tests/fit_dotgrid.rs`'s small grid.
+//! `cargo run --release -p svaf-calib --example dotgrid_study -- SEEDS RENDER_FFT FIT_FFT
+//! [FIRST_SEED]` (defaults 20, 8, 6, 1: seeds FIRST_SEED .. FIRST_SEED + SEEDS - 1). The truth is
+//! `calib/tests/fit_dotgrid.rs`'s small grid. Besides the fraction within 2 sigma it prints the
+//! scatter of the estimates over seeds against the mean reported sigma (`std(err) / mean
+//! sigma`, with its standard error `1 / sqrt(2 (n - 1))` relative): above 1 beyond that, the
+//! sigma is under-estimated.
 
 use std::sync::Arc;
 use svaf_calib::fit::dotgrid::{cramer_rao_grid, fit_dot_grid, prepare_dot_grid, DotGridOptions};
@@ -63,6 +67,7 @@ fn main() {
     let seeds: u64 = a.get(1).map(|s| s.parse().unwrap()).unwrap_or(20);
     let render: usize = a.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let fit_fft: usize = a.get(3).map(|s| s.parse().unwrap()).unwrap_or(6);
+    let first: u64 = a.get(4).map(|s| s.parse().unwrap()).unwrap_or(1);
     let opts = DotGridOptions {
         pupil_n: 64,
         fft_factor: fit_fft,
@@ -71,10 +76,11 @@ fn main() {
         max_iters: 30,
         ..Default::default()
     };
-    let mut rows: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    // Per parameter and seed: (err / sigma, sigma / CRB, err, sigma).
+    let mut rows: Vec<(String, Vec<(f64, f64, f64, f64)>)> = Vec::new();
     let mut secs = Vec::new();
     let mut chi = Vec::new();
-    for seed in 1..=seeds {
+    for seed in first..first + seeds {
         let text = TRUTH
             .replace("SEED", &seed.to_string())
             .replace("RENDER", &render.to_string());
@@ -106,7 +112,12 @@ fn main() {
                         .unwrap_or(0.0)
                 }
             };
-            let e = ((res.values[k] - tv) / res.sigma[k], res.sigma[k] / crb[k]);
+            let e = (
+                (res.values[k] - tv) / res.sigma[k],
+                res.sigma[k] / crb[k],
+                res.values[k] - tv,
+                res.sigma[k],
+            );
             match rows.iter_mut().find(|r| r.0 == *name) {
                 Some(r) => r.1.push(e),
                 None => rows.push((name.clone(), vec![e])),
@@ -127,18 +138,25 @@ fn main() {
         secs[secs.len() / 2],
         chi[chi.len() / 2]
     );
-    println!("| parameter | within 2 sigma | mean err/sigma | std err/sigma | median sigma/CRB | max sigma/CRB |");
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!("| parameter | within 2 sigma | mean err/sigma | std err/sigma | std(err) / mean sigma | median sigma/CRB | max sigma/CRB |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
     for (name, v) in &rows {
         let within = v.iter().filter(|e| e.0.abs() < 2.0).count() as f64 / v.len() as f64;
         let mean = v.iter().map(|e| e.0).sum::<f64>() / v.len() as f64;
         let sd = (v.iter().map(|e| (e.0 - mean).powi(2)).sum::<f64>()
             / (v.len().max(2) - 1) as f64)
             .sqrt();
+        let nv = v.len() as f64;
+        let mean_err = v.iter().map(|e| e.2).sum::<f64>() / nv;
+        let sd_err =
+            (v.iter().map(|e| (e.2 - mean_err).powi(2)).sum::<f64>() / (nv - 1.0).max(1.0)).sqrt();
+        let mean_sigma = v.iter().map(|e| e.3).sum::<f64>() / nv;
+        let scatter = sd_err / mean_sigma;
+        let scatter_se = scatter / (2.0 * (nv - 1.0).max(1.0)).sqrt();
         let mut r: Vec<f64> = v.iter().map(|e| e.1).collect();
         r.sort_by(|a, b| a.partial_cmp(b).unwrap());
         println!(
-            "| {name} | {:.0} % | {mean:+.2} | {sd:.2} | {:.3} | {:.3} |",
+            "| {name} | {:.0} % | {mean:+.2} | {sd:.2} | {scatter:.2} +- {scatter_se:.2} | {:.3} | {:.3} |",
             100.0 * within,
             r[r.len() / 2],
             r[r.len() - 1]

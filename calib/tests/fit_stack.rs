@@ -240,6 +240,7 @@ fn held_out_frames_prefer_the_terms_the_data_hold() {
             )
         })
         .collect();
+    eprintln!("held-out, truth up to Noll 11: {table:?}");
     assert_eq!(fits[h.best].rung.name, "z5-11", "{table:?}");
     assert_eq!(h.best, best, "held-out and BIC choices: {table:?}");
     let (d, se) = holdout_difference(&h.rungs[0], &h.rungs[h.best]);
@@ -254,6 +255,10 @@ fn held_out_frames_do_not_prefer_terms_the_data_lack() {
     // only by more than two standard errors of the comparison.
     let (fits, _, h) = ladder_with_holdout("zernike = {}", 33, &["defocus", "z5-22"]);
     let (d, se) = holdout_difference(&h.rungs[0], &h.rungs[1]);
+    eprintln!(
+        "held-out, no aberrations: defocus {:.1}, z5-22 {:.1}, difference {d:+.1} +- {se:.1}",
+        h.rungs[0].chi2, h.rungs[1].chi2
+    );
     assert!(
         d < 2.0 * se,
         "defocus minus z5-22 held-out chi2 {d:.1} +- {se:.1} ({} vs {})",
