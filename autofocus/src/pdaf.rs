@@ -25,15 +25,37 @@
 //! 1. Capture with the current focus map (dual-pixel views required).
 //! 2. Regions: SLIC superpixels of the capture ([`crate::regions`]), disparity per superpixel,
 //!    neighbours of similar brightness and disparity merged, disparity re-estimated per merged
-//!    region (each region alone).
+//!    region (each region alone). Coarse first ([`PdafParams::coarse_first`]): the first
+//!    capture, often far from focus, is cut into a quarter of the superpixels; the second,
+//!    sharper one at full count, and those regions are kept for the rest of the run.
 //! 3. Per region: `F_r` = mean current focus over its pixels; `delta = d / g(F_r)`, clamped to
 //!    `+-max_step_d`; new focus `F_r + delta` (clamped to the working range). Regions with a
-//!    confidence below the threshold take the median new focus of confident neighbours.
-//! 4. Write the SLM pattern from the new focus map (optional [`svaf_calib::pattern::Generator`]).
-//! 5. Repeat until the RMS update over confident pixels is below `tolerance_d`, or
+//!    confidence below the threshold take the median new focus of confident neighbours; those
+//!    no confident region reaches move by the whole image's disparity when more than half of
+//!    the image is unconfident and the image as one region is confident, else take the median
+//!    of the confident regions. (A region left far from its neighbours' focus sees the
+//!    focus-map step at its border, identical in both views, as a zero-disparity feature with
+//!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
+//! 4. Focal surface ([`FocalSurface`]): constant per region, or (default) a plane through the
+//!    region's new focus with the slope of its confident neighbours.
+//! 5. Nothing measurable at all (no confident region, no confident whole image: the start is
+//!    too far from focus, or there is no texture): the next capture probes a uniform focus at
+//!    the centre of the range, then at the quarter points ([`Step::probed`], flagged beyond the
+//!    linear range); when all are tried, the focus returns to the start and the run ends with
+//!    [`Status::NoTexture`].
+//! 6. Write the SLM pattern from the new focus map (optional [`svaf_calib::pattern::Generator`]).
+//! 7. Repeat until the RMS update over confident pixels is below `tolerance_d`, or
 //!    `max_captures`.
 //! The depth estimate after a capture is the new focus map. The all-in-focus image is the last
 //! capture (taken at the previous estimate).
+//!
+//! # Depth edges (measured, the open problem)
+//! With the focus taken at the destination pixel (optics.md s. 1; [`crate::simulator`]), a
+//! defocused near object's light spreads over the background beside it, with its own
+//! disparity. A region within that band sees two shifts, and the estimator often picks the
+//! foreground's: on a 0.8 | 3.1 D step edge the 32-px band on the far side of the edge stays
+//! 1-2 D off, which alone is ~0.5 D of whole-image RMSE. `examples/pdaf_study.rs` reports the
+//! RMSE over all pixels and away from depth edges.
 //!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
@@ -190,6 +212,37 @@ pub struct PdafParams {
     /// Segment every capture anew (else: segment the first capture, merge, and keep those
     /// regions, so every region keeps one focus and its disparity stays a single shift).
     pub resegment: bool,
+    /// Coarse first: the first capture (uniform focus, often far from focus) is segmented into
+    /// `n_segments / 4` superpixels, whose larger support keeps blurred texture measurable;
+    /// the second, sharper capture is segmented at full count and those regions are kept
+    /// (with `resegment` off). Measured on a 0.8 | 3.1 D step edge from 2 D: 48 regions
+    /// throughout left most of the near side unconfident (under 0.2) after the first capture.
+    pub coarse_first: bool,
+    /// Focal surface within a region: one focus, or a plane through the region's focus whose
+    /// slope comes from its neighbours (see [`FocalSurface`]).
+    pub surface: FocalSurface,
+    /// Planar surface: neighbours farther than this from the fitted plane are left out (another
+    /// surface, across a depth edge), dioptres.
+    pub surface_tolerance_d: f64,
+}
+
+/// How the focus varies inside a region ([`PdafParams::surface`]).
+///
+/// A region gets one focus correction per capture (its disparity is one number), so a
+/// slanted surface under a constant focus per region keeps an error of the region's depth
+/// spread (measured: 0.08-0.12 D RMS on a 1-3 D tilted plane with 40-px regions). `Planar`
+/// tilts the focus inside each region along the plane through its own and its neighbours'
+/// focus (weighted least squares over the region centroids, neighbours off the plane by more
+/// than `surface_tolerance_d` dropped one at a time, slope 0 with fewer than two neighbours
+/// left or a degenerate geometry), clamped to the span of the values used: the region's mean
+/// focus is unchanged, so its next disparity still measures its mean defocus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FocalSurface {
+    /// One focus per region.
+    Constant,
+    /// A plane per region (the default).
+    #[default]
+    Planar,
 }
 
 impl Default for PdafParams {
@@ -210,6 +263,9 @@ impl Default for PdafParams {
             saturated_fraction: 0.2,
             lag_tolerance_d: 0.1,
             resegment: false,
+            coarse_first: true,
+            surface: FocalSurface::Planar,
+            surface_tolerance_d: 0.1,
         }
     }
 }
@@ -259,6 +315,9 @@ pub struct Step {
     pub n_superpixels: usize,
     /// Noise sigma used (one view).
     pub noise_sigma: f64,
+    /// Nothing was measurable (too far from focus or no texture): the next capture probes a
+    /// new uniform focus ([`PdafLoop::update`]).
+    pub probed: bool,
     /// Stage times.
     pub times: StageTimes,
 }
@@ -296,6 +355,10 @@ pub struct PdafLoop {
     prev_update: Vec<f32>,
     pattern: Option<(Generator, CameraSteps, Vec<u8>)>,
     regions: Option<(Segmentation, usize)>,
+    segmentations: usize,
+    last_regions: Option<Segmentation>,
+    tried: Vec<f64>,
+    start_d: f64,
 }
 
 impl std::fmt::Debug for PdafLoop {
@@ -360,6 +423,10 @@ impl PdafLoop {
             prev_update: vec![0.0; size.0 * size.1],
             pattern: None,
             regions: None,
+            segmentations: 0,
+            last_regions: None,
+            tried: Vec::new(),
+            start_d: start,
         })
     }
 
@@ -383,14 +450,20 @@ impl PdafLoop {
         self.pattern.as_ref().map(|p| p.2.as_slice())
     }
 
-    /// The regions kept from the first capture (with the superpixel count before merging).
+    /// The regions kept for the next captures, if any.
     pub fn regions(&self) -> Option<&Segmentation> {
         self.regions.as_ref().map(|r| &r.0)
+    }
+
+    /// The regions the last step estimated (kept or not).
+    pub fn last_regions(&self) -> Option<&Segmentation> {
+        self.last_regions.as_ref()
     }
 
     /// Forget the kept regions: the next step segments its capture anew (a scene change).
     pub fn reset_regions(&mut self) {
         self.regions = None;
+        self.segmentations = 0;
     }
 
     /// Capture with the current focus map, then [`PdafLoop::update`].
@@ -441,13 +514,23 @@ impl PdafLoop {
             let est = self.estimator.estimate(left, right, &seg, &dp)?;
             (seg, est, n_super, t1, Instant::now())
         } else {
-            let seg0 = regions::superpixels(&cap.image, &p.regions);
+            let first = self.segmentations == 0;
+            self.segmentations += 1;
+            let rp = if first && p.coarse_first {
+                RegionParams {
+                    n_segments: (p.regions.n_segments / 4).max(4),
+                    ..p.regions
+                }
+            } else {
+                p.regions
+            };
+            let seg0 = regions::superpixels(&cap.image, &rp);
             let t1 = Instant::now();
             let est0 = self.estimator.estimate(left, right, &seg0, &dp)?;
             let t2 = Instant::now();
             let n_super = seg0.n_labels;
-            let (seg, est) = if p.regions.merge {
-                let (m, _) = regions::merge(&seg0, &cap.image, &est0, &p.regions);
+            let (seg, est) = if rp.merge {
+                let (m, _) = regions::merge(&seg0, &cap.image, &est0, &rp);
                 if m.n_labels < seg0.n_labels {
                     let e = self.estimator.estimate(left, right, &m, &dp)?;
                     (m, e)
@@ -457,11 +540,72 @@ impl PdafLoop {
             } else {
                 (seg0, est0)
             };
-            self.regions = Some((seg.clone(), n_super));
+            if !(first && p.coarse_first) {
+                self.regions = Some((seg.clone(), n_super));
+            }
             (seg, est, n_super, t1, t2)
         };
         let t3 = Instant::now();
-        let out = self.apply(&seg, &est, &cap.image)?;
+        // Few confident regions (far from focus, the texture blurred away at region scale):
+        // the whole image as one region still carries the sign and a step for the rest.
+        let confident_px: usize = est
+            .iter()
+            .filter(|e| e.confidence >= p.confidence_threshold)
+            .map(|e| e.n_px)
+            .sum();
+        let global = if 2 * confident_px < w * h {
+            let one = Segmentation {
+                width: w,
+                height: h,
+                labels: vec![0; w * h],
+                n_labels: 1,
+            };
+            self.estimator
+                .estimate(left, right, &one, &dp)?
+                .into_iter()
+                .next()
+                .filter(|g| g.confidence >= p.confidence_threshold)
+        } else {
+            None
+        };
+        let uniform = {
+            let (mn, mx) = self
+                .focus_d
+                .data
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+            (mx - mn < 1e-6).then_some(mn as f64)
+        };
+        if let Some(f) = uniform {
+            self.tried.push(f);
+        }
+        let mut out = self.apply(&seg, &est, global, &cap.image)?;
+        let mut probed = false;
+        if out.3 == 0.0 {
+            // Nothing measurable: probe the next untried uniform focus (the centre of the
+            // range, then the quarter points); when none is left, return to the start focus
+            // and report no texture.
+            let (lo, hi) = self.range;
+            let wr = hi - lo;
+            let probe = [0.5, 0.25, 0.75]
+                .iter()
+                .map(|t| lo + t * wr)
+                .find(|f| self.tried.iter().all(|t| (t - f).abs() > wr / 8.0 - 1e-9));
+            let target = probe.unwrap_or(self.start_d);
+            let old = self.focus_d.mean();
+            self.focus_d
+                .data
+                .iter_mut()
+                .for_each(|v| *v = target as f32);
+            self.prev_update.iter_mut().for_each(|v| *v = 0.0);
+            self.regions = None;
+            self.segmentations = 0;
+            if probe.is_some() {
+                probed = true;
+                out.2 = (target - old).abs();
+                out.1.iter_mut().for_each(|f| *f |= flags::BEYOND_LINEAR);
+            }
+        }
         let t4 = Instant::now();
         if let Some((gen, scratch, buf)) = &mut self.pattern {
             let fm = FocusMap {
@@ -475,6 +619,8 @@ impl PdafLoop {
         }
         let t5 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        let n_regions = seg.n_labels;
+        self.last_regions = Some(seg);
         Ok(Step {
             captures: 0,
             depth_d: self.focus_d.clone(),
@@ -483,9 +629,10 @@ impl PdafLoop {
             image: cap.image.clone(),
             rms_update_d: out.2,
             confident_fraction: out.3,
-            n_regions: seg.n_labels,
+            n_regions,
             n_superpixels: n_super,
             noise_sigma: sigma,
+            probed,
             times: StageTimes {
                 regions_ms: ms(t0, t1),
                 estimate_ms: ms(t1, t2),
@@ -502,6 +649,7 @@ impl PdafLoop {
         &mut self,
         seg: &Segmentation,
         est: &[RegionDisparity],
+        global: Option<RegionDisparity>,
         image: &GreyImage,
     ) -> Result<(GreyImage, Vec<u8>, f64, f64)> {
         let p = &self.params;
@@ -552,7 +700,49 @@ impl PdafLoop {
             conf[r] = cf;
             newf[r] = (f_r + delta).clamp(lo, hi);
         }
-        let filled = crate::cdaf::fill_low_confidence(seg, &newf, &conf, p.confidence_threshold);
+        let mut filled =
+            crate::cdaf::fill_low_confidence(seg, &newf, &conf, p.confidence_threshold);
+        // Regions no confident region reaches move by the whole image's disparity when it is
+        // confident, else take the median of the confident regions: a region left far from its
+        // neighbours' focus would see the focus-map step at its border, the same in both views,
+        // as a zero-disparity feature and stay stuck.
+        let mut confident: Vec<f64> = (0..n)
+            .filter(|&r| conf[r] >= p.confidence_threshold)
+            .map(|r| newf[r])
+            .collect();
+        confident.sort_by(|a, b| a.total_cmp(b));
+        let mut moved_globally = vec![false; n];
+        for r in 0..n {
+            if conf[r] >= p.confidence_threshold || filled[r] != newf[r] {
+                continue;
+            }
+            if let Some(g) = &global {
+                let gain = self.gain.px_per_d_at_focus(cur[r]);
+                if gain > 0.0 {
+                    let delta = (g.disparity_px / gain).clamp(-p.max_step_d, p.max_step_d);
+                    filled[r] = (cur[r] + delta).clamp(lo, hi);
+                    moved_globally[r] = true;
+                    fl[r] |= flags::BEYOND_LINEAR;
+                    continue;
+                }
+            }
+            if !confident.is_empty() {
+                filled[r] = confident[(confident.len() - 1) / 2];
+            }
+        }
+        let (cx, cy) = centroids(seg);
+        let planes = match p.surface {
+            FocalSurface::Constant => vec![Plane::flat(); n],
+            FocalSurface::Planar => plane_fits(
+                seg,
+                &cx,
+                &cy,
+                &filled,
+                &conf,
+                p.confidence_threshold,
+                p.surface_tolerance_d,
+            ),
+        };
         let mut sq = 0.0f64;
         let mut nconf = 0usize;
         let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
@@ -560,11 +750,16 @@ impl PdafLoop {
         for (i, &l) in seg.labels.iter().enumerate() {
             let l = l as usize;
             // A region nobody could fill keeps its focus.
-            let f = if conf[l] >= p.confidence_threshold || filled[l] != newf[l] {
-                filled[l]
-            } else {
-                cur[l]
-            };
+            let f =
+                if conf[l] >= p.confidence_threshold || filled[l] != newf[l] || moved_globally[l] {
+                    let pl = &planes[l];
+                    let (x, y) = ((i % seg.width) as f64, (i / seg.width) as f64);
+                    (filled[l] + pl.gx * (x - cx[l]) + pl.gy * (y - cy[l]))
+                        .clamp(pl.lo.min(filled[l]), pl.hi.max(filled[l]))
+                        .clamp(lo, hi)
+                } else {
+                    cur[l]
+                };
             let old = self.focus_d.data[i] as f64;
             self.prev_update[i] = (f - old) as f32;
             self.focus_d.data[i] = f as f32;
@@ -572,6 +767,9 @@ impl PdafLoop {
             pix_flags[i] = fl[l];
             if conf[l] >= p.confidence_threshold {
                 sq += (newf[l] - cur[l]).powi(2);
+                nconf += 1;
+            } else if moved_globally[l] {
+                sq += (filled[l] - cur[l]).powi(2);
                 nconf += 1;
             }
         }
@@ -587,6 +785,114 @@ impl PdafLoop {
             nconf as f64 / seg.labels.len().max(1) as f64,
         ))
     }
+}
+
+/// Centroids `(x, y)` (pixels) of every region.
+fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>) {
+    let n = seg.n_labels;
+    let (mut sx, mut sy, mut c) = (vec![0.0; n], vec![0.0; n], vec![0usize; n]);
+    for (i, &l) in seg.labels.iter().enumerate() {
+        let l = l as usize;
+        sx[l] += (i % seg.width) as f64;
+        sy[l] += (i / seg.width) as f64;
+        c[l] += 1;
+    }
+    for l in 0..n {
+        let k = c[l].max(1) as f64;
+        sx[l] /= k;
+        sy[l] /= k;
+    }
+    (sx, sy)
+}
+
+/// A region's focal plane: slope (dioptres per pixel along x and y) and the span it may cover.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Plane {
+    gx: f64,
+    gy: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl Plane {
+    fn flat() -> Self {
+        Self {
+            gx: 0.0,
+            gy: 0.0,
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+        }
+    }
+}
+
+/// Steepest focal slope a plane may take, dioptres per pixel (a 4 D range over 80 px).
+const MAX_SLOPE_D_PER_PX: f64 = 0.05;
+
+/// Per-region planes through `(centroid, value)` fitted to the confident neighbours
+/// ([`FocalSurface::Planar`]).
+fn plane_fits(
+    seg: &Segmentation,
+    cx: &[f64],
+    cy: &[f64],
+    value: &[f64],
+    conf: &[f64],
+    threshold: f64,
+    tol_d: f64,
+) -> Vec<Plane> {
+    let adj = seg.adjacency();
+    (0..seg.n_labels)
+        .map(|r| {
+            if conf[r] < threshold {
+                return Plane::flat();
+            }
+            let mut nb: Vec<(f64, f64, f64)> = adj[r]
+                .iter()
+                .map(|&q| q as usize)
+                .filter(|&q| conf[q] >= threshold)
+                .map(|q| (cx[q] - cx[r], cy[q] - cy[r], value[q] - value[r]))
+                .collect();
+            loop {
+                if nb.len() < 2 {
+                    return Plane::flat();
+                }
+                let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+                for &(dx, dy, dv) in &nb {
+                    a11 += dx * dx;
+                    a12 += dx * dy;
+                    a22 += dy * dy;
+                    b1 += dx * dv;
+                    b2 += dy * dv;
+                }
+                let det = a11 * a22 - a12 * a12;
+                if !(det > 1e-3 * (a11 + a22).powi(2)) {
+                    return Plane::flat();
+                }
+                let gx = (a22 * b1 - a12 * b2) / det;
+                let gy = (a11 * b2 - a12 * b1) / det;
+                let (worst, err) = nb
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &(dx, dy, dv))| (i, (dv - gx * dx - gy * dy).abs()))
+                    .fold((0, 0.0), |m, e| if e.1 > m.1 { e } else { m });
+                if err > tol_d {
+                    nb.swap_remove(worst);
+                    continue;
+                }
+                if gx.hypot(gy) > MAX_SLOPE_D_PER_PX {
+                    return Plane::flat();
+                }
+                let (lo, hi) = nb.iter().fold((0.0f64, 0.0f64), |(lo, hi), &(_, _, dv)| {
+                    (lo.min(dv), hi.max(dv))
+                });
+                return Plane {
+                    gx,
+                    gy,
+                    lo: value[r] + lo,
+                    hi: value[r] + hi,
+                };
+            }
+        })
+        .collect()
 }
 
 /// Noise sigma of one view (Immerkaer), from the central quarter of a large image.
@@ -638,8 +944,12 @@ pub fn run<C: Camera + ?Sized>(
     for _ in 0..params.max_captures {
         let s = lp.step(cam)?;
         let done = s.rms_update_d < params.tolerance_d;
-        let none = s.confident_fraction == 0.0;
+        let none = s.confident_fraction == 0.0 && !s.probed;
+        let probed = s.probed;
         history.push(s);
+        if probed {
+            continue;
+        }
         if none {
             status = Status::NoTexture;
             break;

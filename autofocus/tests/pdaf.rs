@@ -194,25 +194,67 @@ fn first_step_from_a_uniform_focus_estimates_depth() {
 }
 
 #[test]
-fn beyond_the_linear_range_the_sign_is_right() {
-    // A plane at 3.8 D seen from 0 D (3.8 D defocus, ~100 px disparity at the search limit
-    // and a blur of 120 px radius): the first step moves the focus up, flagged.
-    let scene = scenes::tilted_plane(128, 96, 3.8, 3.8, 6);
+fn beyond_the_linear_range_the_loop_still_converges() {
+    // A plane at 3.6 D seen from 0 D (3.6 D defocus: ~100 px disparity, beyond the search
+    // range of a 192-px image, and a 110 px blur): nothing is measurable, so the loop probes
+    // new uniform foci (flagged) and converges once the defocus is within reach.
+    let scene = scenes::tilted_plane(192, 128, 3.6, 3.6, 6);
+    let truth = scene.depth_d.clone();
     let mut cam = dual_camera(scene, true);
     let p = PdafParams {
-        max_captures: 1,
         start_focus_d: Some(0.0),
         regions: RegionParams {
-            n_segments: 12,
+            n_segments: 48,
             ..Default::default()
         },
         ..Default::default()
     };
     let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
-    let step = &out.history[0];
-    let mean = out.depth_d.mean();
-    assert!(mean > 0.5, "mean focus after one step {mean}");
-    let _ = step.flag_fraction(flags::BEYOND_LINEAR);
+    assert!(out.history[0].probed);
+    assert!(out.history[0].flag_fraction(flags::BEYOND_LINEAR) > 0.99);
+    assert!(out.captures <= 4, "{} captures", out.captures);
+    let rmse = metrics::rmse(&out.depth_d, &truth);
+    assert!(rmse < 0.05, "rmse {rmse}");
+}
+
+#[test]
+fn tilted_plane_converges_from_both_ends_of_the_range() {
+    // A 1-3 D slant from 0 D and from 4 D (1-3 D of defocus): within 0.05 D RMS in 4 captures.
+    for start in [0.0, 4.0] {
+        let scene = scenes::tilted_plane(256, 192, 1.0, 3.0, 4);
+        let truth = scene.depth_d.clone();
+        let mut cam = dual_camera(scene, true);
+        let p = PdafParams {
+            start_focus_d: Some(start),
+            tolerance_d: 0.0,
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
+        assert_eq!(out.captures, 4);
+        let rmse = metrics::rmse(&out.depth_d, &truth);
+        assert!(rmse < 0.05, "start {start}: rmse {rmse}");
+        // A constant focus per region leaves the slant inside each region.
+        let mut cam = dual_camera(scenes::tilted_plane(256, 192, 1.0, 3.0, 4), true);
+        let flat = pdaf::run(
+            &mut cam,
+            gain(),
+            &PdafParams {
+                surface: pdaf::FocalSurface::Constant,
+                ..p
+            },
+            None,
+        )
+        .unwrap();
+        let rmse_flat = metrics::rmse(&flat.depth_d, &truth);
+        assert!(
+            rmse_flat > 1.2 * rmse,
+            "constant {rmse_flat} vs planar {rmse}"
+        );
+    }
 }
 
 #[test]
@@ -229,9 +271,11 @@ fn textureless_scene_stops_with_a_flag() {
     };
     let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
     assert_eq!(out.status, Status::NoTexture);
-    assert_eq!(out.captures, 1);
+    // The start (the centre) and the two quarter points were tried, then it gave up.
+    assert_eq!(out.captures, 3);
+    assert!(out.history[..2].iter().all(|s| s.probed));
     assert!(out.flags.iter().all(|&f| f & flags::LOW_TEXTURE != 0));
-    // The focus was left alone, not sent somewhere by noise.
+    // The focus is back at the start, not sent somewhere by noise.
     assert!((out.depth_d.mean() - 2.0).abs() < 1e-6);
 }
 
