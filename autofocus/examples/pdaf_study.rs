@@ -1,15 +1,23 @@
-//! PDAF accuracy per scene and capture (release build):
+//! PDAF accuracy per scene and capture, dynamic scenes and failure modes (release build):
 //! `cargo run --release -p svaf-autofocus --example pdaf_study [-- robot_dir]`.
 //!
-//! Prints a Markdown table: scene, start focus, capture, depth RMSE over all pixels and over
-//! confident pixels, RMS update, status; then the dynamic-scene and failure-mode tables.
+//! Prints Markdown tables (the committed copy is `measurements/studies/pdaf_study.md`):
+//! 1. static scenes from several starts: depth RMSE per capture over all pixels and away from
+//!    depth edges (more than 16 px from a jump of 0.3 D), confident share, status;
+//! 2. dynamic scenes, one capture per frame, each frame's estimate setting the next frame's
+//!    focus: an approaching plane and a moving square, the focus error per frame;
+//! 3. failure modes: detector noise, no texture, saturation, a mis-registered SLM.
+//!
+//! Environment: `PDAF_ONLY=static|dynamic|failure|robot` runs one part, `PDAF_SEG` sets the
+//! superpixel count of the small scenes (default 48), `PDAF_NONORM` turns the simulator's
+//! coverage normalisation off.
 
 use std::path::PathBuf;
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
-use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafParams};
+use svaf_autofocus::pdaf::{self, flags, DisparityGain, MisregisteredCamera, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
-use svaf_autofocus::{metrics, scenes, GreyImage};
+use svaf_autofocus::{metrics, scenes, Camera, GreyImage};
 use svaf_calib::calibration::Calibration;
 use svaf_model::OpticsConfig;
 
@@ -35,37 +43,244 @@ fn gain() -> DisparityGain {
         .expect("gain")
 }
 
-fn rmse_conf(d: &GreyImage, t: &GreyImage, f: &[u8]) -> (f64, f64) {
-    let mask: Vec<bool> = f.iter().map(|&b| b & flags::LOW_TEXTURE == 0).collect();
-    let share = mask.iter().filter(|&&m| m).count() as f64 / mask.len() as f64;
-    (metrics::rmse_masked(d, t, Some(&mask)), share)
+fn params(n_segments: usize) -> PdafParams {
+    let mut p = PdafParams {
+        tolerance_d: 0.0,
+        ..PdafParams::default()
+    };
+    p.regions.n_segments = n_segments;
+    p
 }
 
-fn study(name: &str, scene: Scene, start: f64, p: &PdafParams) {
-    let truth = scene.depth_d.clone();
-    let mut cam = camera(scene, Some(NoiseModel::default()), 1);
+/// Depth RMSE over all pixels and away from depth edges (and that mask's share).
+fn errors(est: &GreyImage, truth: &GreyImage) -> (f64, f64, f64) {
+    let mask = metrics::away_from_depth_edges(truth, 0.3, 16);
+    let share = mask.iter().filter(|&&m| m).count() as f64 / mask.len() as f64;
+    (
+        metrics::rmse(est, truth),
+        metrics::rmse_masked(est, truth, Some(&mask)),
+        share,
+    )
+}
+
+fn study<C: Camera>(name: &str, cam: &mut C, truth: &GreyImage, start: f64, p: &PdafParams) {
     let p = PdafParams {
         start_focus_d: Some(start),
-        tolerance_d: 0.0,
         ..p.clone()
     };
     let t0 = std::time::Instant::now();
-    let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+    let out = pdaf::run(cam, gain(), &p, None).expect("pdaf");
     let secs = t0.elapsed().as_secs_f64();
     for s in &out.history {
-        let (rc, share) = rmse_conf(&s.depth_d, &truth, &s.flags);
+        let (all, away, share) = errors(&s.depth_d, truth);
+        let last = s.captures == out.captures;
         println!(
-            "| {name} | {start:.1} | {} | {:.3} | {:.3} ({:.0} %) | {:.3} | {} / {} |",
+            "| {name} | {start:.1} | {} | {all:.3} | {away:.3} ({:.0} %) | {:.0} % | {:.3} | {}{} |",
             s.captures,
-            metrics::rmse(&s.depth_d, &truth),
-            rc,
             share * 100.0,
+            s.confident_fraction * 100.0,
             s.rms_update_d,
-            s.n_regions,
-            s.n_superpixels
+            if s.probed { "probe" } else { "" },
+            if last { format!(" {:?}", out.status) } else { String::new() },
         );
     }
-    eprintln!("{name}: {:?}, {secs:.1} s", out.status);
+    eprintln!("{name} from {start}: {:?}, {secs:.1} s", out.status);
+}
+
+fn static_scenes(nseg: usize) {
+    println!("\n## Static scenes\n");
+    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | confident | RMS update (D) | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let p = params(nseg);
+    let run = |name: &str, scene: Scene, start: f64| {
+        let truth = scene.depth_d.clone();
+        let mut cam = camera(scene, Some(NoiseModel::default()), 1);
+        study(name, &mut cam, &truth, start, &p);
+    };
+    for (d, start) in [(3.2f32, 2.0), (1.3, 2.0), (3.6, 0.0), (0.4, 4.0)] {
+        run(
+            &format!("plane 192x128 at {d} D"),
+            scenes::tilted_plane(192, 128, d, d, 6),
+            start,
+        );
+    }
+    for start in [2.0, 0.0, 4.0] {
+        run(
+            "tilted plane 256x192 (1-3 D)",
+            scenes::tilted_plane(256, 192, 1.0, 3.0, 4),
+            start,
+        );
+    }
+    for start in [2.0, 0.0, 4.0] {
+        run(
+            "step edge 256x192 (0.8 / 3.1 D)",
+            scenes::step_edge(256, 192, 0.8, 3.1, 5),
+            start,
+        );
+    }
+}
+
+fn robot(dir: &std::path::Path) {
+    let Ok(scene) = Scene::load(dir) else {
+        eprintln!("robot scene not found at {}", dir.display());
+        return;
+    };
+    println!("\n## Robot (1024x1024, 600 superpixels)\n");
+    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | confident | RMS update (D) | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let truth = scene.depth_d.clone();
+    for start in [2.0, 0.0] {
+        let mut cam = camera(scene.clone(), Some(NoiseModel::default()), 1);
+        study("robot", &mut cam, &truth, start, &params(600));
+    }
+}
+
+fn dynamic(nseg: usize) {
+    println!("\n## Dynamic scenes (one capture per frame; 3 captures on frame 0 first)\n");
+    println!(
+        "| scene | speed | frames | focus RMSE per frame (D) | mean, frames 1.. | lagging frames |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- |");
+    let (w, h) = (256usize, 192usize);
+    let frames = 10usize;
+    let report = |name: &str, speed: &str, scene_at: &dyn Fn(usize) -> Scene| {
+        let s0 = scene_at(0);
+        let mut lp = PdafLoop::new(
+            (w, h),
+            (0.0, 4.0),
+            gain(),
+            PdafParams {
+                start_focus_d: Some(2.0),
+                ..params(nseg)
+            },
+        )
+        .expect("loop");
+        let mut cam = camera(s0, Some(NoiseModel::default()), 1);
+        for _ in 0..3 {
+            lp.step(&mut cam).expect("step");
+        }
+        let cams = (1..=frames).map(|t| {
+            let s = scene_at(t);
+            let truth = s.depth_d.clone();
+            (
+                camera(s, Some(NoiseModel::default()), 10 + t as u64),
+                Some(truth),
+            )
+        });
+        let rep = pdaf::track(&mut lp, cams).expect("track");
+        let errs: Vec<f64> = rep
+            .iter()
+            .map(|r| r.focus_rmse_d.unwrap_or(f64::NAN))
+            .collect();
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let away = rep
+            .iter()
+            .map(|r| r.focus_rmse_away_d.unwrap_or(f64::NAN))
+            .sum::<f64>()
+            / rep.len() as f64;
+        let lag = rep.iter().filter(|r| r.lagging).count();
+        println!(
+            "| {name} | {speed} | {frames} | {} | {mean:.3} | {away:.3} | {lag} |",
+            errs.iter()
+                .map(|e| format!("{e:.2}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+    };
+    for rate in [0.05f32, 0.2, 0.5] {
+        report(
+            "approaching plane from 1.2 D",
+            &format!("{rate} D/frame"),
+            &|t| {
+                let d = 1.2 + rate * t as f32;
+                scenes::tilted_plane(w, h, d.min(3.9), d.min(3.9), 6)
+            },
+        );
+    }
+    for speed in [2.0, 8.0, 32.0] {
+        report(
+            "square 64 px at 3 D over 1 D",
+            &format!("{speed} px/frame"),
+            &|t| pdaf::moving_square(w, h, t, 64, 40.0, speed, 1.0, 3.0, 7),
+        );
+    }
+}
+
+fn failure(nseg: usize) {
+    println!("\n## Failure modes (tilted plane 256x192, 1-3 D, start 2 D, 4 captures)\n");
+    println!("| case | depth RMSE (D) | away from edges | status | low texture | saturated | beyond linear | oscillating |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let p = PdafParams {
+        start_focus_d: Some(2.0),
+        ..params(nseg)
+    };
+    let line = |name: &str, out: &pdaf::PdafOutput, truth: &GreyImage| {
+        let (all, away, _) = errors(&out.depth_d, truth);
+        let last = out.history.last().expect("a step");
+        println!(
+            "| {name} | {all:.3} | {away:.3} | {:?} | {:.0} % | {:.0} % | {:.0} % | {:.0} % |",
+            out.status,
+            100.0 * last.flag_fraction(flags::LOW_TEXTURE),
+            100.0 * last.flag_fraction(flags::SATURATED),
+            100.0 * last.flag_fraction(flags::BEYOND_LINEAR),
+            100.0 * last.flag_fraction(flags::OSCILLATING),
+        );
+    };
+    let base = scenes::tilted_plane(256, 192, 1.0, 3.0, 4);
+    for full_well in [10_000.0, 2_000.0, 500.0, 100.0] {
+        let noise = NoiseModel {
+            full_well_e: full_well,
+            ..NoiseModel::default()
+        };
+        let mut cam = camera(base.clone(), Some(noise), 1);
+        let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+        line(
+            &format!("noise: full well {full_well} e-"),
+            &out,
+            &base.depth_d,
+        );
+    }
+    let (tl, _) = scenes::textureless(256, 192, 4);
+    let mut cam = camera(tl.clone(), Some(NoiseModel::default()), 1);
+    let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+    line("textureless disk and band", &out, &tl.depth_d);
+    let flat = Scene::new(GreyImage::filled(256, 192, 0.4), base.depth_d.clone()).expect("scene");
+    let mut cam = camera(flat, Some(NoiseModel::default()), 1);
+    let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+    line("no texture at all", &out, &base.depth_d);
+    let bright = Scene::new(
+        GreyImage::from_fn(256, 192, |x, y| (base.texture.get(x, y) * 2.5).min(1.0)),
+        base.depth_d.clone(),
+    )
+    .expect("scene");
+    let mut cam = camera(bright, Some(NoiseModel::default()), 1);
+    let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+    line("overexposed x2.5 (clipped)", &out, &base.depth_d);
+    for off in [2i64, 4, 8] {
+        let mut cam = MisregisteredCamera {
+            inner: camera(base.clone(), Some(NoiseModel::default()), 1),
+            offset_px: (off, off),
+        };
+        let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+        line(
+            &format!("SLM mis-registered by ({off}, {off}) px"),
+            &out,
+            &base.depth_d,
+        );
+    }
+    let step = scenes::step_edge(256, 192, 0.8, 3.1, 5);
+    for off in [0i64, 4] {
+        let mut cam = MisregisteredCamera {
+            inner: camera(step.clone(), Some(NoiseModel::default()), 1),
+            offset_px: (off, 0),
+        };
+        let out = pdaf::run(&mut cam, gain(), &p, None).expect("pdaf");
+        line(
+            &format!("step edge, SLM off by ({off}, 0) px"),
+            &out,
+            &step.depth_d,
+        );
+    }
 }
 
 fn main() {
@@ -76,54 +291,28 @@ fn main() {
     let nseg: usize = std::env::var("PDAF_SEG")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(600);
-    let p = PdafParams {
-        regions: svaf_autofocus::regions::RegionParams {
-            n_segments: nseg,
-            merge: std::env::var("PDAF_NOMERGE").is_err(),
-            ..Default::default()
-        },
-        ..PdafParams::default()
-    };
-    println!("| scene | start (D) | captures | depth RMSE (D) | RMSE confident (share) | RMS update (D) | regions / superpixels |");
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+        .unwrap_or(48);
     let only = std::env::var("PDAF_ONLY").unwrap_or_default();
-    let want = |s: &str| only.is_empty() || s.contains(&only);
-    if want("plane") {
-        for (d, start) in [(3.2f32, 2.0), (1.3, 2.0), (3.6, 0.0), (0.4, 4.0)] {
-            study(
-                &format!("plane 192x128 at {d} D"),
-                scenes::tilted_plane(192, 128, d, d, 6),
-                start,
-                &p,
-            );
-        }
+    let want = |s: &str| only.is_empty() || s == only;
+    println!("# PDAF study (`cargo run --release -p svaf-autofocus --example pdaf_study`)");
+    println!(
+        "\nSimulated dual-pixel camera (geometric kernel, prototype optics, nominal calibration"
+    );
+    println!(
+        "with focus offset 2 D), detector noise 10000 e- full well (5000 per view), 3 e- read"
+    );
+    println!("noise, 10 bits unless stated. Depth RMSE is over all pixels; 'away from edges' over");
+    println!("pixels more than 16 px from a depth jump above 0.3 D.");
+    if want("static") {
+        static_scenes(nseg);
     }
-    if want("tilted") {
-        for start in [2.0, 0.0, 4.0] {
-            study(
-                "tilted plane 256x192 (1-3 D)",
-                scenes::tilted_plane(256, 192, 1.0, 3.0, 4),
-                start,
-                &p,
-            );
-        }
+    if want("dynamic") {
+        dynamic(nseg);
     }
-    if want("step") {
-        for start in [2.0, 0.0, 4.0] {
-            study(
-                "step edge 256x192 (0.8|3.1 D)",
-                scenes::step_edge(256, 192, 0.8, 3.1, 5),
-                start,
-                &p,
-            );
-        }
+    if want("failure") {
+        failure(nseg);
     }
     if want("robot") {
-        if let Ok(scene) = Scene::load(&robot_dir) {
-            for start in [2.0, 0.0] {
-                study("robot 1024x1024", scene.clone(), start, &p);
-            }
-        }
+        robot(&robot_dir);
     }
 }

@@ -145,3 +145,89 @@ mod tests {
         assert!((psnr(&a, &c, 1.0) - 40.0).abs() < 1e-3);
     }
 }
+
+/// Pixels farther than `margin_px` (Chebyshev distance) from a depth edge, where neighbouring
+/// depths (4-connected) differ by more than `jump_d` dioptres: the mask over which a
+/// per-region depth estimate can be expected to hold. Near an edge a defocused near object's
+/// light spreads over its neighbour (optics.md s. 1), so depth there is ambiguous.
+pub fn away_from_depth_edges(depth: &GreyImage, jump_d: f32, margin_px: usize) -> Vec<bool> {
+    let (w, h) = depth.size();
+    // Distance to the nearest edge pixel along rows, then the max over a column window.
+    let mut edge_row = vec![usize::MAX; w * h];
+    for y in 0..h {
+        let row = &mut edge_row[y * w..(y + 1) * w];
+        let is_edge = |x: usize| {
+            let d = depth.get(x, y);
+            (x + 1 < w && (depth.get(x + 1, y) - d).abs() > jump_d)
+                || (x > 0 && (depth.get(x - 1, y) - d).abs() > jump_d)
+                || (y + 1 < h && (depth.get(x, y + 1) - d).abs() > jump_d)
+                || (y > 0 && (depth.get(x, y - 1) - d).abs() > jump_d)
+        };
+        let mut last = None::<usize>;
+        for x in 0..w {
+            if is_edge(x) {
+                last = Some(x);
+            }
+            row[x] = last.map_or(usize::MAX, |l| x - l);
+        }
+        let mut next = None::<usize>;
+        for x in (0..w).rev() {
+            if is_edge(x) {
+                next = Some(x);
+            }
+            if let Some(n) = next {
+                row[x] = row[x].min(n - x);
+            }
+        }
+    }
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let y0 = y.saturating_sub(margin_px);
+            let y1 = (y + margin_px).min(h - 1);
+            (y0..=y1).all(|yy| edge_row[yy * w + x] > margin_px)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod edge_tests {
+    use super::*;
+
+    #[test]
+    fn away_from_depth_edges_matches_brute_force() {
+        let (w, h) = (40, 30);
+        let depth = GreyImage::from_fn(w, h, |x, y| {
+            if (x as i64 - 25).pow(2) + (y as i64 - 12).pow(2) < 49 || x < 6 {
+                3.0
+            } else {
+                1.0 + 0.01 * x as f32
+            }
+        });
+        let m = 3;
+        let got = away_from_depth_edges(&depth, 0.3, m);
+        let is_edge = |x: i64, y: i64| {
+            let d = depth.get(x as usize, y as usize);
+            [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().any(|&(dx, dy)| {
+                let (xx, yy) = (x + dx, y + dy);
+                xx >= 0
+                    && yy >= 0
+                    && xx < w as i64
+                    && yy < h as i64
+                    && (depth.get(xx as usize, yy as usize) - d).abs() > 0.3
+            })
+        };
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let want = (-(m as i64)..=m as i64).all(|dy| {
+                    (-(m as i64)..=m as i64).all(|dx| {
+                        let (xx, yy) = (x + dx, y + dy);
+                        xx < 0 || yy < 0 || xx >= w as i64 || yy >= h as i64 || !is_edge(xx, yy)
+                    })
+                });
+                assert_eq!(got[(y as usize) * w + x as usize], want, "({x}, {y})");
+            }
+        }
+        assert!(got.iter().any(|&v| v) && got.iter().any(|&v| !v));
+    }
+}

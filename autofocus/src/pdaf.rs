@@ -983,6 +983,9 @@ pub struct FrameReport {
     /// RMSE of the focus the frame was captured with against its true depth (how well focus
     /// follows), dioptres; `None` without truth.
     pub focus_rmse_d: Option<f64>,
+    /// The same over pixels more than 16 px from a depth jump above 0.3 D
+    /// ([`crate::metrics::away_from_depth_edges`]).
+    pub focus_rmse_away_d: Option<f64>,
     /// RMSE of the estimate after the frame against the frame's true depth.
     pub estimate_rmse_d: Option<f64>,
     /// Measured RMS update (needs no truth).
@@ -999,7 +1002,13 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
 ) -> Result<Vec<FrameReport>> {
     let mut out: Vec<FrameReport> = Vec::new();
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
+        // The scene moves: segment every frame anew (at the full superpixel count).
+        lp.regions = None;
         let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&lp.focus_d, t));
+        let focus_rmse_away_d = truth.as_ref().map(|t| {
+            let mask = crate::metrics::away_from_depth_edges(t, 0.3, 16);
+            crate::metrics::rmse_masked(&lp.focus_d, t, Some(&mask))
+        });
         let s = lp.step(&mut cam)?;
         let estimate_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&s.depth_d, t));
         let over = !(s.rms_update_d <= lp.params.lag_tolerance_d);
@@ -1010,6 +1019,7 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
         out.push(FrameReport {
             frame: i,
             focus_rmse_d,
+            focus_rmse_away_d,
             estimate_rmse_d,
             rms_update_d: s.rms_update_d,
             lagging,
