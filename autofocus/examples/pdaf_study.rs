@@ -138,9 +138,9 @@ fn robot(dir: &std::path::Path) {
 fn dynamic(nseg: usize) {
     println!("\n## Dynamic scenes (one capture per frame; 3 captures on frame 0 first)\n");
     println!(
-        "| scene | speed | frames | focus RMSE per frame (D) | mean, frames 1.. | lagging frames |"
+        "| scene | speed | frames | focus RMSE per frame (D) | mean | mean away from edges | lagging frames |"
     );
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
     let (w, h) = (256usize, 192usize);
     let frames = 10usize;
     let report = |name: &str, speed: &str, scene_at: &dyn Fn(usize) -> Scene| {

@@ -690,7 +690,10 @@ impl PdafLoop {
                 delta = delta.clamp(-p.max_step_d, p.max_step_d);
             }
             let prev = sum_prev[r] / c;
-            if prev * delta < 0.0 && delta.abs() > 0.5 * prev.abs() && delta.abs() > p.tolerance_d {
+            if prev * delta < 0.0
+                && delta.abs() > 0.5 * prev.abs()
+                && delta.abs() > p.tolerance_d.max(OSCILLATION_FLOOR_D)
+            {
                 fl[r] |= flags::OSCILLATING;
                 delta *= 0.5;
             }
@@ -824,6 +827,10 @@ impl Plane {
         }
     }
 }
+
+/// Reversals smaller than this are noise, not oscillation (below the 0.05 D accuracy aim),
+/// dioptres.
+const OSCILLATION_FLOOR_D: f64 = 0.02;
 
 /// Steepest focal slope a plane may take, dioptres per pixel (a 4 D range over 80 px).
 const MAX_SLOPE_D_PER_PX: f64 = 0.05;
