@@ -15,6 +15,8 @@
 //!   real-time target (the prototype's 30 frames/s camera);
 //! * `pdaf update (tracking)`: the same loop again and again, regions kept from its first
 //!   frame (what each frame costs while following a scene);
+//! * `pdaf update (tracking, again after the peers)`: the tracking row re-measured after the
+//!   peers ran, to show how much the machine's load drifted meanwhile;
 //! * the peers, on the same views in the same run, by `autofocus/benches/pdaf_peers.py`: the
 //!   prototype's box-filter disparity in numpy/OpenCV (the one-step gradient form, and the
 //!   block-matching search over the loop's disparity range and over +-16 px) and OpenCV's DIS
@@ -271,6 +273,22 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
             String::new(),
         )),
     }
+    // The tracking step again: how much the load drifted while the peers ran.
+    let mut wall = Vec::new();
+    let mut st = Vec::new();
+    for _ in 0..runs {
+        let (ms, step) = time_first(&mut lp, &cap)?;
+        wall.push(ms);
+        st.push(step.times);
+    }
+    let again = summarise(wall, &st);
+    let (text, extra) = describe(&again, &size);
+    rows.push((
+        "pdaf update (tracking, again after the peers)".into(),
+        text,
+        again.wall_ms,
+        extra,
+    ));
     Ok(rows)
 }
 
