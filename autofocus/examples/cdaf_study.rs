@@ -9,11 +9,34 @@ use plotters::prelude::*;
 use std::path::Path;
 use svaf_autofocus::cdaf::{self, Accuracy, CdafParams, Variant};
 use svaf_autofocus::geometric_kernel::GeometricKernel;
-use svaf_autofocus::kernel::PupilPart;
+use svaf_autofocus::kernel::{BlurKernel, PupilPart};
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig, SimulatedCamera};
 use svaf_autofocus::{metrics, scenes, Camera};
 use svaf_calib::calibration::Calibration;
 use svaf_model::OpticsConfig;
+
+/// Defaults, with exploration overrides from the environment (`CDAF_PRESMOOTH`, `CDAF_RESEG`,
+/// `CDAF_MINORITY`, `CDAF_MEASURE`); the published tables use none.
+fn base_params() -> CdafParams {
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let mut p = CdafParams::default();
+    if let Some(v) = env("CDAF_PRESMOOTH") {
+        p.presmooth_px_per_d = v;
+    }
+    if let Some(v) = env("CDAF_RESEG") {
+        p.resegment = v != 0.0;
+    }
+    if let Some(v) = env("CDAF_MINORITY") {
+        p.keep_minority_frac = v;
+    }
+    if let Ok(m) = std::env::var("CDAF_MEASURE") {
+        p.measure = m;
+    }
+    p
+}
+
+/// Texture standard deviation (9x9 box) below which a pixel counts as textureless.
+const MIN_TEXTURE_STD: f64 = 0.005;
 
 fn camera(scene: Scene, noise: Option<NoiseModel>, seed: u64) -> SimulatedCamera<GeometricKernel> {
     let optics = OpticsConfig::prototype();
@@ -34,6 +57,9 @@ struct Run {
     scene: String,
     variant: Variant,
     acc: Vec<Accuracy>,
+    /// Per iteration: depth RMSE over the measurable pixels ([`cdaf::measurable_mask`]).
+    rmse_measurable: Vec<f64>,
+    measurable_share: f64,
     rmse_confident: f64,
 }
 
@@ -44,17 +70,26 @@ fn study(name: &str, scene: Scene, segments: usize, variant: Variant) -> Run {
     let p = CdafParams {
         variant,
         n_segments: segments,
-        ..CdafParams::default()
+        ..base_params()
     };
     let t0 = std::time::Instant::now();
     let out = cdaf::run(&mut cam, &p).expect("cdaf");
     eprintln!("{name} {variant:?}: {:.1} s", t0.elapsed().as_secs_f64());
     let acc = cdaf::accuracy(&out, &truth, &oracle);
     let mask: Vec<bool> = out.confidence.data.iter().map(|&c| c >= 0.1).collect();
+    let px_per_d = cam.kernel.blur_radius_px(1.0);
+    let meas = cdaf::measurable_mask(&cam.scene.texture, &truth, px_per_d, MIN_TEXTURE_STD);
+    let rmse_measurable = out
+        .history
+        .iter()
+        .map(|r| metrics::rmse_masked(&r.depth_d, &truth, Some(&meas)))
+        .collect();
     Run {
         scene: name.into(),
         variant,
         acc,
+        rmse_measurable,
+        measurable_share: meas.iter().filter(|&&m| m).count() as f64 / meas.len() as f64,
         rmse_confident: metrics::rmse_masked(&out.depth_d, &truth, Some(&mask)),
     }
 }
@@ -80,7 +115,7 @@ fn main() {
         300,
     ));
     list.push((
-        "step edge 512x384 (0.8|3.1 D)".into(),
+        "step edge 512x384 (0.8 / 3.1 D)".into(),
         scenes::step_edge(512, 384, 0.8, 3.1, 12),
         300,
     ));
@@ -97,13 +132,13 @@ fn main() {
     }
     // Oracle noise floor: a noisy capture at the true depth against the noiseless one.
     println!(
-        "| scene | variant | iteration | captures | depth RMSE (D) | AIF PSNR (dB) | AIF SSIM |"
+        "| scene | variant | iteration | captures | depth RMSE (D) | measurable RMSE (D) | AIF PSNR (dB) | AIF SSIM |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for r in &runs {
         for (i, a) in r.acc.iter().enumerate() {
             println!(
-                "| {} | {} | {} | {} | {:.3} | {:.2} | {:.3} |",
+                "| {} | {} | {} | {} | {:.3} | {:.3} | {:.2} | {:.3} |",
                 r.scene,
                 if r.variant == Variant::ThreeCapture {
                     "3-capture"
@@ -113,18 +148,22 @@ fn main() {
                 i + 1,
                 a.captures,
                 a.depth_rmse_d,
+                r.rmse_measurable[i],
                 a.aif_psnr_db,
                 a.aif_ssim
             );
         }
     }
     println!();
-    println!("| scene | variant | final depth RMSE, confident pixels (D) |");
-    println!("| --- | --- | --- |");
+    println!("| scene | variant | final depth RMSE, confident pixels (D) | measurable pixels |");
+    println!("| --- | --- | --- | --- |");
     for r in &runs {
         println!(
-            "| {} | {:?} | {:.3} |",
-            r.scene, r.variant, r.rmse_confident
+            "| {} | {:?} | {:.3} | {:.1} % |",
+            r.scene,
+            r.variant,
+            r.rmse_confident,
+            100.0 * r.measurable_share
         );
     }
     for (name, scene, _) in &list {
@@ -138,32 +177,59 @@ fn main() {
             metrics::ssim(&noisy, &clean, 1.0)
         );
     }
-    // Noise sweep on the step edge (2-capture).
+    // Noise sweep: step edge and tilted plane (256x192, 100 superpixels), both variants.
     println!();
-    println!("| full well (e-) | read noise (e-) | final depth RMSE (D) | AIF PSNR (dB) |");
-    println!("| --- | --- | --- | --- |");
-    for fw in [100_000.0, 10_000.0, 1_000.0, 300.0, 100.0, 30.0] {
-        let scene = scenes::step_edge(256, 192, 0.8, 3.1, 21);
-        let truth = scene.depth_d.clone();
-        let noise = NoiseModel {
-            full_well_e: fw,
-            read_noise_e: 3.0,
-            bits: 10,
-        };
-        let mut cam = camera(scene, Some(noise), 3);
-        let oracle = cam.render(&truth, PupilPart::Full).unwrap();
-        let p = CdafParams {
-            variant: Variant::TwoCapture,
-            n_segments: 100,
-            ..CdafParams::default()
-        };
-        let out = cdaf::run(&mut cam, &p).unwrap();
-        let a = cdaf::accuracy(&out, &truth, &oracle);
-        let l = a.last().unwrap();
-        println!(
-            "| {fw} | 3 | {:.3} | {:.2} |",
-            l.depth_rmse_d, l.aif_psnr_db
-        );
+    println!("| scene | full well (e-) | read noise (e-) | variant | captures | final depth RMSE (D) | measurable RMSE (D) | AIF PSNR (dB) |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (sname, make) in [
+        (
+            "step edge 256x192",
+            Box::new(|| scenes::step_edge(256, 192, 0.8, 3.1, 21)) as Box<dyn Fn() -> Scene>,
+        ),
+        (
+            "tilted plane 256x192",
+            Box::new(|| scenes::tilted_plane(256, 192, 1.0, 3.0, 22)),
+        ),
+    ] {
+        for fw in [100_000.0, 10_000.0, 1_000.0, 300.0, 100.0, 30.0, 10.0] {
+            for variant in [Variant::ThreeCapture, Variant::TwoCapture] {
+                let scene = make();
+                let truth = scene.depth_d.clone();
+                let noise = NoiseModel {
+                    full_well_e: fw,
+                    read_noise_e: 3.0,
+                    bits: 10,
+                };
+                let mut cam = camera(scene, Some(noise), 3);
+                let oracle = cam.render(&truth, PupilPart::Full).unwrap();
+                let p = CdafParams {
+                    variant,
+                    n_segments: 100,
+                    ..base_params()
+                };
+                let out = cdaf::run(&mut cam, &p).unwrap();
+                let a = cdaf::accuracy(&out, &truth, &oracle);
+                let l = a.last().unwrap();
+                let meas = cdaf::measurable_mask(
+                    &cam.scene.texture,
+                    &truth,
+                    cam.kernel.blur_radius_px(1.0),
+                    MIN_TEXTURE_STD,
+                );
+                println!(
+                    "| {sname} | {fw} | 3 | {} | {} | {:.3} | {:.3} | {:.2} |",
+                    if variant == Variant::ThreeCapture {
+                        "3-capture"
+                    } else {
+                        "2-capture"
+                    },
+                    l.captures,
+                    l.depth_rmse_d,
+                    metrics::rmse_masked(&out.depth_d, &truth, Some(&meas)),
+                    l.aif_psnr_db
+                );
+            }
+        }
     }
     // Grating: contrast is not unimodal in focus.
     println!();
@@ -176,7 +242,7 @@ fn main() {
             &mut cam,
             &CdafParams {
                 n_segments: 60,
-                ..Default::default()
+                ..base_params()
             },
         )
         .unwrap();

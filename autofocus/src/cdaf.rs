@@ -5,7 +5,13 @@
 //! focus `c` (initially `lo + W/2`) and a step `delta` (initially `W/4`). One iteration:
 //! 1. Segment (SLIC on the grey image) the sharpest image so far: the first capture at
 //!    `W/2`, then the previous iteration's all-in-focus composite. A new superpixel covering
-//!    pixels with different current foci takes their most common focus.
+//!    pixels with different current foci takes their most common focus (the paper's rule),
+//!    except that a group of its pixels sharing another focus and making up at least
+//!    [`CdafParams::keep_minority_frac`] of it keeps that focus as a superpixel of its own
+//!    ([`split_by_state`]). The paper's rule alone overwrote correctly searched pixels whenever
+//!    the new boundaries cut across the old ones, and the halving steps cannot undo that
+//!    (measured on the robot, seeds 7-9: 0.85-0.89 D with the paper's rule, 0.80-0.83 D with
+//!    the split at 0.25; synthetic scenes unchanged; `measurements/studies/cdaf_study.md`).
 //! 2. Capture at `c - delta`, `c`, `c + delta` per superpixel (clamped to the range), all
 //!    superpixels at once through one spatially-varying focus map per capture: the paper's
 //!    `W/4, W/2, 3W/4` of each superpixel's current interval.
@@ -36,6 +42,20 @@
 //! search was tried and made the tilted-plane result worse). The measure is assumed unimodal in focus: a periodic texture whose contrast
 //! reverses under defocus can lock onto a side lobe (tested in `tests`, documented in the
 //! README). If nothing is confident the raw search result is returned.
+//!
+//! # What the physics cannot give
+//! With the focus taken at the destination pixel (optics.md s. 1), a pixel's value depends only
+//! on its own focus, so a spatially varying capture is pixel-wise the uniform capture at that
+//! focus (up to the simulator's focus bins). Two effects bound the search, whatever its schedule:
+//! * Near a depth edge (within the blur reach of the other depth, [`edge_reach_mask`]) the
+//!   contrast mixes both depths. A weakly textured near surface turns semi-transparent when
+//!   defocused and shows the in-focus background through it, so its score has a second, far
+//!   peak that can exceed its own (measured on the robot's near shells with a focal stack;
+//!   the study file lists score curves). The coarse first step (candidates 1 D apart) then
+//!   picks the far side and the halving steps cannot come back.
+//! * Textureless pixels ([`textured_mask`]) give no contrast of their own.
+//!
+//! [`measurable_mask`] excludes both, for an error reported alongside the plain RMSE.
 
 use crate::camera::Camera;
 use crate::error::Result;
@@ -79,6 +99,14 @@ pub struct CdafParams {
     /// at a scale that survives the blur instead of the pixel noise floor; the last steps score
     /// full resolution. 0 disables it (the paper's plain measure).
     pub presmooth_px_per_d: f64,
+    /// Re-segment the sharpest image at every iteration (the paper's); `false` keeps the
+    /// first capture's superpixels throughout.
+    pub resegment: bool,
+    /// On re-segmentation, a new superpixel's pixels that share a current focus other than
+    /// the most common one keep it as a superpixel of their own when they are at least this
+    /// fraction of it (and at least 16 px); smaller groups take the most common focus.
+    /// Values above 1 give the paper's rule (every new superpixel takes its most common focus).
+    pub keep_minority_frac: f64,
 }
 
 impl Default for CdafParams {
@@ -93,6 +121,8 @@ impl Default for CdafParams {
             confidence_threshold: 0.1,
             refine: true,
             presmooth_px_per_d: 3.0,
+            resegment: true,
+            keep_minority_frac: 0.25,
         }
     }
 }
@@ -121,6 +151,10 @@ pub struct CdafOutput {
     pub captures: usize,
     /// One record per iteration.
     pub history: Vec<IterationRecord>,
+    /// The last iteration's segmentation (the superpixels `depth_d` is painted on).
+    pub segmentation: Segmentation,
+    /// Depth (dioptres) per pixel as searched, before low-confidence superpixels are filled.
+    pub searched_depth_d: GreyImage,
 }
 
 /// Run the search on `cam`.
@@ -144,8 +178,9 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
     let mut delta = range / 4.0;
     let mut aif: Option<GreyImage> = None;
     let mut history = Vec::new();
-    let mut last_seg = None;
+    let mut last_seg: Option<Segmentation> = None;
     let mut last_depth_sp = Vec::new();
+    let mut last_searched_sp = Vec::new();
     let mut last_conf_sp = Vec::new();
     let key_scale = 1e6;
     let mut noise_sigma = 0.0f64;
@@ -161,8 +196,11 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
                 (seg, c, img)
             }
             Some(prev) => {
-                let seg = slic.segment_grey(prev);
-                let c = mode_per_label(&seg, &centre, key_scale);
+                let seg = match (&last_seg, p.resegment) {
+                    (Some(s), false) => s.clone(),
+                    _ => slic.segment_grey(prev),
+                };
+                let (seg, c) = split_by_state(&seg, &centre, key_scale, p.keep_minority_frac);
                 let img = match p.variant {
                     Variant::ThreeCapture => cam.capture(&focus_map(&seg, &c))?.image,
                     Variant::TwoCapture => prev.clone(),
@@ -252,6 +290,7 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
         aif = Some(comp);
         last_seg = Some(seg);
         last_depth_sp = depth_sp;
+        last_searched_sp = new_c;
         last_conf_sp = conf_sp;
         delta /= 2.0;
     }
@@ -262,6 +301,8 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
         all_in_focus: aif.expect("composite"),
         captures: cam.captures() - start,
         history,
+        searched_depth_d: paint(&seg, &last_searched_sp),
+        segmentation: seg,
     })
 }
 
@@ -382,6 +423,62 @@ pub fn mode_per_label(seg: &Segmentation, v: &[f64], scale: f64) -> Vec<f64> {
         .collect()
 }
 
+/// Re-label `seg` by the current per-pixel focus `v`: within each label, the pixels sharing a
+/// focus value (compared after rounding to `1/scale`) form a label of their own when they are at
+/// least `min_frac` of the label and at least 16 px; the rest take the label's most common value
+/// ([`mode_per_label`]). Returns the new segmentation (labels compacted in raster order; a
+/// label need not be connected) and each label's focus. `min_frac > 1` reproduces
+/// [`mode_per_label`] on the unchanged labels.
+pub fn split_by_state(
+    seg: &Segmentation,
+    v: &[f64],
+    scale: f64,
+    min_frac: f64,
+) -> (Segmentation, Vec<f64>) {
+    let mode = mode_per_label(seg, v, scale);
+    if min_frac > 1.0 {
+        return (seg.clone(), mode);
+    }
+    let sizes = seg.sizes();
+    let mut counts: HashMap<(u32, i64), usize> = HashMap::new();
+    for (&l, &x) in seg.labels.iter().zip(v) {
+        *counts.entry((l, (x * scale).round() as i64)).or_insert(0) += 1;
+    }
+    let key_of = |l: u32, x: f64| -> (u32, i64) {
+        let k = (x * scale).round() as i64;
+        let n = counts[&(l, k)];
+        if n >= 16 && n as f64 >= min_frac * sizes[l as usize] as f64 {
+            (l, k)
+        } else {
+            (l, (mode[l as usize] * scale).round() as i64)
+        }
+    };
+    let mut ids: HashMap<(u32, i64), u32> = HashMap::new();
+    let mut focus = Vec::new();
+    let labels: Vec<u32> = seg
+        .labels
+        .iter()
+        .zip(v)
+        .map(|(&l, &x)| {
+            let key = key_of(l, x);
+            *ids.entry(key).or_insert_with(|| {
+                focus.push(key.1 as f64 / scale);
+                (focus.len() - 1) as u32
+            })
+        })
+        .collect();
+    let n_labels = focus.len();
+    (
+        Segmentation {
+            width: seg.width,
+            height: seg.height,
+            labels,
+            n_labels,
+        },
+        focus,
+    )
+}
+
 /// Replace the depth of labels with `conf < threshold` by the median depth of their confident
 /// (or already filled) neighbours, in rounds outwards from the confident ones.
 pub fn fill_low_confidence(
@@ -422,6 +519,144 @@ pub fn fill_low_confidence(
         }
     }
     d
+}
+
+/// Square-window half-widths (px) at which [`edge_reach_mask`] looks for depth differences:
+/// steps of about `sqrt 2`, up to 256 px (8 D at 32 px/D).
+pub const REACH_RADII_PX: [usize; 16] =
+    [1, 2, 3, 4, 6, 8, 11, 16, 23, 32, 45, 64, 91, 128, 181, 256];
+
+/// Pixels within the blur reach of a depth edge: `p` is flagged when, for some half-width `r` of
+/// [`REACH_RADII_PX`], the `(2r + 1)^2` square around `p` (clipped to the image) holds a pixel `q`
+/// with `scale * px_per_d * |D(q) - D(p)| >= r`, i.e. `q`'s light, blurred by the disk it makes
+/// when the camera focuses at `p`'s depth (radius `px_per_d` px per dioptre of defocus), can
+/// reach `p` (up to the square's corners and the sampled radii). Within that reach the contrast
+/// at `p` mixes two depths and the physics does not give `p`'s depth alone. Smooth slopes whose
+/// depth changes by less than `1 / (scale px_per_d)` D per pixel are never flagged.
+pub fn edge_reach_mask(depth_d: &GreyImage, px_per_d: f64, scale: f64) -> Vec<bool> {
+    let (w, h) = depth_d.size();
+    let mut out = vec![false; w * h];
+    let k = (scale * px_per_d) as f32;
+    for &r in &REACH_RADII_PX {
+        if r > w.max(h) {
+            break;
+        }
+        let (mn, mx) = window_min_max(&depth_d.data, w, h, r);
+        for i in 0..w * h {
+            let d = depth_d.data[i];
+            if !out[i] && k * (mx[i] - d).max(d - mn[i]) >= r as f32 {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
+/// The definition of [`edge_reach_mask`] evaluated directly (slow twin, for tests).
+pub fn edge_reach_mask_naive(depth_d: &GreyImage, px_per_d: f64, scale: f64) -> Vec<bool> {
+    let (w, h) = depth_d.size();
+    let k = (scale * px_per_d) as f32;
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            let d = depth_d.data[i];
+            REACH_RADII_PX.iter().any(|&r| {
+                let r = r as i64;
+                (y - r..=y + r).any(|yy| {
+                    (x - r..=x + r).any(|xx| {
+                        xx >= 0
+                            && yy >= 0
+                            && xx < w as i64
+                            && yy < h as i64
+                            && k * (depth_d.get(xx as usize, yy as usize) - d).abs() >= r as f32
+                    })
+                })
+            })
+        })
+        .collect()
+}
+
+/// Minimum and maximum over `(2r + 1)^2` squares clipped to the image (separable, monotone
+/// deques: O(n) per pass).
+fn window_min_max(v: &[f32], w: usize, h: usize, r: usize) -> (Vec<f32>, Vec<f32>) {
+    fn pass(
+        src: &[f32],
+        n: usize,
+        stride: usize,
+        count: usize,
+        step: usize,
+        r: usize,
+        max: bool,
+    ) -> Vec<f32> {
+        let mut out = vec![0.0f32; src.len()];
+        let mut dq: std::collections::VecDeque<usize> = std::collections::VecDeque::new();
+        let better = |a: f32, b: f32| if max { a >= b } else { a <= b };
+        for i in 0..count {
+            dq.clear();
+            let at = |j: usize| src[i * step + j * stride];
+            let mut next = 0usize; // next index to push
+            for j in 0..n {
+                let hi = (j + r).min(n - 1);
+                while next <= hi {
+                    let v = at(next);
+                    while let Some(&b) = dq.back() {
+                        if better(v, at(b)) {
+                            dq.pop_back();
+                        } else {
+                            break;
+                        }
+                    }
+                    dq.push_back(next);
+                    next += 1;
+                }
+                while let Some(&f) = dq.front() {
+                    if f + r < j {
+                        dq.pop_front();
+                    } else {
+                        break;
+                    }
+                }
+                out[i * step + j * stride] = at(*dq.front().expect("window not empty"));
+            }
+        }
+        out
+    }
+    let mn = pass(&pass(v, w, 1, h, w, r, false), h, w, w, 1, r, false);
+    let mx = pass(&pass(v, w, 1, h, w, r, true), h, w, w, 1, r, true);
+    (mn, mx)
+}
+
+/// Pixels whose scene texture has a local standard deviation (over the `(2r + 1)^2` box,
+/// replicated borders) of at least `min_std`: where contrast can be measured at all. A pixel
+/// below it is textureless at that scale; its depth comes from neighbours, not from physics.
+pub fn textured_mask(texture: &GreyImage, r: usize, min_std: f64) -> Vec<bool> {
+    let m = box_blur(texture, r);
+    let sq = GreyImage {
+        width: texture.width,
+        height: texture.height,
+        data: texture.data.iter().map(|v| v * v).collect(),
+    };
+    let m2 = box_blur(&sq, r);
+    m.data
+        .iter()
+        .zip(&m2.data)
+        .map(|(&a, &b)| ((b as f64 - (a as f64).powi(2)).max(0.0)).sqrt() >= min_std)
+        .collect()
+}
+
+/// Depth error that the physics can give: pixels that are textured ([`textured_mask`], 9x9 box,
+/// std >= `min_std`) and outside the blur reach of depth edges ([`edge_reach_mask`], scale 1).
+pub fn measurable_mask(
+    texture: &GreyImage,
+    depth_d: &GreyImage,
+    px_per_d: f64,
+    min_std: f64,
+) -> Vec<bool> {
+    textured_mask(texture, 4, min_std)
+        .iter()
+        .zip(edge_reach_mask(depth_d, px_per_d, 1.0))
+        .map(|(&t, e)| t && !e)
+        .collect()
 }
 
 /// Accuracy of one result against the truth.
@@ -487,9 +722,9 @@ mod tests {
     fn step_edge_depths_are_found_by_both_variants() {
         let scene = scenes::step_edge(192, 96, 0.8, 3.1, 3);
         let truth = scene.depth_d.clone();
-        // Measured over seeds 5-8 (see README): the 3-capture search reaches 0.013-0.14 D away
-        // from the edge, the 2-capture one 0.11-0.18 D (its reused centre is a composite whose
-        // light leaking from neighbours differs from a real capture's).
+        // Bounds set on the source-focus simulator (seeds 5-8: 3-capture 0.013-0.14 D away from
+        // the edge, 2-capture 0.11-0.18 D); with the destination focus the reused centre is
+        // pixel-wise a real capture and both variants agree (measurements/studies/cdaf_study.md).
         for (variant, want_caps, bound) in [
             (Variant::ThreeCapture, 15, 0.1),
             (Variant::TwoCapture, 11, 0.2),
@@ -576,6 +811,15 @@ mod tests {
             "{acc:?}"
         );
         assert!(last.aif_ssim > first.aif_ssim, "{acc:?}");
+        // The 2-capture variant reaches the same depth accuracy with fewer captures.
+        let mut cam2 = camera(scenes::tilted_plane(192, 96, 1.0, 3.0, 8), 9);
+        let out2 = run(&mut cam2, &params(Variant::TwoCapture)).unwrap();
+        let last2 = *accuracy(&out2, &truth, &oracle).last().unwrap();
+        assert!(last2.captures < last.captures, "{last2:?} vs {last:?}");
+        assert!(
+            last2.depth_rmse_d < last.depth_rmse_d + 0.02,
+            "{last2:?} vs {last:?}"
+        );
     }
 
     #[test]
@@ -641,5 +885,118 @@ mod tests {
         );
         let d = fill_low_confidence(&seg, &[1.0, 7.0, 2.0], &[0.9, 0.0, 0.9], 0.1);
         assert_eq!(d, vec![1.0, 1.0, 2.0]);
+    }
+
+    #[test]
+    fn split_by_state_equals_the_per_pixel_rule() {
+        // Labels: 8x8-px blocks of a 24x16 image; states: a random few values per pixel.
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (24usize, 16usize);
+        let labels: Vec<u32> = (0..w * h)
+            .map(|i| ((i % w) / 8 + 3 * ((i / w) / 8)) as u32)
+            .collect();
+        let seg = Segmentation::compact(labels, w, h);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Mostly one value per label, some pixels of another, a few of a third.
+        let v: Vec<f64> = seg
+            .labels
+            .iter()
+            .map(|&l| {
+                let u: f64 = rng.gen();
+                l as f64
+                    + if u < 0.6 {
+                        0.0
+                    } else if u < 0.95 {
+                        0.25
+                    } else {
+                        0.5
+                    }
+            })
+            .collect();
+        let sizes = seg.sizes();
+        let mode = mode_per_label(&seg, &v, 1e6);
+        for frac in [0.05, 0.2, 0.5, 2.0] {
+            let (s2, f2) = split_by_state(&seg, &v, 1e6, frac);
+            let got = focus_map(&s2, &f2);
+            assert_eq!(s2.n_labels, f2.len());
+            // The 35 % groups (about 22 px) split off at 0.2 but not at 0.5.
+            assert_eq!(
+                s2.n_labels > seg.n_labels,
+                frac <= 0.2,
+                "frac {frac}: {}",
+                s2.n_labels
+            );
+            for i in 0..w * h {
+                let l = seg.labels[i] as usize;
+                let same = (0..w * h)
+                    .filter(|&j| seg.labels[j] as usize == l && v[j] == v[i])
+                    .count();
+                let want = if frac <= 1.0 && same >= 16 && same as f64 >= frac * sizes[l] as f64 {
+                    v[i]
+                } else {
+                    mode[l]
+                };
+                assert!(
+                    (got.data[i] as f64 - want).abs() < 1e-6,
+                    "frac {frac} pixel {i}"
+                );
+                // A new label lies inside one old label.
+                let nl = s2.labels[i];
+                assert!((0..w * h)
+                    .filter(|&j| s2.labels[j] == nl)
+                    .all(|j| seg.labels[j] as usize == l));
+            }
+        }
+    }
+
+    #[test]
+    fn edge_reach_and_texture_masks_equal_their_definitions() {
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (37usize, 23usize);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        // Piecewise-constant depth (a step and a disk) plus a gentle slope and a little jitter.
+        let depth = GreyImage::from_fn(w, h, |x, y| {
+            let base = if x < 15 { 1.0 } else { 2.5 };
+            let disk = if (x as f32 - 28.0).powi(2) + (y as f32 - 8.0).powi(2) < 16.0 {
+                1.0
+            } else {
+                0.0
+            };
+            base + disk + 0.002 * y as f32 + 0.001 * rng.gen::<f32>()
+        });
+        for (k, scale) in [(2.0, 1.0), (0.7, 1.0), (3.0, 0.5)] {
+            let fast = edge_reach_mask(&depth, k, scale);
+            let slow = edge_reach_mask_naive(&depth, k, scale);
+            assert_eq!(fast, slow, "px_per_d {k} scale {scale}");
+            assert!(fast.iter().any(|&b| b) && fast.iter().any(|&b| !b));
+        }
+        let tex = scenes::texture(w, h, 2);
+        let tex = GreyImage::from_fn(w, h, |x, y| if x < 18 { 0.4 } else { tex.get(x, y) });
+        let r = 2i64;
+        let fast = textured_mask(&tex, r as usize, 0.01);
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let v: Vec<f64> = (-r..=r)
+                    .flat_map(|j| (-r..=r).map(move |i| (i, j)))
+                    .map(|(i, j)| {
+                        tex.get(
+                            (x + i).clamp(0, w as i64 - 1) as usize,
+                            (y + j).clamp(0, h as i64 - 1) as usize,
+                        ) as f64
+                    })
+                    .collect();
+                let m = v.iter().sum::<f64>() / v.len() as f64;
+                let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+                // Away from the threshold, the f32 box sums agree with the direct std.
+                if (sd - 0.01).abs() > 1e-4 {
+                    assert_eq!(
+                        fast[y as usize * w + x as usize],
+                        sd >= 0.01,
+                        "({x}, {y}) sd {sd}"
+                    );
+                }
+            }
+        }
+        assert!(!fast[0] && fast[w - 1]);
     }
 }
