@@ -2,7 +2,8 @@
 //! parameter the fraction within 2 sigma of the truth and sigma / Cramer-Rao bound.
 //!
 //! `cargo run --release -p svaf-calib --example dotgrid_study -- SEEDS RENDER_FFT FIT_FFT
-//! [FIRST_SEED]` (defaults 20, 8, 6, 1: seeds FIRST_SEED .. FIRST_SEED + SEEDS - 1). The truth is
+//! [FIRST_SEED [PHOTONS]]` (defaults 20, 8, 6, 1, 1e5: seeds FIRST_SEED .. FIRST_SEED + SEEDS - 1,
+//! PHOTONS per dot and frame). The truth is
 //! `calib/tests/fit_dotgrid.rs`'s small grid. Besides the fraction within 2 sigma it prints the
 //! scatter of the estimates over seeds against the mean reported sigma (`std(err) / mean
 //! sigma`, with its standard error `1 / sqrt(2 (n - 1))` relative): above 1 beyond that, the
@@ -48,7 +49,7 @@ jitter_px = 0.5
 render_crop = 40
 render_fft_factor = RENDER
 [detector]
-photons = 100000.0
+photons = PHOTONS
 background_photons = 3.0
 read_noise_e = 2.0
 dark_offset_adu = 50.0
@@ -68,6 +69,7 @@ fn main() {
     let render: usize = a.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let fit_fft: usize = a.get(3).map(|s| s.parse().unwrap()).unwrap_or(6);
     let first: u64 = a.get(4).map(|s| s.parse().unwrap()).unwrap_or(1);
+    let photons: f64 = a.get(5).map(|s| s.parse().unwrap()).unwrap_or(1e5);
     let opts = DotGridOptions {
         pupil_n: 64,
         fft_factor: fit_fft,
@@ -83,7 +85,8 @@ fn main() {
     for seed in first..first + seeds {
         let text = TRUTH
             .replace("SEED", &seed.to_string())
-            .replace("RENDER", &render.to_string());
+            .replace("RENDER", &render.to_string())
+            .replace("PHOTONS", &format!("{photons:?}"));
         let dir = std::env::temp_dir().join(format!("svaf-dgstudy-{seed}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let truth: Truth = toml::from_str(&text).unwrap();
@@ -134,7 +137,7 @@ fn main() {
     secs.sort_by(|a, b| a.partial_cmp(b).unwrap());
     chi.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!(
-        "{seeds} seeds, render fft {render}x, fit fft {fit_fft}x; median fit {:.2} s, median chi2/dof {:.3}",
+        "{seeds} seeds from {first}, {photons:e} photons, render fft {render}x, fit fft {fit_fft}x; median fit {:.2} s, median chi2/dof {:.3}",
         secs[secs.len() / 2],
         chi[chi.len() / 2]
     );
