@@ -366,8 +366,8 @@ pub fn bobyqa_with<M: PsfModel>(
 /// projected cost sees). Near the optimum the projected cost is then `|z - z*|^2 / 2 + const`:
 /// one unit of `z` is one standard error along every direction. BOBYQA starts with a trust
 /// region of `initial_sigma` and stops when it has shrunk to `final_sigma` standard errors; no
-/// cost tolerance (see [`Stops::ftol_abs`]). The box is +-`1e4` standard errors. `None` when
-/// `fisher` is not positive definite.
+/// cost tolerance (NLopt tests it after every improving evaluation). The box is +-`1e4`
+/// standard errors. `None` when `fisher` is not positive definite.
 pub fn bobyqa_whitened(
     problem: &StackProblem,
     p0: &DVector<f64>,
