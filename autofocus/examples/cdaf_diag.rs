@@ -238,6 +238,46 @@ fn main() {
         100.0 * gross as f64 / nm.max(1) as f64,
         (s2 / (nm - gross).max(1) as f64).sqrt()
     );
+    println!();
+    println!("| iteration | 0-1 D | 1-2 D | 2-3 D | 3-4 D | within blur reach | off reach |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let off: Vec<bool> = reach.iter().map(|r| !r).collect();
+    for (i, r) in out.history.iter().enumerate() {
+        let e: Vec<String> = bins
+            .iter()
+            .map(|(_, m)| m)
+            .chain([&reach, &off])
+            .map(|m| format!("{:.3}", stats(&r.depth_d, &truth, m).0))
+            .collect();
+        println!("| {} | {} |", i + 1, e.join(" | "));
+    }
+    // Pixels whose error grew by > 0.5 D from one iteration to the next: count and bounding box.
+    for k in 1..out.history.len() {
+        let (a, b) = (&out.history[k - 1].depth_d, &out.history[k].depth_d);
+        let (mut cnt, mut x0, mut y0, mut x1, mut y1) = (0usize, w, h, 0usize, 0usize);
+        let mut td = Vec::new();
+        for i in 0..n {
+            let ea = (a.data[i] - truth.data[i]).abs();
+            let eb = (b.data[i] - truth.data[i]).abs();
+            if eb - ea > 0.5 {
+                cnt += 1;
+                let (x, y) = (i % w, i / w);
+                x0 = x0.min(x);
+                y0 = y0.min(y);
+                x1 = x1.max(x);
+                y1 = y1.max(y);
+                td.push(truth.data[i]);
+            }
+        }
+        td.sort_by(|p, q| p.partial_cmp(q).unwrap());
+        println!(
+            "iteration {} -> {}: {cnt} px ({:.2} %) got > 0.5 D worse, bbox ({x0},{y0})-({x1},{y1}), median true depth {:.2} D",
+            k,
+            k + 1,
+            100.0 * cnt as f64 / n as f64,
+            td.get(td.len() / 2).copied().unwrap_or(0.0)
+        );
+    }
     if !do_stack {
         return;
     }
