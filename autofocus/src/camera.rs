@@ -19,6 +19,10 @@ pub struct Capture {
     pub left: Option<GreyImage>,
     /// Dual-pixel right view (half pupil x > 0), when the camera provides it.
     pub right: Option<GreyImage>,
+    /// The focus (dioptres) each pixel was actually captured at, when the camera knows it
+    /// differs from the request (a replay of uniform-focus captures returns the nearest one);
+    /// `None`: as requested. The PDAF loop measures disparity from this focus.
+    pub realised_focus_d: Option<GreyImage>,
 }
 
 /// A camera whose focus can be set per pixel.

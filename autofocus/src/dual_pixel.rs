@@ -145,6 +145,7 @@ impl<K: BlurKernel> Camera for DualPixelCamera<K> {
             image,
             left: Some(left),
             right: Some(right),
+            realised_focus_d: None,
         })
     }
     fn captures(&self) -> usize {

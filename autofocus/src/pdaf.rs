@@ -496,6 +496,12 @@ impl PdafLoop {
         };
         left.check_same_size(&cap.image, "left view vs capture image")?;
         left.check_same_size(&self.focus_d, "dual-pixel views vs focus map")?;
+        if let Some(real) = &cap.realised_focus_d {
+            // The disparity measures defocus from the focus the camera realised (a replay
+            // returns the nearest recorded one), not the one requested.
+            real.check_same_size(&self.focus_d, "realised focus vs focus map")?;
+            self.focus_d.data.copy_from_slice(&real.data);
+        }
         let p = self.params.clone();
         let (w, h) = left.size();
         let t0 = Instant::now();

@@ -194,6 +194,7 @@ impl Camera for ReplayCamera {
             return Err(out_of_range("focus_map_d", "finite dioptres", v));
         }
         let mut out = GreyImage::filled(first.width, first.height, 0.0);
+        let mut realised = GreyImage::filled(first.width, first.height, 0.0);
         // Cache the nearest index per distinct focus value (maps are piecewise constant).
         let mut last = (f32::NAN, 0usize);
         for (i, &f) in focus_map_d.data.iter().enumerate() {
@@ -201,12 +202,14 @@ impl Camera for ReplayCamera {
                 last = (f, self.nearest(f as f64));
             }
             out.data[i] = self.stack[last.1].1.data[i];
+            realised.data[i] = self.stack[last.1].0 as f32;
         }
         self.captures += 1;
         Ok(Capture {
             image: out,
             left: None,
             right: None,
+            realised_focus_d: Some(realised),
         })
     }
 

@@ -395,6 +395,7 @@ impl Camera for DualPixelReplay {
         }
         let n = focus_map_d.data.len();
         let (mut left, mut right) = (vec![0.0f32; n], vec![0.0f32; n]);
+        let mut realised = vec![0.0f32; n];
         // Cache the nearest index per distinct focus value (maps are piecewise constant).
         let mut last = (f32::NAN, 0usize);
         for (i, &f) in focus_map_d.data.iter().enumerate() {
@@ -404,6 +405,7 @@ impl Camera for DualPixelReplay {
             let p = &self.pairs[last.1];
             left[i] = p.left.data[i];
             right[i] = p.right.data[i];
+            realised[i] = p.focus_d as f32;
         }
         let image: Vec<f32> = left.iter().zip(&right).map(|(a, b)| a + b).collect();
         let (w, h) = first.size();
@@ -412,6 +414,7 @@ impl Camera for DualPixelReplay {
             image: GreyImage::from_vec(w, h, image)?,
             left: Some(GreyImage::from_vec(w, h, left)?),
             right: Some(GreyImage::from_vec(w, h, right)?),
+            realised_focus_d: Some(GreyImage::from_vec(w, h, realised)?),
         })
     }
 

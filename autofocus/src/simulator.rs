@@ -1163,6 +1163,7 @@ impl<K: BlurKernel> Camera for SimulatedCamera<K> {
                 image,
                 left: Some(left),
                 right: Some(right),
+                realised_focus_d: None,
             }
         } else {
             let mut image = self.render(focus_map_d, PupilPart::Full)?;
@@ -1173,6 +1174,7 @@ impl<K: BlurKernel> Camera for SimulatedCamera<K> {
                 image,
                 left: None,
                 right: None,
+                realised_focus_d: None,
             }
         };
         self.captures += 1;

@@ -127,26 +127,18 @@ pub fn pdaf_curve(setup: &Setup, params: &PdafParams) -> Result<Curve> {
     let t = Instant::now();
     let out = pdaf::run(&mut cam, gain, params, None)?;
     let compute = t.elapsed().as_secs_f64() - cam.capture_seconds;
-    // The all-in-focus image after step k is the photo taken at the focus map of step k - 1
-    // (the start focus for the first). It is re-rendered through the full pupil by the same
-    // simulated camera without dual-pixel views: the simulator's dual-pixel capture returns
-    // views at full brightness each (their sum is twice the full-pupil image, measured 0.97 vs
-    // 0.50 mean on a 0.50 texture), which would turn a brightness bug into a PSNR verdict.
-    let mut full = setup.camera()?;
-    let (w, h) = full.size();
-    let (lo, hi) = full.working_range_d();
-    let start = params.start_focus_d.unwrap_or(0.5 * (lo + hi));
-    let mut focus = GreyImage::filled(w, h, start as f32);
-    let mut points = Vec::new();
-    for s in &out.history {
-        let img = full.capture(&focus)?.image;
-        points.push(AifResult {
-            all_in_focus: img,
+    // The all-in-focus image after step k is the photo step k took, at the focus map of step
+    // k - 1 (the start focus for the first): the sum of the two dual-pixel views, which is the
+    // full-pupil image (each view holds half the light; tested in the simulator).
+    let points = out
+        .history
+        .iter()
+        .map(|s| AifResult {
+            all_in_focus: s.image.clone(),
             captures: s.captures,
             depth_d: Some(s.depth_d.clone()),
-        });
-        focus = s.depth_d.clone();
-    }
+        })
+        .collect();
     Ok(Curve {
         points,
         compute_seconds: compute,
