@@ -176,34 +176,11 @@ fn mirror_to(img: &image::RgbImage, w: u32) -> image::RgbImage {
 
 /// The Python that runs the scikit-image comparison (see the module notes).
 fn skimage_python() -> anyhow::Result<std::path::PathBuf> {
-    let mut cands: Vec<std::path::PathBuf> = Vec::new();
-    if let Some(p) = std::env::var_os("SVAF_SKIMAGE_PYTHON") {
-        cands.push(p.into());
-    }
-    cands.extend(
-        [
-            ".venv-skimage/bin/python",
-            "/tmp/skenv/bin/python",
-            "python3",
-        ]
-        .iter()
-        .map(std::path::PathBuf::from),
-    );
-    for c in &cands {
-        let ok = std::process::Command::new(c)
-            .args(["-c", "import skimage, numpy"])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        if ok {
-            return Ok(c.clone());
-        }
-    }
-    anyhow::bail!(
-        "no Python with scikit-image among {cands:?}: set SVAF_SKIMAGE_PYTHON to one \
-         (e.g. python3 -m venv .venv-skimage && .venv-skimage/bin/pip install scikit-image)"
+    super::common::find_python(
+        "SVAF_SKIMAGE_PYTHON",
+        &[".venv-skimage/bin/python", "/tmp/skenv/bin/python"],
+        "skimage, numpy",
+        "e.g. python3 -m venv .venv-skimage && .venv-skimage/bin/pip install scikit-image",
     )
 }
 

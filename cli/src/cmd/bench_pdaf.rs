@@ -294,30 +294,12 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
 
 /// The Python that runs the peers (see the module notes).
 fn cv2_python() -> Result<PathBuf> {
-    let mut cands: Vec<PathBuf> = Vec::new();
-    if let Some(p) = std::env::var_os("SVAF_CV2_PYTHON") {
-        cands.push(p.into());
-    }
-    cands.extend(
-        [".venv-cv2/bin/python", "/tmp/cvenv/bin/python", "python3"]
-            .iter()
-            .map(PathBuf::from),
-    );
-    for c in &cands {
-        let ok = std::process::Command::new(c)
-            .args(["-c", "import cv2, numpy"])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        if ok {
-            return Ok(c.clone());
-        }
-    }
-    anyhow::bail!(
-        "peer unavailable: no Python with OpenCV among {cands:?}; set SVAF_CV2_PYTHON to one \
-         (e.g. python3 -m venv .venv-cv2 && .venv-cv2/bin/pip install numpy opencv-python-headless)"
+    super::common::find_python(
+        "SVAF_CV2_PYTHON",
+        &[".venv-cv2/bin/python", "/tmp/cvenv/bin/python"],
+        "cv2, numpy",
+        "peer unavailable; e.g. python3 -m venv .venv-cv2 && .venv-cv2/bin/pip install numpy \
+         opencv-python-headless",
     )
 }
 

@@ -49,3 +49,39 @@ impl OpticsArgs {
         Ok(o)
     }
 }
+
+/// The first Python that can import `modules` (e.g. `"cv2, numpy"`): the one named by the
+/// environment variable `env_var`, then each of `candidates`, then `python3`. Benchmark peers
+/// run in it; `hint` says how to make one.
+///
+/// Errors: none found (the message lists what was tried and the hint).
+pub fn find_python(
+    env_var: &str,
+    candidates: &[&str],
+    modules: &str,
+    hint: &str,
+) -> anyhow::Result<std::path::PathBuf> {
+    let mut cands: Vec<std::path::PathBuf> = Vec::new();
+    if let Some(p) = std::env::var_os(env_var) {
+        cands.push(p.into());
+    }
+    cands.extend(
+        candidates
+            .iter()
+            .chain(&["python3"])
+            .map(std::path::PathBuf::from),
+    );
+    for c in &cands {
+        let ok = std::process::Command::new(c)
+            .args(["-c", &format!("import {modules}")])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        if ok {
+            return Ok(c.clone());
+        }
+    }
+    anyhow::bail!("no Python that imports {modules} among {cands:?}: set {env_var} to one ({hint})")
+}
