@@ -543,17 +543,34 @@ impl<K: BlurKernel> SimulatedCamera<K> {
             bbox: (usize, usize, usize, usize),
             tiles: Vec<bool>,
         }
-        let mut keys: BTreeMap<i64, Bin> = BTreeMap::new();
-        let mut raw = vec![0i64; w * h];
+        // Bins in order of first appearance, then sorted by focus. Focus maps are piecewise
+        // constant: a bin is searched for only where the focus changes.
+        let mut seen: Vec<(i64, Bin)> = Vec::new();
+        let mut raw = vec![0u32; w * h];
+        let mut last: Option<(i64, usize)> = None;
         for (i, &f) in focus.data.iter().enumerate() {
             let key = (f as f64 / fs).round() as i64;
-            raw[i] = key;
-            let b = keys.entry(key).or_insert_with(|| Bin {
-                sum_f: 0.0,
-                n: 0,
-                bbox: (usize::MAX, usize::MAX, 0, 0),
-                tiles: vec![false; ntx * nty],
-            });
+            let id = match last {
+                Some((k, id)) if k == key => id,
+                _ => {
+                    let id = seen.iter().position(|(k, _)| *k == key).unwrap_or_else(|| {
+                        seen.push((
+                            key,
+                            Bin {
+                                sum_f: 0.0,
+                                n: 0,
+                                bbox: (usize::MAX, usize::MAX, 0, 0),
+                                tiles: vec![false; ntx * nty],
+                            },
+                        ));
+                        seen.len() - 1
+                    });
+                    last = Some((key, id));
+                    id
+                }
+            };
+            raw[i] = id as u32;
+            let b = &mut seen[id].1;
             let (x, y) = (i % w, i / w);
             b.sum_f += f as f64;
             b.n += 1;
@@ -565,17 +582,23 @@ impl<K: BlurKernel> SimulatedCamera<K> {
             );
             b.tiles[(y / TILE) * ntx + x / TILE] = true;
         }
-        let index: BTreeMap<i64, u32> = keys
-            .keys()
-            .enumerate()
-            .map(|(i, &k)| (k, i as u32))
-            .collect();
-        let bins: Vec<u32> = raw.iter().map(|k| index[k]).collect();
+        let mut order: Vec<usize> = (0..seen.len()).collect();
+        order.sort_by_key(|&i| seen[i].0);
+        let mut renumber = vec![0u32; seen.len()];
+        for (new, &old) in order.iter().enumerate() {
+            renumber[old] = new as u32;
+        }
+        let bins: Vec<u32> = raw.iter().map(|&id| renumber[id as usize]).collect();
         drop(raw);
+        let mut slots: Vec<Option<Bin>> = seen.into_iter().map(|(_, b)| Some(b)).collect();
+        let keys: Vec<Bin> = order
+            .iter()
+            .map(|&i| slots[i].take().expect("each bin once"))
+            .collect();
         // Windows per bin.
         let mut bin_focus = Vec::new();
         let mut windows: Vec<Vec<Dest>> = Vec::new();
-        for (bi, b) in keys.values().enumerate() {
+        for (bi, b) in keys.iter().enumerate() {
             let bin = bi as u32;
             bin_focus.push(b.sum_f / b.n as f64);
             let (x0, y0, x1, y1) = b.bbox;
@@ -650,7 +673,7 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                     .reach() as f64
             })
             .collect();
-        let bin_bbox: Vec<(usize, usize, usize, usize)> = keys.values().map(|b| b.bbox).collect();
+        let bin_bbox: Vec<(usize, usize, usize, usize)> = keys.iter().map(|b| b.bbox).collect();
         let pairs: Vec<(&Layer, usize)> = layers
             .values()
             .flat_map(|l| (0..bin_focus.len()).map(move |b| (l, b)))

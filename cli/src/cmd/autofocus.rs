@@ -284,7 +284,7 @@ pub(crate) fn write_outputs(
     result
 }
 
-fn write_npy(path: &Path, img: &GreyImage) -> Result<()> {
+pub(crate) fn write_npy(path: &Path, img: &GreyImage) -> Result<()> {
     let arr = ndarray::Array2::from_shape_vec((img.height, img.width), img.data.clone())?;
     ndarray_npy::write_npy(path, &arr).with_context(|| format!("writing {}", path.display()))?;
     Ok(())

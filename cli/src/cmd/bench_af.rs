@@ -12,7 +12,6 @@
 //!   without one the row says so;
 //! * `cdaf 2-capture (5 iter)`: the whole search on a 256x256 step-edge scene.
 
-use std::path::Path;
 use std::time::Instant;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::simulator::{Scene, SimConfig, SimulatedCamera};
@@ -33,15 +32,7 @@ fn median_ms(n: usize, mut f: impl FnMut()) -> f64 {
     t[n / 2]
 }
 
-fn robot_dir() -> Option<&'static Path> {
-    [
-        "../shared/data/scenes/robot",
-        "../../shared/data/scenes/robot",
-    ]
-    .into_iter()
-    .map(Path::new)
-    .find(|p| p.join("texture.png").exists())
-}
+use super::common::robot_dir;
 
 fn camera(scene: Scene) -> SimulatedCamera<GeometricKernel> {
     let optics = OpticsConfig::prototype();
@@ -192,33 +183,25 @@ fn skimage_slic(rgb: &image::RgbImage, max_iter: usize) -> anyhow::Result<(f64, 
         env!("CARGO_MANIFEST_DIR"),
         "/../autofocus/benches/slic_skimage.py"
     );
-    let dir = std::env::temp_dir().join(format!("svaf_bench_slic_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let res = (|| {
-        rgb.save(dir.join("input.png"))?;
-        let params = serde_json::json!({"n_segments": 1000, "compactness": 10.0,
-            "max_iter": max_iter, "repeats": 3});
-        std::fs::write(dir.join("params.json"), params.to_string())?;
-        let o = std::process::Command::new(&py)
-            .arg(script)
-            .arg(&dir)
-            .output()
-            .with_context(|| format!("running {} {script}", py.display()))?;
-        if !o.status.success() {
-            anyhow::bail!(
-                "{} {script} failed: {}",
-                py.display(),
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
-        let timing: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("skimage_timing.json"))?)?;
-        let ms = timing["median_ms"]
-            .as_f64()
-            .context("skimage_timing.json: median_ms")?;
-        let arr: ndarray::Array2<u32> = ndarray_npy::read_npy(dir.join("skimage_labels.npy"))?;
-        Ok((ms, arr.iter().copied().collect()))
-    })();
-    let _ = std::fs::remove_dir_all(&dir);
-    res
+    super::common::run_peer_script(
+        &py,
+        script,
+        "slic",
+        |dir| {
+            rgb.save(dir.join("input.png"))?;
+            let params = serde_json::json!({"n_segments": 1000, "compactness": 10.0,
+                "max_iter": max_iter, "repeats": 3});
+            std::fs::write(dir.join("params.json"), params.to_string())?;
+            Ok(())
+        },
+        |dir| {
+            let timing: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(dir.join("skimage_timing.json"))?)?;
+            let ms = timing["median_ms"]
+                .as_f64()
+                .context("skimage_timing.json: median_ms")?;
+            let arr: ndarray::Array2<u32> = ndarray_npy::read_npy(dir.join("skimage_labels.npy"))?;
+            Ok((ms, arr.iter().copied().collect()))
+        },
+    )
 }

@@ -25,7 +25,7 @@
 //!   `python3` that imports cv2 and numpy; without one the row says the peer is unavailable.
 
 use anyhow::{Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
@@ -41,15 +41,7 @@ pub const TARGET_MS: f64 = 33.0;
 /// One benchmark row: kernel, size/notes, median ms, extra JSON fields (`, "k": v...`).
 pub type Row = (String, String, f64, String);
 
-fn robot_dir() -> Option<&'static Path> {
-    [
-        "../shared/data/scenes/robot",
-        "../../shared/data/scenes/robot",
-    ]
-    .into_iter()
-    .map(Path::new)
-    .find(|p| p.join("texture.png").exists())
-}
+use super::common::robot_dir;
 
 /// Mirror (or crop) an image to `w` columns and pad/crop to `h` rows the same way.
 fn mirror_to(img: &GreyImage, w: usize, h: usize) -> GreyImage {
@@ -303,11 +295,7 @@ fn cv2_python() -> Result<PathBuf> {
     )
 }
 
-fn write_npy(path: &Path, img: &GreyImage) -> Result<()> {
-    let arr = ndarray::Array2::from_shape_vec((img.height, img.width), img.data.clone())?;
-    ndarray_npy::write_npy(path, &arr).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
-}
+use super::autofocus::write_npy;
 
 /// Time the peers on `left`/`right` (their script's JSON).
 fn peers(
@@ -322,31 +310,23 @@ fn peers(
         env!("CARGO_MANIFEST_DIR"),
         "/../autofocus/benches/pdaf_peers.py"
     );
-    let dir = std::env::temp_dir().join(format!("svaf_bench_pdaf_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let res = (|| {
-        write_npy(&dir.join("left.npy"), left)?;
-        write_npy(&dir.join("right.npy"), right)?;
-        let params = serde_json::json!({"ranges_px": ranges_px, "window_px": window_px,
-            "repeats": repeats});
-        std::fs::write(dir.join("params.json"), params.to_string())?;
-        let o = std::process::Command::new(&py)
-            .arg(script)
-            .arg(&dir)
-            .output()
-            .with_context(|| format!("running {} {script}", py.display()))?;
-        if !o.status.success() {
-            anyhow::bail!(
-                "{} {script} failed: {}",
-                py.display(),
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
-        let text = std::fs::read_to_string(dir.join("peers_timing.json"))?;
-        Ok(serde_json::from_str(&text)?)
-    })();
-    let _ = std::fs::remove_dir_all(&dir);
-    res
+    super::common::run_peer_script(
+        &py,
+        script,
+        "pdaf",
+        |dir| {
+            write_npy(&dir.join("left.npy"), left)?;
+            write_npy(&dir.join("right.npy"), right)?;
+            let params = serde_json::json!({"ranges_px": ranges_px, "window_px": window_px,
+                "repeats": repeats});
+            std::fs::write(dir.join("params.json"), params.to_string())?;
+            Ok(())
+        },
+        |dir| {
+            let text = std::fs::read_to_string(dir.join("peers_timing.json"))?;
+            Ok(serde_json::from_str(&text)?)
+        },
+    )
 }
 
 #[cfg(test)]

@@ -85,3 +85,50 @@ pub fn find_python(
     }
     anyhow::bail!("no Python that imports {modules} among {cands:?}: set {env_var} to one ({hint})")
 }
+
+/// Run `py script DIR` on a fresh temporary folder `DIR` (`svaf_bench_{tag}_{pid}`): `prepare`
+/// writes the inputs there, `read` reads the script's outputs; the folder is removed
+/// afterwards, whatever happened.
+///
+/// Errors: from `prepare` or `read`, the script not starting, or its non-zero exit (with its
+/// stderr).
+pub fn run_peer_script<T>(
+    py: &std::path::Path,
+    script: &str,
+    tag: &str,
+    prepare: impl FnOnce(&std::path::Path) -> anyhow::Result<()>,
+    read: impl FnOnce(&std::path::Path) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    use anyhow::Context;
+    let dir = std::env::temp_dir().join(format!("svaf_bench_{tag}_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let res = (|| {
+        prepare(&dir)?;
+        let o = std::process::Command::new(py)
+            .arg(script)
+            .arg(&dir)
+            .output()
+            .with_context(|| format!("running {} {script}", py.display()))?;
+        if !o.status.success() {
+            anyhow::bail!(
+                "{} {script} failed: {}",
+                py.display(),
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+        read(&dir)
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    res
+}
+
+/// The robot scene folder (`../shared/data/scenes/robot`, from the repo root or one below).
+pub fn robot_dir() -> Option<&'static std::path::Path> {
+    [
+        "../shared/data/scenes/robot",
+        "../../shared/data/scenes/robot",
+    ]
+    .into_iter()
+    .map(std::path::Path::new)
+    .find(|p| p.join("texture.png").exists())
+}
