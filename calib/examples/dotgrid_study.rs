@@ -2,8 +2,12 @@
 //! parameter the fraction within 2 sigma of the truth and sigma / Cramer-Rao bound.
 //!
 //! `cargo run --release -p svaf-calib --example dotgrid_study -- SEEDS RENDER_FFT FIT_FFT
-//! [FIRST_SEED [PHOTONS]]` (defaults 20, 8, 6, 1, 1e5: seeds FIRST_SEED .. FIRST_SEED + SEEDS - 1,
-//! PHOTONS per dot and frame). The truth is
+//! [FIRST_SEED [PHOTONS [NOISE]]]` (defaults 20, 8, 6, 1, 1e5, 2: seeds FIRST_SEED .. FIRST_SEED
+//! + SEEDS - 1, PHOTONS per dot and frame). NOISE is a comma list of noise models, each fitted to
+//! every seed with its own table: a number of rounds of model-based weights
+//! (`DotGridOptions::reweight`), with the suffix `i` to treat the shared dark frame's noise as
+//! independent per frame (`correlated_dark = false`); `0i` is the fit before issue 3's fix, `2` the
+//! default. The truth is
 //! `calib/tests/fit_dotgrid.rs`'s small grid. Besides the fraction within 2 sigma it prints the
 //! scatter of the estimates over seeds against the mean reported sigma (`std(err) / mean
 //! sigma`, with its standard error `1 / sqrt(2 (n - 1))` relative): above 1 beyond that, the
@@ -70,7 +74,11 @@ fn main() {
     let fit_fft: usize = a.get(3).map(|s| s.parse().unwrap()).unwrap_or(6);
     let first: u64 = a.get(4).map(|s| s.parse().unwrap()).unwrap_or(1);
     let photons: f64 = a.get(5).map(|s| s.parse().unwrap()).unwrap_or(1e5);
-    let opts = DotGridOptions {
+    let noise: Vec<String> = a
+        .get(6)
+        .map(|s| s.split(',').map(|x| x.to_string()).collect())
+        .unwrap_or(vec!["2".into()]);
+    let base = DotGridOptions {
         pupil_n: 64,
         fft_factor: fit_fft,
         crop: 32,
@@ -78,10 +86,11 @@ fn main() {
         max_iters: 30,
         ..Default::default()
     };
-    // Per parameter and seed: (err / sigma, sigma / CRB, err, sigma).
-    let mut rows: Vec<(String, Vec<(f64, f64, f64, f64)>)> = Vec::new();
-    let mut secs = Vec::new();
-    let mut chi = Vec::new();
+    // Per weighting, parameter and seed: (err / sigma, sigma / CRB, err, sigma).
+    type Rows = Vec<(String, Vec<(f64, f64, f64, f64)>)>;
+    let mut all_rows: Vec<Rows> = vec![Vec::new(); noise.len()];
+    let mut all_secs = vec![Vec::new(); noise.len()];
+    let mut all_chi = vec![Vec::new(); noise.len()];
     for seed in first..first + seeds {
         let text = TRUTH
             .replace("SEED", &seed.to_string())
@@ -91,78 +100,95 @@ fn main() {
         let _ = std::fs::remove_dir_all(&dir);
         let truth: Truth = toml::from_str(&text).unwrap();
         simulate(&truth, &text, &dir, false).unwrap();
-        let grid = prepare_dot_grid(&dir, &opts).unwrap();
-        let res = fit_dot_grid(grid.clone(), &opts, Arc::new(|_, _| {})).unwrap();
-        let (sys, noll) = truth.system().unwrap();
-        let field = truth.field.clone().unwrap().coefs();
-        let crb = cramer_rao_grid(&opts, &res, &sys, &noll, &field).unwrap();
-        let mn = opts.model_noll();
-        let sn = SystemParams::names(&mn);
-        let fnames = Seidel.names();
-        let n = res.free_sys.len() + res.free_field.len();
-        for k in 0..n {
-            let name = &res.names[k];
-            let tv = if let Some(t) = name.strip_prefix("field.") {
-                field[fnames.iter().position(|x| *x == t).unwrap()]
-            } else {
-                let i = sn.iter().position(|x| x == name).unwrap();
-                if i < 5 {
-                    sys.to_vec()[i]
-                } else {
-                    noll.iter()
-                        .position(|x| *x == mn[i - 5])
-                        .map(|p| sys.zernike_waves[p])
-                        .unwrap_or(0.0)
-                }
+        for (wi, label) in noise.iter().enumerate() {
+            let opts = DotGridOptions {
+                reweight: label.trim_end_matches('i').parse().unwrap(),
+                correlated_dark: !label.ends_with('i'),
+                ..base.clone()
             };
-            let e = (
-                (res.values[k] - tv) / res.sigma[k],
-                res.sigma[k] / crb[k],
-                res.values[k] - tv,
-                res.sigma[k],
-            );
-            match rows.iter_mut().find(|r| r.0 == *name) {
-                Some(r) => r.1.push(e),
-                None => rows.push((name.clone(), vec![e])),
+            let grid = prepare_dot_grid(&dir, &opts).unwrap();
+            let rows = &mut all_rows[wi];
+            let res = fit_dot_grid(grid.clone(), &opts, Arc::new(|_, _| {})).unwrap();
+            let (sys, noll) = truth.system().unwrap();
+            let field = truth.field.clone().unwrap().coefs();
+            let crb = cramer_rao_grid(&opts, &res, &sys, &noll, &field).unwrap();
+            let mn = opts.model_noll();
+            let sn = SystemParams::names(&mn);
+            let fnames = Seidel.names();
+            let n = res.free_sys.len() + res.free_field.len();
+            for k in 0..n {
+                let name = &res.names[k];
+                let tv = if let Some(t) = name.strip_prefix("field.") {
+                    field[fnames.iter().position(|x| *x == t).unwrap()]
+                } else {
+                    let i = sn.iter().position(|x| x == name).unwrap();
+                    if i < 5 {
+                        sys.to_vec()[i]
+                    } else {
+                        noll.iter()
+                            .position(|x| *x == mn[i - 5])
+                            .map(|p| sys.zernike_waves[p])
+                            .unwrap_or(0.0)
+                    }
+                };
+                let e = (
+                    (res.values[k] - tv) / res.sigma[k],
+                    res.sigma[k] / crb[k],
+                    res.values[k] - tv,
+                    res.sigma[k],
+                );
+                match rows.iter_mut().find(|r| r.0 == *name) {
+                    Some(r) => r.1.push(e),
+                    None => rows.push((name.clone(), vec![e])),
+                }
             }
-        }
-        secs.push(res.seconds);
-        chi.push(res.chi2_dof);
-        let _ = std::fs::remove_dir_all(&dir);
-        eprintln!(
-            "seed {seed}: {:.2} s, chi2/dof {:.3}",
-            res.seconds, res.chi2_dof
+            all_secs[wi].push(res.seconds);
+            all_chi[wi].push(res.chi2_dof);
+            let g = res.names.iter().position(|n| n == "focus_gain_d_per_cpx");
+            eprintln!(
+            "seed {seed} noise {label}: {:.2} s, {} iterations, chi2/dof {:.4}, gain err/sigma {:+.2}",
+            res.seconds,
+            res.iterations,
+            res.chi2_dof,
+            g.map(|k| rows.iter().find(|r| r.0 == res.names[k]).unwrap().1.last().unwrap().0)
+                .unwrap_or(f64::NAN)
         );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
-    secs.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    chi.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    println!(
-        "{seeds} seeds from {first}, {photons:e} photons, render fft {render}x, fit fft {fit_fft}x; median fit {:.2} s, median chi2/dof {:.3}",
+    for (wi, label) in noise.iter().enumerate() {
+        let (rows, secs, chi) = (&all_rows[wi], &mut all_secs[wi], &mut all_chi[wi]);
+        secs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        chi.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        println!(
+        "{seeds} seeds from {first}, {photons:e} photons, render fft {render}x, fit fft {fit_fft}x, noise model {label}; median fit {:.2} s, median chi2/dof {:.3}",
         secs[secs.len() / 2],
         chi[chi.len() / 2]
     );
-    println!("| parameter | within 2 sigma | mean err/sigma | std err/sigma | std(err) / mean sigma | median sigma/CRB | max sigma/CRB |");
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
-    for (name, v) in &rows {
-        let within = v.iter().filter(|e| e.0.abs() < 2.0).count() as f64 / v.len() as f64;
-        let mean = v.iter().map(|e| e.0).sum::<f64>() / v.len() as f64;
-        let sd = (v.iter().map(|e| (e.0 - mean).powi(2)).sum::<f64>()
-            / (v.len().max(2) - 1) as f64)
+        println!("| parameter | within 2 sigma | mean err/sigma | std err/sigma | std(err) / mean sigma | median sigma/CRB | max sigma/CRB |");
+        println!("| --- | --- | --- | --- | --- | --- | --- |");
+        for (name, v) in rows {
+            let within = v.iter().filter(|e| e.0.abs() < 2.0).count() as f64 / v.len() as f64;
+            let mean = v.iter().map(|e| e.0).sum::<f64>() / v.len() as f64;
+            let sd = (v.iter().map(|e| (e.0 - mean).powi(2)).sum::<f64>()
+                / (v.len().max(2) - 1) as f64)
+                .sqrt();
+            let nv = v.len() as f64;
+            let mean_err = v.iter().map(|e| e.2).sum::<f64>() / nv;
+            let sd_err = (v.iter().map(|e| (e.2 - mean_err).powi(2)).sum::<f64>()
+                / (nv - 1.0).max(1.0))
             .sqrt();
-        let nv = v.len() as f64;
-        let mean_err = v.iter().map(|e| e.2).sum::<f64>() / nv;
-        let sd_err =
-            (v.iter().map(|e| (e.2 - mean_err).powi(2)).sum::<f64>() / (nv - 1.0).max(1.0)).sqrt();
-        let mean_sigma = v.iter().map(|e| e.3).sum::<f64>() / nv;
-        let scatter = sd_err / mean_sigma;
-        let scatter_se = scatter / (2.0 * (nv - 1.0).max(1.0)).sqrt();
-        let mut r: Vec<f64> = v.iter().map(|e| e.1).collect();
-        r.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        println!(
+            let mean_sigma = v.iter().map(|e| e.3).sum::<f64>() / nv;
+            let scatter = sd_err / mean_sigma;
+            let scatter_se = scatter / (2.0 * (nv - 1.0).max(1.0)).sqrt();
+            let mut r: Vec<f64> = v.iter().map(|e| e.1).collect();
+            r.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            println!(
             "| {name} | {:.0} % | {mean:+.2} | {sd:.2} | {scatter:.2} +- {scatter_se:.2} | {:.3} | {:.3} |",
             100.0 * within,
             r[r.len() / 2],
             r[r.len() - 1]
         );
+        }
     }
 }

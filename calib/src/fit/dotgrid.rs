@@ -31,8 +31,37 @@
 //!    for the stack.
 //!    Observations the sampling cannot represent at the start (the pupil grid's aliasing guard)
 //!    are excluded and listed in `fit.observations_excluded`.
-//! 5. Uncertainty: `Cov = F^{-1} max(1, chi2/dof)` at the optimum (model-based weights); with a
-//!    known truth the Cramer-Rao bound for the same data ([`cramer_rao_grid`]).
+//! 5. Uncertainty: `Cov = F^{-1} max(1, chi2/dof)` at the optimum (model-based weights, the
+//!    shared dark included); with a known truth the Cramer-Rao bound for the same data
+//!    ([`cramer_rao_grid`]).
+//!
+//! # Noise
+//! A dark-subtracted pixel `d_f = s_f + n_f - n_dark` carries photon and read noise of its own
+//! frame (`n_f`, variance `m / g + sigma_r^2`) and the read noise of the dark frame (`n_dark`,
+//! variance `sigma_r^2`), which is the same in every frame that subtracts that dark. So per dot
+//! and dark, the observations of one pixel have the covariance `C = diag(1 / w_f) + c 1 1^T`
+//! (`w_f` the inverse independent variance, 0 where masked; `c = PreparedGrid::dark_var`), and
+//! the cost is `1/2 sum_px r^T C^-1 r` with `C^-1 = diag(w) - c / (1 + c sum w) w w^T`
+//! (Sherman-Morrison, exact: a test compares it with a dense inverse). The former model treated
+//! `n_dark` as independent per frame (variance `2 sigma_r^2` each). The shared part does not
+//! average out over frames for the focus gain: the gain's Jacobian is `nu dpsf/dD`, odd in both
+//! the ramp and the defocus, and the two ramps' frames sit symmetrically about their foci, so
+//! the eight ramped frames add the same dark pattern coherently. On the 3x3 study grid (seeds
+//! 51-150, 1e5 photons) the gain scattered 1.29 +- 0.09 times its reported sigma with
+//! independent dark noise, 1.06 +- 0.08 when the simulator drew a fresh dark per frame (fit
+//! unchanged), and about 1 with the shared dark modelled (README, "Dot grids").
+//!
+//! # Weights
+//! Round 0 weights each pixel by the data, `1 / (d / g + sigma_r^2)`: near the start the model
+//! is far off, and the data are the only estimate of the variance. Data weights are Neyman's
+//! chi2: a pixel that fluctuates low gets a larger weight, so every fitted level comes out low
+//! by about its variance over its level (about 1 ADU on the study's 3-photon sky: mean fitted
+//! background 2.03 against 3.0, a test), and on the study grid the gain by -0.42 sigma (100
+//! seeds). Then `DotGridOptions::reweight` rounds (default 2) refit from the previous optimum
+//! with the model's inverse variance ([`reweight_by_model`]), which removes that bias (mean gain
+//! error -0.01 sigma, background 3.005 +- 0.014). One round moves the parameters by 0.4 sigma,
+//! the second by about 0.02 sigma and puts the chi2 on the weights of its own optimum (chi2/dof
+//! 1.00 instead of 1.05); the two rounds cost about 50 % more fit time.
 //!
 //! # Sampling
 //! The default model samples the sensor-plane intensity at `fft_n = 4 pupil_n` (twice the PSF
@@ -88,6 +117,13 @@ pub struct DotGridOptions {
     pub max_iters: u64,
     /// Detection threshold in robust sigmas.
     pub threshold_sigma: f64,
+    /// Rounds of refitting with weights from the model instead of the data (module docs,
+    /// "Weights"); 0 keeps the data-based weights.
+    pub reweight: usize,
+    /// Treat the read noise of a dark frame as shared by every frame that subtracts it (module
+    /// docs, "Noise"); `false` treats it as independent per frame (the former model). Read by
+    /// [`prepare_dot_grid`] (it sets `PreparedGrid::dark_var`).
+    pub correlated_dark: bool,
 }
 
 impl Default for DotGridOptions {
@@ -100,6 +136,8 @@ impl Default for DotGridOptions {
             field: true,
             max_iters: 40,
             threshold_sigma: 5.0,
+            reweight: 2,
+            correlated_dark: true,
         }
     }
 }
@@ -163,10 +201,26 @@ pub struct PreparedGrid {
     pub image_px: (usize, usize),
     pub field_frame: FieldFrame,
     pub read_noise_adu: f64,
-    /// Read-noise variance of the dark-subtracted counts, ADU^2.
+    /// Read-noise variance of the dark-subtracted counts, ADU^2 (the frame's and, with darks,
+    /// the dark's).
     pub read_var: f64,
+    /// The part of `read_var` that is the dark frame's read noise, ADU^2: shared by every frame
+    /// that subtracts the same dark (module docs, "Noise"); 0 without darks or with
+    /// `correlated_dark = false`.
+    pub dark_var: f64,
+    /// Per frame, the index of the dark frame it subtracts (`None`: no dark).
+    pub frame_dark: Vec<Option<usize>>,
     /// Dots found per frame (ROI peak above the threshold).
     pub dots_found: Vec<usize>,
+}
+
+impl PreparedGrid {
+    /// Variance (ADU^2) of a dark-subtracted pixel of expected level `level_adu` that is not
+    /// shared with other frames: photon noise and the frame's own read noise.
+    pub fn independent_var(&self, level_adu: f64) -> f64 {
+        let gain = self.manifest.camera.gain_e_per_adu.unwrap_or(1.0);
+        level_adu.max(0.0) / gain + self.read_var - self.dark_var
+    }
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -315,6 +369,21 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
     };
     let any_dark = manifest.frames.iter().any(|f| f.dark.is_some());
     let read_var = read_noise * read_noise * if any_dark { 2.0 } else { 1.0 };
+    let dark_var = if any_dark && opts.correlated_dark {
+        read_noise * read_noise
+    } else {
+        0.0
+    };
+    let dark_names: Vec<&String> = darks.keys().collect();
+    let frame_dark: Vec<Option<usize>> = manifest
+        .frames
+        .iter()
+        .map(|f| {
+            f.dark
+                .as_ref()
+                .map(|d| dark_names.iter().position(|n| *n == d).expect("dark read"))
+        })
+        .collect();
     // Dark subtraction and masks.
     let mut counts_all: Vec<Vec<f64>> = Vec::new();
     let mut masks: Vec<Vec<bool>> = Vec::new();
@@ -475,7 +544,7 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
                     w.push(if mask[i] {
                         0.0
                     } else {
-                        1.0 / (v.max(0.0) / gain + read_var)
+                        1.0 / (v.max(0.0) / gain + read_var - dark_var)
                     });
                     if !mask[i] && (r < 2 || c < 2 || r + 2 >= crop || c + 2 >= crop) {
                         edge.push(v);
@@ -540,6 +609,8 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
         field_frame: FieldFrame::of_image(cols, rows),
         read_noise_adu: read_noise,
         read_var,
+        dark_var,
+        frame_dark,
         dots_found,
     })
 }
@@ -580,6 +651,30 @@ pub struct GridProblem {
     pub field0: Vec<f64>,
     pub theta0: Vec<f64>,
     pub scale: Vec<f64>,
+    /// Observations whose noise is correlated (one dot, frames subtracting the same dark), each
+    /// with the shared variance (module docs, "Noise"); every observation is in one group.
+    pub groups: Vec<(Vec<usize>, f64)>,
+}
+
+/// The noise groups of a grid: per dot and dark, the observations of the frames that subtract
+/// that dark, sharing `grid.dark_var`; observations without a dark (or with `dark_var = 0`)
+/// alone, sharing nothing.
+pub fn noise_groups(grid: &PreparedGrid) -> Vec<(Vec<usize>, f64)> {
+    let mut groups: Vec<(Vec<usize>, f64)> = Vec::new();
+    let mut key: BTreeMap<(usize, usize), usize> = BTreeMap::new();
+    for (o, ob) in grid.obs.iter().enumerate() {
+        match grid.frame_dark[ob.frame] {
+            Some(k) if grid.dark_var > 0.0 => match key.get(&(ob.dot, k)) {
+                Some(&g) => groups[g].0.push(o),
+                None => {
+                    key.insert((ob.dot, k), groups.len());
+                    groups.push((vec![o], grid.dark_var));
+                }
+            },
+            _ => groups.push((vec![o], 0.0)),
+        }
+    }
+    groups
 }
 
 /// Unpacked parameters of a [`GridProblem`].
@@ -634,6 +729,7 @@ impl GridProblem {
             scale.push(0.01 * o.flux0.max(1.0));
             scale.push(grid.read_noise_adu.max(1.0));
         }
+        let groups = noise_groups(&grid);
         Ok(Self {
             model,
             grid,
@@ -643,6 +739,7 @@ impl GridProblem {
             field0,
             theta0,
             scale,
+            groups,
         })
     }
 
@@ -751,19 +848,36 @@ impl GridProblem {
         Ok(psf.iter().map(|p| u.amp[o] * p + u.bg[o]).collect())
     }
 
-    /// Cost `1/2 sum w r^2`.
+    /// Cost `1/2 sum_px r^T C^-1 r` over the noise groups (module docs, "Noise"): per pixel,
+    /// `C = diag(1 / w) + c 1 1^T` over the group's observations, `w` their weights (0 =
+    /// masked) and `c` the shared variance.
     pub fn cost_of(&self, p: &DVector<f64>) -> Result<f64, ModelError> {
         let u = self.unpack(p);
-        let parts: Vec<Result<f64, ModelError>> = (0..self.grid.obs.len())
-            .into_par_iter()
-            .map(|o| {
-                let ob = &self.grid.obs[o];
-                let m = self.model_obs(&u, o)?;
-                Ok(m.iter()
-                    .zip(&ob.counts)
-                    .zip(&ob.weights)
-                    .map(|((m, d), w)| 0.5 * w * (m - d).powi(2))
-                    .sum())
+        let parts: Vec<Result<f64, ModelError>> = self
+            .groups
+            .par_iter()
+            .map(|(obs, c)| {
+                let models = obs
+                    .iter()
+                    .map(|&o| self.model_obs(&u, o))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let npx = models.first().map(|m| m.len()).unwrap_or(0);
+                let mut cost = 0.0;
+                for px in 0..npx {
+                    let (mut s, mut rho) = (0.0, 0.0);
+                    for (&o, m) in obs.iter().zip(&models) {
+                        let ob = &self.grid.obs[o];
+                        let w = ob.weights[px];
+                        let r = m[px] - ob.counts[px];
+                        cost += 0.5 * w * r * r;
+                        s += w;
+                        rho += w * r;
+                    }
+                    if *c > 0.0 {
+                        cost -= 0.5 * c / (1.0 + c * s) * rho * rho;
+                    }
+                }
+                Ok(cost)
             })
             .collect();
         parts.into_iter().sum()
@@ -823,8 +937,10 @@ impl GridProblem {
         Ok((m, cols))
     }
 
-    /// Normal equations in scaled parameters and the cost; `fisher_weights` uses the model-based
-    /// weights `1/(m/g + sigma^2)` (the Fisher information) instead of the data's.
+    /// Normal equations in scaled parameters and the cost, over the noise groups with the
+    /// covariance of [`Self::cost_of`] (Sherman-Morrison: `C^-1 = diag(w) - beta w w^T`, `beta
+    /// = c / (1 + c sum w)`); `fisher_weights` uses the model-based weights `1 / independent
+    /// variance(m)` (the Fisher information) instead of the data's.
     #[allow(clippy::needless_range_loop)]
     pub fn normal_equations(
         &self,
@@ -833,58 +949,109 @@ impl GridProblem {
     ) -> Result<NormalEquations, ModelError> {
         let u = self.unpack(p);
         let np = self.n_params();
-        let gain = self.grid.manifest.camera.gain_e_per_adu.unwrap_or(1.0);
         type Acc = (DMatrix<f64>, DVector<f64>, f64, Option<ModelError>);
         let zero = || -> Acc { (DMatrix::zeros(np, np), DVector::zeros(np), 0.0, None) };
-        let (mut jtj, jtr, cost, err) = (0..self.grid.obs.len())
-            .into_par_iter()
-            .with_min_len(4)
+        let (mut jtj, jtr, cost, err) = self
+            .groups
+            .par_iter()
             .fold(
                 || (zero(), PupilWorkspace::default()),
-                |(mut acc, mut ws), o| {
+                |(mut acc, mut ws), (obs, c)| {
                     if acc.3.is_some() {
                         return (acc, ws);
                     }
-                    let ob = &self.grid.obs[o];
-                    match self.obs_jacobian(&u, o, &mut ws) {
-                        Err(e) => acc.3 = Some(e),
-                        Ok((m, cols)) => {
-                            let nl = cols.len();
-                            let mut ljtj = vec![0.0; nl * nl];
-                            let mut ljtr = vec![0.0; nl];
-                            for px in 0..m.len() {
-                                let w = if fisher_weights {
-                                    if ob.weights[px] > 0.0 {
-                                        1.0 / (m[px].max(0.0) / gain + self.grid.read_var)
-                                    } else {
-                                        0.0
+                    let mut parts = Vec::with_capacity(obs.len());
+                    for &o in obs {
+                        match self.obs_jacobian(&u, o, &mut ws) {
+                            Ok(x) => parts.push(x),
+                            Err(e) => {
+                                acc.3 = Some(e);
+                                return (acc, ws);
+                            }
+                        }
+                    }
+                    // Local column numbering over the union of the group's columns.
+                    let mut glob: Vec<usize> = Vec::new();
+                    let loc: Vec<Vec<usize>> = parts
+                        .iter()
+                        .map(|(_, cols)| {
+                            cols.iter()
+                                .map(|(g, _)| match glob.iter().position(|x| x == g) {
+                                    Some(l) => l,
+                                    None => {
+                                        glob.push(*g);
+                                        glob.len() - 1
                                     }
+                                })
+                                .collect()
+                        })
+                        .collect();
+                    let nl = glob.len();
+                    let mut ljtj = vec![0.0; nl * nl];
+                    let mut ljtr = vec![0.0; nl];
+                    let mut q = vec![0.0; nl];
+                    let npx = parts.first().map(|x| x.0.len()).unwrap_or(0);
+                    for px in 0..npx {
+                        let (mut s, mut rho) = (0.0, 0.0);
+                        for (k, (&o, (m, cols))) in obs.iter().zip(&parts).enumerate() {
+                            let ob = &self.grid.obs[o];
+                            let w = if fisher_weights {
+                                if ob.weights[px] > 0.0 {
+                                    1.0 / self.grid.independent_var(m[px])
                                 } else {
-                                    ob.weights[px]
-                                };
-                                if w == 0.0 {
-                                    continue;
+                                    0.0
                                 }
-                                let r = m[px] - ob.counts[px];
-                                acc.2 += 0.5 * w * r * r;
-                                for a in 0..nl {
-                                    let wa = w * cols[a].1[px];
-                                    ljtr[a] += wa * r;
-                                    for b in a..nl {
-                                        ljtj[a * nl + b] += wa * cols[b].1[px];
-                                    }
+                            } else {
+                                ob.weights[px]
+                            };
+                            if w == 0.0 {
+                                continue;
+                            }
+                            let r = m[px] - ob.counts[px];
+                            acc.2 += 0.5 * w * r * r;
+                            s += w;
+                            rho += w * r;
+                            let lk = &loc[k];
+                            for a in 0..cols.len() {
+                                let wa = w * cols[a].1[px];
+                                ljtr[lk[a]] += wa * r;
+                                if *c > 0.0 {
+                                    q[lk[a]] += wa;
+                                }
+                                for b in a..cols.len() {
+                                    let (i, j) = if lk[a] <= lk[b] {
+                                        (lk[a], lk[b])
+                                    } else {
+                                        (lk[b], lk[a])
+                                    };
+                                    ljtj[i * nl + j] += wa * cols[b].1[px];
                                 }
                             }
-                            for a in 0..nl {
-                                let ga = cols[a].0;
-                                acc.1[ga] += ljtr[a];
-                                for b in a..nl {
-                                    let gb = cols[b].0;
-                                    acc.0[(ga, gb)] += ljtj[a * nl + b];
-                                    if ga != gb {
-                                        acc.0[(gb, ga)] += ljtj[a * nl + b];
-                                    }
+                        }
+                        if *c > 0.0 && s > 0.0 {
+                            let beta = c / (1.0 + c * s);
+                            acc.2 -= 0.5 * beta * rho * rho;
+                            for i in 0..nl {
+                                let bq = beta * q[i];
+                                if bq == 0.0 {
+                                    continue;
                                 }
+                                ljtr[i] -= bq * rho;
+                                for j in i..nl {
+                                    ljtj[i * nl + j] -= bq * q[j];
+                                }
+                            }
+                            q.iter_mut().for_each(|v| *v = 0.0);
+                        }
+                    }
+                    for a in 0..nl {
+                        let ga = glob[a];
+                        acc.1[ga] += ljtr[a];
+                        for b in a..nl {
+                            let gb = glob[b];
+                            acc.0[(ga, gb)] += ljtj[a * nl + b];
+                            if ga != gb {
+                                acc.0[(gb, ga)] += ljtj[a * nl + b];
                             }
                         }
                     }
@@ -949,6 +1116,33 @@ pub struct DotGridResult {
     pub unpacked: GridUnpacked,
     pub free_sys: Vec<usize>,
     pub free_field: Vec<usize>,
+}
+
+/// Replace the weights of every unmasked pixel of `grid` by the model's inverse independent
+/// variance `1 / (max(m, 0) / g + read_var - dark_var)` ([`PreparedGrid::independent_var`]) at the scaled parameters `p` of `problem` (built on `grid`);
+/// masked pixels (weight 0) stay masked. Errors are the model's.
+pub fn reweight_by_model(
+    grid: &mut PreparedGrid,
+    problem: &GridProblem,
+    p: &DVector<f64>,
+) -> Result<(), ModelError> {
+    let u = problem.unpack(p);
+    let models: Vec<Result<Vec<f64>, ModelError>> = (0..grid.obs.len())
+        .into_par_iter()
+        .map(|o| problem.model_obs(&u, o))
+        .collect();
+    let mut inv_var: Vec<Vec<f64>> = Vec::with_capacity(models.len());
+    for m in models {
+        inv_var.push(m?.iter().map(|&m| 1.0 / grid.independent_var(m)).collect());
+    }
+    for (ob, iv) in grid.obs.iter_mut().zip(inv_var) {
+        for (w, iv) in ob.weights.iter_mut().zip(iv) {
+            if *w > 0.0 {
+                *w = iv;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Field terms that the grid's geometry cannot identify: (term index, reason).
@@ -1151,38 +1345,57 @@ pub fn fit_dot_grid(
         }
     }
     let free_field = ff;
-    let build = || {
-        GridProblem::new(
+    let build = |grid: &PreparedGrid, theta: Option<&[f64]>| -> Result<GridProblem, FitError> {
+        let mut pr = GridProblem::new(
             grid.clone(),
             opts,
             sys0.clone(),
             field0.clone(),
             free_sys.clone(),
             free_field.clone(),
-        )
+        )?;
+        if let Some(t) = theta {
+            pr.theta0 = t.to_vec();
+        }
+        Ok(pr)
     };
-    let problem = build()?;
-    let p0 = DVector::zeros(problem.n_params());
-    let res = Executor::new(problem, LevenbergMarquardt::default())
-        .configure(|s| s.param(p0).max_iters(opts.max_iters))
-        .add_observer(
-            Observer { f: progress },
-            argmin::core::observers::ObserverMode::Always,
-        )
-        .run()
-        .map_err(|e| FitError::Solver(e.to_string()))?;
-    let p = res
-        .state
-        .get_best_param()
-        .cloned()
-        .ok_or_else(|| FitError::Solver("no best parameter".into()))?;
-    let iterations = res.state.get_iter();
-    let termination = res
-        .state
-        .get_termination_reason()
-        .map(|r| r.text().to_string())
-        .unwrap_or_default();
-    let problem = build()?;
+    // Round 0 weights by the data; each further round by the model at the previous round's
+    // optimum (module docs, "Weights"), restarting LM there.
+    let mut theta: Option<Vec<f64>> = None;
+    let mut iterations = 0;
+    let mut termination = String::new();
+    let mut p = DVector::zeros(0);
+    for round in 0..=opts.reweight {
+        if round > 0 {
+            let pr = build(&grid, theta.as_deref())?;
+            reweight_by_model(&mut grid, &pr, &p)?;
+            theta = Some(pr.theta(&p));
+        }
+        let problem = build(&grid, theta.as_deref())?;
+        let p0 = DVector::zeros(problem.n_params());
+        let res = Executor::new(problem, LevenbergMarquardt::default())
+            .configure(|s| s.param(p0).max_iters(opts.max_iters))
+            .add_observer(
+                Observer {
+                    f: progress.clone(),
+                },
+                argmin::core::observers::ObserverMode::Always,
+            )
+            .run()
+            .map_err(|e| FitError::Solver(e.to_string()))?;
+        p = res
+            .state
+            .get_best_param()
+            .cloned()
+            .ok_or_else(|| FitError::Solver("no best parameter".into()))?;
+        iterations += res.state.get_iter();
+        termination = res
+            .state
+            .get_termination_reason()
+            .map(|r| r.text().to_string())
+            .unwrap_or_default();
+    }
+    let problem = build(&grid, theta.as_deref())?;
     let ne = problem.normal_equations(&p, true)?;
     let np = problem.n_params();
     let n_pixels: usize = grid
