@@ -14,18 +14,25 @@
 //!
 //! # Implementation
 //! CIELAB from 8-bit sRGB: a 256-entry linearisation table, then (in blocks of 64 pixels, so the
-//! arithmetic vectorises) the XYZ matrix and the cube root by a bit-level first guess and three
-//! Newton steps (relative error < 1e-6, tested; Lab error < 1e-3 against the f64 formula, tested).
-//! Grey images use `L` only (tabulated cube root). The planes are copied once per segmentation
-//! into rows padded to whole 16-lane vectors (`Padded`), so every centre's window, rounded up,
-//! is whole vectors; lanes past the window are masked to an infinite distance. The assignment
-//! runs over bands of 16 rows in parallel (each thread has its own band distance buffer; every
-//! centre touching the band scans its rows), compiled for AVX-512 or AVX2 at run time with the
-//! same arithmetic in the same order as the brute-force twin ([`Slic::assign_brute_force`]),
-//! so labels are bit-identical (tested). The centre update is fused into the same pass: each
-//! band, still in cache, adds its label runs to the centre sums (Lab in f32 partial sums per run,
-//! x and y in closed form, totals in f64); a test bounds the difference to [`update_centres`]
-//! (the f64 per-pixel twin) by 1e-3. No early stop: `max_iter` rounds are always run.
+//! arithmetic vectorises) the XYZ matrix and the cube root by a division-free inverse-cube-root
+//! Newton iteration (relative error < 1e-6, tested; Lab error < 1e-3 against the f64 formula,
+//! tested), written straight into the padded rows the assignment reads.
+//! Grey images use `L` only (tabulated cube root). The planes live in rows padded to whole
+//! 16-lane vectors (`Padded`; an 8-bit image is converted straight into them, a [`LabImage`] is
+//! copied once).
+//!
+//! The assignment is pixel-major: bands of 16 rows run in parallel (per-thread buffers), each
+//! cut into tiles of 16 columns with the list of centres whose window meets the tile (in centre
+//! order, with the x term `wsp (x - cx)^2` per lane precomputed, `+inf` outside the window).
+//! Each tile row keeps its pixels and its running best distance and label in registers while it
+//! runs through that list (AVX-512 intrinsics, or portable lane loops compiled for AVX2 or the
+//! baseline; same arithmetic in the same order as the brute-force twin
+//! ([`Slic::assign_brute_force`]), so labels are bit-identical, tested, and the two kernels are
+//! tested equal). No distance buffer is read or written. The centre update is fused into the
+//! same pass: per tile and candidate, masked lane sums over the band's rows in f32 (at most 16
+//! values per lane), a fixed pairwise lane reduction, totals in f64; a test bounds the
+//! difference to [`update_centres`] (the f64 per-pixel twin) by 1e-3. No early stop:
+//! `max_iter` rounds are always run.
 //!
 //! Measured (`svaf-calib autofocus bench`, which runs scikit-image 0.26 in the same run; K=1000,
 //! m=10, 10 iterations, 1224x1024): before, 122 ms (quiet) / 230 ms (loaded); after, 83 ms
@@ -174,15 +181,17 @@ unsafe fn lab_chunk_avx2(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32],
 }
 
 /// Cube root for `t` in `(LAB_EPS, 1.1]` (other inputs give finite garbage or NaN, which the
-/// caller's select discards): a bit-level first guess (within 4 %) and three Newton steps, all
-/// lane-wise arithmetic so the loop vectorises.
+/// caller's select discards), without a division: the inverse cube root `r = t^(-1/3)` from a
+/// bit-level first guess (within 3.5 %) and three Newton steps `r <- r (4 - t r^3) / 3`, then
+/// `t r^2` (relative error 4.4e-7 over the range; tested against 1e-6). All lane-wise
+/// multiplies, so the loop vectorises.
 #[inline(always)]
 fn cbrt_newton(t: f32) -> f32 {
-    let mut y = f32::from_bits(t.to_bits() / 3 + 0x2a51_4067);
+    let mut r = f32::from_bits(0x54a2_1d2a - t.to_bits() / 3);
     for _ in 0..3 {
-        y = (2.0 / 3.0) * y + (1.0 / 3.0) * t / (y * y);
+        r = r * (4.0 - t * (r * r * r)) * (1.0 / 3.0);
     }
-    y
+    t * (r * r)
 }
 
 #[inline(always)]
@@ -316,7 +325,20 @@ impl Slic {
 
     /// Initial centres on the regular grid.
     pub fn initial_centres(&self, lab: &LabImage) -> Vec<Centre> {
-        let (w, h) = (lab.width, lab.height);
+        let w = lab.width;
+        self.grid_centres(w, lab.height, |x, y| {
+            let p = y * w + x;
+            (lab.l[p], lab.a[p], lab.b[p])
+        })
+    }
+
+    /// Initial centres on the regular grid of a `w x h` image, colours from `px(x, y)`.
+    fn grid_centres(
+        &self,
+        w: usize,
+        h: usize,
+        px: impl Fn(usize, usize) -> (f32, f32, f32),
+    ) -> Vec<Centre> {
         let s = self.step(w, h);
         let nx = ((w as f32 / s).round() as usize).max(1);
         let ny = ((h as f32 / s).round() as usize).max(1);
@@ -325,14 +347,8 @@ impl Slic {
             for i in 0..nx {
                 let x = (i as f32 + 0.5) * w as f32 / nx as f32;
                 let y = (j as f32 + 0.5) * h as f32 / ny as f32;
-                let p = (y as usize).min(h - 1) * w + (x as usize).min(w - 1);
-                c.push(Centre {
-                    l: lab.l[p],
-                    a: lab.a[p],
-                    b: lab.b[p],
-                    x,
-                    y,
-                });
+                let (l, a, b) = px((x as usize).min(w - 1), (y as usize).min(h - 1));
+                c.push(Centre { l, a, b, x, y });
             }
         }
         c
@@ -340,7 +356,8 @@ impl Slic {
 
     /// Segment an 8-bit sRGB image.
     pub fn segment_rgb8(&self, rgb: &image::RgbImage) -> Segmentation {
-        self.segment_lab(&LabImage::from_rgb8(rgb))
+        // Lab straight into the padded planes (no unpadded copy).
+        self.segment_padded(&Padded::from_rgb8(rgb))
     }
 
     /// Segment a linear grey image (L* only).
@@ -350,7 +367,11 @@ impl Slic {
 
     /// Segment a CIELAB image.
     pub fn segment_lab(&self, lab: &LabImage) -> Segmentation {
-        let (w, h) = (lab.width, lab.height);
+        self.segment_padded(&Padded::new(lab))
+    }
+
+    fn segment_padded(&self, p: &Padded) -> Segmentation {
+        let (w, h) = (p.width, p.height);
         if w == 0 || h == 0 {
             return Segmentation {
                 width: w,
@@ -359,13 +380,12 @@ impl Slic {
                 n_labels: 0,
             };
         }
-        let mut centres = self.initial_centres(lab);
+        let mut centres = self.grid_centres(w, h, |x, y| p.px(x, y));
         let mut labels = vec![0u32; w * h];
-        let p = Padded::new(lab);
         let iters = self.max_iter.max(1);
         for it in 0..iters {
             // The last round's update is not needed (only its labels are).
-            centres = self.assign_fused(&p, &centres, &mut labels, it + 1 < iters);
+            centres = self.assign_fused(p, &centres, &mut labels, it + 1 < iters);
         }
         if self.enforce_connectivity {
             let min_size = (self.min_size_factor * (w * h) as f32 / centres.len() as f32) as usize;
@@ -401,6 +421,19 @@ impl Slic {
         labels: &mut [u32],
         sums: bool,
     ) -> Vec<Centre> {
+        self.assign_fused_with(p, centres, labels, sums, false)
+    }
+
+    /// [`Slic::assign_fused`]; `generic` forces the portable tile kernels (for the tests that
+    /// compare them with the AVX-512 ones).
+    fn assign_fused_with(
+        &self,
+        p: &Padded,
+        centres: &[Centre],
+        labels: &mut [u32],
+        sums: bool,
+        generic: bool,
+    ) -> Vec<Centre> {
         let (w, h) = (p.width, p.height);
         let s = self.step(w, h);
         let wsp = self.spatial_weight(w, h);
@@ -418,9 +451,9 @@ impl Slic {
             .par_chunks_mut(BAND * w)
             .enumerate()
             .fold(
-                || BandState::new(p.stride, nk),
+                || BandState::new(nk),
                 |mut st, (bi, out)| {
-                    band_dispatch(p, centres, &wins, wsp, bi * BAND, out, &mut st);
+                    band_dispatch(p, centres, &wins, wsp, bi * BAND, out, &mut st, generic);
                     st
                 },
             )
@@ -520,9 +553,68 @@ struct Padded {
 }
 
 impl Padded {
+    /// Row stride for width `w`.
+    fn stride(w: usize) -> usize {
+        w.div_ceil(LANES) * LANES + LANES
+    }
+
+    /// CIELAB of an 8-bit sRGB image, computed into the padded rows (the same conversion as
+    /// [`LabImage::from_rgb8`], so the same values as `Padded::new` of it; tested).
+    fn from_rgb8(rgb: &image::RgbImage) -> Self {
+        let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+        let stride = Self::stride(w);
+        let t = tables();
+        // Zeroed allocations: the padding lanes stay 0.
+        let mut l = vec![0.0f32; stride * h];
+        let mut a = vec![0.0f32; stride * h];
+        let mut b = vec![0.0f32; stride * h];
+        let raw = rgb.as_raw();
+        const ROWS: usize = 8;
+        if w > 0 {
+            l.par_chunks_mut(ROWS * stride)
+                .zip(a.par_chunks_mut(ROWS * stride))
+                .zip(b.par_chunks_mut(ROWS * stride))
+                .enumerate()
+                .for_each(|(ci, ((l, a), b))| {
+                    let rows = l.len() / stride;
+                    for r in 0..rows {
+                        let y = ci * ROWS + r;
+                        let o = r * stride;
+                        lab_chunk(
+                            &raw[y * w * 3..(y + 1) * w * 3],
+                            &mut l[o..o + w],
+                            &mut a[o..o + w],
+                            &mut b[o..o + w],
+                            t,
+                        );
+                    }
+                });
+        }
+        Self {
+            width: w,
+            height: h,
+            stride,
+            l,
+            a,
+            b,
+            xs: (0..stride).map(|x| x as f32).collect(),
+            grey: false,
+        }
+    }
+
+    /// `(l, a, b)` of pixel `(x, y)`.
+    fn px(&self, x: usize, y: usize) -> (f32, f32, f32) {
+        let i = y * self.stride + x;
+        if self.grey {
+            (self.l[i], 0.0, 0.0)
+        } else {
+            (self.l[i], self.a[i], self.b[i])
+        }
+    }
+
     fn new(lab: &LabImage) -> Self {
         let (w, h) = (lab.width, lab.height);
-        let stride = w.div_ceil(LANES) * LANES + LANES;
+        let stride = Self::stride(w);
         let pad = |src: &[f32]| -> Vec<f32> {
             let mut v = vec![0.0f32; stride * h];
             v.par_chunks_mut(stride)
@@ -548,26 +640,54 @@ impl Padded {
     }
 }
 
-/// Per-thread scratch of the banded assignment: the band's distances and labels (padded rows)
-/// and the running centre sums `[l, a, b, x, y, n]`.
+/// One candidate centre of one tile (a [`LANES`]-pixel column span of a band): its index, the
+/// rows of its window, its colour and row, and its spatial x term on the tile's lanes.
+#[derive(Debug, Clone, Copy)]
+struct Cand {
+    k: u32,
+    /// Window rows `[y0, y1)` (image rows).
+    y0: u32,
+    y1: u32,
+    l: f32,
+    a: f32,
+    b: f32,
+    /// Centre row.
+    cy: f32,
+    /// `wsp * (x - cx)^2` for the tile's lanes inside the window, `+inf` outside it.
+    wdx2: [f32; LANES],
+}
+
+/// Per-thread scratch of the banded assignment: the candidate lists of the band's tiles and the
+/// running centre sums `[l, a, b, x, y, n]` (empty when the update is not wanted).
 struct BandState {
-    dist: Vec<f32>,
-    lab: Vec<u32>,
+    /// Candidates, tile after tile (`start[t]..start[t + 1]`), each tile's in centre order.
+    cands: Vec<Cand>,
+    start: Vec<usize>,
+    cursor: Vec<usize>,
     acc: Vec<[f64; 6]>,
+    /// The band's labels, rows of whole tiles.
+    tl: Vec<u32>,
+    /// Columns of the current row that no window reached.
+    fallback: Vec<usize>,
 }
 
 impl BandState {
-    fn new(stride: usize, k: usize) -> Self {
+    fn new(k: usize) -> Self {
         Self {
-            dist: vec![f32::INFINITY; BAND * stride],
-            lab: vec![u32::MAX; BAND * stride],
+            cands: Vec::new(),
+            start: Vec::new(),
+            cursor: Vec::new(),
             acc: vec![[0.0; 6]; k],
+            tl: Vec::new(),
+            fallback: Vec::new(),
         }
     }
 }
 
-/// [`band`], compiled for AVX-512 or AVX2 when the CPU has them (same arithmetic in the same
-/// order, wider lanes: results are bit-identical to the baseline build).
+/// [`band`] with the AVX-512 tile kernels when the CPU has AVX-512 F, else compiled for AVX2
+/// when it has that, else the baseline build; `generic` forces the portable kernels (tests).
+/// Every variant does the same arithmetic in the same order, so results are bit-identical.
+#[allow(clippy::too_many_arguments)]
 fn band_dispatch(
     p: &Padded,
     centres: &[Centre],
@@ -576,10 +696,11 @@ fn band_dispatch(
     r0: usize,
     out: &mut [u32],
     st: &mut BandState,
+    generic: bool,
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if !generic && std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: AVX-512 F is available (checked just above).
             return unsafe { band_avx512(p, centres, wins, wsp, r0, out, st) };
         }
@@ -588,7 +709,8 @@ fn band_dispatch(
             return unsafe { band_avx2(p, centres, wins, wsp, r0, out, st) };
         }
     }
-    band(p, centres, wins, wsp, r0, out, st)
+    let _ = generic;
+    band::<Portable>(p, centres, wins, wsp, r0, out, st)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -602,7 +724,7 @@ unsafe fn band_avx512(
     out: &mut [u32],
     st: &mut BandState,
 ) {
-    band(p, centres, wins, wsp, r0, out, st)
+    band::<Avx512>(p, centres, wins, wsp, r0, out, st)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -616,13 +738,289 @@ unsafe fn band_avx2(
     out: &mut [u32],
     st: &mut BandState,
 ) {
-    band(p, centres, wins, wsp, r0, out, st)
+    band::<Portable>(p, centres, wins, wsp, r0, out, st)
+}
+
+/// The two inner loops of the tile assignment. `l`, `a`, `b`: one tile row (`a`, `b` unread
+/// when `grey`).
+trait TileKernel {
+    /// Best candidate of the row `y` among `cs` (in order, strictly lower distance wins): the
+    /// distances and labels, `+inf` and `u32::MAX` where no candidate's window reaches.
+    ///
+    /// # Safety
+    /// The CPU must have the kernel's instruction set.
+    unsafe fn best(
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        cs: &[Cand],
+        y: usize,
+        wsp: f32,
+        grey: bool,
+    ) -> ([f32; LANES], [u32; LANES]);
+
+    /// Add the lanes labelled `k` of one row to the lane sums `s` (`[l, a, b, x, y, n]`).
+    ///
+    /// # Safety
+    /// The CPU must have the kernel's instruction set.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn sum_row(
+        s: &mut [[f32; LANES]; 6],
+        labels: &[u32; LANES],
+        k: u32,
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        xs: &[f32; LANES],
+        y: f32,
+        grey: bool,
+    );
+}
+
+/// Portable lane loops (vectorised by the compiler for whatever the caller is compiled for).
+struct Portable;
+
+impl TileKernel for Portable {
+    #[inline(always)]
+    unsafe fn best(
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        cs: &[Cand],
+        y: usize,
+        wsp: f32,
+        grey: bool,
+    ) -> ([f32; LANES], [u32; LANES]) {
+        let mut bd = [f32::INFINITY; LANES];
+        let mut bk = [u32::MAX; LANES];
+        for c in cs {
+            if (y as u32) < c.y0 || (y as u32) >= c.y1 {
+                continue;
+            }
+            let dy = y as f32 - c.cy;
+            let wdy2 = wsp * (dy * dy);
+            let (cl, ca, cb, ck) = (c.l, c.a, c.b, c.k);
+            let wdx2 = c.wdx2;
+            for i in 0..LANES {
+                let v = if grey {
+                    dist(l[i] - cl, 0.0, 0.0, wdx2[i], wdy2)
+                } else {
+                    dist(l[i] - cl, a[i] - ca, b[i] - cb, wdx2[i], wdy2)
+                };
+                let better = v < bd[i];
+                bd[i] = if better { v } else { bd[i] };
+                bk[i] = if better { ck } else { bk[i] };
+            }
+        }
+        (bd, bk)
+    }
+
+    #[inline(always)]
+    unsafe fn sum_row(
+        s: &mut [[f32; LANES]; 6],
+        labels: &[u32; LANES],
+        k: u32,
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        xs: &[f32; LANES],
+        y: f32,
+        grey: bool,
+    ) {
+        for i in 0..LANES {
+            let m = labels[i] == k;
+            s[0][i] += if m { l[i] } else { 0.0 };
+            if !grey {
+                s[1][i] += if m { a[i] } else { 0.0 };
+                s[2][i] += if m { b[i] } else { 0.0 };
+            }
+            s[3][i] += if m { xs[i] } else { 0.0 };
+            s[4][i] += if m { y } else { 0.0 };
+            s[5][i] += if m { 1.0 } else { 0.0 };
+        }
+    }
+}
+
+/// AVX-512 F intrinsics: one 16-lane register per quantity, so the running best distance and
+/// label of a tile row never leave registers. Only inlined into `#[target_feature]` callers.
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl TileKernel for Avx512 {
+    #[inline(always)]
+    unsafe fn best(
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        cs: &[Cand],
+        y: usize,
+        wsp: f32,
+        grey: bool,
+    ) -> ([f32; LANES], [u32; LANES]) {
+        use std::arch::x86_64::*;
+        let lv = _mm512_loadu_ps(l.as_ptr());
+        let av = _mm512_loadu_ps(a.as_ptr());
+        let bv = _mm512_loadu_ps(b.as_ptr());
+        let mut bd = _mm512_set1_ps(f32::INFINITY);
+        let mut bk = _mm512_set1_epi32(-1);
+        for c in cs {
+            if (y as u32) < c.y0 || (y as u32) >= c.y1 {
+                continue;
+            }
+            let dy = y as f32 - c.cy;
+            let wdy2 = _mm512_set1_ps(wsp * (dy * dy));
+            let dl = _mm512_sub_ps(lv, _mm512_set1_ps(c.l));
+            // Same order as `dist`: ((dl^2 + da^2) + db^2) + wdx2 + wdy2; for grey the chroma
+            // terms are +0 and adding +0 to a square changes nothing.
+            let mut v = _mm512_mul_ps(dl, dl);
+            if !grey {
+                let da = _mm512_sub_ps(av, _mm512_set1_ps(c.a));
+                let db = _mm512_sub_ps(bv, _mm512_set1_ps(c.b));
+                v = _mm512_add_ps(v, _mm512_mul_ps(da, da));
+                v = _mm512_add_ps(v, _mm512_mul_ps(db, db));
+            }
+            v = _mm512_add_ps(v, _mm512_loadu_ps(c.wdx2.as_ptr()));
+            v = _mm512_add_ps(v, wdy2);
+            let m = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, bd);
+            bd = _mm512_mask_mov_ps(bd, m, v);
+            bk = _mm512_mask_mov_epi32(bk, m, _mm512_set1_epi32(c.k as i32));
+        }
+        let mut d = [0.0f32; LANES];
+        let mut k = [0u32; LANES];
+        _mm512_storeu_ps(d.as_mut_ptr(), bd);
+        _mm512_storeu_si512(k.as_mut_ptr().cast(), bk);
+        (d, k)
+    }
+
+    #[inline(always)]
+    unsafe fn sum_row(
+        s: &mut [[f32; LANES]; 6],
+        labels: &[u32; LANES],
+        k: u32,
+        l: &[f32; LANES],
+        a: &[f32; LANES],
+        b: &[f32; LANES],
+        xs: &[f32; LANES],
+        y: f32,
+        grey: bool,
+    ) {
+        use std::arch::x86_64::*;
+        let lab = _mm512_loadu_si512(labels.as_ptr().cast());
+        let m = _mm512_cmpeq_epi32_mask(lab, _mm512_set1_epi32(k as i32));
+        let add = |s: &mut [f32; LANES], v: __m512| {
+            let acc = _mm512_loadu_ps(s.as_ptr());
+            _mm512_storeu_ps(s.as_mut_ptr(), _mm512_mask_add_ps(acc, m, acc, v));
+        };
+        add(&mut s[0], _mm512_loadu_ps(l.as_ptr()));
+        if !grey {
+            add(&mut s[1], _mm512_loadu_ps(a.as_ptr()));
+            add(&mut s[2], _mm512_loadu_ps(b.as_ptr()));
+        }
+        add(&mut s[3], _mm512_loadu_ps(xs.as_ptr()));
+        add(&mut s[4], _mm512_set1_ps(y));
+        add(&mut s[5], _mm512_set1_ps(1.0));
+    }
+}
+
+/// Pairwise sum of the lanes (a fixed tree, so every kernel gets the same value; exact for the
+/// integer-valued x, y and count lanes, which stay far below 2^24).
+#[inline(always)]
+fn hsum(v: &[f32; LANES]) -> f32 {
+    let mut h = *v;
+    let mut n = LANES / 2;
+    while n > 0 {
+        for i in 0..n {
+            h[i] += h[i + n];
+        }
+        n /= 2;
+    }
+    h[0]
+}
+
+/// Fill `st.cands` / `st.start` with the candidates of every tile of the band `r0..r1`: the
+/// centres whose window meets the tile, in centre order.
+#[inline(always)]
+fn band_candidates(
+    p: &Padded,
+    centres: &[Centre],
+    wins: &[[u32; 4]],
+    wsp: f32,
+    r0: usize,
+    r1: usize,
+    st: &mut BandState,
+) {
+    let ntile = p.width.div_ceil(LANES);
+    st.start.clear();
+    st.start.resize(ntile + 1, 0);
+    let meets =
+        |win: &[u32; 4]| (win[2] as usize) < r1 && (win[3] as usize) > r0 && win[0] < win[1];
+    for win in wins.iter().filter(|w| meets(w)) {
+        for t in win[0] as usize / LANES..=(win[1] as usize - 1) / LANES {
+            st.start[t + 1] += 1;
+        }
+    }
+    for t in 0..ntile {
+        st.start[t + 1] += st.start[t];
+    }
+    st.cursor.clear();
+    st.cursor.extend_from_slice(&st.start[..ntile]);
+    let blank = Cand {
+        k: 0,
+        y0: 0,
+        y1: 0,
+        l: 0.0,
+        a: 0.0,
+        b: 0.0,
+        cy: 0.0,
+        wdx2: [0.0; LANES],
+    };
+    st.cands.clear();
+    st.cands.resize(st.start[ntile], blank);
+    for (k, (c, win)) in centres.iter().zip(wins).enumerate() {
+        if !meets(win) {
+            continue;
+        }
+        let (x0, x1) = (win[0] as usize, win[1] as usize);
+        for t in x0 / LANES..=(x1 - 1) / LANES {
+            let xs: &[f32; LANES] = p.xs[t * LANES..(t + 1) * LANES].try_into().expect("lanes");
+            let (x0f, x1f) = (x0 as f32, x1 as f32);
+            let mut wdx2 = [0.0f32; LANES];
+            for i in 0..LANES {
+                // Same expression as the brute force: `wsp * (dx * dx)`.
+                let dx = xs[i] - c.x;
+                let v = wsp * (dx * dx);
+                wdx2[i] = if xs[i] >= x0f && xs[i] < x1f {
+                    v
+                } else {
+                    f32::INFINITY
+                };
+            }
+            st.cands[st.cursor[t]] = Cand {
+                k: k as u32,
+                y0: win[2],
+                y1: win[3],
+                l: c.l,
+                a: c.a,
+                b: c.b,
+                cy: c.y,
+                wdx2,
+            };
+            st.cursor[t] += 1;
+        }
+    }
 }
 
 /// Assign the rows `r0..` of one band (`out`: their labels, `width` per row), then add the
 /// band's pixels to the centre sums when `st.acc` is not empty.
+///
+/// Pixel-major: the band is cut into tiles of [`LANES`] columns; every row of a tile keeps its
+/// pixels and its best distance and label in registers while it runs through the tile's
+/// candidates (in centre order, strictly lower distance wins: the brute force's tie rule), so
+/// no distance buffer is read or written. The sums then run candidate by candidate over the
+/// tile's rows (masked lane sums in f32, at most `BAND` values per lane, reduced to f64).
 #[inline(always)]
-fn band(
+fn band<K: TileKernel>(
     p: &Padded,
     centres: &[Centre],
     wins: &[[u32; 4]],
@@ -631,132 +1029,102 @@ fn band(
     out: &mut [u32],
     st: &mut BandState,
 ) {
-    let (w, stride) = (p.width, p.stride);
+    let (w, stride, grey) = (p.width, p.stride, p.grey);
     let nrows = out.len() / w;
     let r1 = r0 + nrows;
-    let dist = &mut st.dist[..nrows * stride];
-    let labs = &mut st.lab[..nrows * stride];
-    // Labels need no reset: a pixel is unassigned while its distance is infinite.
-    dist.fill(f32::INFINITY);
-    for (k, (c, win)) in centres.iter().zip(wins).enumerate() {
-        let (y0, y1) = ((win[2] as usize).max(r0), (win[3] as usize).min(r1));
-        let (x0, x1) = (win[0] as usize, win[1] as usize);
-        if y0 >= y1 || x0 >= x1 {
-            continue;
+    band_candidates(p, centres, wins, wsp, r0, r1, st);
+    let ntile = w.div_ceil(LANES);
+    let ts = ntile * LANES;
+    let sums = !st.acc.is_empty();
+    let BandState {
+        cands,
+        start,
+        acc,
+        tl,
+        fallback,
+        ..
+    } = st;
+    // The band's labels for the sums, rows of `ts`: u32::MAX where no window reached (those
+    // pixels are summed on their own) and past the image.
+    tl.resize(BAND * ts, u32::MAX);
+    let zeros = [0.0f32; LANES];
+    // The (l, a, b) lanes of row `y` from column `x0` (zeros for `a`, `b` when grey).
+    let row = |y: usize, x0: usize| -> (&[f32; LANES], &[f32; LANES], &[f32; LANES]) {
+        let src = y * stride + x0;
+        let l = p.l[src..src + LANES].try_into().expect("lanes");
+        if grey {
+            (l, &zeros, &zeros)
+        } else {
+            (
+                l,
+                p.a[src..src + LANES].try_into().expect("lanes"),
+                p.b[src..src + LANES].try_into().expect("lanes"),
+            )
         }
-        let span = (x1 - x0).div_ceil(LANES) * LANES;
-        let x1f = x1 as f32;
-        let xr = &p.xs[x0..x0 + span];
-        for y in y0..y1 {
-            let dy = y as f32 - c.y;
-            let wdy2 = wsp * (dy * dy);
-            let src = y * stride + x0;
-            let o = (y - r0) * stride + x0;
-            let d = &mut dist[o..o + span];
-            let kk = &mut labs[o..o + span];
-            if p.grey {
-                let l = &p.l[src..src + span];
-                row_lanes(xr, l, l, l, d, kk, c, k as u32, wsp, wdy2, x1f, true);
-            } else {
-                let (l, a, b) = (
-                    &p.l[src..src + span],
-                    &p.a[src..src + span],
-                    &p.b[src..src + span],
-                );
-                row_lanes(xr, l, a, b, d, kk, c, k as u32, wsp, wdy2, x1f, false);
-            }
-        }
-    }
-    for (r, orow) in out.chunks_mut(w).enumerate() {
+    };
+    // Assignment row by row (the planes are read in order, which the prefetchers follow).
+    for r in 0..nrows {
         let y = r0 + r;
-        let lrow = &mut labs[r * stride..r * stride + w];
-        let drow = &dist[r * stride..r * stride + w];
-        if drow.iter().fold(false, |a, &d| a | (d == f32::INFINITY)) {
-            for (x, (l, &d)) in lrow.iter_mut().zip(drow).enumerate() {
-                if d == f32::INFINITY {
-                    *l = nearest_any_padded(p, centres, x, y, wsp);
-                }
+        let trow = &mut tl[r * ts..(r + 1) * ts];
+        fallback.clear();
+        for t in 0..ntile {
+            let cs = &cands[start[t]..start[t + 1]];
+            let x0 = t * LANES;
+            let (l, a, b) = row(y, x0);
+            // SAFETY: `K`'s instruction set is available (the dispatcher checked it).
+            let (bd, bk) = unsafe { K::best(l, a, b, cs, y, wsp, grey) };
+            let o: &mut [u32; LANES] = (&mut trow[x0..x0 + LANES]).try_into().expect("lanes");
+            *o = bk;
+            if bd.iter().fold(false, |q, &d| q | (d == f32::INFINITY)) {
+                let n = LANES.min(w - x0);
+                fallback.extend((0..n).filter(|&i| bd[i] == f32::INFINITY).map(|i| x0 + i));
             }
         }
-        orow.copy_from_slice(lrow);
-        if st.acc.is_empty() {
-            continue;
-        }
-        // Centre sums run by run (labels come in runs along a row): Lab in f32 partial sums
-        // of 8 lanes per run (runs are at most a window wide, ~2S px), x and y in closed form.
-        let base = y * stride;
-        let (pl, pa, pb) = (&p.l[base..base + w], &p.a, &p.b);
-        let mut x = 0usize;
-        while x < w {
-            let k = lrow[x];
-            let e = run_end(lrow, x);
-            let sl = sum_f32(&pl[x..e]);
-            let (sa, sb) = if p.grey {
-                (0.0, 0.0)
-            } else {
-                (
-                    sum_f32(&pa[base + x..base + e]),
-                    sum_f32(&pb[base + x..base + e]),
-                )
-            };
-            let n = (e - x) as f64;
-            let s = &mut st.acc[k as usize];
-            s[0] += sl;
-            s[1] += sa;
-            s[2] += sb;
-            s[3] += (x + e - 1) as f64 * n * 0.5;
-            s[4] += y as f64 * n;
-            s[5] += n;
-            x = e;
+        let orow = &mut out[r * w..(r + 1) * w];
+        orow.copy_from_slice(&trow[..w]);
+        for &x in fallback.iter() {
+            let k = nearest_any_padded(p, centres, x, y, wsp);
+            orow[x] = k;
+            if sums {
+                let j = y * stride + x;
+                let (pa, pb) = if grey { (0.0, 0.0) } else { (p.a[j], p.b[j]) };
+                let s = &mut acc[k as usize];
+                s[0] += p.l[j] as f64;
+                s[1] += pa as f64;
+                s[2] += pb as f64;
+                s[3] += x as f64;
+                s[4] += y as f64;
+                s[5] += 1.0;
+            }
         }
     }
-}
-
-/// One centre over one padded row span (all slices a multiple of [`LANES`] long): lanes with
-/// `x < x1f` take the centre where its distance is strictly lower (ties keep the lower index,
-/// as the brute force does). `grey`: the chroma terms are zero (`a`, `b` are not read).
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn row_lanes(
-    xr: &[f32],
-    l: &[f32],
-    a: &[f32],
-    b: &[f32],
-    d: &mut [f32],
-    kk: &mut [u32],
-    c: &Centre,
-    k: u32,
-    wsp: f32,
-    wdy2: f32,
-    x1f: f32,
-    grey: bool,
-) {
-    let it = xr
-        .chunks_exact(LANES)
-        .zip(l.chunks_exact(LANES))
-        .zip(a.chunks_exact(LANES))
-        .zip(b.chunks_exact(LANES))
-        .zip(d.chunks_exact_mut(LANES))
-        .zip(kk.chunks_exact_mut(LANES));
-    for (((((xc, lc), ac), bc), dc), kc) in it {
-        let xc: &[f32; LANES] = xc.try_into().expect("lanes");
-        let lc: &[f32; LANES] = lc.try_into().expect("lanes");
-        let ac: &[f32; LANES] = ac.try_into().expect("lanes");
-        let bc: &[f32; LANES] = bc.try_into().expect("lanes");
-        let dc: &mut [f32; LANES] = dc.try_into().expect("lanes");
-        let kc: &mut [u32; LANES] = kc.try_into().expect("lanes");
-        for i in 0..LANES {
-            let dx = xc[i] - c.x;
-            let v = if grey {
-                dist(lc[i] - c.l, 0.0, 0.0, wsp * (dx * dx), wdy2)
-            } else {
-                dist(lc[i] - c.l, ac[i] - c.a, bc[i] - c.b, wsp * (dx * dx), wdy2)
-            };
-            let v = if xc[i] < x1f { v } else { f32::INFINITY };
-            let (dd, kv) = (dc[i], kc[i]);
-            let better = v < dd;
-            dc[i] = if better { v } else { dd };
-            kc[i] = if better { k } else { kv };
+    if !sums {
+        return;
+    }
+    // Sums tile by tile, candidate by candidate (the band's planes are in cache by now).
+    for t in 0..ntile {
+        let cs = &cands[start[t]..start[t + 1]];
+        let x0 = t * LANES;
+        let xs: &[f32; LANES] = p.xs[x0..x0 + LANES].try_into().expect("lanes");
+        for c in cs {
+            let (ya, yb) = ((c.y0 as usize).max(r0), (c.y1 as usize).min(r1));
+            let mut s = [[0.0f32; LANES]; 6];
+            for y in ya..yb {
+                let (l, a, b) = row(y, x0);
+                let o = (y - r0) * ts + x0;
+                let lab: &[u32; LANES] = tl[o..o + LANES].try_into().expect("lanes");
+                // SAFETY: as above.
+                unsafe { K::sum_row(&mut s, lab, c.k, l, a, b, xs, y as f32, grey) };
+            }
+            let n = hsum(&s[5]);
+            if n == 0.0 {
+                continue;
+            }
+            let d = &mut acc[c.k as usize];
+            for (q, v) in d[..5].iter_mut().zip(&s) {
+                *q += hsum(v) as f64;
+            }
+            d[5] += n as f64;
         }
     }
 }
@@ -774,20 +1142,6 @@ fn run_end(r: &[u32], x0: usize) -> usize {
         x += 1;
     }
     x
-}
-
-/// Sum in 8 f32 lanes (vectorises), returned as f64.
-#[inline(always)]
-fn sum_f32(v: &[f32]) -> f64 {
-    let mut acc = [0.0f32; 8];
-    let mut it = v.chunks_exact(8);
-    for c in &mut it {
-        for i in 0..8 {
-            acc[i] += c[i];
-        }
-    }
-    let tail: f32 = it.remainder().iter().sum();
-    acc.iter().map(|&v| v as f64).sum::<f64>() + tail as f64
 }
 
 fn nearest_any_padded(p: &Padded, centres: &[Centre], x: usize, y: usize, wsp: f32) -> u32 {
@@ -1147,6 +1501,51 @@ mod tests {
                 c = slow;
             }
         }
+    }
+
+    #[test]
+    fn portable_tile_kernels_equal_the_dispatched_ones() {
+        // On an AVX-512 machine this compares the intrinsics with the portable lane loops
+        // (elsewhere both sides run the same code and the test is trivially true).
+        let img = random_rgb(83, 61, 6);
+        let grey = crate::image::rgb_to_linear_grey(&img);
+        for lab in [LabImage::from_rgb8(&img), LabImage::from_linear_grey(&grey)] {
+            let slic = Slic {
+                n_segments: 40,
+                ..Slic::default()
+            };
+            let p = Padded::new(&lab);
+            let mut c = slic.initial_centres(&lab);
+            for _ in 0..3 {
+                let mut fast = vec![0u32; 83 * 61];
+                let mut port = vec![0u32; 83 * 61];
+                let cf = slic.assign_fused_with(&p, &c, &mut fast, true, false);
+                let cp = slic.assign_fused_with(&p, &c, &mut port, true, true);
+                assert_eq!(fast, port);
+                assert_eq!(cf, cp);
+                c = cf;
+            }
+        }
+    }
+
+    #[test]
+    fn padded_lab_from_rgb8_equals_padding_the_lab_image() {
+        let img = random_rgb(83, 61, 7);
+        let direct = Padded::from_rgb8(&img);
+        let via = Padded::new(&LabImage::from_rgb8(&img));
+        assert_eq!(direct.stride, via.stride);
+        assert_eq!(direct.l, via.l);
+        assert_eq!(direct.a, via.a);
+        assert_eq!(direct.b, via.b);
+        // And the whole segmentation through either path.
+        let slic = Slic {
+            n_segments: 40,
+            ..Slic::default()
+        };
+        assert_eq!(
+            slic.segment_rgb8(&img),
+            slic.segment_lab(&LabImage::from_rgb8(&img))
+        );
     }
 
     #[test]
