@@ -40,6 +40,10 @@ pub struct GridSpec {
     /// sensor-plane intensity oversampled well past the fit's, see `fit::dotgrid`).
     #[serde(default)]
     pub render_fft_factor: Option<usize>,
+    /// Seed of the detector noise (default: `detector.seed`, which also draws the jitter): set
+    /// it to draw new noise on the same dot positions.
+    #[serde(default)]
+    pub noise_seed: Option<u64>,
 }
 
 fn half() -> f64 {
@@ -197,7 +201,9 @@ pub fn simulate_dot_grid(
             (s, o, [d[0] - o[0] as f64, d[1] - o[1] as f64])
         })
         .collect();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(truth.detector.seed ^ 0x5eed_d075);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+        g.noise_seed.unwrap_or(truth.detector.seed) ^ 0x5eed_d075,
+    );
     let d = &truth.detector;
     let det = crate::simulate::Digitiser::new(truth, n * n, &mut rng).map_err(bad)?;
     let digitise = |e: &[f64], rng: &mut rand_chacha::ChaCha8Rng| det.digitise(e, rng);
