@@ -46,10 +46,10 @@
 //! `n_dark` as independent per frame (variance `2 sigma_r^2` each). The shared part does not
 //! average out over frames for the focus gain: the gain's Jacobian is `nu dpsf/dD`, odd in both
 //! the ramp and the defocus, and the two ramps' frames sit symmetrically about their foci, so
-//! the eight ramped frames add the same dark pattern coherently. On the 3x3 study grid (seeds
-//! 51-150, 1e5 photons) the gain scattered 1.29 +- 0.09 times its reported sigma with
-//! independent dark noise, 1.06 +- 0.08 when the simulator drew a fresh dark per frame (fit
-//! unchanged), and about 1 with the shared dark modelled (README, "Dot grids").
+//! the eight ramped frames see the same dark pattern coherently. It is a small effect at the
+//! study's 2 e- read noise: on the 3x3 study grid (seeds 51-150, 1e5 photons) modelling it moves
+//! the gain by 0.15 sigma rms per seed and its scatter over seeds from 1.29 to 1.25 sigma
+//! (README, "Dot grids"); it grows with the read noise against the photon noise.
 //!
 //! # Weights
 //! Round 0 weights each pixel by the data, `1 / (d / g + sigma_r^2)`: near the start the model
