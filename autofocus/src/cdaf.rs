@@ -487,15 +487,28 @@ pub fn fill_low_confidence(
     conf: &[f64],
     threshold: f64,
 ) -> Vec<f64> {
+    if !conf.iter().any(|&c| c >= threshold) {
+        return depth.to_vec();
+    }
+    fill_low_confidence_adjacent(&seg.adjacency(), depth, conf, threshold)
+}
+
+/// [`fill_low_confidence`] on a precomputed [`Segmentation::adjacency`] (`adj[l]`: the labels
+/// next to `l`).
+pub fn fill_low_confidence_adjacent(
+    adj: &[Vec<u32>],
+    depth: &[f64],
+    conf: &[f64],
+    threshold: f64,
+) -> Vec<f64> {
     let mut d = depth.to_vec();
     let mut known: Vec<bool> = conf.iter().map(|&c| c >= threshold).collect();
     if !known.iter().any(|&k| k) {
         return d;
     }
-    let adj = seg.adjacency();
     loop {
         let mut updates = Vec::new();
-        for l in 0..seg.n_labels {
+        for l in 0..adj.len() {
             if known[l] {
                 continue;
             }

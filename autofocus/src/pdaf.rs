@@ -75,6 +75,8 @@ use crate::image::GreyImage;
 use crate::regions::{self, RegionParams};
 use crate::simulator::Scene;
 use crate::superpixel::Segmentation;
+use rayon::prelude::*;
+use std::sync::Arc;
 use std::time::Instant;
 use svaf_calib::calibration::Calibration;
 use svaf_calib::pattern::{CameraSteps, FocusMap, Generator};
@@ -351,12 +353,13 @@ pub struct PdafLoop {
     /// Current focus map (dioptres per camera pixel).
     pub focus_d: GreyImage,
     range: (f64, f64),
-    estimator: Box<dyn DisparityEstimator>,
+    estimator: Arc<dyn DisparityEstimator>,
     prev_update: Vec<f32>,
     pattern: Option<(Generator, CameraSteps, Vec<u8>)>,
-    regions: Option<(Segmentation, usize)>,
+    /// Kept regions, the superpixel count they came from, and their geometry.
+    regions: Option<(Arc<Segmentation>, usize, Arc<RegionGeometry>)>,
     segmentations: usize,
-    last_regions: Option<Segmentation>,
+    last_regions: Option<Arc<Segmentation>>,
     tried: Vec<f64>,
     start_d: f64,
 }
@@ -383,7 +386,7 @@ impl PdafLoop {
         gain: DisparityGain,
         mut params: PdafParams,
     ) -> Result<Self> {
-        let estimator = disparity::by_name(&params.estimator)?;
+        let estimator: Arc<dyn DisparityEstimator> = disparity::by_name(&params.estimator)?.into();
         let (lo, hi) = range_d;
         if !(lo.is_finite() && hi.is_finite() && hi > lo) {
             return Err(out_of_range(
@@ -452,12 +455,12 @@ impl PdafLoop {
 
     /// The regions kept for the next captures, if any.
     pub fn regions(&self) -> Option<&Segmentation> {
-        self.regions.as_ref().map(|r| &r.0)
+        self.regions.as_ref().map(|r| &*r.0)
     }
 
     /// The regions the last step estimated (kept or not).
     pub fn last_regions(&self) -> Option<&Segmentation> {
-        self.last_regions.as_ref()
+        self.last_regions.as_deref()
     }
 
     /// Forget the kept regions: the next step segments its capture anew (a scene change).
@@ -515,10 +518,10 @@ impl PdafLoop {
         } else {
             self.regions.clone()
         };
-        let (seg, est, n_super, t1, t2) = if let Some((seg, n_super)) = kept {
+        let (seg, geo, est, n_super, t1, t2) = if let Some((seg, n_super, geo)) = kept {
             let t1 = Instant::now();
             let est = self.estimator.estimate(left, right, &seg, &dp)?;
-            (seg, est, n_super, t1, Instant::now())
+            (seg, geo, est, n_super, t1, Instant::now())
         } else {
             let first = self.segmentations == 0;
             self.segmentations += 1;
@@ -546,10 +549,12 @@ impl PdafLoop {
             } else {
                 (seg0, est0)
             };
+            let seg = Arc::new(seg);
+            let geo = Arc::new(RegionGeometry::of(&seg));
             if !(first && p.coarse_first) {
-                self.regions = Some((seg.clone(), n_super));
+                self.regions = Some((seg.clone(), n_super, geo.clone()));
             }
-            (seg, est, n_super, t1, t2)
+            (seg, geo, est, n_super, t1, t2)
         };
         let t3 = Instant::now();
         // Few confident regions (far from focus, the texture blurred away at region scale):
@@ -559,20 +564,23 @@ impl PdafLoop {
             .filter(|e| e.confidence >= p.confidence_threshold)
             .map(|e| e.n_px)
             .sum();
-        let global = if 2 * confident_px < w * h {
+        // Only evaluated when some region is out of every confident region's reach.
+        let estimator = self.estimator.clone();
+        let mut global = || -> Result<Option<RegionDisparity>> {
+            if 2 * confident_px >= w * h {
+                return Ok(None);
+            }
             let one = Segmentation {
                 width: w,
                 height: h,
                 labels: vec![0; w * h],
                 n_labels: 1,
             };
-            self.estimator
+            Ok(estimator
                 .estimate(left, right, &one, &dp)?
                 .into_iter()
                 .next()
-                .filter(|g| g.confidence >= p.confidence_threshold)
-        } else {
-            None
+                .filter(|g| g.confidence >= p.confidence_threshold))
         };
         let uniform = {
             let (mn, mx) = self
@@ -585,7 +593,7 @@ impl PdafLoop {
         if let Some(f) = uniform {
             self.tried.push(f);
         }
-        let mut out = self.apply(&seg, &est, global, &cap.image)?;
+        let mut out = self.apply(&seg, &geo, &est, &mut global, &cap.image)?;
         let mut probed = false;
         if out.3 == 0.0 {
             // Nothing measurable: probe the next untried uniform focus (the centre of the
@@ -650,30 +658,53 @@ impl PdafLoop {
     }
 
     /// Region estimates -> new focus map. Returns (confidence, flags, rms update, confident
-    /// share).
+    /// share). The per-pixel passes run over row blocks in parallel.
     fn apply(
         &mut self,
         seg: &Segmentation,
+        geo: &RegionGeometry,
         est: &[RegionDisparity],
-        global: Option<RegionDisparity>,
+        global: &mut dyn FnMut() -> Result<Option<RegionDisparity>>,
         image: &GreyImage,
     ) -> Result<(GreyImage, Vec<u8>, f64, f64)> {
         let p = &self.params;
         let n = seg.n_labels;
+        let w = seg.width;
         let (lo, hi) = self.range;
-        let mut sum_f = vec![0.0f64; n];
-        let mut sum_prev = vec![0.0f64; n];
-        let mut sat = vec![0usize; n];
-        let mut cnt = vec![0usize; n];
-        for (i, &l) in seg.labels.iter().enumerate() {
-            let l = l as usize;
-            sum_f[l] += self.focus_d.data[i] as f64;
-            sum_prev[l] += self.prev_update[i] as f64;
-            cnt[l] += 1;
-            if image.data[i] as f64 >= p.saturation_level {
-                sat[l] += 1;
-            }
-        }
+        let sat_level = p.saturation_level;
+        // Per region: sum of the focus, of the previous update, saturated pixels.
+        let rows = row_blocks(seg.height);
+        let (sum_f, sum_prev, sat) = rows
+            .clone()
+            .into_par_iter()
+            .map(|ys| {
+                let mut sf = vec![0.0f64; n];
+                let mut sp = vec![0.0f64; n];
+                let mut st = vec![0usize; n];
+                let (a, b) = (ys.start * w, ys.end * w);
+                for (((&l, &f), &u), &v) in seg.labels[a..b]
+                    .iter()
+                    .zip(&self.focus_d.data[a..b])
+                    .zip(&self.prev_update[a..b])
+                    .zip(&image.data[a..b])
+                {
+                    let l = l as usize;
+                    sf[l] += f as f64;
+                    sp[l] += u as f64;
+                    st[l] += (v as f64 >= sat_level) as usize;
+                }
+                (sf, sp, st)
+            })
+            .reduce(
+                || (vec![0.0; n], vec![0.0; n], vec![0; n]),
+                |mut x, y| {
+                    x.0.iter_mut().zip(&y.0).for_each(|(a, b)| *a += b);
+                    x.1.iter_mut().zip(&y.1).for_each(|(a, b)| *a += b);
+                    x.2.iter_mut().zip(&y.2).for_each(|(a, b)| *a += b);
+                    x
+                },
+            );
+        let cnt = &geo.n_px;
         let mut fl = vec![0u8; n];
         let mut conf = vec![0.0f64; n];
         let mut newf = vec![0.0f64; n];
@@ -709,8 +740,12 @@ impl PdafLoop {
             conf[r] = cf;
             newf[r] = (f_r + delta).clamp(lo, hi);
         }
-        let mut filled =
-            crate::cdaf::fill_low_confidence(seg, &newf, &conf, p.confidence_threshold);
+        let mut filled = crate::cdaf::fill_low_confidence_adjacent(
+            &geo.adj,
+            &newf,
+            &conf,
+            p.confidence_threshold,
+        );
         // Regions no confident region reaches move by the whole image's disparity when it is
         // confident, else take the median of the confident regions: a region left far from its
         // neighbours' focus would see the focus-map step at its border, the same in both views,
@@ -721,8 +756,16 @@ impl PdafLoop {
             .collect();
         confident.sort_by(|a, b| a.total_cmp(b));
         let mut moved_globally = vec![false; n];
+        let orphan: Vec<bool> = (0..n)
+            .map(|r| !(conf[r] >= p.confidence_threshold || filled[r] != newf[r]))
+            .collect();
+        let global = if orphan.contains(&true) {
+            global()?
+        } else {
+            None
+        };
         for r in 0..n {
-            if conf[r] >= p.confidence_threshold || filled[r] != newf[r] {
+            if !orphan[r] {
                 continue;
             }
             if let Some(g) = &global {
@@ -739,49 +782,102 @@ impl PdafLoop {
                 filled[r] = confident[(confident.len() - 1) / 2];
             }
         }
-        let (cx, cy) = centroids(seg);
+        let (cx, cy) = (&geo.cx, &geo.cy);
         let planes = match p.surface {
             FocalSurface::Constant => vec![Plane::flat(); n],
             FocalSurface::Planar => plane_fits(
-                seg,
-                &cx,
-                &cy,
+                &geo.adj,
+                cx,
+                cy,
                 &filled,
                 &conf,
                 p.confidence_threshold,
                 p.surface_tolerance_d,
             ),
         };
-        let mut sq = 0.0f64;
-        let mut nconf = 0usize;
-        let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
-        let mut pix_flags = vec![0u8; seg.labels.len()];
-        for (i, &l) in seg.labels.iter().enumerate() {
-            let l = l as usize;
-            // A region nobody could fill keeps its focus.
-            let f =
-                if conf[l] >= p.confidence_threshold || filled[l] != newf[l] || moved_globally[l] {
+        // Per region: the focus is the plane (clamped to its span and the range) where the
+        // region moved, else it keeps its focus (a region nobody could fill); the RMS update
+        // counts the confident and the globally moved regions. Each region's surface is
+        // `a + gx x + gy y` clamped to its span and then to the range.
+        struct Surface {
+            a: f64,
+            gx: f64,
+            gy: f64,
+            lo: f64,
+            hi: f64,
+        }
+        let surf: Vec<Surface> = (0..n)
+            .map(|l| {
+                let moves =
+                    conf[l] >= p.confidence_threshold || filled[l] != newf[l] || moved_globally[l];
+                if moves {
                     let pl = &planes[l];
-                    let (x, y) = ((i % seg.width) as f64, (i / seg.width) as f64);
-                    (filled[l] + pl.gx * (x - cx[l]) + pl.gy * (y - cy[l]))
-                        .clamp(pl.lo.min(filled[l]), pl.hi.max(filled[l]))
-                        .clamp(lo, hi)
+                    Surface {
+                        a: filled[l] - pl.gx * cx[l] - pl.gy * cy[l],
+                        gx: pl.gx,
+                        gy: pl.gy,
+                        lo: pl.lo.min(filled[l]),
+                        hi: pl.hi.max(filled[l]),
+                    }
                 } else {
-                    cur[l]
-                };
-            let old = self.focus_d.data[i] as f64;
-            self.prev_update[i] = (f - old) as f32;
-            self.focus_d.data[i] = f as f32;
-            confidence.data[i] = conf[l] as f32;
-            pix_flags[i] = fl[l];
+                    Surface {
+                        a: cur[l],
+                        gx: 0.0,
+                        gy: 0.0,
+                        lo: f64::NEG_INFINITY,
+                        hi: f64::INFINITY,
+                    }
+                }
+            })
+            .collect();
+        let (mut sq, mut nconf) = (0.0f64, 0usize);
+        for l in 0..n {
             if conf[l] >= p.confidence_threshold {
-                sq += (newf[l] - cur[l]).powi(2);
-                nconf += 1;
+                sq += (newf[l] - cur[l]).powi(2) * geo.n_px[l] as f64;
+                nconf += geo.n_px[l];
             } else if moved_globally[l] {
-                sq += (filled[l] - cur[l]).powi(2);
-                nconf += 1;
+                sq += (filled[l] - cur[l]).powi(2) * geo.n_px[l] as f64;
+                nconf += geo.n_px[l];
             }
         }
+        let conf32: Vec<f32> = conf.iter().map(|&c| c as f32).collect();
+        let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
+        let mut pix_flags = vec![0u8; seg.labels.len()];
+        let rows = w * ROW_BLOCK;
+        self.focus_d
+            .data
+            .par_chunks_mut(rows)
+            .zip(self.prev_update.par_chunks_mut(rows))
+            .zip(confidence.data.par_chunks_mut(rows))
+            .zip(pix_flags.par_chunks_mut(rows))
+            .zip(seg.labels.par_chunks(rows))
+            .enumerate()
+            .for_each(|(b, ((((fd, pu), cf), pf), labs))| {
+                let y0 = b * ROW_BLOCK;
+                for (ry, ((((fd, pu), cf), pf), labs)) in fd
+                    .chunks_mut(w)
+                    .zip(pu.chunks_mut(w))
+                    .zip(cf.chunks_mut(w))
+                    .zip(pf.chunks_mut(w))
+                    .zip(labs.chunks(w))
+                    .enumerate()
+                {
+                    let y = (y0 + ry) as f64;
+                    for x in 0..fd.len() {
+                        let l = labs[x] as usize;
+                        let q = &surf[l];
+                        let f = (q.a + q.gx * x as f64 + q.gy * y)
+                            .max(q.lo)
+                            .min(q.hi)
+                            .max(lo)
+                            .min(hi);
+                        pu[x] = (f - fd[x] as f64) as f32;
+                        fd[x] = f as f32;
+                        cf[x] = conf32[l];
+                        pf[x] = fl[l];
+                    }
+                }
+            });
         let rms = if nconf > 0 {
             (sq / nconf as f64).sqrt()
         } else {
@@ -793,6 +889,41 @@ impl PdafLoop {
             rms,
             nconf as f64 / seg.labels.len().max(1) as f64,
         ))
+    }
+}
+
+/// Rows per block of the parallel per-pixel passes.
+const ROW_BLOCK: usize = 32;
+
+/// Row ranges of [`ROW_BLOCK`] rows covering `h` rows.
+fn row_blocks(h: usize) -> Vec<std::ops::Range<usize>> {
+    (0..h.div_ceil(ROW_BLOCK))
+        .map(|b| b * ROW_BLOCK..((b + 1) * ROW_BLOCK).min(h))
+        .collect()
+}
+
+/// What [`PdafLoop::apply`] needs of a segmentation besides its labels, found once per
+/// segmentation (kept with the regions while tracking).
+#[derive(Debug, Clone, PartialEq)]
+struct RegionGeometry {
+    /// 4-connected neighbours of every region ([`Segmentation::adjacency`]).
+    adj: Vec<Vec<u32>>,
+    /// Centroids (pixels).
+    cx: Vec<f64>,
+    cy: Vec<f64>,
+    /// Pixels per region.
+    n_px: Vec<usize>,
+}
+
+impl RegionGeometry {
+    fn of(seg: &Segmentation) -> Self {
+        let (cx, cy) = centroids(seg);
+        Self {
+            adj: seg.adjacency(),
+            cx,
+            cy,
+            n_px: seg.sizes(),
+        }
     }
 }
 
@@ -844,7 +975,7 @@ const MAX_SLOPE_D_PER_PX: f64 = 0.05;
 /// Per-region planes through `(centroid, value)` fitted to the confident neighbours
 /// ([`FocalSurface::Planar`]).
 fn plane_fits(
-    seg: &Segmentation,
+    adj: &[Vec<u32>],
     cx: &[f64],
     cy: &[f64],
     value: &[f64],
@@ -852,8 +983,7 @@ fn plane_fits(
     threshold: f64,
     tol_d: f64,
 ) -> Vec<Plane> {
-    let adj = seg.adjacency();
-    (0..seg.n_labels)
+    (0..adj.len())
         .map(|r| {
             if conf[r] < threshold {
                 return Plane::flat();

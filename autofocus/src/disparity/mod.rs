@@ -254,6 +254,29 @@ mod tests {
     }
 
     #[test]
+    fn lane_ssd_matches_the_sequential_sum() {
+        // The fast estimator's 8-lane f32 sum against a sequential f64 one, on every run
+        // length up to 3 lanes (the tail included), fixed seed.
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let a: Vec<f32> = (0..300).map(|_| next()).collect();
+        let b: Vec<f32> = (0..300).map(|_| next()).collect();
+        for n in 0..=300 {
+            let naive: f64 = (0..n).map(|i| ((a[i] - b[i]) as f64).powi(2)).sum();
+            let fast = pyramid::ssd(&a[..n], &b[..n]) as f64;
+            assert!(
+                (fast - naive).abs() <= 1e-5 * naive.max(1e-3),
+                "n {n}: {fast} vs {naive}"
+            );
+        }
+    }
+
+    #[test]
     fn brute_force_and_pyramid_agree_on_integer_shifts() {
         let (w, h) = (160, 96);
         let tex = scenes::texture(w, h, 3);

@@ -32,19 +32,67 @@ use crate::error::Result;
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;
 use rayon::prelude::*;
+use std::borrow::Cow;
 
 /// The coarse-to-fine estimator.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Pyramid;
 
-struct Level {
+/// One pyramid level: the views, and the label image as runs of one label per row (walked by
+/// every cost pass, so found once per level).
+struct Level<'a> {
     w: usize,
     h: usize,
-    l: Vec<f32>,
-    r: Vec<f32>,
-    labels: Vec<u32>,
+    l: Cow<'a, [f32]>,
+    r: Cow<'a, [f32]>,
+    /// Runs `(x0, x1, label)` in row order; row `y`'s are `runs[row_start[y]..row_start[y + 1]]`.
+    runs: Vec<(u32, u32, u32)>,
+    row_start: Vec<usize>,
+    /// Pixels per label.
+    n_px: Vec<usize>,
 }
 
+impl<'a> Level<'a> {
+    fn new(
+        w: usize,
+        h: usize,
+        l: Cow<'a, [f32]>,
+        r: Cow<'a, [f32]>,
+        labels: &[u32],
+        nr: usize,
+    ) -> Self {
+        let mut runs = Vec::with_capacity(h * 16);
+        let mut row_start = Vec::with_capacity(h + 1);
+        let mut n_px = vec![0usize; nr];
+        for y in 0..h {
+            row_start.push(runs.len());
+            let labs = &labels[y * w..(y + 1) * w];
+            let mut x0 = 0usize;
+            while x0 < w {
+                let lab = labs[x0];
+                let mut x1 = x0 + 1;
+                while x1 < w && labs[x1] == lab {
+                    x1 += 1;
+                }
+                n_px[lab as usize] += x1 - x0;
+                runs.push((x0 as u32, x1 as u32, lab));
+                x0 = x1;
+            }
+        }
+        row_start.push(runs.len());
+        Level {
+            w,
+            h,
+            l,
+            r,
+            runs,
+            row_start,
+            n_px,
+        }
+    }
+}
+
+/// 2x2 block means of a `w x h` image (odd last row/column dropped).
 fn half(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     let (w2, h2) = (w / 2, h / 2);
     let mut out = vec![0.0f32; w2 * h2];
@@ -60,9 +108,34 @@ fn half(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
+/// Sum of squared differences of two runs of equal length, in 8 independent f32 lanes (a
+/// sequential f32 sum does not vectorise: its order is fixed). The lanes change only the
+/// rounding (f32 over one run of at most a row, added to f64 per run; tested against the
+/// sequential f64 sum).
+#[inline(always)]
+pub(crate) fn ssd(a: &[f32], b: &[f32]) -> f32 {
+    const L: usize = 8;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; L];
+    let ca = a.chunks_exact(L);
+    let cb = b.chunks_exact(L);
+    let (ta, tb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..L {
+            let e = x[i] - y[i];
+            acc[i] += e * e;
+        }
+    }
+    for (i, (x, y)) in ta.iter().zip(tb).enumerate() {
+        let e = x - y;
+        acc[i] += e * e;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
 /// Per region and window shift: sum of squared differences and count. Layout `r * nk + k`,
 /// shift `centres[r] - hw + k`; shifts outside `[-lim, lim]` are skipped.
-#[allow(clippy::too_many_arguments)]
 fn window_costs(
     lv: &Level,
     nr: usize,
@@ -75,7 +148,69 @@ fn window_costs(
     offset_costs(lv, nr, centres, &offsets, lim, active)
 }
 
-/// Like [`window_costs`] for arbitrary shifts `centres[r] + offsets[k]`.
+/// The cost pass over rows `ys` into `sum`/`cnt` (see [`offset_costs`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn rows_costs(
+    lv: &Level,
+    ys: std::ops::Range<usize>,
+    centres: &[i64],
+    offsets: &[i64],
+    lim: i64,
+    active: &[bool],
+    sum: &mut [f64],
+    cnt: &mut [u32],
+) {
+    let nk = offsets.len();
+    let w = lv.w;
+    for y in ys {
+        let lrow = &lv.l[y * w..(y + 1) * w];
+        let rrow = &lv.r[y * w..(y + 1) * w];
+        for &(x0, x1, lab) in &lv.runs[lv.row_start[y]..lv.row_start[y + 1]] {
+            let r = lab as usize;
+            if !active[r] {
+                continue;
+            }
+            let (x0, x1) = (x0 as i64, x1 as i64);
+            for (k, &o) in offsets.iter().enumerate() {
+                let d = centres[r] + o;
+                if d.abs() > lim {
+                    continue;
+                }
+                // x in [x0, x1) with x + d in [0, w).
+                let xa = x0.max(-d);
+                let xb = x1.min(w as i64 - d);
+                if xb <= xa {
+                    continue;
+                }
+                let ls = &lrow[xa as usize..xb as usize];
+                let rs = &rrow[(xa + d) as usize..(xb + d) as usize];
+                sum[r * nk + k] += ssd(ls, rs) as f64;
+                cnt[r * nk + k] += (xb - xa) as u32;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_costs_avx2(
+    lv: &Level,
+    ys: std::ops::Range<usize>,
+    centres: &[i64],
+    offsets: &[i64],
+    lim: i64,
+    active: &[bool],
+    sum: &mut [f64],
+    cnt: &mut [u32],
+) {
+    rows_costs(lv, ys, centres, offsets, lim, active, sum, cnt)
+}
+
+/// Like [`window_costs`] for arbitrary shifts `centres[r] + offsets[k]`. Rows are split into
+/// blocks processed in parallel, each with its own accumulators; AVX2 when the CPU has it (the
+/// same arithmetic; only the summation order inside a run differs from the portable path).
 fn offset_costs(
     lv: &Level,
     nr: usize,
@@ -85,56 +220,27 @@ fn offset_costs(
     active: &[bool],
 ) -> (Vec<f64>, Vec<u32>) {
     let nk = offsets.len();
-    let (w, h) = (lv.w, lv.h);
+    let h = lv.h;
     let threads = rayon::current_num_threads().max(1);
     let rows_per = h.div_ceil(threads * 2).max(1);
+    #[cfg(target_arch = "x86_64")]
+    let avx2 =
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
     let parts: Vec<(Vec<f64>, Vec<u32>)> = (0..h.div_ceil(rows_per))
         .into_par_iter()
         .map(|c| {
             let mut sum = vec![0.0f64; nr * nk];
             let mut cnt = vec![0u32; nr * nk];
-            for y in c * rows_per..((c + 1) * rows_per).min(h) {
-                let lrow = &lv.l[y * w..(y + 1) * w];
-                let rrow = &lv.r[y * w..(y + 1) * w];
-                let labs = &lv.labels[y * w..(y + 1) * w];
-                let mut x0 = 0usize;
-                while x0 < w {
-                    let lab = labs[x0];
-                    let mut x1 = x0 + 1;
-                    while x1 < w && labs[x1] == lab {
-                        x1 += 1;
-                    }
-                    let r = lab as usize;
-                    if active[r] {
-                        for k in 0..nk {
-                            let d = centres[r] + offsets[k];
-                            if d.abs() > lim {
-                                continue;
-                            }
-                            // x in [x0, x1) with x + d in [0, w).
-                            let xa = (x0 as i64).max(-d) as usize;
-                            let xb = (x1 as i64).min(w as i64 - d);
-                            if xb <= xa as i64 {
-                                continue;
-                            }
-                            let xb = xb as usize;
-                            let ls = &lrow[xa..xb];
-                            let rs = &rrow[(xa as i64 + d) as usize..(xb as i64 + d) as usize];
-                            let s: f32 = ls
-                                .iter()
-                                .zip(rs)
-                                .map(|(a, b)| {
-                                    let e = a - b;
-                                    e * e
-                                })
-                                .sum();
-                            sum[r * nk + k] += s as f64;
-                            cnt[r * nk + k] += (xb - xa) as u32;
-                        }
-                    }
-                    x0 = x1;
-                }
+            let ys = c * rows_per..((c + 1) * rows_per).min(h);
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                unsafe {
+                    rows_costs_avx2(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt)
+                };
+                return (sum, cnt);
             }
+            rows_costs(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt);
             (sum, cnt)
         })
         .collect();
@@ -201,7 +307,7 @@ impl Costs<'_> {
 
 /// One level's search with re-centring (see the module docs).
 struct SearchLevel<'a> {
-    lv: &'a Level,
+    lv: &'a Level<'a>,
     nr: usize,
     hw: i64,
     lim: i64,
@@ -226,10 +332,10 @@ impl SearchLevel<'_> {
     }
 
     /// Windows of `+-hw` around `centres`, re-centred up to 4 times on a window edge.
-    fn search(&self, mut centres: Vec<i64>) -> Searched {
+    /// Only the `active` regions are searched (the others get no minimum).
+    fn search(&self, mut centres: Vec<i64>, active: &[bool]) -> Searched {
         let (nr, hw, lim) = (self.nr, self.hw, self.lim);
-        let all = vec![true; nr];
-        let (mut sum, mut cnt) = window_costs(self.lv, nr, &centres, hw, lim, &all);
+        let (mut sum, mut cnt) = window_costs(self.lv, nr, &centres, hw, lim, active);
         let nk = (2 * hw + 1) as usize;
         let mut best: Vec<Option<i64>> = vec![None; nr];
         for round in 0..5 {
@@ -293,32 +399,36 @@ impl DisparityEstimator for Pyramid {
         {
             kmax += 1;
         }
-        let mut levels = vec![Level {
+        // Level k's labels: the full-resolution label at each block's centre.
+        let mut levels = vec![Level::new(
             w,
             h,
-            l: left.data.clone(),
-            r: right.data.clone(),
-            labels: regions.labels.clone(),
-        }];
+            Cow::Borrowed(&left.data[..]),
+            Cow::Borrowed(&right.data[..]),
+            &regions.labels,
+            nr,
+        )];
         for k in 1..=kmax {
             let prev = &levels[k - 1];
             let (w2, h2) = (prev.w / 2, prev.h / 2);
             let b = 1usize << k;
-            let labels = (0..w2 * h2)
-                .map(|i| {
-                    let (x, y) = (i % w2, i / w2);
-                    let xs = (x * b + b / 2).min(w - 1);
+            let mut labels = vec![0u32; w2 * h2];
+            labels
+                .par_chunks_mut(w2.max(1))
+                .enumerate()
+                .for_each(|(y, row)| {
                     let ys = (y * b + b / 2).min(h - 1);
-                    regions.labels[ys * w + xs]
-                })
-                .collect();
-            levels.push(Level {
-                w: w2,
-                h: h2,
-                l: half(&prev.l, prev.w, prev.h),
-                r: half(&prev.r, prev.w, prev.h),
-                labels,
-            });
+                    let src = &regions.labels[ys * w..(ys + 1) * w];
+                    for (x, o) in row.iter_mut().enumerate() {
+                        *o = src[(x * b + b / 2).min(w - 1)];
+                    }
+                });
+            let (l2, r2) = rayon::join(
+                || half(&prev.l, prev.w, prev.h),
+                || half(&prev.r, prev.w, prev.h),
+            );
+            let lv = Level::new(w2, h2, Cow::Owned(l2), Cow::Owned(r2), &labels, nr);
+            levels.push(lv);
         }
         let mut d_sub = vec![0.0f64; nr];
         let all = vec![true; nr];
@@ -328,10 +438,7 @@ impl DisparityEstimator for Pyramid {
             let lim = if k == 0 { m } else { (m + (1 << k) - 1) >> k };
             let hw = if k == kmax { lim + 1 } else { 3 };
             let sig_k = sigma / (1u64 << k) as f64;
-            let mut n_k = vec![0usize; nr];
-            for &l in &lv.labels {
-                n_k[l as usize] += 1;
-            }
+            let n_k = lv.n_px.clone();
             let centres: Vec<i64> = if k == kmax {
                 vec![0; nr]
             } else {
@@ -350,12 +457,15 @@ impl DisparityEstimator for Pyramid {
                 n_k: &n_k,
                 prior: p.prior,
             };
-            let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres);
+            // A region whose coarse estimate already starts at 0 would search the zero basin
+            // below a second time, to the same result: skipped.
+            let from_zero: Vec<bool> = centres.iter().map(|&c| c != 0).collect();
+            let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres, &all);
             if k == 0 && kmax > 0 {
                 // Second hypothesis: the basin around zero (the focus the loop just set). A
                 // region of fine texture is nearly flat at the coarse levels, whose minimum can
                 // then sit in a wrong basin; the lower penalised cost of the two wins.
-                let (c0, b0, s0, n0) = sp.search(vec![0; nr]);
+                let (c0, b0, s0, n0) = sp.search(vec![0; nr], &from_zero);
                 for r in 0..nr {
                     let val = |c: &[i64], b: &[Option<i64>], s: &[f64], n: &[u32]| {
                         let costs = sp.costs(s, n);
