@@ -2,8 +2,8 @@
 //! parameter the fraction within 2 sigma of the truth and sigma / Cramer-Rao bound.
 //!
 //! `cargo run --release -p svaf-calib --example dotgrid_study -- SEEDS RENDER_FFT FIT_FFT
-//! [FIRST_SEED [PHOTONS [NOISE]]]` (defaults 20, 8, 6, 1, 1e5, 2: seeds FIRST_SEED .. FIRST_SEED
-//! + SEEDS - 1, PHOTONS per dot and frame). NOISE is a comma list of noise models, each fitted to
+//! [FIRST_SEED [PHOTONS [NOISE]]]` (defaults 20, 8, 6, 1, 1e5, 2: SEEDS seeds from FIRST_SEED
+//! on, PHOTONS per dot and frame). NOISE is a comma list of noise models, each fitted to
 //! every seed with its own table: a number of rounds of model-based weights
 //! (`DotGridOptions::reweight`), with the suffix `i` to treat the shared dark frame's noise as
 //! independent per frame (`correlated_dark = false`); `0i` is the fit before issue 3's fix, `2` the

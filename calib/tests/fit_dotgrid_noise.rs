@@ -119,6 +119,7 @@ fn model_weights_remove_the_data_weight_bias_of_the_background() {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)]
 fn reweight_by_model_is_the_models_inverse_variance_and_keeps_masks() {
     let dir = simulate_grid("rw");
     let o = opts(1);
@@ -194,7 +195,8 @@ fn shared_dark_cost_and_normal_equations_match_a_dense_covariance_inverse() {
     let mut jtr = DVector::<f64>::zeros(np);
     let mut cost = 0.0;
     let mut cost_indep = 0.0;
-    let jacs: Vec<(Vec<f64>, Vec<(usize, Vec<f64>)>)> = (0..grid.obs.len())
+    type ObsJacobian = (Vec<f64>, Vec<(usize, Vec<f64>)>);
+    let jacs: Vec<ObsJacobian> = (0..grid.obs.len())
         .map(|ob| {
             problem
                 .obs_jacobian(&u, ob, &mut Default::default())

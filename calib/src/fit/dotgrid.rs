@@ -59,8 +59,8 @@
 //! background 2.03 against 3.0, a test), and on the study grid the gain by -0.42 sigma (100
 //! seeds). Then `DotGridOptions::reweight` rounds (default 2) refit from the previous optimum
 //! with the model's inverse variance ([`reweight_by_model`]), which removes that bias (mean gain
-//! error -0.01 sigma, background 3.005 +- 0.014). One round moves the parameters by 0.4 sigma,
-//! the second by about 0.02 sigma and puts the chi2 on the weights of its own optimum (chi2/dof
+//! error +0.04 sigma over 250 seeds, background 3.005 +- 0.014). One round moves the gain by
+//! about 0.4 sigma, the second by about 0.02 sigma and puts the chi2 on the weights of its own optimum (chi2/dof
 //! 1.00 instead of 1.05); the two rounds cost about 50 % more fit time.
 //!
 //! # Sampling
