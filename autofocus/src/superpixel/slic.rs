@@ -1245,19 +1245,37 @@ pub fn update_centres(lab: &LabImage, labels: &[u32], old: &[Centre]) -> Vec<Cen
 /// piece met first in raster order (the piece left of their first pixel, or above it when it
 /// starts a row). Run-length union-find; [`enforce_connectivity_naive`] is its flood-fill twin.
 pub fn enforce_connectivity(labels: &[u32], w: usize, h: usize, min_size: usize) -> Segmentation {
-    // Runs of equal labels per row.
-    let mut runs: Vec<(u32, u32, u32)> = Vec::with_capacity(h * 64); // (x0, x1, label)
-    let mut row_start = Vec::with_capacity(h + 1);
-    for y in 0..h {
-        row_start.push(runs.len());
-        let r = &labels[y * w..(y + 1) * w];
-        let mut x0 = 0usize;
-        while x0 < w {
-            let x = run_end(r, x0);
-            runs.push((x0 as u32, x as u32, r[x0]));
-            x0 = x;
-        }
+    if w == 0 || h == 0 {
+        return Segmentation::compact(labels.to_vec(), w, h);
     }
+    // Runs of equal labels per row, (x0, x1, label): blocks of rows in parallel, then joined.
+    const ROWS: usize = 64;
+    let blocks: Vec<(Vec<(u32, u32, u32)>, Vec<usize>)> = labels
+        .par_chunks(ROWS * w)
+        .map(|blk| {
+            let mut runs = Vec::with_capacity(blk.len() / 16);
+            let mut starts = Vec::with_capacity(ROWS);
+            for r in blk.chunks(w) {
+                starts.push(runs.len());
+                let mut x0 = 0usize;
+                while x0 < w {
+                    let x = run_end(r, x0);
+                    runs.push((x0 as u32, x as u32, r[x0]));
+                    x0 = x;
+                }
+            }
+            (runs, starts)
+        })
+        .collect();
+    let total: usize = blocks.iter().map(|b| b.0.len()).sum();
+    let mut runs: Vec<(u32, u32, u32)> = Vec::with_capacity(total);
+    let mut row_start = Vec::with_capacity(h + 1);
+    for (r, st) in &blocks {
+        let base = runs.len();
+        row_start.extend(st.iter().map(|&s| s + base));
+        runs.extend_from_slice(r);
+    }
+    drop(blocks);
     row_start.push(runs.len());
     let n = runs.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
@@ -1325,12 +1343,17 @@ pub fn enforce_connectivity(labels: &[u32], w: usize, h: usize, min_size: usize)
         };
     }
     let mut out = vec![0u32; w * h];
-    for y in 0..h {
-        for r in row_start[y]..row_start[y + 1] {
-            let (x0, x1, _) = runs[r];
-            out[y * w + x0 as usize..y * w + x1 as usize].fill(fin[root[r] as usize]);
-        }
-    }
+    out.par_chunks_mut(ROWS * w)
+        .enumerate()
+        .for_each(|(bi, blk)| {
+            for (j, orow) in blk.chunks_mut(w).enumerate() {
+                let y = bi * ROWS + j;
+                for r in row_start[y]..row_start[y + 1] {
+                    let (x0, x1, _) = runs[r];
+                    orow[x0 as usize..x1 as usize].fill(fin[root[r] as usize]);
+                }
+            }
+        });
     // Already compact: labels are handed out in raster order of the components' first runs,
     // and a merged piece takes an earlier label, so `next` labels appear in first-appearance
     // order (what `Segmentation::compact` would produce; the flood-fill twin's test checks it).
