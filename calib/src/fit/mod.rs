@@ -12,7 +12,11 @@
 //! 3. [`StackProblem`]: the level-2 model of every frame, `counts = amplitude psf + background`,
 //!    with the system parameters shared by all frames, one position per source, one amplitude and
 //!    background per frame. It hands Levenberg-Marquardt ([`lm::LevenbergMarquardt`]) the normal
-//!    equations assembled frame by frame in parallel from the forward-mode PSF Jacobian.
+//!    equations assembled frame by frame in parallel from the forward-mode PSF Jacobian (one
+//!    matrix product `J^T [W J, W_model J, W r]` per frame). Between full assemblies LM may take
+//!    chord steps: the last `J^T W J` with the exact adjoint gradient, while they contract; the
+//!    last step always starts from a full assembly within the settling tolerance (criterion in
+//!    `FisherTracked`), so the optimum and its Fisher information are those of plain LM.
 //! 4. Identifiability: before fitting, the Fisher information at the start is checked; a system
 //!    parameter along a (near-)null direction (e.g. C0, the plate rotation and the CP1 radius when
 //!    every ramp is zero) is held fixed and reported as not identifiable.
@@ -665,10 +669,20 @@ impl StackProblem {
 
     /// Model counts of active frame `a`.
     pub fn model_frame(&self, u: &Unpacked, a: usize) -> Result<Vec<f64>, ModelError> {
+        self.model_frame_ws(u, a, &mut Default::default())
+    }
+
+    /// [`StackProblem::model_frame`] with a caller-owned workspace.
+    fn model_frame_ws(
+        &self,
+        u: &Unpacked,
+        a: usize,
+        ws: &mut svaf_model::psf::pupil::PupilWorkspace,
+    ) -> Result<Vec<f64>, ModelError> {
         let f = &self.stack.frames[self.active[a]];
-        let psf =
-            self.model
-                .forward(&u.sys, &f.frame, self.centre(u, f), &mut Default::default())?;
+        let psf = self
+            .model
+            .forward(&u.sys, &f.frame, self.centre(u, f), ws)?;
         Ok(psf.iter().map(|p| u.amp[a] * p + u.bg[a]).collect())
     }
 
@@ -714,6 +728,14 @@ impl StackProblem {
             fisher: Option<DMatrix<f64>>,
             cost: f64,
             ws: svaf_model::psf::pupil::PupilWorkspace,
+            /// The model's Jacobian (column-major, pixels x model columns), then the PSF and a
+            /// column of ones (the amplitude's and the background's columns, unscaled).
+            jac: Vec<f64>,
+            /// The weighted columns: `w * jac` (data weights), `w_model * jac` (with
+            /// `also_fisher`) and `w * r`, column-major.
+            rhs: Vec<f64>,
+            /// `jac^T rhs`.
+            prod: DMatrix<f64>,
         }
         let new_acc = || Acc {
             jtj: DMatrix::zeros(np, np),
@@ -721,13 +743,25 @@ impl StackProblem {
             fisher: also_fisher.then(|| DMatrix::zeros(np, np)),
             cost: 0.0,
             ws: Default::default(),
+            jac: Vec::new(),
+            rhs: Vec::new(),
+            prod: DMatrix::zeros(0, 0),
         };
         let frame = |mut acc: Acc, a: usize| -> Result<Acc, ModelError> {
             let f = &self.stack.frames[self.active[a]];
-            let (psf, jac) =
-                self.model
-                    .psf_jacobian(&u.sys, &f.frame, self.centre(&u, f), &mut acc.ws)?;
-            // Local columns: free system params, source x, y, amplitude, background.
+            let psf = self.model.psf_jacobian_into(
+                &u.sys,
+                &f.frame,
+                self.centre(&u, f),
+                &mut acc.ws,
+                &mut acc.jac,
+            )?;
+            let npx = psf.len();
+            acc.jac.extend_from_slice(&psf);
+            acc.jac.extend(std::iter::repeat_n(1.0, npx));
+            let nm = ncols_model + 2;
+            // Local columns: free system params, source x, y, amplitude, background; their
+            // model columns and scales.
             let idx: Vec<usize> = (0..nf)
                 .chain([
                     self.src_index(f.source),
@@ -737,58 +771,75 @@ impl StackProblem {
                 ])
                 .collect();
             let nl = idx.len();
-            let mut jtj = DMatrix::<f64>::zeros(nl, nl);
-            let mut fis = DMatrix::<f64>::zeros(nl, if also_fisher { nl } else { 0 });
-            let mut jtr = DVector::<f64>::zeros(nl);
-            let mut row = vec![0.0; nl];
-            for px in 0..psf.len() {
+            let cols: Vec<usize> = (0..nl)
+                .map(|k| match k {
+                    k if k < nf => self.free[k],
+                    k if k < nf + 2 => ncols_model - 2 + (k - nf),
+                    k => ncols_model + (k - nf - 2),
+                })
+                .collect();
+            let scale: Vec<f64> = (0..nl)
+                .map(|k| self.scale[idx[k]] * if k < nf + 2 { u.amp[a] } else { 1.0 })
+                .collect();
+            // Weights (masked pixels: 0 in both) and weighted residuals.
+            let nblocks = if also_fisher { 2 } else { 1 };
+            let nr = nblocks * nm + 1;
+            acc.rhs.clear();
+            acc.rhs.resize(npx * nr, 0.0);
+            let (wblocks, wr) = acc.rhs.split_at_mut(nblocks * nm * npx);
+            let (w_data, w_model) = wblocks.split_at_mut(nm * npx);
+            for px in 0..npx {
                 if f.weights[px] <= 0.0 {
                     continue;
                 }
                 let m = u.amp[a] * psf[px] + u.bg[a];
-                let w_model = 1.0 / (m.max(0.0) / gain + f.read_var);
-                let w = if fisher_weights {
-                    w_model
-                } else {
-                    f.weights[px]
-                };
+                let wm = 1.0 / (m.max(0.0) / gain + f.read_var);
+                let w = if fisher_weights { wm } else { f.weights[px] };
                 let r = m - f.counts[px];
                 acc.cost += 0.5 * w * r * r;
-                for (k, &i) in self.free.iter().enumerate() {
-                    row[k] = u.amp[a] * jac[i][px] * self.scale[k];
-                }
-                row[nf] = u.amp[a] * jac[ncols_model - 2][px] * self.scale[idx[nf]];
-                row[nf + 1] = u.amp[a] * jac[ncols_model - 1][px] * self.scale[idx[nf + 1]];
-                row[nf + 2] = psf[px] * self.scale[idx[nf + 2]];
-                row[nf + 3] = self.scale[idx[nf + 3]];
-                for i in 0..nl {
-                    jtr[i] += w * row[i] * r;
-                    let wi = w * row[i];
-                    for j in i..nl {
-                        jtj[(i, j)] += wi * row[j];
-                    }
-                }
+                wr[px] = w * r;
+                w_data[px] = w;
                 if also_fisher {
-                    for i in 0..nl {
-                        let wi = w_model * row[i];
-                        for j in i..nl {
-                            fis[(i, j)] += wi * row[j];
-                        }
-                    }
+                    w_model[px] = wm;
                 }
             }
-            // Scatter the upper triangle to the global (symmetric) matrices.
-            for i in 0..nl {
-                acc.jtr[idx[i]] += jtr[i];
-                for j in i..nl {
-                    acc.jtj[(idx[i], idx[j])] += jtj[(i, j)];
+            // Weighted copies of the columns (the weights sit in each block's first column).
+            for (block, _) in [(&mut *w_data, 0), (&mut *w_model, 1)]
+                .into_iter()
+                .take(nblocks)
+            {
+                let (w, rest) = block.split_at_mut(npx);
+                for c in (1..nm).rev() {
+                    let dst = &mut rest[(c - 1) * npx..c * npx];
+                    for ((d, wv), j) in dst.iter_mut().zip(&*w).zip(&acc.jac[c * npx..]) {
+                        *d = wv * j;
+                    }
+                }
+                for (wv, j) in w.iter_mut().zip(&acc.jac[..npx]) {
+                    *wv *= j;
+                }
+            }
+            // jac^T rhs in one matrix product: nm x nr.
+            let jt = nalgebra::DMatrixView::from_slice_with_strides(&acc.jac, nm, npx, npx, 1);
+            let rhs = nalgebra::DMatrixView::from_slice(&acc.rhs, npx, nr);
+            acc.prod.resize_mut(nm, nr, 0.0);
+            acc.prod.gemm(1.0, &jt, &rhs, 0.0);
+            // Scatter the scaled upper triangles to the global (symmetric) matrices.
+            let prod = &acc.prod;
+            for j in 0..nl {
+                acc.jtr[idx[j]] += scale[j] * prod[(cols[j], nr - 1)];
+                for i in 0..=j {
+                    let s = scale[i] * scale[j];
+                    let v = s * prod[(cols[i], cols[j])];
+                    acc.jtj[(idx[i], idx[j])] += v;
                     if i != j {
-                        acc.jtj[(idx[j], idx[i])] += jtj[(i, j)];
+                        acc.jtj[(idx[j], idx[i])] += v;
                     }
                     if let Some(fm) = acc.fisher.as_mut() {
-                        fm[(idx[i], idx[j])] += fis[(i, j)];
+                        let v = s * prod[(cols[i], nm + cols[j])];
+                        fm[(idx[i], idx[j])] += v;
                         if i != j {
-                            fm[(idx[j], idx[i])] += fis[(i, j)];
+                            fm[(idx[j], idx[i])] += v;
                         }
                     }
                 }
@@ -873,9 +924,9 @@ impl StackProblem {
         let u = self.unpack(p);
         let costs: Vec<Result<f64, ModelError>> = (0..self.active.len())
             .into_par_iter()
-            .map(|a| {
+            .map_init(Default::default, |ws, a| {
                 let f = &self.stack.frames[self.active[a]];
-                let m = self.model_frame(&u, a)?;
+                let m = self.model_frame_ws(&u, a, ws)?;
                 Ok(m.iter()
                     .zip(&f.counts)
                     .zip(&f.weights)
@@ -915,16 +966,131 @@ impl Jacobian for StackProblem {
 /// The stack problem for Levenberg-Marquardt, keeping the Fisher information of the last
 /// linearisation point (assembled in the same pass as the normal equations), so that the
 /// uncertainty does not need another Jacobian after the fit.
+///
+/// # Chord steps (fewer Jacobians)
+/// When LM asks for the normal equations at a new point `p`, and the step that led there was
+/// predicted by the last normal equations to within [`CHORD_RATIO_TOL`] (the quadratic model
+/// holds), the cost's gradient `g` at `p` is computed by the adjoint (one forward and one
+/// backward pass per frame, about a tenth of a Jacobian) and the last full `J^T W J` is kept:
+/// LM gets `((J^T W J)_last, g)`, a chord (frozen-matrix) Gauss-Newton step that is exact in
+/// the gradient. Chord steps converge linearly, at the rate of the matrix's relative change
+/// since it was assembled, so they continue only while the predicted decrease
+/// `next = g^T (J^T W J)_last^{-1} g / 2` (chi^2/2 units) shrinks at least 4-fold per step, and
+/// at most [`CHORD_MAX_STEPS`] in a row. The full normal equations are assembled again
+/// - when `next` falls below the LM's `abs_tol` (0.05: a step of about 0.3 standard errors,
+///   see [`lm`]), or is expected to from the last contraction: the point is then within the
+///   settling step of the optimum, so the Fisher information assembled there is the one at the
+///   optimum (as without chord steps), and LM's step from there settles the fit;
+/// - when the model of the last step was off by more than the tolerance, or the chord does not
+///   contract.
+///
+/// The returned optimum is therefore reached by a full Gauss-Newton step from within the
+/// settling tolerance, as before; the chord steps only replace the intermediate Jacobians. On
+/// the benchmark stack this saves one of four Jacobians.
 struct FisherTracked<'a> {
     inner: &'a StackProblem,
     last: std::sync::Arc<std::sync::Mutex<Option<(DVector<f64>, DMatrix<f64>)>>>,
+    /// The last normal equations handed to LM (full or chord) and where.
+    last_ne: std::sync::Mutex<Option<(DVector<f64>, NormalEquations)>>,
+    /// `next` of the chord steps since the last full assembly.
+    chord: std::sync::Mutex<Vec<f64>>,
+    /// Costs evaluated so far (the last few), to reuse at the same point.
+    costs: std::sync::Mutex<Vec<(DVector<f64>, f64)>>,
+    /// The LM's `abs_tol`; 0 switches chord steps off.
+    abs_tol: f64,
+    /// Chord steps taken (for the fit's record).
+    chord_steps: std::sync::atomic::AtomicUsize,
+}
+
+/// Relative agreement between the predicted and the actual decrease of the last step needed
+/// before a chord step is tried ([`FisherTracked`]).
+const CHORD_RATIO_TOL: f64 = 0.1;
+/// Most chord steps in a row ([`FisherTracked`]).
+const CHORD_MAX_STEPS: usize = 4;
+
+impl<'a> FisherTracked<'a> {
+    fn new(inner: &'a StackProblem, start: (DVector<f64>, NormalEquations), abs_tol: f64) -> Self {
+        Self {
+            inner,
+            last: Default::default(),
+            last_ne: std::sync::Mutex::new(Some(start)),
+            chord: Default::default(),
+            costs: Default::default(),
+            abs_tol,
+            chord_steps: Default::default(),
+        }
+    }
+
+    /// A cost already evaluated at exactly `p`.
+    fn cached_cost(&self, p: &DVector<f64>) -> Option<f64> {
+        let costs = self.costs.lock().expect("cost cache");
+        costs.iter().rev().find(|(q, _)| q == p).map(|(_, c)| *c)
+    }
+
+    /// Chord normal equations at `p`, or `None` for a full assembly (see the type's docs).
+    fn try_chord(&self, p: &DVector<f64>) -> Result<Option<NormalEquations>, ModelError> {
+        if self.abs_tol <= 0.0 {
+            return Ok(None);
+        }
+        let chord = self.chord.lock().expect("chord");
+        if chord.len() >= CHORD_MAX_STEPS {
+            return Ok(None);
+        }
+        if let [.., a, b] = chord.as_slice() {
+            // Expected next prediction from the last contraction.
+            if b * (b / a) < self.abs_tol {
+                return Ok(None);
+            }
+        }
+        drop(chord);
+        let Some(c_new) = self.cached_cost(p) else {
+            return Ok(None);
+        };
+        let last = self.last_ne.lock().expect("normal equations");
+        let Some((p_old, ne)) = last.as_ref() else {
+            return Ok(None);
+        };
+        let d = p - p_old;
+        let predicted = -(ne.jtr.dot(&d) + 0.5 * d.dot(&(&ne.jtj * &d)));
+        let actual = ne.cost - c_new;
+        if self.chord.lock().expect("chord").is_empty()
+            && !(predicted > 0.0 && (actual / predicted - 1.0).abs() < CHORD_RATIO_TOL)
+        {
+            return Ok(None);
+        }
+        let Some(chol) = ne.jtj.clone().cholesky() else {
+            return Ok(None);
+        };
+        let g = self.inner.adjoint_gradient(p)?;
+        let next = 0.5 * g.dot(&chol.solve(&g));
+        let mut chord = self.chord.lock().expect("chord");
+        let contracting = chord.last().is_none_or(|prev| next < 0.25 * prev);
+        if !(next >= self.abs_tol && contracting) {
+            return Ok(None);
+        }
+        chord.push(next);
+        Ok(Some(NormalEquations {
+            jtj: ne.jtj.clone(),
+            jtr: g,
+            cost: c_new,
+        }))
+    }
 }
 
 impl CostFunction for FisherTracked<'_> {
     type Param = DVector<f64>;
     type Output = f64;
     fn cost(&self, p: &DVector<f64>) -> Result<f64, ArgminError> {
-        Ok(self.inner.cost_of(p)?)
+        if let Some(c) = self.cached_cost(p) {
+            return Ok(c);
+        }
+        let c = self.inner.cost_of(p)?;
+        let mut costs = self.costs.lock().expect("cost cache");
+        if costs.len() >= 8 {
+            costs.remove(0);
+        }
+        costs.push((p.clone(), c));
+        Ok(c)
     }
 }
 
@@ -932,8 +1098,20 @@ impl Jacobian for FisherTracked<'_> {
     type Param = DVector<f64>;
     type Jacobian = NormalEquations;
     fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
-        let (ne, fisher) = self.inner.normal_equations_and_fisher(p)?;
-        *self.last.lock().expect("fisher lock") = Some((p.clone(), fisher));
+        let ne = match self.try_chord(p)? {
+            Some(ne) => {
+                self.chord_steps
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                ne
+            }
+            None => {
+                self.chord.lock().expect("chord").clear();
+                let (ne, fisher) = self.inner.normal_equations_and_fisher(p)?;
+                *self.last.lock().expect("fisher lock") = Some((p.clone(), fisher));
+                ne
+            }
+        };
+        *self.last_ne.lock().expect("normal equations") = Some((p.clone(), ne.clone()));
         Ok(ne)
     }
 }
@@ -1089,11 +1267,18 @@ pub fn start_at(
     // Exclude frames the sampling cannot represent at the start.
     let mut active = Vec::new();
     let mut excluded = Vec::new();
-    for (i, f) in stack.frames.iter().enumerate() {
-        let s = stack.sources0[f.source];
-        let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
-        match model.forward(&sys0, &f.frame, centre, &mut Default::default()) {
-            Ok(_) => active.push(i),
+    let guards: Vec<Result<(), ModelError>> = stack
+        .frames
+        .par_iter()
+        .map_init(Default::default, |ws, f| {
+            let s = stack.sources0[f.source];
+            let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
+            model.forward(&sys0, &f.frame, centre, ws).map(|_| ())
+        })
+        .collect();
+    for (i, (f, g)) in stack.frames.iter().zip(guards).enumerate() {
+        match g {
+            Ok(()) => active.push(i),
             Err(e @ ModelError::Aliasing { .. }) => excluded.push((f.file.clone(), e.to_string())),
             Err(e) => return Err(e.into()),
         }
@@ -1219,6 +1404,9 @@ pub fn fit_stack(
     let p0 = DVector::zeros(problem.n_params());
     let observer = ProgressObserver { f: progress };
     let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
+    // Set by Levenberg-Marquardt: chord steps taken, the cost at its optimum.
+    let mut chord_steps = 0usize;
+    let mut final_cost = None;
     let (p, iterations, termination) = match opts.solver {
         SolverKind::NloptBobyqa => {
             let keep: Vec<usize> = free
@@ -1258,19 +1446,26 @@ pub fn fit_stack(
                 jtr: ne0.jtr.select_rows(&keep),
                 cost: ne0.cost,
             };
-            let tracked = FisherTracked {
-                inner: &problem,
-                last: last_fisher.clone(),
-            };
-            let res = Executor::new(
-                tracked,
-                LevenbergMarquardt::default().with_initial(ne_start),
-            )
-            .configure(|s| s.param(p0).max_iters(opts.max_iters))
-            .add_observer(observer, argmin::core::observers::ObserverMode::Always)
-            .run()
-            .map_err(|e| FitError::Solver(e.to_string()))?;
-            outcome(&res.state)
+            let lm = LevenbergMarquardt::default();
+            let tracked = FisherTracked::new(&problem, (p0.clone(), ne_start.clone()), lm.abs_tol);
+            let res = Executor::new(tracked, lm.with_initial(ne_start))
+                .configure(|s| s.param(p0).max_iters(opts.max_iters))
+                .add_observer(observer, argmin::core::observers::ObserverMode::Always)
+                .run()
+                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let tracked = res
+                .problem
+                .problem
+                .as_ref()
+                .expect("the problem is returned");
+            *last_fisher.lock().expect("fisher lock") =
+                tracked.last.lock().expect("fisher lock").take();
+            chord_steps = tracked
+                .chord_steps
+                .load(std::sync::atomic::Ordering::Relaxed);
+            let (p, it, term) = outcome(&res.state);
+            final_cost = tracked.cached_cost(&p);
+            (p, it, term)
         }
         SolverKind::Lbfgs => {
             // The cost is normalised by its starting value so that the first step (along the
@@ -1354,7 +1549,11 @@ pub fn fit_stack(
                 .count()
         })
         .sum();
-    let chi2 = 2.0 * problem.cost_of(&p)?;
+    let chi2 = 2.0
+        * match final_cost {
+            Some(c) => c,
+            None => problem.cost_of(&p)?,
+        };
     let dof = (n_px as f64 - np as f64).max(1.0);
     let chi2_dof = chi2 / dof;
     let degenerate = |f: &DMatrix<f64>| -> String {
@@ -1434,6 +1633,7 @@ pub fn fit_stack(
             "start": match opts.start { StartKind::Coarse => "coarse", StartKind::Nominal => "nominal", StartKind::Global => "global" },
             "global_start_evaluations": global_evals,
             "iterations": iterations,
+            "chord_steps": chord_steps,
             "termination": termination,
             "chi2_per_dof": chi2_dof,
             "dof": dof,

@@ -48,7 +48,9 @@ use crate::params::{Frame, Spectrum, SystemParams, View};
 use crate::sampling::{PixelAxis, SamplingSpec};
 use crate::zernike::Zernike;
 use num_complex::Complex64;
+use rustfft::{Fft, FftPlanner};
 use std::f64::consts::{FRAC_PI_4, PI, SQRT_2};
+use std::sync::Arc;
 
 /// Margin, in sensor pixels, kept between wrapped rays and the crop edge (diffraction spread).
 const WRAP_MARGIN_PX: f64 = 2.0;
@@ -65,6 +67,28 @@ struct Band {
     /// Largest allowed phase step between neighbouring pupil samples, per axis (x, y), radians.
     max_step: [f64; 2],
     fov_px: [f64; 2],
+    /// The pixel taps without their zero-weight ends (the Jacobian's fused pass): per pixel,
+    /// the first local fine index and the weights.
+    jrow_taps: Vec<(usize, Vec<f64>)>,
+    jcol_taps: Vec<(usize, Vec<f64>)>,
+}
+
+/// Taps with their leading and trailing zero weights removed (the products they skip are
+/// exact zeros).
+fn trim_taps(taps: &[(usize, Vec<f64>)]) -> Vec<(usize, Vec<f64>)> {
+    taps.iter()
+        .map(|(k0, w)| {
+            let first = w.iter().position(|v| *v != 0.0).unwrap_or(w.len());
+            let last = w.iter().rposition(|v| *v != 0.0).map_or(first, |i| i + 1);
+            (k0 + first, w[first..last.max(first)].to_vec())
+        })
+        .collect()
+}
+
+/// The bins `k_min .. k_min + n` (mod `m`) as at most two contiguous runs `(first bin, count)`.
+fn bin_runs(first: usize, n: usize, m: usize) -> [(usize, usize); 2] {
+    let a = n.min(m - first);
+    [(first, a), (0, n - a)]
 }
 
 /// The level-2 (pupil, Fraunhofer) PSF model. Plan once, evaluate many.
@@ -94,7 +118,26 @@ pub struct PupilPsf {
     norm: f64,
     bands: Vec<Band>,
     dft: PrunedDft,
+    /// The support by pupil row: (row, its runs as [first support index, length, first column]).
+    runs: Vec<(usize, Vec<[usize; 3]>)>,
+    /// The length-`fft_n` forward transform of the Jacobian's fused pass.
+    jfft: JacFft,
 }
+
+/// A planned forward FFT of length `fft_n` (for [`PupilPsf::psf_jacobian_into`]).
+struct JacFft {
+    fft: Arc<dyn Fft<f64>>,
+    scratch_len: usize,
+}
+
+impl std::fmt::Debug for JacFft {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "JacFft({})", self.fft.len())
+    }
+}
+
+/// Transforms per FFT call in the Jacobian's fused pass (rows, then columns, in batches).
+const JAC_BATCH: usize = 4;
 
 /// Intermediates of one band's forward pass.
 #[derive(Default, Clone)]
@@ -122,6 +165,27 @@ pub struct PupilWorkspace {
     g_field: Vec<Complex64>,
     zpath: Vec<f64>,
     gw: Vec<f64>,
+    jac: JacScratch,
+}
+
+/// Buffers of the Jacobian's fused pass ([`PupilPsf::psf_jacobian_into`]).
+#[derive(Default)]
+struct JacScratch {
+    /// `JAC_BATCH` lines of `fft_n`.
+    lines: Vec<Complex64>,
+    fft: Vec<Complex64>,
+    /// Row transforms at the needed columns, transposed: `mid[c * pupil_n + iy]`.
+    mid: Vec<Complex64>,
+    /// The band's field, transposed: `field_t[c * n_rows + r]`.
+    field_t: Vec<Complex64>,
+    /// Support-ordered pupil derivative and phase derivative of one column.
+    dp: Vec<Complex64>,
+    dw: Vec<f64>,
+    /// Intensity derivative of `JAC_BATCH` fine columns (interleaved), the row-integrated window
+    /// (transposed, `n_cols x rows`) and one pixel column.
+    di: Vec<f64>,
+    tmp: Vec<f64>,
+    acc: Vec<f64>,
 }
 
 /// Intermediates of a forward pass, for inspection (the "trace mode").
@@ -248,7 +312,11 @@ impl PupilPsf {
                 let allowed = fov - (0.5 * crop as f64 + WRAP_MARGIN_PX) * p;
                 2.0 * PI * allowed / fov
             };
+            let jrow_taps = trim_taps(&rows.taps);
+            let jcol_taps = trim_taps(&cols.taps);
             bands.push(Band {
+                jrow_taps,
+                jcol_taps,
                 lambda,
                 weight,
                 rows,
@@ -259,7 +327,27 @@ impl PupilPsf {
                 fov_px: [fov / p, fov / p],
             });
         }
+        // Support runs along rows (the support is in row-major order).
+        let mut runs: Vec<(usize, Vec<[usize; 3]>)> = Vec::new();
+        for (k, &i) in support.iter().enumerate() {
+            let (iy, ix) = (i / n, i % n);
+            if runs.last().map(|r| r.0) != Some(iy) {
+                runs.push((iy, Vec::new()));
+            }
+            let row = &mut runs.last_mut().expect("pushed").1;
+            match row.last_mut() {
+                Some(r) if r[2] + r[1] == ix => r[1] += 1,
+                _ => row.push([k, 1, ix]),
+            }
+        }
+        let fwd = FftPlanner::<f64>::new().plan_fft_forward(sampling.fft_n);
+        let jfft = JacFft {
+            scratch_len: fwd.get_inplace_scratch_len(),
+            fft: fwd,
+        };
         Ok(Self {
+            runs,
+            jfft,
             optics,
             sampling,
             noll: noll.to_vec(),
@@ -617,8 +705,278 @@ impl PupilPsf {
     /// Forward pass and the Jacobian of the PSF by forward mode (one pruned DFT per column):
     /// `d psf / d theta` for every system parameter in [`SystemParams::names`] order, then
     /// `cx_px`, `cy_px`. Each column is row-major `rows x cols`. Used by Gauss-Newton-type solvers
-    /// and the Fisher information; tested against the backward pass (`J^T u`).
+    /// and the Fisher information; tested against the backward pass (`J^T u`) and against
+    /// [`PupilPsf::psf_jacobian_reference`]. Runs [`PupilPsf::psf_jacobian_into`].
+    ///
+    /// Errors: as [`PsfModel::forward`].
     pub fn psf_jacobian(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+        ws: &mut PupilWorkspace,
+    ) -> Result<(Vec<f64>, Vec<Vec<f64>>), ModelError> {
+        let mut flat = Vec::new();
+        let psf = self.psf_jacobian_into(sys, frame, centre_px, ws, &mut flat)?;
+        let npx = psf.len();
+        Ok((psf, flat.chunks_exact(npx).map(|c| c.to_vec()).collect()))
+    }
+
+    /// Number of Jacobian columns: the system parameters, then `cx_px`, `cy_px`.
+    pub fn n_jacobian_columns(&self) -> usize {
+        crate::params::N_SYSTEM_SCALARS + self.noll.len() + 2
+    }
+
+    /// [`PupilPsf::psf_jacobian`] into a caller-owned buffer: `jac` is resized to
+    /// [`PupilPsf::n_jacobian_columns`]` x rows x cols`, column `c` (same order) at
+    /// `jac[c * rows * cols..]`, each row-major. Returns the PSF.
+    ///
+    /// The fused pass: per column, the support-ordered pupil derivative goes through the row
+    /// FFTs (only rows with support, batched, keeping the needed output bins, stored transposed)
+    /// and the column FFTs (batched); each transformed column is turned into the intensity
+    /// derivative `2 Re(conj(E) dE)` and integrated over the pixel rows while it is in cache,
+    /// then the pixel columns. Same transforms, products and summation order as
+    /// [`PupilPsf::psf_jacobian_reference`] (the slow twin, tested against it), without the
+    /// full `pupil_n^2` scatter, the strided column gathers and the fine-grid temporaries.
+    ///
+    /// Errors: as [`PsfModel::forward`].
+    pub fn psf_jacobian_into(
+        &self,
+        sys: &SystemParams,
+        frame: &Frame,
+        centre_px: [f64; 2],
+        ws: &mut PupilWorkspace,
+        jac: &mut Vec<f64>,
+    ) -> Result<Vec<f64>, ModelError> {
+        let psf = self.forward(sys, frame, centre_px, ws)?;
+        let ns = self.support.len();
+        let (rows, cols) = self.crop();
+        let npx = rows * cols;
+        let ncol = self.n_jacobian_columns();
+        jac.clear();
+        jac.resize(ncol * npx, 0.0);
+        let js = &mut ws.jac;
+        js.dw.resize(ns, 0.0);
+        js.dp.resize(ns, Complex64::default());
+        for (bi, b) in self.bands.iter().enumerate() {
+            let g = self.geom(sys, frame, centre_px, b);
+            let st = &ws.bands[bi];
+            let (nr, nc) = (b.rows.n_k, b.cols.n_k);
+            js.field_t.resize(nr * nc, Complex64::default());
+            for r in 0..nr {
+                for c in 0..nc {
+                    js.field_t[c * nr + r] = st.field[r * nc + c];
+                }
+            }
+            for col in 0..ncol {
+                if col == 4 {
+                    // CP1 radius: only the soft edge moves the amplitude.
+                    js.dp.fill(Complex64::default());
+                    for &k in &st.edge {
+                        let a = st.amp[k];
+                        js.dp[k] = Complex64::new(st.re[k], st.im[k]) * (st.da[k] / a);
+                    }
+                } else {
+                    self.jac_dw(col, &g, sys, &mut js.dw);
+                    for (k, d) in js.dp.iter_mut().enumerate() {
+                        // dP = i k dW P
+                        let f = g.k_phase * js.dw[k];
+                        *d = Complex64::new(-st.im[k] * f, st.re[k] * f);
+                    }
+                }
+                self.jac_column(b, js, &mut jac[col * npx..(col + 1) * npx]);
+            }
+        }
+        Ok(psf)
+    }
+
+    /// `dW / d theta` (metres per unit) of Jacobian column `col` (not the CP1 radius) on the
+    /// support, with the expressions of [`PupilPsf::psf_jacobian_reference`].
+    fn jac_dw(&self, col: usize, g: &FrameGeom, sys: &SystemParams, dw: &mut [f64]) {
+        let o = &self.optics;
+        let kappa = o.defocus_scale();
+        let ncol = self.n_jacobian_columns();
+        let c0 = sys.c0_m2;
+        let k3 = -(3.0 / c0);
+        let a_half = 0.5 * (g.spx - g.spy);
+        let c2 = g.ct * g.ct - g.st * g.st;
+        let s2 = 2.0 * g.st * g.ct;
+        let lxr = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st);
+        let lyr = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct);
+        let (sx, sy, sr2) = (&self.sx, &self.sy, &self.sr2);
+        let ns = self.support.len();
+        match col {
+            0 => {
+                for k in 0..ns {
+                    let (x, y) = (sx[k], sy[k]);
+                    dw[k] = -(k3 * a_half * (c2 * (x * x - y * y) + 2.0 * s2 * x * y)
+                        + lxr * x
+                        + lyr * y)
+                        / c0;
+                }
+            }
+            1 => {
+                for k in 0..ns {
+                    dw[k] = -0.5 * kappa * sr2[k] + kappa * g.s * sy[k];
+                }
+            }
+            2 => {
+                for k in 0..ns {
+                    dw[k] = -0.5 * kappa * sr2[k] * g.ramp_gain_factor;
+                }
+            }
+            3 => {
+                for k in 0..ns {
+                    let (x, y) = (sx[k], sy[k]);
+                    let xp = g.ct * x + g.st * y;
+                    let yp = -g.st * x + g.ct * y;
+                    let dt1 = 0.5 * (g.spx + g.spy) * (xp * xp - yp * yp) + a_half * 4.0 * xp * yp;
+                    let dt2 = -2.0 * g.spx * g.spy * xp - g.spx * g.spx * yp;
+                    let dt3 = 2.0 * g.spx * g.spy * yp + g.spy * g.spy * xp;
+                    dw[k] = (3.0 / c0) * (dt1 + dt2 + dt3);
+                }
+            }
+            c if c < ncol - 2 => {
+                let z = &self.basis[(c - 5) * ns..(c - 4) * ns];
+                for k in 0..ns {
+                    dw[k] = z[k] * o.wavelength_m;
+                }
+            }
+            c if c == ncol - 2 => {
+                for k in 0..ns {
+                    dw[k] = o.camera_pitch_m * sx[k] / o.relay_focal_m;
+                }
+            }
+            _ => {
+                for k in 0..ns {
+                    dw[k] = o.camera_pitch_m * sy[k] / o.relay_focal_m;
+                }
+            }
+        }
+    }
+
+    /// One Jacobian column of band `b` from the support-ordered pupil derivative `js.dp` and the
+    /// transposed field `js.field_t`: adds `weight * Wy dI Wx^T` into `out` (row-major crop).
+    /// Compiled for AVX2+FMA when the processor has them (chosen at run time) and for the
+    /// baseline; no fused multiply-adds either way (the same products and sums as the reference).
+    fn jac_column(&self, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn f(m: &PupilPsf, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
+                    m.jac_column_impl(b, js, out)
+                }
+                // SAFETY: the features were detected on this processor.
+                unsafe { f(self, b, js, out) };
+                return;
+            }
+        }
+        self.jac_column_impl(b, js, out)
+    }
+
+    #[inline(always)]
+    fn jac_column_impl(&self, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
+        const B: usize = JAC_BATCH;
+        let n = self.sampling.pupil_n;
+        let m = self.sampling.fft_n;
+        let (nr, nc) = (b.rows.n_k, b.cols.n_k);
+        let (rows, cols) = self.crop();
+        js.lines.resize(B * m, Complex64::default());
+        js.fft.resize(self.jfft.scratch_len, Complex64::default());
+        // Row transforms at the needed columns, row-major `mid[iy * nc + c]`; rows without
+        // support are never written and stay zero.
+        js.mid.resize(n * nc, Complex64::default());
+        let zero = Complex64::default();
+        let col_runs = bin_runs(b.col_bins[0], nc, m);
+        for chunk in self.runs.chunks(B) {
+            let lines = &mut js.lines[..chunk.len() * m];
+            lines.fill(zero);
+            for (l, (_, row)) in chunk.iter().enumerate() {
+                for &[k0, len, ix0] in row {
+                    lines[l * m + ix0..l * m + ix0 + len].copy_from_slice(&js.dp[k0..k0 + len]);
+                }
+            }
+            self.jfft.fft.process_with_scratch(lines, &mut js.fft);
+            for (l, (iy, _)) in chunk.iter().enumerate() {
+                let mut c = iy * nc;
+                for &(k, len) in &col_runs {
+                    js.mid[c..c + len].copy_from_slice(&lines[l * m + k..l * m + k + len]);
+                    c += len;
+                }
+            }
+        }
+        // Column transforms (B per call); the intensity derivative of the B fine columns
+        // (`di[l * nr + r]`) and their integration over pixel rows into the transposed window
+        // `tmp[c * rows + r]`.
+        let row_runs = bin_runs(b.row_bins[0], nr, m);
+        js.di.resize(nr * B, 0.0);
+        js.tmp.resize(nc * rows, 0.0);
+        let mut c0 = 0;
+        while c0 < nc {
+            let nb = B.min(nc - c0);
+            let lines = &mut js.lines[..nb * m];
+            for l in 0..nb {
+                lines[l * m + n..(l + 1) * m].fill(zero);
+            }
+            for iy in 0..n {
+                let src = &js.mid[iy * nc + c0..iy * nc + c0 + nb];
+                for (l, v) in src.iter().enumerate() {
+                    lines[l * m + iy] = *v;
+                }
+            }
+            self.jfft.fft.process_with_scratch(lines, &mut js.fft);
+            for l in 0..nb {
+                let line = &lines[l * m..(l + 1) * m];
+                let e = &js.field_t[(c0 + l) * nr..(c0 + l + 1) * nr];
+                let di = &mut js.di[l * nr..(l + 1) * nr];
+                let mut r = 0;
+                for &(k, len) in &row_runs {
+                    for ((o, e), d) in di[r..r + len]
+                        .iter_mut()
+                        .zip(&e[r..r + len])
+                        .zip(&line[k..k + len])
+                    {
+                        *o = 2.0 * (e.re * d.re + e.im * d.im) * self.norm;
+                    }
+                    r += len;
+                }
+            }
+            for (r, (k0, w)) in b.jrow_taps.iter().enumerate() {
+                let mut acc = [0.0f64; B];
+                for (i, wi) in w.iter().enumerate() {
+                    for l in 0..B {
+                        acc[l] += wi * js.di[l * nr + k0 + i];
+                    }
+                }
+                for l in 0..nb {
+                    js.tmp[(c0 + l) * rows + r] = acc[l];
+                }
+            }
+            c0 += nb;
+        }
+        // Integration over pixel columns, vectorised over the pixel rows.
+        js.acc.resize(rows, 0.0);
+        for (c, (k0, w)) in b.jcol_taps.iter().enumerate() {
+            js.acc.fill(0.0);
+            for (i, wi) in w.iter().enumerate() {
+                let src = &js.tmp[(k0 + i) * rows..(k0 + i + 1) * rows];
+                for (a, s) in js.acc.iter_mut().zip(src) {
+                    *a += wi * s;
+                }
+            }
+            for (r, a) in js.acc.iter().enumerate() {
+                out[r * cols + c] += b.weight * a;
+            }
+        }
+    }
+
+    /// The slow twin of [`PupilPsf::psf_jacobian`]: the same forward-mode columns, each through
+    /// the general pruned DFT ([`PrunedDft::forward`]) on the full pupil grid and the general
+    /// pixel integration. Kept for the tests.
+    ///
+    /// Errors: as [`PsfModel::forward`].
+    pub fn psf_jacobian_reference(
         &self,
         sys: &SystemParams,
         frame: &Frame,
@@ -987,4 +1345,66 @@ impl PsfModel for PupilPsf {
 /// Power of the Split-Lohmann lens for a diagonal ramp, P2 space, dioptres (3 sqrt2 |s| / C0).
 pub fn split_lohmann_power_d(optics: &OpticsConfig, ramp_cycles_per_px: f64) -> f64 {
     3.0 * SQRT_2 * optics.shift_m(ramp_cycles_per_px, optics.wavelength_m) / optics.c0_m2
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fused Jacobian pass against its slow twin (general pruned DFT on the full grid, general
+    /// pixel integration), column by column, for a full and a half-pupil view, one and two bands,
+    /// 2x and 3x DFT lengths and a rectangular crop.
+    #[test]
+    fn fused_jacobian_equals_the_reference() {
+        let o = OpticsConfig::prototype();
+        let noll = [4, 5, 6, 7, 8, 11, 16];
+        let cases = [
+            (View::Full, Spectrum::mono(530e-9), 2, (24, 24)),
+            (View::Full, Spectrum::mono(530e-9), 3, (20, 28)),
+            (
+                View::Left,
+                Spectrum::new(vec![500e-9, 560e-9], vec![1.0, 2.0]).unwrap(),
+                3,
+                (24, 24),
+            ),
+        ];
+        for (view, spectrum, factor, (rows, cols)) in cases {
+            let sampling = SamplingSpec {
+                fft_n: factor * 48,
+                crop_rows: rows,
+                crop_cols: cols,
+                ..SamplingSpec::new(48, rows)
+            };
+            let m = PupilPsf::new(o, sampling, spectrum, &noll).unwrap();
+            let mut sys = SystemParams::nominal(&o, 2.0, noll.len());
+            sys.zernike_waves = vec![0.05, -0.03, 0.02, 0.04, -0.02, 0.01, 0.03];
+            sys.plate_rotation_rad = 0.04;
+            sys.cp1_radius_m *= 0.95;
+            let frame = Frame {
+                object_d: 2.15 + sys.focus_gain_d_per_cpx * 0.06,
+                ramp_cycles_per_px: 0.06,
+                view,
+            };
+            let centre = [(cols as f64) / 2.0 - 0.7, (rows as f64) / 2.0 + 0.4];
+            let mut ws = PupilWorkspace::default();
+            let (psf_r, jac_r) = m
+                .psf_jacobian_reference(&sys, &frame, centre, &mut ws)
+                .unwrap();
+            // Twice with one workspace: stale buffers must not leak into the second call.
+            for _ in 0..2 {
+                let (psf, jac) = m.psf_jacobian(&sys, &frame, centre, &mut ws).unwrap();
+                assert_eq!(psf, psf_r);
+                assert_eq!(jac.len(), jac_r.len());
+                for (c, (a, b)) in jac.iter().zip(&jac_r).enumerate() {
+                    let scale = b.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                    assert!(scale > 0.0, "column {c} is zero");
+                    let err = a
+                        .iter()
+                        .zip(b)
+                        .fold(0.0f64, |s, (x, y)| s.max((x - y).abs()));
+                    assert!(err <= 1e-12 * scale, "column {c}: {err} of {scale}");
+                }
+            }
+        }
+    }
 }
