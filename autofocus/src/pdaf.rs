@@ -539,9 +539,9 @@ impl PdafLoop {
             let t2 = Instant::now();
             let n_super = seg0.n_labels;
             let (seg, est) = if rp.merge {
-                let (m, _) = regions::merge(&seg0, &cap.image, &est0, &rp);
+                let (m, map) = regions::merge(&seg0, &cap.image, &est0, &rp);
                 if m.n_labels < seg0.n_labels {
-                    let e = self.estimator.estimate(left, right, &m, &dp)?;
+                    let e = regions::merged_estimates(&map, &est0, m.n_labels, dp.sigma_ref_px);
                     (m, e)
                 } else {
                     (seg0, est0)
@@ -622,12 +622,15 @@ impl PdafLoop {
         }
         let t4 = Instant::now();
         if let Some((gen, scratch, buf)) = &mut self.pattern {
+            // The focus map is lent to the generator (moved, not copied) and given back.
             let fm = FocusMap {
                 width: w,
                 height: h,
-                dioptres: self.focus_d.data.clone(),
+                dioptres: std::mem::take(&mut self.focus_d.data),
             };
-            gen.generate_with(&fm, false, scratch, buf).map_err(|e| {
+            let r = gen.generate_with(&fm, false, scratch, buf);
+            self.focus_d.data = fm.dioptres;
+            r.map_err(|e| {
                 out_of_range("SLM pattern", "a pattern for the focus map", e.to_string())
             })?;
         }

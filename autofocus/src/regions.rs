@@ -171,6 +171,69 @@ pub fn merge(
     (merged, map)
 }
 
+/// The estimates of the merged regions of [`merge`] from their superpixels' estimates, without
+/// a second pass over the pixels: a merged region joins only confident superpixels whose
+/// disparities agree, and near its minimum each one's cost is a parabola of curvature
+/// `1 / sigma_px^2`, so the minimum of their sum is the inverse-variance mean, with
+/// `sigma_px = (sum 1 / sigma_i^2)^(-1/2)`. The confidence follows from `sigma_px` as in the
+/// estimators (`1 / (1 + (sigma_px / sigma_ref_px)^2)`, halved when a member's minimum lies on
+/// the search limit); `match_ratio` is the pixel-weighted mean. A region of one superpixel
+/// keeps its estimate. Tested against re-estimating the merged regions.
+///
+/// `map` is [`merge`]'s old-to-new label map, `n_new` the merged label count.
+pub fn merged_estimates(
+    map: &[u32],
+    est: &[RegionDisparity],
+    n_new: usize,
+    sigma_ref_px: f64,
+) -> Vec<RegionDisparity> {
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); n_new];
+    for (old, &new) in map.iter().enumerate() {
+        members[new as usize].push(old);
+    }
+    members
+        .iter()
+        .map(|m| {
+            if m.len() == 1 {
+                return est[m[0]];
+            }
+            let (mut sw, mut swd, mut n, mut smr) = (0.0f64, 0.0f64, 0usize, 0.0f64);
+            let mut at_limit = false;
+            for &i in m {
+                let e = &est[i];
+                let w = if e.sigma_px.is_finite() && e.sigma_px > 0.0 {
+                    e.sigma_px.powi(-2)
+                } else {
+                    0.0
+                };
+                sw += w;
+                swd += w * e.disparity_px;
+                n += e.n_px;
+                smr += e.match_ratio * e.n_px as f64;
+                at_limit |= e.at_limit;
+            }
+            let (disparity_px, sigma_px) = if sw > 0.0 {
+                (swd / sw, sw.sqrt().recip())
+            } else {
+                let d = m.iter().map(|&i| est[i].disparity_px).sum::<f64>() / m.len() as f64;
+                (d, f64::INFINITY)
+            };
+            let mut confidence = 1.0 / (1.0 + (sigma_px / sigma_ref_px).powi(2));
+            if at_limit {
+                confidence *= 0.5;
+            }
+            RegionDisparity {
+                disparity_px,
+                confidence,
+                sigma_px,
+                match_ratio: smr / n.max(1) as f64,
+                at_limit,
+                n_px: n,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -205,6 +268,57 @@ mod tests {
         assert_eq!(map[0], map[1]);
         assert_ne!(map[1], map[2]);
         assert_ne!(map[2], map[3]);
+    }
+
+    #[test]
+    fn merged_estimates_match_re_estimating_the_merged_regions() {
+        use crate::disparity::{DisparityEstimator, DisparityParams, Pyramid};
+        // A textured pair shifted by 2.4 px on the left half and -1.3 px on the right; 4x2
+        // blocks merged into the two halves.
+        let (w, h) = (192, 96);
+        let tex = crate::scenes::texture(w + 16, h, 7);
+        let shift = |x: usize| if x < w / 2 { 2.4f32 } else { -1.3 };
+        let sample = |x: f32, y: usize| {
+            let x0 = x.floor();
+            let t = x - x0;
+            let i = (x0 as i64).clamp(0, (w + 15) as i64) as usize;
+            let j = (i + 1).min(w + 15);
+            tex.get(i, y) * (1.0 - t) + tex.get(j, y) * t
+        };
+        let left = GreyImage::from_fn(w, h, |x, y| sample(x as f32 + 8.0, y));
+        let right = GreyImage::from_fn(w, h, |x, y| sample(x as f32 + 8.0 - shift(x), y));
+        let block = |x: usize, y: usize| ((y / 48) * 4 + x / 48) as u32;
+        let seg = Segmentation {
+            width: w,
+            height: h,
+            labels: (0..w * h).map(|i| block(i % w, i / w)).collect(),
+            n_labels: 8,
+        };
+        let p = DisparityParams {
+            max_disparity_px: 8,
+            noise_sigma: Some(0.002),
+            ..Default::default()
+        };
+        let est = Pyramid.estimate(&left, &right, &seg, &p).unwrap();
+        let map: Vec<u32> = (0..8).map(|l| u32::from(l % 4 >= 2)).collect();
+        let merged = Segmentation {
+            width: w,
+            height: h,
+            labels: seg.labels.iter().map(|&l| map[l as usize]).collect(),
+            n_labels: 2,
+        };
+        let direct = Pyramid.estimate(&left, &right, &merged, &p).unwrap();
+        let combined = merged_estimates(&map, &est, 2, p.sigma_ref_px);
+        for (c, d) in combined.iter().zip(&direct) {
+            assert_eq!(c.n_px, d.n_px);
+            assert!(
+                (c.disparity_px - d.disparity_px).abs() < 0.05,
+                "{} vs {}",
+                c.disparity_px,
+                d.disparity_px
+            );
+            assert!((c.confidence - d.confidence).abs() < 0.1, "{c:?} vs {d:?}");
+        }
     }
 
     #[test]

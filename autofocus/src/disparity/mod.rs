@@ -255,7 +255,7 @@ mod tests {
 
     #[test]
     fn lane_ssd_matches_the_sequential_sum() {
-        // The fast estimator's 8-lane f32 sum against a sequential f64 one, on every run
+        // The fast estimator's 8- and 16-lane f32 sums against a sequential f64 one, on every run
         // length up to 3 lanes (the tail included), fixed seed.
         let mut state = 12345u64;
         let mut next = || {
@@ -268,11 +268,16 @@ mod tests {
         let b: Vec<f32> = (0..300).map(|_| next()).collect();
         for n in 0..=300 {
             let naive: f64 = (0..n).map(|i| ((a[i] - b[i]) as f64).powi(2)).sum();
-            let fast = pyramid::ssd(&a[..n], &b[..n]) as f64;
-            assert!(
-                (fast - naive).abs() <= 1e-5 * naive.max(1e-3),
-                "n {n}: {fast} vs {naive}"
-            );
+            for fast in [
+                pyramid::ssd_lanes::<8>(&a[..n], &b[..n]),
+                pyramid::ssd_lanes::<16>(&a[..n], &b[..n]),
+            ] {
+                let fast = fast as f64;
+                assert!(
+                    (fast - naive).abs() <= 1e-5 * naive.max(1e-3),
+                    "n {n}: {fast} vs {naive}"
+                );
+            }
         }
     }
 

@@ -108,13 +108,12 @@ fn half(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
-/// Sum of squared differences of two runs of equal length, in 8 independent f32 lanes (a
-/// sequential f32 sum does not vectorise: its order is fixed). The lanes change only the
-/// rounding (f32 over one run of at most a row, added to f64 per run; tested against the
-/// sequential f64 sum).
+/// Sum of squared differences of two runs of equal length in `L` independent f32 lanes (8; 16
+/// for AVX-512), pairwise-reduced at the end: a sequential f32 sum does not vectorise (its
+/// order is fixed). The lanes change only the rounding (f32 over one run of at most a row,
+/// added to f64 per run; tested against the sequential f64 sum).
 #[inline(always)]
-pub(crate) fn ssd(a: &[f32], b: &[f32]) -> f32 {
-    const L: usize = 8;
+pub(crate) fn ssd_lanes<const L: usize>(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f32; L];
@@ -131,7 +130,14 @@ pub(crate) fn ssd(a: &[f32], b: &[f32]) -> f32 {
         let e = x - y;
         acc[i] += e * e;
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+    let mut m = L;
+    while m > 1 {
+        m /= 2;
+        for i in 0..m {
+            acc[i] += acc[i + m];
+        }
+    }
+    acc[0]
 }
 
 /// Per region and window shift: sum of squared differences and count. Layout `r * nk + k`,
@@ -151,7 +157,7 @@ fn window_costs(
 /// The cost pass over rows `ys` into `sum`/`cnt` (see [`offset_costs`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn rows_costs(
+fn rows_costs<const L: usize>(
     lv: &Level,
     ys: std::ops::Range<usize>,
     centres: &[i64],
@@ -185,7 +191,7 @@ fn rows_costs(
                 }
                 let ls = &lrow[xa as usize..xb as usize];
                 let rs = &rrow[(xa + d) as usize..(xb + d) as usize];
-                sum[r * nk + k] += ssd(ls, rs) as f64;
+                sum[r * nk + k] += ssd_lanes::<L>(ls, rs) as f64;
                 cnt[r * nk + k] += (xb - xa) as u32;
             }
         }
@@ -205,7 +211,23 @@ unsafe fn rows_costs_avx2(
     sum: &mut [f64],
     cnt: &mut [u32],
 ) {
-    rows_costs(lv, ys, centres, offsets, lim, active, sum, cnt)
+    rows_costs::<8>(lv, ys, centres, offsets, lim, active, sum, cnt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rows_costs_avx512(
+    lv: &Level,
+    ys: std::ops::Range<usize>,
+    centres: &[i64],
+    offsets: &[i64],
+    lim: i64,
+    active: &[bool],
+    sum: &mut [f64],
+    cnt: &mut [u32],
+) {
+    rows_costs::<16>(lv, ys, centres, offsets, lim, active, sum, cnt)
 }
 
 /// Like [`window_costs`] for arbitrary shifts `centres[r] + offsets[k]`. Rows are split into
@@ -224,8 +246,11 @@ fn offset_costs(
     let threads = rayon::current_num_threads().max(1);
     let rows_per = h.div_ceil(threads * 2).max(1);
     #[cfg(target_arch = "x86_64")]
-    let avx2 =
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    let (avx512, avx2) = {
+        let avx2 = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        (avx2 && std::arch::is_x86_feature_detected!("avx512f"), avx2)
+    };
     let parts: Vec<(Vec<f64>, Vec<u32>)> = (0..h.div_ceil(rows_per))
         .into_par_iter()
         .map(|c| {
@@ -233,14 +258,20 @@ fn offset_costs(
             let mut cnt = vec![0u32; nr * nk];
             let ys = c * rows_per..((c + 1) * rows_per).min(h);
             #[cfg(target_arch = "x86_64")]
-            if avx2 {
+            if avx512 {
+                // SAFETY: the CPU supports AVX-512F, AVX2 and FMA (checked above).
+                unsafe {
+                    rows_costs_avx512(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt)
+                };
+                return (sum, cnt);
+            } else if avx2 {
                 // SAFETY: the CPU supports AVX2 and FMA (checked above).
                 unsafe {
                     rows_costs_avx2(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt)
                 };
                 return (sum, cnt);
             }
-            rows_costs(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt);
+            rows_costs::<8>(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt);
             (sum, cnt)
         })
         .collect();

@@ -38,21 +38,26 @@ impl Segmentation {
     pub fn adjacency(&self) -> Vec<Vec<u32>> {
         let mut adj: Vec<Vec<u32>> = vec![Vec::new(); self.n_labels];
         let (w, h) = (self.width, self.height);
+        // A boundary repeats the same pair pixel after pixel: skip a pair just pushed.
+        let mut link = |a: u32, b: u32| {
+            if adj[a as usize].last() != Some(&b) {
+                adj[a as usize].push(b);
+            }
+            if adj[b as usize].last() != Some(&a) {
+                adj[b as usize].push(a);
+            }
+        };
         for y in 0..h {
+            let row = &self.labels[y * w..(y + 1) * w];
             for x in 0..w {
-                let l = self.labels[y * w + x];
-                if x + 1 < w {
-                    let r = self.labels[y * w + x + 1];
-                    if r != l {
-                        adj[l as usize].push(r);
-                        adj[r as usize].push(l);
-                    }
+                let l = row[x];
+                if x + 1 < w && row[x + 1] != l {
+                    link(l, row[x + 1]);
                 }
                 if y + 1 < h {
                     let d = self.labels[(y + 1) * w + x];
                     if d != l {
-                        adj[l as usize].push(d);
-                        adj[d as usize].push(l);
+                        link(l, d);
                     }
                 }
             }
