@@ -34,11 +34,13 @@
 //! difference to [`update_centres`] (the f64 per-pixel twin) by 1e-3. No early stop:
 //! `max_iter` rounds are always run.
 //!
-//! Measured (`svaf-calib autofocus bench`, which runs scikit-image 0.26 in the same run; K=1000,
-//! m=10, 10 iterations, 1224x1024): before, 122 ms (quiet) / 230 ms (loaded); after, 83 ms
-//! against scikit-image's 1029 ms in the same run (1/12.3, load average 2.6) and 132 ms against
-//! 1727 ms (1/13.1, load 4.3), other sessions building. Target 1/20: not reached. Boundary
-//! recall unchanged at 0.7230 (scikit-image 0.7353, -1.7 %).
+//! Measured (`svaf-calib autofocus bench`, scikit-image 0.26 in the same run; K=1000, m=10, 10
+//! iterations, 1224x1024; other sessions compiling on the 2 cores): 72.5 / 65.9 / 54.8 ms
+//! against 1091 / 1459 / 1289 ms, i.e. 1/15.1, 1/22.1, 1/23.5 (load average 2.2-3.8). Target
+//! 1/20: met in 2 of 3 runs, not robustly under load. The previous centre-major kernel, same
+//! conditions, interleaved (`examples/slic_profile.rs`, medians of 15): 100-110 ms against
+//! 54-56 ms now; one thread: 109 ms against 66 ms of CPU per segmentation. Boundary recall
+//! unchanged at 0.7230 (scikit-image 0.7353, -1.7 %): the labels are bit-identical to before.
 //!
 //! # Failure behaviour
 //! `n_segments` is clamped to `[1, N]`; an empty image gives an empty segmentation.
