@@ -255,7 +255,7 @@ mod tests {
 
     #[test]
     fn lane_ssd_matches_the_sequential_sum() {
-        // The fast estimator's 8- and 16-lane f32 sums against a sequential f64 one, on every run
+        // The fast estimator's 8- and 16-lane f32 sums (and the AVX2 and AVX-512 ones where the CPU has them) against a sequential f64 one, on every run
         // length up to 3 lanes (the tail included), fixed seed.
         let mut state = 12345u64;
         let mut next = || {
@@ -268,10 +268,23 @@ mod tests {
         let b: Vec<f32> = (0..300).map(|_| next()).collect();
         for n in 0..=300 {
             let naive: f64 = (0..n).map(|i| ((a[i] - b[i]) as f64).powi(2)).sum();
-            for fast in [
+            let mut fast_sums = vec![
                 pyramid::ssd_lanes::<8>(&a[..n], &b[..n]),
                 pyramid::ssd_lanes::<16>(&a[..n], &b[..n]),
-            ] {
+            ];
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports AVX2 and FMA (checked).
+                fast_sums.push(unsafe { pyramid::ssd_avx2(&a[..n], &b[..n]) });
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked).
+                fast_sums.push(unsafe { pyramid::ssd_avx512(&a[..n], &b[..n]) });
+            }
+            for fast in fast_sums {
                 let fast = fast as f64;
                 assert!(
                     (fast - naive).abs() <= 1e-5 * naive.max(1e-3),

@@ -157,7 +157,7 @@ fn window_costs(
 /// The cost pass over rows `ys` into `sum`/`cnt` (see [`offset_costs`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn rows_costs<const L: usize>(
+fn rows_costs(
     lv: &Level,
     ys: std::ops::Range<usize>,
     centres: &[i64],
@@ -166,6 +166,7 @@ fn rows_costs<const L: usize>(
     active: &[bool],
     sum: &mut [f64],
     cnt: &mut [u32],
+    ssd: impl Fn(&[f32], &[f32]) -> f32,
 ) {
     let nk = offsets.len();
     let w = lv.w;
@@ -191,7 +192,7 @@ fn rows_costs<const L: usize>(
                 }
                 let ls = &lrow[xa as usize..xb as usize];
                 let rs = &rrow[(xa + d) as usize..(xb + d) as usize];
-                sum[r * nk + k] += ssd_lanes::<L>(ls, rs) as f64;
+                sum[r * nk + k] += ssd(ls, rs) as f64;
                 cnt[r * nk + k] += (xb - xa) as u32;
             }
         }
@@ -211,7 +212,56 @@ unsafe fn rows_costs_avx2(
     sum: &mut [f64],
     cnt: &mut [u32],
 ) {
-    rows_costs::<8>(lv, ys, centres, offsets, lim, active, sum, cnt)
+    // SAFETY: this function runs only where AVX2 and FMA are present (its caller checks).
+    rows_costs(
+        lv,
+        ys,
+        centres,
+        offsets,
+        lim,
+        active,
+        sum,
+        cnt,
+        |a, b| unsafe { ssd_avx2(a, b) },
+    )
+}
+
+/// [`ssd_lanes`] in AVX2: 8 lanes with fused multiply-add, the tail as one masked load.
+/// Tested against the sequential sum.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) unsafe fn ssd_avx2(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    let mut acc = _mm256_setzero_ps();
+    let mut i = 0usize;
+    while i + 8 <= n {
+        // SAFETY: i + 8 <= n, within both slices.
+        let e = unsafe { _mm256_sub_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i))) };
+        acc = _mm256_fmadd_ps(e, e, acc);
+        i += 8;
+    }
+    if i < n {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let m = _mm256_cmpgt_epi32(_mm256_set1_epi32((n - i) as i32), lanes);
+        // SAFETY: the mask reads only lanes i..n, within both slices.
+        let e = unsafe {
+            _mm256_sub_ps(
+                _mm256_maskload_ps(pa.add(i), m),
+                _mm256_maskload_ps(pb.add(i), m),
+            )
+        };
+        acc = _mm256_fmadd_ps(e, e, acc);
+    }
+    let h = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps::<1>(acc));
+    let h = _mm_add_ps(h, _mm_movehl_ps(h, h));
+    let h = _mm_add_ss(h, _mm_shuffle_ps::<1>(h, h));
+    _mm_cvtss_f32(h)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -227,7 +277,53 @@ unsafe fn rows_costs_avx512(
     sum: &mut [f64],
     cnt: &mut [u32],
 ) {
-    rows_costs::<16>(lv, ys, centres, offsets, lim, active, sum, cnt)
+    // SAFETY: this function runs only where AVX-512F is present (its caller checks).
+    rows_costs(
+        lv,
+        ys,
+        centres,
+        offsets,
+        lim,
+        active,
+        sum,
+        cnt,
+        |a, b| unsafe { ssd_avx512(a, b) },
+    )
+}
+
+/// [`ssd_lanes`] in AVX-512: 16 lanes with fused multiply-add, the tail as one masked load
+/// (no scalar loop; runs are a few tens of pixels, so the tail matters). Tested against the
+/// sequential sum.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) unsafe fn ssd_avx512(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    let mut acc = _mm512_setzero_ps();
+    let mut i = 0usize;
+    while i + 16 <= n {
+        // SAFETY: i + 16 <= n, within both slices.
+        let e = unsafe { _mm512_sub_ps(_mm512_loadu_ps(pa.add(i)), _mm512_loadu_ps(pb.add(i))) };
+        acc = _mm512_fmadd_ps(e, e, acc);
+        i += 16;
+    }
+    if i < n {
+        let m: __mmask16 = ((1u32 << (n - i)) - 1) as u16;
+        // SAFETY: the mask reads only lanes i..n, within both slices.
+        let e = unsafe {
+            _mm512_sub_ps(
+                _mm512_maskz_loadu_ps(m, pa.add(i)),
+                _mm512_maskz_loadu_ps(m, pb.add(i)),
+            )
+        };
+        acc = _mm512_fmadd_ps(e, e, acc);
+    }
+    _mm512_reduce_add_ps(acc)
 }
 
 /// Like [`window_costs`] for arbitrary shifts `centres[r] + offsets[k]`. Rows are split into
@@ -271,7 +367,17 @@ fn offset_costs(
                 };
                 return (sum, cnt);
             }
-            rows_costs::<8>(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt);
+            rows_costs(
+                lv,
+                ys,
+                centres,
+                offsets,
+                lim,
+                active,
+                &mut sum,
+                &mut cnt,
+                ssd_lanes::<8>,
+            );
             (sum, cnt)
         })
         .collect();
