@@ -15,10 +15,12 @@
 //!   (tested).
 //!
 //! # Cost
-//! Per level one pass over the pixels with 7 shifts; rows are split into blocks processed in
-//! parallel, each row walked as runs of one label with a contiguous (vectorisable) inner loop.
-//! On a 1224x1024 pair with ~1000 regions and a +-112 px range this is a few ms (see the
-//! README's real-time table).
+//! Per level one pass over each label run (runs found once per level) for every shift: 7 per
+//! window, plus the zero basin and the confidence spans at level 0 (about 20 shifts per pixel
+//! there, which is most of the time). The SSD of a run is an AVX2 or AVX-512 kernel with one
+//! masked tail load (portable 8-lane code without them); rows are split into blocks processed
+//! in parallel. On the benchmark's 1224x1024 robot pair with ~550 regions and a +-112 px range
+//! the estimate takes 10-17 ms on 2 cores (README, real time).
 //!
 //! # Failure behaviour
 //! A region with no pixel at a coarse level starts the next level at 0. A periodic texture can
