@@ -66,7 +66,11 @@ fn main() {
         labels: vec![0; w * h],
         n_labels: 1,
     };
-    println!("{w}x{h}, {} regions, {} threads", seg.n_labels, rayon::current_num_threads());
+    println!(
+        "{w}x{h}, {} regions, {} threads",
+        seg.n_labels,
+        rayon::current_num_threads()
+    );
     println!(
         "estimate (regions)      {:8.2} ms",
         min_ms(n, || {
