@@ -201,32 +201,39 @@ fn rows_costs(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn rows_costs_avx2(
-    lv: &Level,
-    ys: std::ops::Range<usize>,
-    centres: &[i64],
-    offsets: &[i64],
-    lim: i64,
-    active: &[bool],
-    sum: &mut [f64],
-    cnt: &mut [u32],
-) {
-    // SAFETY: this function runs only where AVX2 and FMA are present (its caller checks).
-    rows_costs(
-        lv,
-        ys,
-        centres,
-        offsets,
-        lim,
-        active,
-        sum,
-        cnt,
-        |a, b| unsafe { ssd_avx2(a, b) },
-    )
+/// [`rows_costs`] compiled for a set of CPU features, with that set's SSD kernel inlined.
+macro_rules! rows_costs_for {
+    ($name:ident, $features:literal, $kernel:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn $name(
+            lv: &Level,
+            ys: std::ops::Range<usize>,
+            centres: &[i64],
+            offsets: &[i64],
+            lim: i64,
+            active: &[bool],
+            sum: &mut [f64],
+            cnt: &mut [u32],
+        ) {
+            // SAFETY: called only where the CPU has these features (the caller checks).
+            rows_costs(
+                lv,
+                ys,
+                centres,
+                offsets,
+                lim,
+                active,
+                sum,
+                cnt,
+                |a, b| unsafe { $kernel(a, b) },
+            )
+        }
+    };
 }
+rows_costs_for!(rows_costs_avx2, "avx2,fma", ssd_avx2);
+rows_costs_for!(rows_costs_avx512, "avx512f,avx2,fma", ssd_avx512);
 
 /// [`ssd_lanes`] in AVX2: 8 lanes with fused multiply-add, the tail as one masked load.
 /// Tested against the sequential sum.
@@ -264,33 +271,6 @@ pub(crate) unsafe fn ssd_avx2(a: &[f32], b: &[f32]) -> f32 {
     let h = _mm_add_ps(h, _mm_movehl_ps(h, h));
     let h = _mm_add_ss(h, _mm_shuffle_ps::<1>(h, h));
     _mm_cvtss_f32(h)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn rows_costs_avx512(
-    lv: &Level,
-    ys: std::ops::Range<usize>,
-    centres: &[i64],
-    offsets: &[i64],
-    lim: i64,
-    active: &[bool],
-    sum: &mut [f64],
-    cnt: &mut [u32],
-) {
-    // SAFETY: this function runs only where AVX-512F is present (its caller checks).
-    rows_costs(
-        lv,
-        ys,
-        centres,
-        offsets,
-        lim,
-        active,
-        sum,
-        cnt,
-        |a, b| unsafe { ssd_avx512(a, b) },
-    )
 }
 
 /// [`ssd_lanes`] in AVX-512: 16 lanes with fused multiply-add, the tail as one masked load

@@ -1447,25 +1447,47 @@ pub fn fit_stack(
                 cost: ne0.cost,
             };
             let lm = LevenbergMarquardt::default();
-            let tracked = FisherTracked::new(&problem, (p0.clone(), ne_start.clone()), lm.abs_tol);
-            let res = Executor::new(tracked, lm.with_initial(ne_start))
-                .configure(|s| s.param(p0).max_iters(opts.max_iters))
-                .add_observer(observer, argmin::core::observers::ObserverMode::Always)
-                .run()
-                .map_err(|e| FitError::Solver(e.to_string()))?;
-            let tracked = res
-                .problem
-                .problem
-                .as_ref()
-                .expect("the problem is returned");
-            *last_fisher.lock().expect("fisher lock") =
-                tracked.last.lock().expect("fisher lock").take();
-            chord_steps = tracked
-                .chord_steps
-                .load(std::sync::atomic::Ordering::Relaxed);
-            let (p, it, term) = outcome(&res.state);
-            final_cost = tracked.cached_cost(&p);
-            (p, it, term)
+            // With chord steps first; if they end where the Fisher information is singular
+            // (seen on a 3x3-frame stack: cp1_radius_m driven to where it has no effect),
+            // plain LM again from the start.
+            let mut out = None;
+            for chords in [true, false] {
+                let tol = if chords { lm.abs_tol } else { 0.0 };
+                let tracked = FisherTracked::new(&problem, (p0.clone(), ne_start.clone()), tol);
+                let res = Executor::new(tracked, lm.clone().with_initial(ne_start.clone()))
+                    .configure(|s| s.param(p0.clone()).max_iters(opts.max_iters))
+                    .add_observer(
+                        observer.clone(),
+                        argmin::core::observers::ObserverMode::Always,
+                    )
+                    .run()
+                    .map_err(|e| FitError::Solver(e.to_string()))?;
+                let tracked = res
+                    .problem
+                    .problem
+                    .as_ref()
+                    .expect("the problem is returned");
+                let fisher = tracked.last.lock().expect("fisher lock").take();
+                let (p, it, term) = outcome(&res.state);
+                let singular = match &fisher {
+                    Some((_, f)) => f.clone().try_inverse().is_none(),
+                    None => problem
+                        .normal_equations(&p, true)?
+                        .jtj
+                        .try_inverse()
+                        .is_none(),
+                };
+                chord_steps = tracked
+                    .chord_steps
+                    .load(std::sync::atomic::Ordering::Relaxed);
+                final_cost = tracked.cached_cost(&p);
+                *last_fisher.lock().expect("fisher lock") = fisher;
+                out = Some((p, it, term));
+                if !(chords && singular && chord_steps > 0) {
+                    break;
+                }
+            }
+            out.expect("LM ran")
         }
         SolverKind::Lbfgs => {
             // The cost is normalised by its starting value so that the first step (along the
@@ -1722,6 +1744,7 @@ pub fn cramer_rao(
 /// Progress callback: `(iteration, cost)` after every solver iteration.
 pub type Progress = std::sync::Arc<dyn Fn(u64, f64) + Send + Sync>;
 
+#[derive(Clone)]
 struct ProgressObserver {
     f: Progress,
 }
