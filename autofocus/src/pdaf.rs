@@ -676,21 +676,18 @@ impl PdafLoop {
         let (lo, hi) = self.range;
         let sat_level = p.saturation_level;
         // Per region: sum of the focus, of the previous update, saturated pixels.
-        let rows = row_blocks(seg.height);
-        let (sum_f, sum_prev, sat) = rows
-            .clone()
-            .into_par_iter()
-            .map(|ys| {
+        let block = w * ROW_BLOCK;
+        let (sum_f, sum_prev, sat) = seg
+            .labels
+            .par_chunks(block)
+            .zip(self.focus_d.data.par_chunks(block))
+            .zip(self.prev_update.par_chunks(block))
+            .zip(image.data.par_chunks(block))
+            .map(|(((labs, fd), pu), im)| {
                 let mut sf = vec![0.0f64; n];
                 let mut sp = vec![0.0f64; n];
                 let mut st = vec![0usize; n];
-                let (a, b) = (ys.start * w, ys.end * w);
-                for (((&l, &f), &u), &v) in seg.labels[a..b]
-                    .iter()
-                    .zip(&self.focus_d.data[a..b])
-                    .zip(&self.prev_update[a..b])
-                    .zip(&image.data[a..b])
-                {
+                for (((&l, &f), &u), &v) in labs.iter().zip(fd).zip(pu).zip(im) {
                     let l = l as usize;
                     sf[l] += f as f64;
                     sp[l] += u as f64;
@@ -811,6 +808,7 @@ impl PdafLoop {
         }
         let surf: Vec<Surface> = (0..n)
             .map(|l| {
+                // `filled` now also holds the orphans' median fill, so it is read again here.
                 let moves =
                     conf[l] >= p.confidence_threshold || filled[l] != newf[l] || moved_globally[l];
                 if moves {
@@ -846,14 +844,13 @@ impl PdafLoop {
         let conf32: Vec<f32> = conf.iter().map(|&c| c as f32).collect();
         let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
         let mut pix_flags = vec![0u8; seg.labels.len()];
-        let rows = w * ROW_BLOCK;
         self.focus_d
             .data
-            .par_chunks_mut(rows)
-            .zip(self.prev_update.par_chunks_mut(rows))
-            .zip(confidence.data.par_chunks_mut(rows))
-            .zip(pix_flags.par_chunks_mut(rows))
-            .zip(seg.labels.par_chunks(rows))
+            .par_chunks_mut(block)
+            .zip(self.prev_update.par_chunks_mut(block))
+            .zip(confidence.data.par_chunks_mut(block))
+            .zip(pix_flags.par_chunks_mut(block))
+            .zip(seg.labels.par_chunks(block))
             .enumerate()
             .for_each(|(b, ((((fd, pu), cf), pf), labs))| {
                 let y0 = b * ROW_BLOCK;
@@ -897,13 +894,6 @@ impl PdafLoop {
 
 /// Rows per block of the parallel per-pixel passes.
 const ROW_BLOCK: usize = 32;
-
-/// Row ranges of [`ROW_BLOCK`] rows covering `h` rows.
-fn row_blocks(h: usize) -> Vec<std::ops::Range<usize>> {
-    (0..h.div_ceil(ROW_BLOCK))
-        .map(|b| b * ROW_BLOCK..((b + 1) * ROW_BLOCK).min(h))
-        .collect()
-}
 
 /// What [`PdafLoop::apply`] needs of a segmentation besides its labels, found once per
 /// segmentation (kept with the regions while tracking).

@@ -255,8 +255,9 @@ mod tests {
 
     #[test]
     fn lane_ssd_matches_the_sequential_sum() {
-        // The fast estimator's 8- and 16-lane f32 sums (and the AVX2 and AVX-512 ones where the CPU has them) against a sequential f64 one, on every run
-        // length up to 3 lanes (the tail included), fixed seed.
+        // The fast estimator's portable 8-lane f32 sum, and its AVX2 and AVX-512 kernels where
+        // the CPU has them, against a sequential f64 sum on every run length up to 300 (every
+        // tail included), fixed seed.
         let mut state = 12345u64;
         let mut next = || {
             state = state
@@ -268,10 +269,7 @@ mod tests {
         let b: Vec<f32> = (0..300).map(|_| next()).collect();
         for n in 0..=300 {
             let naive: f64 = (0..n).map(|i| ((a[i] - b[i]) as f64).powi(2)).sum();
-            let mut fast_sums = vec![
-                pyramid::ssd_lanes::<8>(&a[..n], &b[..n]),
-                pyramid::ssd_lanes::<16>(&a[..n], &b[..n]),
-            ];
+            let mut fast_sums = vec![pyramid::ssd_lanes(&a[..n], &b[..n])];
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma")

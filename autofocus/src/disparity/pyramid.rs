@@ -110,12 +110,13 @@ fn half(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
-/// Sum of squared differences of two runs of equal length in `L` independent f32 lanes (8; 16
-/// for AVX-512), pairwise-reduced at the end: a sequential f32 sum does not vectorise (its
-/// order is fixed). The lanes change only the rounding (f32 over one run of at most a row,
+/// Sum of squared differences of two runs of equal length in 8 independent f32 lanes,
+/// pairwise-reduced at the end (the portable kernel): a sequential f32 sum does not vectorise
+/// (its order is fixed). The lanes change only the rounding (f32 over one run of at most a row,
 /// added to f64 per run; tested against the sequential f64 sum).
 #[inline(always)]
-pub(crate) fn ssd_lanes<const L: usize>(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn ssd_lanes(a: &[f32], b: &[f32]) -> f32 {
+    const L: usize = 8;
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f32; L];
@@ -350,15 +351,7 @@ fn offset_costs(
                 return (sum, cnt);
             }
             rows_costs(
-                lv,
-                ys,
-                centres,
-                offsets,
-                lim,
-                active,
-                &mut sum,
-                &mut cnt,
-                ssd_lanes::<8>,
+                lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt, ssd_lanes,
             );
             (sum, cnt)
         })
