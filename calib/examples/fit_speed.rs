@@ -2,9 +2,11 @@
 //! `cargo run --release -p svaf-calib --example fit_speed -- DIR [repeats] [fft_factor] [out.json]`
 //! prints the wall time of every repeat and their median, and writes the fitted names, values
 //! and sigmas as JSON so that two builds can be compared parameter by parameter (in sigma).
+//! `SVAF_FIT_REFERENCE=1` runs the slow twin `fit_stack_reference` (plain Levenberg-Marquardt,
+//! a full Jacobian of the fit's model at every accepted point) instead.
 use std::sync::Arc;
 use std::time::Instant;
-use svaf_calib::fit::{fit_stack, prepare, FitOptions};
+use svaf_calib::fit::{fit_stack, fit_stack_reference, prepare, FitOptions};
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -29,11 +31,16 @@ fn main() {
         kernels(&stack, &opts, k);
         return;
     }
+    let fit = if std::env::var("SVAF_FIT_REFERENCE").is_ok_and(|v| v == "1") {
+        fit_stack_reference
+    } else {
+        fit_stack
+    };
     let mut times = Vec::new();
     let mut last = None;
     for _ in 0..repeats.max(1) {
         let t = Instant::now();
-        let r = fit_stack(stack.clone(), &opts, Arc::new(|_, _| {})).unwrap();
+        let r = fit(stack.clone(), &opts, Arc::new(|_, _| {})).unwrap();
         let s = t.elapsed().as_secs_f64();
         eprintln!(
             "fit {s:.3} s, iterations {}, chi2/dof {:.4}, {}",
@@ -55,6 +62,8 @@ fn main() {
             "sigma": r.sigma,
             "chi2_dof": r.chi2_dof,
             "iterations": r.iterations,
+            "chord_steps": r.calibration.fit["chord_steps"],
+            "coarse_assemblies": r.calibration.fit["coarse_assemblies"],
         });
         std::fs::write(path, serde_json::to_string(&j).unwrap()).unwrap();
     }

@@ -310,6 +310,7 @@ fn problem_at(
         active: frames.to_vec(),
         excluded: Vec::new(),
         sys_scale: system_scales(opts, sys),
+        cost0: None,
     };
     let mut pr = build_problem(stack, opts, &st, free.to_vec())?;
     let nf = free.len();

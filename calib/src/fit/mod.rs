@@ -16,7 +16,11 @@
 //!    matrix product `J^T [W J, W_model J, W r]` per frame). Between full assemblies LM may take
 //!    chord steps: the last `J^T W J` with the exact adjoint gradient, while they contract; the
 //!    last step always starts from a full assembly within the settling tolerance (criterion in
-//!    `FisherTracked`), so the optimum and its Fisher information are those of plain LM.
+//!    `FisherTracked`), so the optimum and its Fisher information are those of plain LM. Above
+//!    the Nyquist sampling (`fft_factor` > 2) the matrices before that one (the identifiability
+//!    probe's too) come from the same model at `fft_factor` 2, about half the cost, while LM's
+//!    costs and gradients stay the fit's own: the fixed point does not move. The slow twin
+//!    [`fit_stack_reference`] assembles the fit's own Jacobian at every accepted point.
 //! 4. Identifiability: before fitting, the Fisher information at the start is checked; a system
 //!    parameter along a (near-)null direction (e.g. C0, the plate rotation and the CP1 radius when
 //!    every ramp is zero) is held fixed and reported as not identifiable.
@@ -870,6 +874,12 @@ impl StackProblem {
 
     /// Gradient of the cost in scaled parameters from the frames' backward passes.
     pub fn adjoint_gradient(&self, p: &DVector<f64>) -> Result<DVector<f64>, ModelError> {
+        Ok(self.cost_and_gradient(p)?.1)
+    }
+
+    /// The cost and its gradient in scaled parameters from one forward and one backward pass per
+    /// frame (the cost as the loss's sum, which agrees with [`StackProblem::cost_of`] to rounding).
+    pub fn cost_and_gradient(&self, p: &DVector<f64>) -> Result<(f64, DVector<f64>), ModelError> {
         use svaf_model::loss::{frame_loss_grad, FrameData, LossKind};
         let u = self.unpack(p);
         let parts: Vec<Result<svaf_model::loss::LossGrad, ModelError>> = (0..self.active.len())
@@ -899,8 +909,10 @@ impl StackProblem {
             })
             .collect();
         let mut g = DVector::<f64>::zeros(self.n_params());
+        let mut cost = 0.0;
         for (a, part) in parts.into_iter().enumerate() {
             let lg = part?;
+            cost += lg.loss;
             let sys = lg.system.to_vec();
             for (k, &i) in self.free.iter().enumerate() {
                 g[k] += sys[i];
@@ -916,7 +928,7 @@ impl StackProblem {
         for (gi, s) in g.iter_mut().zip(&self.scale) {
             *gi *= s;
         }
-        Ok(g)
+        Ok((cost, g))
     }
 
     /// Cost only.
@@ -980,26 +992,49 @@ impl Jacobian for StackProblem {
 /// - when `next` falls below the LM's `abs_tol` (0.05: a step of about 0.3 standard errors,
 ///   see [`lm`]), or is expected to from the last contraction: the point is then within the
 ///   settling step of the optimum, so the Fisher information assembled there is the one at the
-///   optimum (as without chord steps), and LM's step from there settles the fit;
+///   optimum (as without chord steps), and LM's step from there settles the fit ("settle");
 /// - when the model of the last step was off by more than the tolerance, or the chord does not
-///   contract.
+///   contract ("refresh").
+///
+/// # Coarse matrices (cheaper Jacobians)
+/// With a `coarse` problem (the same parameters and frames at the intensity's Nyquist sampling,
+/// `fft_factor` 2, where a Jacobian costs about half), every assembly before the settling one
+/// takes its `J^T W J` from the coarse model, at most [`COARSE_MAX_REFRESH`] times, and its
+/// gradient and cost from the fit's own model by the adjoint. LM's cost, gradient and therefore
+/// its fixed point stay those of the fine model; the coarse matrix only changes the path (its
+/// relative error adds to the chord's contraction rate). The settling assembly, and every one
+/// after it, is the fine model's, with its Fisher information: the returned optimum and σ are
+/// those of the fine model.
 ///
 /// The returned optimum is therefore reached by a full Gauss-Newton step from within the
-/// settling tolerance, as before; the chord steps only replace the intermediate Jacobians. On
-/// the benchmark stack this saves one of four Jacobians.
+/// settling tolerance, as before; the chord steps and the coarse matrices only replace the
+/// intermediate Jacobians.
+///
+/// A trial cost is evaluated together with its gradient (forward and backward pass) while the
+/// next assembly is expected to need it (after a chord step or a coarse assembly), so that an
+/// accepted trial does not repeat its forward pass.
 struct FisherTracked<'a> {
     inner: &'a StackProblem,
+    /// The same problem at a coarser sampling, for the matrices before the settling assembly.
+    coarse: Option<&'a StackProblem>,
     last: std::sync::Arc<std::sync::Mutex<Option<(DVector<f64>, DMatrix<f64>)>>>,
     /// The last normal equations handed to LM (full or chord) and where.
     last_ne: std::sync::Mutex<Option<(DVector<f64>, NormalEquations)>>,
     /// `next` of the chord steps since the last full assembly.
     chord: std::sync::Mutex<Vec<f64>>,
-    /// Costs evaluated so far (the last few), to reuse at the same point.
-    costs: std::sync::Mutex<Vec<(DVector<f64>, f64)>>,
+    /// Costs (and gradients, when evaluated together) so far (the last few), to reuse at the
+    /// same point.
+    costs: std::sync::Mutex<Vec<(DVector<f64>, f64, Option<DVector<f64>>)>>,
+    /// Evaluate the next trial cost with its gradient.
+    fuse: std::sync::atomic::AtomicBool,
+    /// The fine model has been assembled at a settling point (no coarse matrices after it).
+    fine: std::sync::atomic::AtomicBool,
     /// The LM's `abs_tol`; 0 switches chord steps off.
     abs_tol: f64,
     /// Chord steps taken (for the fit's record).
     chord_steps: std::sync::atomic::AtomicUsize,
+    /// Coarse assemblies made here (for the fit's record; the start's is counted by the caller).
+    coarse_assemblies: std::sync::atomic::AtomicUsize,
 }
 
 /// Relative agreement between the predicted and the actual decrease of the last step needed
@@ -1007,48 +1042,98 @@ struct FisherTracked<'a> {
 const CHORD_RATIO_TOL: f64 = 0.1;
 /// Most chord steps in a row ([`FisherTracked`]).
 const CHORD_MAX_STEPS: usize = 4;
+/// Most coarse assemblies per fit after the start's ([`FisherTracked`]).
+const COARSE_MAX_REFRESH: usize = 3;
+
+/// What [`FisherTracked`] hands LM at a new point.
+enum Assembly {
+    /// Chord normal equations: the last matrix, the exact gradient.
+    Chord(NormalEquations),
+    /// A new matrix is needed; the point is not yet within the settling tolerance.
+    Refresh,
+    /// A new matrix at a point within the settling tolerance (or chord steps are off).
+    Settle,
+}
 
 impl<'a> FisherTracked<'a> {
-    fn new(inner: &'a StackProblem, start: (DVector<f64>, NormalEquations), abs_tol: f64) -> Self {
+    fn new(
+        inner: &'a StackProblem,
+        coarse: Option<&'a StackProblem>,
+        start: (DVector<f64>, NormalEquations),
+        abs_tol: f64,
+    ) -> Self {
+        let coarse = coarse.filter(|_| abs_tol > 0.0);
         Self {
             inner,
+            coarse,
             last: Default::default(),
             last_ne: std::sync::Mutex::new(Some(start)),
             chord: Default::default(),
             costs: Default::default(),
+            fuse: std::sync::atomic::AtomicBool::new(coarse.is_some()),
+            fine: std::sync::atomic::AtomicBool::new(coarse.is_none()),
             abs_tol,
             chord_steps: Default::default(),
+            coarse_assemblies: Default::default(),
         }
     }
 
     /// A cost already evaluated at exactly `p`.
     fn cached_cost(&self, p: &DVector<f64>) -> Option<f64> {
         let costs = self.costs.lock().expect("cost cache");
-        costs.iter().rev().find(|(q, _)| q == p).map(|(_, c)| *c)
+        costs
+            .iter()
+            .rev()
+            .find(|(q, ..)| q == p)
+            .map(|(_, c, _)| *c)
     }
 
-    /// Chord normal equations at `p`, or `None` for a full assembly (see the type's docs).
-    fn try_chord(&self, p: &DVector<f64>) -> Result<Option<NormalEquations>, ModelError> {
+    /// The cost and gradient at `p`, from the cache when a trial evaluated both there.
+    fn cost_and_gradient(&self, p: &DVector<f64>) -> Result<(f64, DVector<f64>), ModelError> {
+        let hit = {
+            let costs = self.costs.lock().expect("cost cache");
+            costs
+                .iter()
+                .rev()
+                .find(|(q, ..)| q == p)
+                .and_then(|(_, c, g)| g.clone().map(|g| (*c, g)))
+        };
+        match hit {
+            Some(cg) => Ok(cg),
+            None => self.inner.cost_and_gradient(p),
+        }
+    }
+
+    fn remember(&self, p: &DVector<f64>, c: f64, g: Option<DVector<f64>>) {
+        let mut costs = self.costs.lock().expect("cost cache");
+        if costs.len() >= 8 {
+            costs.remove(0);
+        }
+        costs.push((p.clone(), c, g));
+    }
+
+    /// Chord normal equations at `p`, or which full assembly is due (see the type's docs).
+    fn try_chord(&self, p: &DVector<f64>) -> Result<Assembly, ModelError> {
         if self.abs_tol <= 0.0 {
-            return Ok(None);
+            return Ok(Assembly::Settle);
         }
         let chord = self.chord.lock().expect("chord");
         if chord.len() >= CHORD_MAX_STEPS {
-            return Ok(None);
+            return Ok(Assembly::Refresh);
         }
         if let [.., a, b] = chord.as_slice() {
             // Expected next prediction from the last contraction.
             if b * (b / a) < self.abs_tol {
-                return Ok(None);
+                return Ok(Assembly::Settle);
             }
         }
         drop(chord);
         let Some(c_new) = self.cached_cost(p) else {
-            return Ok(None);
+            return Ok(Assembly::Refresh);
         };
         let last = self.last_ne.lock().expect("normal equations");
         let Some((p_old, ne)) = last.as_ref() else {
-            return Ok(None);
+            return Ok(Assembly::Refresh);
         };
         let d = p - p_old;
         let predicted = -(ne.jtr.dot(&d) + 0.5 * d.dot(&(&ne.jtj * &d)));
@@ -1056,21 +1141,25 @@ impl<'a> FisherTracked<'a> {
         if self.chord.lock().expect("chord").is_empty()
             && !(predicted > 0.0 && (actual / predicted - 1.0).abs() < CHORD_RATIO_TOL)
         {
-            return Ok(None);
+            return Ok(Assembly::Refresh);
         }
         let Some(chol) = ne.jtj.clone().cholesky() else {
-            return Ok(None);
+            return Ok(Assembly::Refresh);
         };
-        let g = self.inner.adjoint_gradient(p)?;
+        let jtj = ne.jtj.clone();
+        drop(last);
+        let (_, g) = self.cost_and_gradient(p)?;
         let next = 0.5 * g.dot(&chol.solve(&g));
         let mut chord = self.chord.lock().expect("chord");
-        let contracting = chord.last().is_none_or(|prev| next < 0.25 * prev);
-        if !(next >= self.abs_tol && contracting) {
-            return Ok(None);
+        if next < self.abs_tol {
+            return Ok(Assembly::Settle);
+        }
+        if chord.last().is_some_and(|prev| next >= 0.25 * *prev) {
+            return Ok(Assembly::Refresh);
         }
         chord.push(next);
-        Ok(Some(NormalEquations {
-            jtj: ne.jtj.clone(),
+        Ok(Assembly::Chord(NormalEquations {
+            jtj,
             jtr: g,
             cost: c_new,
         }))
@@ -1084,12 +1173,13 @@ impl CostFunction for FisherTracked<'_> {
         if let Some(c) = self.cached_cost(p) {
             return Ok(c);
         }
-        let c = self.inner.cost_of(p)?;
-        let mut costs = self.costs.lock().expect("cost cache");
-        if costs.len() >= 8 {
-            costs.remove(0);
+        if self.fuse.load(std::sync::atomic::Ordering::Relaxed) {
+            let (c, g) = self.inner.cost_and_gradient(p)?;
+            self.remember(p, c, Some(g));
+            return Ok(c);
         }
-        costs.push((p.clone(), c));
+        let c = self.inner.cost_of(p)?;
+        self.remember(p, c, None);
         Ok(c)
     }
 }
@@ -1098,16 +1188,36 @@ impl Jacobian for FisherTracked<'_> {
     type Param = DVector<f64>;
     type Jacobian = NormalEquations;
     fn jacobian(&self, p: &DVector<f64>) -> Result<NormalEquations, ArgminError> {
-        let ne = match self.try_chord(p)? {
-            Some(ne) => {
-                self.chord_steps
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        use std::sync::atomic::Ordering::Relaxed;
+        let next = self.try_chord(p)?;
+        let coarse = self
+            .coarse
+            .filter(|_| !self.fine.load(Relaxed))
+            .filter(|_| self.coarse_assemblies.load(Relaxed) < COARSE_MAX_REFRESH);
+        let ne = match (next, coarse) {
+            (Assembly::Chord(ne), _) => {
+                self.chord_steps.fetch_add(1, Relaxed);
+                self.fuse.store(true, Relaxed);
                 ne
             }
-            None => {
+            (Assembly::Refresh, Some(coarse)) => {
+                self.chord.lock().expect("chord").clear();
+                let (cost, jtr) = self.cost_and_gradient(p)?;
+                let jtj = coarse.normal_equations(p, false)?.jtj;
+                self.coarse_assemblies.fetch_add(1, Relaxed);
+                self.fuse.store(true, Relaxed);
+                NormalEquations { jtj, jtr, cost }
+            }
+            (next, _) => {
                 self.chord.lock().expect("chord").clear();
                 let (ne, fisher) = self.inner.normal_equations_and_fisher(p)?;
                 *self.last.lock().expect("fisher lock") = Some((p.clone(), fisher));
+                self.fine.store(true, Relaxed);
+                // After a settling assembly LM's step usually ends the fit: no gradient then.
+                self.fuse.store(
+                    matches!(next, Assembly::Refresh) && self.abs_tol > 0.0,
+                    Relaxed,
+                );
                 ne
             }
         };
@@ -1217,7 +1327,6 @@ fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
     drop
 }
 
-/// Fit a prepared stack. `progress(iteration, cost)` is called after every iteration.
 /// The fit's starting point: coarse system parameters, the frames in use (and those excluded,
 /// with the reason) and the parameter scales.
 pub struct Start {
@@ -1225,6 +1334,9 @@ pub struct Start {
     pub active: Vec<usize>,
     pub excluded: Vec<(String, String)>,
     sys_scale: Vec<f64>,
+    /// The cost of the active frames at the start (the problem's `p = 0`), from the sampling
+    /// guard's forward passes, when known.
+    cost0: Option<f64>,
 }
 
 /// Compute the starting point of a fit (see the module docs, step 2).
@@ -1267,18 +1379,30 @@ pub fn start_at(
     // Exclude frames the sampling cannot represent at the start.
     let mut active = Vec::new();
     let mut excluded = Vec::new();
-    let guards: Vec<Result<(), ModelError>> = stack
+    // Each frame's cost there too, as `StackProblem::cost_of` sums it at `p = 0`.
+    let guards: Vec<Result<f64, ModelError>> = stack
         .frames
         .par_iter()
         .map_init(Default::default, |ws, f| {
             let s = stack.sources0[f.source];
             let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
-            model.forward(&sys0, &f.frame, centre, ws).map(|_| ())
+            let psf = model.forward(&sys0, &f.frame, centre, ws)?;
+            Ok(psf
+                .iter()
+                .map(|p| f.flux0 * p + f.background0)
+                .zip(&f.counts)
+                .zip(&f.weights)
+                .map(|((m, d), w)| 0.5 * w * (m - d).powi(2))
+                .sum())
         })
         .collect();
+    let mut cost0 = 0.0;
     for (i, (f, g)) in stack.frames.iter().zip(guards).enumerate() {
         match g {
-            Ok(()) => active.push(i),
+            Ok(c) => {
+                active.push(i);
+                cost0 += c;
+            }
             Err(e @ ModelError::Aliasing { .. }) => excluded.push((f.file.clone(), e.to_string())),
             Err(e) => return Err(e.into()),
         }
@@ -1297,6 +1421,7 @@ pub fn start_at(
         active,
         excluded,
         sys_scale,
+        cost0: Some(cost0),
     })
 }
 
@@ -1367,10 +1492,38 @@ pub fn stack_problem_at_start(
     )
 }
 
+/// Fit a prepared stack (module docs). `progress(iteration, cost)` is called after every
+/// iteration.
+///
+/// Errors: too few frames the sampling can model, a Fisher information that is singular at the
+/// optimum ([`FitError::NotIdentifiable`]), a solver failure.
 pub fn fit_stack(
     stack: PreparedStack,
     opts: &FitOptions,
     progress: Progress,
+) -> Result<FitResult, FitError> {
+    fit_stack_with(stack, opts, progress, true)
+}
+
+/// The slow twin of [`fit_stack`] for tests and timing: Levenberg-Marquardt without chord steps
+/// and without coarse matrices (`FisherTracked`), a full Jacobian of the fit's model at every
+/// accepted point. Other solvers run as in [`fit_stack`].
+///
+/// Errors: as [`fit_stack`].
+pub fn fit_stack_reference(
+    stack: PreparedStack,
+    opts: &FitOptions,
+    progress: Progress,
+) -> Result<FitResult, FitError> {
+    fit_stack_with(stack, opts, progress, false)
+}
+
+/// [`fit_stack`] (`shortcuts`) or [`fit_stack_reference`].
+fn fit_stack_with(
+    stack: PreparedStack,
+    opts: &FitOptions,
+    progress: Progress,
+    shortcuts: bool,
 ) -> Result<FitResult, FitError> {
     let t0 = std::time::Instant::now();
     let optics = stack.manifest.optics_config();
@@ -1393,7 +1546,21 @@ pub fn fit_stack(
     let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
     let build = |free: Vec<usize>| build_problem(&stack, opts, &st, free);
     let all: Vec<usize> = (0..n_sys_all).collect();
-    let probe = build(all.clone())?;
+    // Levenberg-Marquardt at a sampling finer than the Nyquist rate takes its matrices before the
+    // settling step from the Nyquist-rate model (`FisherTracked`), the identifiability probe's too.
+    let coarse_opts = (shortcuts
+        && opts.solver == SolverKind::LevenbergMarquardt
+        && opts.fft_factor > 2)
+        .then(|| FitOptions {
+            fft_factor: 2,
+            ..opts.clone()
+        });
+    let probe = build_problem(
+        &stack,
+        coarse_opts.as_ref().unwrap_or(opts),
+        &st,
+        all.clone(),
+    )?;
     let p0 = DVector::zeros(probe.n_params());
     let ne0 = probe.normal_equations(&p0, false)?;
     let dropped = unidentifiable(&ne0, n_sys_all);
@@ -1406,6 +1573,7 @@ pub fn fit_stack(
     let last_fisher = std::sync::Arc::new(std::sync::Mutex::new(None));
     // Set by Levenberg-Marquardt: chord steps taken, the cost at its optimum.
     let mut chord_steps = 0usize;
+    let mut coarse_assemblies = 0usize;
     let mut final_cost = None;
     let (p, iterations, termination) = match opts.solver {
         SolverKind::NloptBobyqa => {
@@ -1441,19 +1609,44 @@ pub fn fit_stack(
                 .copied()
                 .chain(n_sys_all..probe.n_params())
                 .collect();
-            let ne_start = NormalEquations {
+            let mut ne_start = NormalEquations {
                 jtj: ne0.jtj.select_rows(&keep).select_columns(&keep),
                 jtr: ne0.jtr.select_rows(&keep),
                 cost: ne0.cost,
             };
+            // A coarse probe gives the matrix and the first gradient (far from the optimum the
+            // models' gradients agree closely); LM's costs are the fit's model's, the start's
+            // from the sampling guard's forward passes.
+            let coarse = match &coarse_opts {
+                Some(co) => {
+                    ne_start.cost = match st.cost0 {
+                        Some(c) => c,
+                        None => problem.cost_of(&p0)?,
+                    };
+                    coarse_assemblies = 1;
+                    Some(build_problem(&stack, co, &st, free.clone())?)
+                }
+                None => None,
+            };
             let lm = LevenbergMarquardt::default();
-            // With chord steps first; if they end where the Fisher information is singular
-            // (seen on a 3x3-frame stack: cp1_radius_m driven to where it has no effect),
-            // plain LM again from the start.
+            // With chord steps (and coarse matrices) first; if they end where the Fisher
+            // information is singular (seen on a 3x3-frame stack: cp1_radius_m driven to where
+            // it has no effect), plain LM again from the start, on the fit's model only.
             let mut out = None;
             for chords in [true, false] {
+                if chords && !shortcuts {
+                    continue;
+                }
                 let tol = if chords { lm.abs_tol } else { 0.0 };
-                let tracked = FisherTracked::new(&problem, (p0.clone(), ne_start.clone()), tol);
+                if !chords && coarse.is_some() {
+                    ne_start = problem.normal_equations(&p0, false)?;
+                }
+                let tracked = FisherTracked::new(
+                    &problem,
+                    coarse.as_ref(),
+                    (p0.clone(), ne_start.clone()),
+                    tol,
+                );
                 let res = Executor::new(tracked, lm.clone().with_initial(ne_start.clone()))
                     .configure(|s| s.param(p0.clone()).max_iters(opts.max_iters))
                     .add_observer(
@@ -1467,23 +1660,24 @@ pub fn fit_stack(
                     .problem
                     .as_ref()
                     .expect("the problem is returned");
-                let fisher = tracked.last.lock().expect("fisher lock").take();
                 let (p, it, term) = outcome(&res.state);
-                let singular = match &fisher {
-                    Some((_, f)) => f.clone().try_inverse().is_none(),
-                    None => problem
-                        .normal_equations(&p, true)?
-                        .jtj
-                        .try_inverse()
-                        .is_none(),
+                // The fine model's Fisher information at its last linearisation point, or at
+                // the optimum when LM ended before assembling it.
+                let fisher = match tracked.last.lock().expect("fisher lock").take() {
+                    Some(f) => f,
+                    None => (p.clone(), problem.normal_equations(&p, true)?.jtj),
                 };
+                let singular = fisher.1.clone().try_inverse().is_none();
                 chord_steps = tracked
                     .chord_steps
                     .load(std::sync::atomic::Ordering::Relaxed);
+                coarse_assemblies += tracked
+                    .coarse_assemblies
+                    .load(std::sync::atomic::Ordering::Relaxed);
                 final_cost = tracked.cached_cost(&p);
-                *last_fisher.lock().expect("fisher lock") = fisher;
+                *last_fisher.lock().expect("fisher lock") = Some(fisher);
                 out = Some((p, it, term));
-                if !(chords && singular && chord_steps > 0) {
+                if !(chords && singular && (chord_steps > 0 || coarse.is_some())) {
                     break;
                 }
             }
@@ -1656,6 +1850,7 @@ pub fn fit_stack(
             "global_start_evaluations": global_evals,
             "iterations": iterations,
             "chord_steps": chord_steps,
+            "coarse_assemblies": coarse_assemblies,
             "termination": termination,
             "chi2_per_dof": chi2_dof,
             "dof": dof,
