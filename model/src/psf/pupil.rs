@@ -122,7 +122,18 @@ pub struct PupilPsf {
     runs: Vec<(usize, Vec<[usize; 3]>)>,
     /// The length-`fft_n` forward transform of the Jacobian's fused pass.
     jfft: JacFft,
+    /// The quadratic monomials `u, v, u^2, u v, v^2` of the normalised pupil coordinates
+    /// `(u, v) = (x, y) / R_stop` on the support, `mono[m * support.len() + k]`: every Jacobian
+    /// column whose phase derivative is a quadratic polynomial is a combination of their
+    /// columns ([`PupilPsf::quadratic_columns`]).
+    mono: Vec<f64>,
+    /// Per Zernike term, its coefficients on `mono` when it is a quadratic polynomial (the
+    /// constant dropped: a constant phase does not change the intensity).
+    zquad: Vec<Option<[f64; 5]>>,
 }
+
+/// Monomials combined into the Jacobian's quadratic columns ([`PupilPsf::quadratic_columns`]).
+const N_MONO: usize = 5;
 
 /// A planned forward FFT of length `fft_n` (for [`PupilPsf::psf_jacobian_into`]).
 struct JacFft {
@@ -186,6 +197,8 @@ struct JacScratch {
     di: Vec<f64>,
     tmp: Vec<f64>,
     acc: Vec<f64>,
+    /// The monomials' columns of one band (`N_MONO x rows x cols`).
+    mono: Vec<f64>,
 }
 
 /// Intermediates of a forward pass, for inspection (the "trace mode").
@@ -287,6 +300,44 @@ impl PupilPsf {
                 basis.push(z.eval(xs[i] / r2, ys[i] / r2));
             }
         }
+        let mono: Vec<f64> = {
+            let (u, v): (Vec<f64>, Vec<f64>) =
+                support.iter().map(|&i| (xs[i] / r2, ys[i] / r2)).unzip();
+            let mut m = Vec::with_capacity(N_MONO * support.len());
+            m.extend_from_slice(&u);
+            m.extend_from_slice(&v);
+            m.extend(u.iter().map(|u| u * u));
+            m.extend(u.iter().zip(&v).map(|(u, v)| u * v));
+            m.extend(v.iter().map(|v| v * v));
+            m
+        };
+        let ns = support.len();
+        let zquad = zern
+            .iter()
+            .enumerate()
+            .map(|(j, z)| {
+                if z.n > 2 {
+                    return None;
+                }
+                // Exact for a quadratic from five points and the centre, then checked on the
+                // support.
+                let h = 0.5;
+                let c = z.eval(0.0, 0.0);
+                let (fp, fm) = (z.eval(h, 0.0), z.eval(-h, 0.0));
+                let (gp, gm) = (z.eval(0.0, h), z.eval(0.0, -h));
+                let au = (fp - fm) / (2.0 * h);
+                let auu = (fp + fm - 2.0 * c) / (2.0 * h * h);
+                let av = (gp - gm) / (2.0 * h);
+                let avv = (gp + gm - 2.0 * c) / (2.0 * h * h);
+                let auv = (z.eval(h, h) - c - (au + av) * h - (auu + avv) * h * h) / (h * h);
+                let a = [au, av, auu, auv, avv];
+                let exact = (0..ns).all(|k| {
+                    let q: f64 = (0..N_MONO).map(|m| a[m] * mono[m * ns + k]).sum::<f64>() + c;
+                    (q - basis[j * ns + k]).abs() <= 1e-13
+                });
+                exact.then_some(a)
+            })
+            .collect();
         let s0: f64 = a_stop.iter().map(|a| a * a).sum();
         let norm = 1.0 / ((sampling.fft_n * sampling.fft_n) as f64 * s0);
         let mut bands = Vec::new();
@@ -348,6 +399,8 @@ impl PupilPsf {
         Ok(Self {
             runs,
             jfft,
+            mono,
+            zquad,
             optics,
             sampling,
             noll: noll.to_vec(),
@@ -768,7 +821,34 @@ impl PupilPsf {
                     js.field_t[c * nr + r] = st.field[r * nc + c];
                 }
             }
+            // The quadratic columns: combinations of the monomials' columns.
+            let quad = self.quadratic_columns(&g, sys);
+            let mut mono = std::mem::take(&mut js.mono);
+            mono.clear();
+            mono.resize(N_MONO * npx, 0.0);
+            for (mi, out) in mono.chunks_exact_mut(npx).enumerate() {
+                let md = &self.mono[mi * ns..(mi + 1) * ns];
+                for (k, d) in js.dp.iter_mut().enumerate() {
+                    let f = g.k_phase * md[k];
+                    *d = Complex64::new(-st.im[k] * f, st.re[k] * f);
+                }
+                self.jac_column(b, js, out);
+            }
+            for (col, a) in &quad {
+                let out = &mut jac[col * npx..(col + 1) * npx];
+                for (px, o) in out.iter_mut().enumerate() {
+                    let mut v = 0.0;
+                    for (m, am) in a.iter().enumerate() {
+                        v += am * mono[m * npx + px];
+                    }
+                    *o += v;
+                }
+            }
+            js.mono = mono;
             for col in 0..ncol {
+                if quad.iter().any(|(c, _)| *c == col) {
+                    continue;
+                }
                 if col == 4 {
                     // CP1 radius: only the soft edge moves the amplitude.
                     js.dp.fill(Complex64::default());
@@ -788,6 +868,59 @@ impl PupilPsf {
             }
         }
         Ok(psf)
+    }
+
+    /// The Jacobian columns whose `dW / d theta` ([`PupilPsf::jac_dw`]) is a quadratic
+    /// polynomial in the pupil coordinates: C0, the focus offset and gain, the plate rotation, the
+    /// source centre and the Zernike terms of radial order up to 2; each with its coefficients
+    /// on `u, v, u^2, u v, v^2` (`(u, v) = (x, y) / R_stop`, the constant dropped: it does not
+    /// change the intensity). Tested against `jac_dw` sample by sample.
+    fn quadratic_columns(&self, g: &FrameGeom, sys: &SystemParams) -> Vec<(usize, [f64; 5])> {
+        let o = &self.optics;
+        let kappa = o.defocus_scale();
+        let ncol = self.n_jacobian_columns();
+        let c0 = sys.c0_m2;
+        let k3 = -(3.0 / c0);
+        let a_half = 0.5 * (g.spx - g.spy);
+        let c2 = g.ct * g.ct - g.st * g.st;
+        let s2 = 2.0 * g.st * g.ct;
+        let lxr = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st);
+        let lyr = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct);
+        let r = o.stop_radius_m;
+        // [x, y, x^2, x y, y^2] in metres, then scaled to (u, v).
+        let norm = |a: [f64; 5]| [a[0] * r, a[1] * r, a[2] * r * r, a[3] * r * r, a[4] * r * r];
+        let mut out = Vec::with_capacity(8);
+        let q = k3 * a_half / c0;
+        out.push((
+            0,
+            norm([-lxr / c0, -lyr / c0, -q * c2, -2.0 * q * s2, q * c2]),
+        ));
+        out.push((1, norm([0.0, kappa * g.s, -0.5 * kappa, 0.0, -0.5 * kappa])));
+        let gk = -0.5 * kappa * g.ramp_gain_factor;
+        out.push((2, norm([0.0, 0.0, gk, 0.0, gk])));
+        let f = 3.0 / c0;
+        let h = 0.5 * (g.spx + g.spy);
+        let ax = -2.0 * g.spx * g.spy + g.spy * g.spy; // coefficient of x'
+        let ay = -g.spx * g.spx + 2.0 * g.spx * g.spy; // coefficient of y'
+        out.push((
+            3,
+            norm([
+                f * (ax * g.ct - ay * g.st),
+                f * (ax * g.st + ay * g.ct),
+                f * (h * c2 - 2.0 * a_half * s2),
+                f * (2.0 * h * s2 + 4.0 * a_half * c2),
+                f * (-h * c2 + 2.0 * a_half * s2),
+            ]),
+        ));
+        for (j, zq) in self.zquad.iter().enumerate() {
+            if let Some(a) = zq {
+                out.push((5 + j, a.map(|v| v * o.wavelength_m)));
+            }
+        }
+        let t = o.camera_pitch_m / o.relay_focal_m;
+        out.push((ncol - 2, norm([t, 0.0, 0.0, 0.0, 0.0])));
+        out.push((ncol - 1, norm([0.0, t, 0.0, 0.0, 0.0])));
+        out
     }
 
     /// `dW / d theta` (metres per unit) of Jacobian column `col` (not the CP1 radius) on the
@@ -891,11 +1024,16 @@ impl PupilPsf {
         let col_runs = bin_runs(b.col_bins[0], nc, m);
         for chunk in self.runs.chunks(B) {
             let lines = &mut js.lines[..chunk.len() * m];
-            lines.fill(zero);
             for (l, (_, row)) in chunk.iter().enumerate() {
+                // The runs, and zeros around them (the support's runs are in column order).
+                let line = &mut lines[l * m..(l + 1) * m];
+                let mut end = 0;
                 for &[k0, len, ix0] in row {
-                    lines[l * m + ix0..l * m + ix0 + len].copy_from_slice(&js.dp[k0..k0 + len]);
+                    line[end..ix0].fill(zero);
+                    line[ix0..ix0 + len].copy_from_slice(&js.dp[k0..k0 + len]);
+                    end = ix0 + len;
                 }
+                line[end..].fill(zero);
             }
             self.jfft.fft.process_with_scratch(lines, &mut js.fft);
             for (l, (iy, _)) in chunk.iter().enumerate() {
@@ -907,8 +1045,8 @@ impl PupilPsf {
             }
         }
         // Column transforms (B per call); the intensity derivative of the B fine columns
-        // (`di[l * nr + r]`) and their integration over pixel rows into the transposed window
-        // `tmp[c * rows + r]`.
+        // (interleaved, `di[r * B + l]`) and their integration over pixel rows into the
+        // transposed window `tmp[c * rows + r]`.
         let row_runs = bin_runs(b.row_bins[0], nr, m);
         js.di.resize(nr * B, 0.0);
         js.tmp.resize(nc * rows, 0.0);
@@ -929,11 +1067,11 @@ impl PupilPsf {
             for l in 0..nb {
                 let line = &lines[l * m..(l + 1) * m];
                 let e = &js.field_t[(c0 + l) * nr..(c0 + l + 1) * nr];
-                let di = &mut js.di[l * nr..(l + 1) * nr];
                 let mut r = 0;
                 for &(k, len) in &row_runs {
-                    for ((o, e), d) in di[r..r + len]
+                    for ((o, e), d) in js.di[r * B + l..]
                         .iter_mut()
+                        .step_by(B)
                         .zip(&e[r..r + len])
                         .zip(&line[k..k + len])
                     {
@@ -944,9 +1082,10 @@ impl PupilPsf {
             }
             for (r, (k0, w)) in b.jrow_taps.iter().enumerate() {
                 let mut acc = [0.0f64; B];
-                for (i, wi) in w.iter().enumerate() {
+                let di = &js.di[k0 * B..(k0 + w.len()) * B];
+                for (wi, d) in w.iter().zip(di.chunks_exact(B)) {
                     for l in 0..B {
-                        acc[l] += wi * js.di[l * nr + k0 + i];
+                        acc[l] += wi * d[l];
                     }
                 }
                 for l in 0..nb {
@@ -1350,6 +1489,53 @@ pub fn split_lohmann_power_d(optics: &OpticsConfig, ramp_cycles_per_px: f64) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The quadratic columns' monomial coefficients against `jac_dw`, sample by sample on the
+    /// support (up to a constant, which does not change the intensity), for both ramp signs,
+    /// a rotated plate and two wavelengths.
+    #[test]
+    fn quadratic_columns_reproduce_the_phase_derivatives() {
+        let o = OpticsConfig::prototype();
+        let noll = [2, 3, 4, 5, 6, 7, 8, 11];
+        let spectrum = Spectrum::new(vec![500e-9, 560e-9], vec![1.0, 2.0]).unwrap();
+        let m = PupilPsf::new(o, SamplingSpec::new(48, 24), spectrum, &noll).unwrap();
+        let mut sys = SystemParams::nominal(&o, 2.0, noll.len());
+        sys.plate_rotation_rad = 0.04;
+        let ns = m.support.len();
+        let mut dw = vec![0.0; ns];
+        let mut n_quad = 0;
+        for ramp in [-0.06, 0.0, 0.05] {
+            let frame = Frame {
+                object_d: 2.15 + sys.focus_gain_d_per_cpx * ramp,
+                ramp_cycles_per_px: ramp,
+                view: View::Full,
+            };
+            for b in &m.bands {
+                let g = m.geom(&sys, &frame, [10.3, 12.8], b);
+                let quad = m.quadratic_columns(&g, &sys);
+                // Every column but the CP1 radius and the Zernike terms of order 3 (7, 8, 11).
+                assert_eq!(quad.len(), m.n_jacobian_columns() - 4);
+                for (col, a) in &quad {
+                    m.jac_dw(*col, &g, &sys, &mut dw);
+                    let scale = dw.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                    let resid: Vec<f64> = (0..ns)
+                        .map(|k| {
+                            (0..N_MONO).map(|i| a[i] * m.mono[i * ns + k]).sum::<f64>() - dw[k]
+                        })
+                        .collect();
+                    let err = resid
+                        .iter()
+                        .fold(0.0f64, |s, r| s.max((r - resid[0]).abs()));
+                    assert!(
+                        err <= 1e-12 * scale.max(1e-300),
+                        "column {col}, ramp {ramp}: {err} of {scale}"
+                    );
+                    n_quad += 1;
+                }
+            }
+        }
+        assert!(n_quad > 0);
+    }
 
     /// The fused Jacobian pass against its slow twin (general pruned DFT on the full grid, general
     /// pixel integration), column by column, for a full and a half-pupil view, one and two bands,
