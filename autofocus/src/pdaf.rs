@@ -184,6 +184,9 @@ pub mod flags {
     pub const BEYOND_LINEAR: u8 = 4;
     /// The update reversed the previous one without shrinking: step halved.
     pub const OSCILLATING: u8 = 8;
+    /// Unconfident alone; the estimate is its coarse parent region's
+    /// ([`super::PdafParams::coarse_fallback`]).
+    pub const COARSE: u8 = 16;
 }
 
 /// Loop settings.
@@ -226,6 +229,14 @@ pub struct PdafParams {
     /// Planar surface: neighbours farther than this from the fitted plane are left out (another
     /// surface, across a depth edge), dioptres.
     pub surface_tolerance_d: f64,
+    /// Coarse fallback: a region below the confidence threshold takes the estimate of the
+    /// coarse region (the first capture's `n_segments / 4` superpixels, kept as parents)
+    /// holding most of its pixels, measured at half resolution on the same capture, when that
+    /// one is confident (flag [`flags::COARSE`]); only the rest are filled from neighbours.
+    /// Measured on a 0.8 | 3.1 D step edge from 4 D: without it the far half, 1.9 D out of
+    /// focus after the first step, is unconfident at full count and is filled from the near
+    /// half's 3.1 D, where it stays (README, PDAF).
+    pub coarse_fallback: bool,
 }
 
 /// How the focus varies inside a region ([`PdafParams::surface`]).
@@ -268,6 +279,7 @@ impl Default for PdafParams {
             coarse_first: true,
             surface: FocalSurface::Planar,
             surface_tolerance_d: 0.1,
+            coarse_fallback: true,
         }
     }
 }
@@ -359,6 +371,9 @@ pub struct PdafLoop {
     /// Kept regions, the superpixel count they came from, and their geometry.
     regions: Option<(Arc<Segmentation>, usize, Arc<RegionGeometry>)>,
     segmentations: usize,
+    /// Coarse parent regions at half resolution, and the child-to-parent map of the last
+    /// regions they served (keyed by those regions).
+    parents: Option<Parents>,
     last_regions: Option<Arc<Segmentation>>,
     tried: Vec<f64>,
     start_d: f64,
@@ -427,6 +442,7 @@ impl PdafLoop {
             pattern: None,
             regions: None,
             segmentations: 0,
+            parents: None,
             last_regions: None,
             tried: Vec::new(),
             start_d: start,
@@ -467,6 +483,7 @@ impl PdafLoop {
     pub fn reset_regions(&mut self) {
         self.regions = None;
         self.segmentations = 0;
+        self.parents = None;
     }
 
     /// Capture with the current focus map, then [`PdafLoop::update`].
@@ -553,9 +570,23 @@ impl PdafLoop {
             let geo = Arc::new(RegionGeometry::of(&seg));
             if !(first && p.coarse_first) {
                 self.regions = Some((seg.clone(), n_super, geo.clone()));
+            } else if p.coarse_fallback {
+                self.parents = Some(Parents::of(&seg));
             }
             (seg, geo, est, n_super, t1, t2)
         };
+        // Unconfident regions: their coarse parents' estimates on the same capture.
+        let unconfident_px: usize = est
+            .iter()
+            .filter(|e| e.confidence < p.confidence_threshold)
+            .map(|e| e.n_px)
+            .sum();
+        let fallback =
+            if p.coarse_fallback && unconfident_px as f64 >= COARSE_MIN_SHARE * (w * h) as f64 {
+                self.coarse_estimates(&seg, left, right, &cap.image, &dp)?
+            } else {
+                None
+            };
         let t3 = Instant::now();
         // Few confident regions (far from focus, the texture blurred away at region scale):
         // the whole image as one region still carries the sign and a step for the rest.
@@ -593,7 +624,7 @@ impl PdafLoop {
         if let Some(f) = uniform {
             self.tried.push(f);
         }
-        let mut out = self.apply(&seg, &geo, &est, &mut global, &cap.image)?;
+        let mut out = self.apply(&seg, &geo, &est, fallback.as_ref(), &mut global, &cap.image)?;
         let mut probed = false;
         if out.3 == 0.0 {
             // Nothing measurable: probe the next untried uniform focus (the centre of the
@@ -614,6 +645,7 @@ impl PdafLoop {
             self.prev_update.iter_mut().for_each(|v| *v = 0.0);
             self.regions = None;
             self.segmentations = 0;
+            self.parents = None;
             if probe.is_some() {
                 probed = true;
                 out.2 = (target - old).abs();
@@ -660,6 +692,60 @@ impl PdafLoop {
         })
     }
 
+    /// The parents' estimates for `seg`'s regions at reduced resolution (`None` without parents,
+    /// or when `seg` is the parents' own segmentation). Parents are segmented from `image`
+    /// (`n_segments / 4`) when the loop has none.
+    fn coarse_estimates(
+        &mut self,
+        seg: &Arc<Segmentation>,
+        left: &GreyImage,
+        right: &GreyImage,
+        image: &GreyImage,
+        dp: &DisparityParams,
+    ) -> Result<Option<Fallback>> {
+        if self.parents.is_none() {
+            let rp = RegionParams {
+                n_segments: (self.params.regions.n_segments / 4).max(4),
+                ..self.params.regions
+            };
+            self.parents = Some(Parents::of(&regions::superpixels(image, &rp)));
+        }
+        let par = self.parents.as_mut().expect("parents set above");
+        if par.full_labels_eq(seg) {
+            return Ok(None);
+        }
+        let parent_of = par.map_for(seg);
+        let f = par.factor;
+        let (lh, rh) = (
+            regions::downsample_mean(left, f),
+            regions::downsample_mean(right, f),
+        );
+        if lh.size() != (par.small.width, par.small.height) || lh.width < 8 || lh.height < 8 {
+            return Ok(None);
+        }
+        // Reduced pixels: the range, the noise (a mean of f^2) and the confidence's reference
+        // precision all scale by 1/f, so the confidence reads full-resolution pixels.
+        let k = 1.0 / f as f64;
+        let dph = DisparityParams {
+            max_disparity_px: (dp.max_disparity_px / f).max(1),
+            noise_sigma: dp.noise_sigma.map(|s| k * s),
+            sigma_floor: k * dp.sigma_floor,
+            sigma_ref_px: k * dp.sigma_ref_px,
+            ..*dp
+        };
+        let est = self
+            .estimator
+            .estimate(&lh, &rh, &par.small, &dph)?
+            .into_iter()
+            .map(|e| RegionDisparity {
+                disparity_px: f as f64 * e.disparity_px,
+                sigma_px: f as f64 * e.sigma_px,
+                ..e
+            })
+            .collect();
+        Ok(Some(Fallback { parent_of, est }))
+    }
+
     /// Region estimates -> new focus map. Returns (confidence, flags, rms update, confident
     /// share). The per-pixel passes run over row blocks in parallel.
     fn apply(
@@ -667,6 +753,7 @@ impl PdafLoop {
         seg: &Segmentation,
         geo: &RegionGeometry,
         est: &[RegionDisparity],
+        fallback: Option<&Fallback>,
         global: &mut dyn FnMut() -> Result<Option<RegionDisparity>>,
         image: &GreyImage,
     ) -> Result<(GreyImage, Vec<u8>, f64, f64)> {
@@ -708,17 +795,41 @@ impl PdafLoop {
         let mut fl = vec![0u8; n];
         let mut conf = vec![0.0f64; n];
         let mut newf = vec![0.0f64; n];
-        let mut cur = vec![0.0f64; n];
+        let cur: Vec<f64> = (0..n).map(|r| sum_f[r] / cnt[r].max(1) as f64).collect();
+        // A parent's focus: the pixel-weighted mean over the regions mapped to it.
+        let parent_focus: Vec<f64> = fallback.map_or_else(Vec::new, |fb| {
+            let mut sf = vec![0.0f64; fb.est.len()];
+            let mut sc = vec![0usize; fb.est.len()];
+            for r in 0..n {
+                let q = fb.parent_of[r] as usize;
+                sf[q] += sum_f[r];
+                sc[q] += cnt[r];
+            }
+            sf.iter()
+                .zip(&sc)
+                .map(|(f, &c)| f / c.max(1) as f64)
+                .collect()
+        });
         for r in 0..n {
             let c = cnt[r].max(1) as f64;
-            let f_r = sum_f[r] / c;
-            cur[r] = f_r;
-            let e = &est[r];
+            let mut f_r = cur[r];
+            let mut e = &est[r];
             let mut cf = e.confidence;
             let sat_share = sat[r] as f64 / c;
             if sat_share > p.saturated_fraction {
                 fl[r] |= flags::SATURATED;
                 cf *= (1.0 - sat_share).powi(2);
+            }
+            if let (true, Some(fb)) = (cf < p.confidence_threshold, fallback) {
+                let q = fb.parent_of[r] as usize;
+                let gq = self.gain.px_per_d_at_focus(parent_focus[q]);
+                let big = gq > 0.0 && (fb.est[q].disparity_px / gq).abs() >= COARSE_MIN_STEP_D;
+                if fb.est[q].confidence >= p.confidence_threshold && big {
+                    // The parent's disparity measures its defocus from its own mean focus.
+                    e = &fb.est[q];
+                    f_r = parent_focus[q];
+                    fl[r] |= flags::COARSE;
+                }
             }
             let g = self.gain.px_per_d_at_focus(f_r);
             let mut delta = if g > 0.0 { e.disparity_px / g } else { 0.0 };
@@ -734,7 +845,7 @@ impl PdafLoop {
                 fl[r] |= flags::OSCILLATING;
                 delta *= 0.5;
             }
-            if cf < p.confidence_threshold {
+            if cf < p.confidence_threshold && fl[r] & flags::COARSE == 0 {
                 fl[r] |= flags::LOW_TEXTURE;
             }
             conf[r] = cf;
@@ -755,9 +866,18 @@ impl PdafLoop {
             .map(|r| newf[r])
             .collect();
         confident.sort_by(|a, b| a.total_cmp(b));
-        let mut moved_globally = vec![false; n];
+        // Coarse-fallback regions keep their parent's step; they neither fill nor tilt others
+        // (their estimate spans more than themselves).
+        let mut moved_globally: Vec<bool> = (0..n).map(|r| fl[r] & flags::COARSE != 0).collect();
+        for r in 0..n {
+            if moved_globally[r] {
+                filled[r] = newf[r];
+            }
+        }
         let orphan: Vec<bool> = (0..n)
-            .map(|r| !(conf[r] >= p.confidence_threshold || filled[r] != newf[r]))
+            .map(|r| {
+                !(conf[r] >= p.confidence_threshold || filled[r] != newf[r] || moved_globally[r])
+            })
             .collect();
         let global = if orphan.contains(&true) {
             global()?
@@ -892,6 +1012,82 @@ impl PdafLoop {
     }
 }
 
+/// Coarse parent regions ([`PdafParams::coarse_fallback`]).
+struct Parents {
+    /// Full-resolution labels.
+    full: Arc<Segmentation>,
+    /// Block size of the coarse estimate: 2, doubled while the reduced image stays at least
+    /// 256 px wide (4 at 1224 px: the parents' texture is coarse by construction).
+    factor: usize,
+    /// The labels at `1 / factor` resolution (each block's top-left pixel's).
+    small: Segmentation,
+    /// Child regions the last map was made for, and the map.
+    map: Option<(Arc<Segmentation>, Arc<Vec<u32>>)>,
+}
+
+impl Parents {
+    fn of(seg: &Segmentation) -> Self {
+        let mut f = 2;
+        while seg.width / (2 * f) >= 256 {
+            f *= 2;
+        }
+        let (w2, h2) = (seg.width / f, seg.height / f);
+        let labels = (0..w2 * h2)
+            .map(|i| seg.labels[f * (i / w2) * seg.width + f * (i % w2)])
+            .collect();
+        Self {
+            full: Arc::new(seg.clone()),
+            factor: f,
+            small: Segmentation {
+                width: w2,
+                height: h2,
+                labels,
+                n_labels: seg.n_labels,
+            },
+            map: None,
+        }
+    }
+
+    fn full_labels_eq(&self, seg: &Segmentation) -> bool {
+        self.full.n_labels == seg.n_labels && self.full.labels == seg.labels
+    }
+
+    /// Child region -> the parent holding most of its pixels (cached per child segmentation).
+    fn map_for(&mut self, seg: &Arc<Segmentation>) -> Arc<Vec<u32>> {
+        if let Some((s, m)) = &self.map {
+            if Arc::ptr_eq(s, seg) {
+                return m.clone();
+            }
+        }
+        let np = self.full.n_labels;
+        let mut overlap = vec![0u32; seg.n_labels * np];
+        for (&c, &q) in seg.labels.iter().zip(&self.full.labels) {
+            overlap[c as usize * np + q as usize] += 1;
+        }
+        let m: Arc<Vec<u32>> = Arc::new(
+            overlap
+                .chunks(np)
+                .map(|row| {
+                    row.iter()
+                        .enumerate()
+                        .max_by_key(|&(_, &k)| k)
+                        .map_or(0, |(q, _)| q as u32)
+                })
+                .collect(),
+        );
+        self.map = Some((seg.clone(), m.clone()));
+        m
+    }
+}
+
+/// The coarse parents' estimates for the current regions.
+struct Fallback {
+    /// Region -> parent.
+    parent_of: Arc<Vec<u32>>,
+    /// Per parent, in full-resolution pixels.
+    est: Vec<RegionDisparity>,
+}
+
 /// Rows per block of the parallel per-pixel passes.
 const ROW_BLOCK: usize = 32;
 
@@ -957,6 +1153,18 @@ impl Plane {
         }
     }
 }
+
+/// Coarse fallback ([`PdafParams::coarse_fallback`]) only for parents at least this far from
+/// focus, dioptres: there the fine region's low confidence is the blur's; nearer focus it is
+/// the region's own lack of texture, and its confident neighbours know better (measured on a
+/// 0.8 | 3.1 D step edge from 2 / 0 / 4 D: 0.43 / 0.71 / 0.67 D with this gate, 0.53 / 0.76 /
+/// 0.75 D without it).
+const COARSE_MIN_STEP_D: f64 = 0.3;
+
+/// Coarse fallback only when the unconfident regions cover at least this share of the image:
+/// a few textureless patches are filled from their neighbours without it (and tracking a
+/// converged scene skips its cost: 2.5-3.3 ms per 1224x1024 frame, measured under load).
+const COARSE_MIN_SHARE: f64 = 0.1;
 
 /// Reversals smaller than this are noise, not oscillation (below the 0.05 D accuracy aim),
 /// dioptres.

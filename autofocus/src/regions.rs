@@ -67,6 +67,34 @@ pub fn downsample_mean(img: &GreyImage, f: usize) -> GreyImage {
     }
     let (w2, h2) = ((img.width / f).max(1), (img.height / f).max(1));
     let norm = 1.0 / (f * f) as f32;
+    if img.width >= f && img.height >= f {
+        // Every block lies inside the image: rows of blocks in parallel, no clamping.
+        use rayon::prelude::*;
+        let w = img.width;
+        let mut out = vec![0.0f32; w2 * h2];
+        out.par_chunks_mut(w2).enumerate().for_each(|(y, row)| {
+            for j in 0..f {
+                let src = &img.data[(y * f + j) * w..(y * f + j) * w + w2 * f];
+                for (o, block) in row.iter_mut().zip(src.chunks_exact(f)) {
+                    *o += block.iter().sum::<f32>();
+                }
+            }
+            row.iter_mut().for_each(|o| *o *= norm);
+        });
+        return GreyImage {
+            width: w2,
+            height: h2,
+            data: out,
+        };
+    }
+    downsample_mean_clamped(img, f)
+}
+
+/// [`downsample_mean`] pixel by pixel with clamped reads (the slow twin; also the path for an
+/// image smaller than one block).
+fn downsample_mean_clamped(img: &GreyImage, f: usize) -> GreyImage {
+    let (w2, h2) = ((img.width / f).max(1), (img.height / f).max(1));
+    let norm = 1.0 / (f * f) as f32;
     GreyImage::from_fn(w2, h2, |x, y| {
         let mut s = 0.0f32;
         for j in 0..f {
@@ -237,6 +265,21 @@ pub fn merged_estimates(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn block_means_match_the_clamped_pixel_loop() {
+        // Odd sizes (a partial last block dropped), factors 2-4, and an image smaller than one
+        // block (the clamped path itself).
+        for (w, h, f) in [(37, 23, 2), (64, 48, 4), (50, 31, 3), (3, 2, 4)] {
+            let img = crate::scenes::texture(w, h, 11);
+            let fast = downsample_mean(&img, f);
+            let slow = downsample_mean_clamped(&img, f);
+            assert_eq!(fast.size(), slow.size());
+            for (a, b) in fast.data.iter().zip(&slow.data) {
+                assert!((a - b).abs() < 1e-6, "{w}x{h} / {f}: {a} vs {b}");
+            }
+        }
+    }
 
     fn est(d: f64, c: f64) -> RegionDisparity {
         RegionDisparity {

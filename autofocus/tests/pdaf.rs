@@ -218,6 +218,44 @@ fn beyond_the_linear_range_the_loop_still_converges() {
 }
 
 #[test]
+fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
+    // A 0.8 | 3.1 D step edge from 4 D: after the first step the far half is ~1.9 D out of
+    // focus, unconfident at the full superpixel count, and without the fallback it is filled
+    // from the near half (3.1 D) and stays there. With it, the far half's coarse parents
+    // measure its defocus and it comes back. Compared away from the edge's halo (x < 64).
+    let run = |coarse_fallback: bool| {
+        let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
+        let mut cam = dual_camera(scene, true);
+        let p = PdafParams {
+            start_focus_d: Some(4.0),
+            tolerance_d: 0.0,
+            coarse_fallback,
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
+        let far: Vec<f64> = (0..192)
+            .flat_map(|y| (0..64).map(move |x| (x, y)))
+            .map(|(x, y)| out.depth_d.get(x, y) as f64)
+            .collect();
+        let rmse = (far.iter().map(|d| (d - 0.8).powi(2)).sum::<f64>() / far.len() as f64).sqrt();
+        let coarse = out
+            .history
+            .iter()
+            .any(|s| s.flag_fraction(flags::COARSE) > 0.0);
+        (rmse, coarse)
+    };
+    let (with, used) = run(true);
+    let (without, unused) = run(false);
+    assert!(used && !unused);
+    assert!(with < 0.1, "far half {with} D off with the fallback");
+    assert!(without > 1.0, "far half {without} D off without it");
+}
+
+#[test]
 fn tilted_plane_converges_from_both_ends_of_the_range() {
     // A 1-3 D slant from 0 D and from 4 D (1-3 D of defocus): within 0.05 D RMS in 4 captures.
     for start in [0.0, 4.0] {

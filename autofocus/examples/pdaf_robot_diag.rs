@@ -1,0 +1,152 @@
+//! Where the PDAF depth error on the robot scene comes from (diagnostic):
+//! `cargo run --release -p svaf-autofocus --example pdaf_robot_diag -- [robot_dir] [start_d] [captures]`.
+//! After each capture: RMSE and mean error by distance from depth edges, by true depth, and by
+//! local texture (standard deviation of the scene texture in a 9x9 window).
+use svaf_autofocus::dual_pixel::DualPixelCamera;
+use svaf_autofocus::geometric_kernel::GeometricKernel;
+use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
+use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
+use svaf_autofocus::{metrics, Camera};
+use svaf_calib::calibration::Calibration;
+use svaf_model::OpticsConfig;
+
+fn main() {
+    let mut a = std::env::args().skip(1);
+    let dir = a
+        .next()
+        .unwrap_or_else(|| "../shared/data/scenes/robot".into());
+    let start: f64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(2.0);
+    let caps: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(4);
+    let scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
+    let optics = OpticsConfig::prototype();
+    let cal = Calibration::nominal(optics, 2.0);
+    let truth = scene.depth_d.clone();
+    let tex = scene.texture.clone();
+    let (w, h) = truth.size();
+    let mut cam = DualPixelCamera::new(
+        scene,
+        GeometricKernel::new(optics),
+        &cal,
+        SimConfig {
+            dual_pixel: true,
+            noise: Some(NoiseModel::default()),
+            seed: 1,
+            ..SimConfig::default()
+        },
+    )
+    .unwrap();
+    let mut p = PdafParams {
+        tolerance_d: 0.0,
+        start_focus_d: Some(start),
+        ..PdafParams::default()
+    };
+    p.regions.n_segments = 600;
+    let mut lp = PdafLoop::new(
+        cam.size(),
+        cam.working_range_d(),
+        DisparityGain::from_calibration(&cal).unwrap(),
+        p,
+    )
+    .unwrap();
+    // Distance classes from depth edges.
+    let masks: Vec<(String, Vec<bool>)> = {
+        let m8 = metrics::away_from_depth_edges(&truth, 0.3, 8);
+        let m16 = metrics::away_from_depth_edges(&truth, 0.3, 16);
+        let m32 = metrics::away_from_depth_edges(&truth, 0.3, 32);
+        let m64 = metrics::away_from_depth_edges(&truth, 0.3, 64);
+        let n = w * h;
+        vec![
+            ("edge <8px".into(), (0..n).map(|i| !m8[i]).collect()),
+            (
+                "edge 8-16".into(),
+                (0..n).map(|i| m8[i] && !m16[i]).collect(),
+            ),
+            (
+                "edge 16-32".into(),
+                (0..n).map(|i| m16[i] && !m32[i]).collect(),
+            ),
+            (
+                "edge 32-64".into(),
+                (0..n).map(|i| m32[i] && !m64[i]).collect(),
+            ),
+            ("edge >64".into(), m64.clone()),
+        ]
+    };
+    let depth_masks: Vec<(String, Vec<bool>)> = (0..4)
+        .map(|k| {
+            (
+                format!("true {k}-{} D", k + 1),
+                truth
+                    .data
+                    .iter()
+                    .map(|&d| d >= k as f32 && (d < (k + 1) as f32 || k == 3))
+                    .collect(),
+            )
+        })
+        .collect();
+    let std9: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0.0f64);
+            for dy in -4..=4i64 {
+                for dx in -4..=4i64 {
+                    let (xx, yy) = (
+                        (x + dx).clamp(0, w as i64 - 1),
+                        (y + dy).clamp(0, h as i64 - 1),
+                    );
+                    let v = tex.get(xx as usize, yy as usize) as f64;
+                    s += v;
+                    s2 += v * v;
+                    n += 1.0;
+                }
+            }
+            ((s2 / n - (s / n).powi(2)).max(0.0).sqrt()) as f32
+        })
+        .collect();
+    let tex_masks: Vec<(String, Vec<bool>)> =
+        [(0.0, 0.005), (0.005, 0.02), (0.02, 0.05), (0.05, 1.0)]
+            .iter()
+            .map(|&(lo, hi)| {
+                (
+                    format!("tex std {lo}-{hi}"),
+                    std9.iter().map(|&s| s >= lo && s < hi).collect(),
+                )
+            })
+            .collect();
+    for _ in 0..caps {
+        let s = lp.step(&mut cam).unwrap();
+        let tot: f64 = s
+            .depth_d
+            .data
+            .iter()
+            .zip(&truth.data)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum();
+        println!(
+            "capture {} rmse {:.3} regions {} confident {:.2}",
+            s.captures,
+            metrics::rmse(&s.depth_d, &truth),
+            s.n_regions,
+            s.confident_fraction
+        );
+        for (name, m) in masks.iter().chain(&depth_masks).chain(&tex_masks) {
+            let (mut sq, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
+            for i in 0..w * h {
+                if m[i] {
+                    let e = (s.depth_d.data[i] - truth.data[i]) as f64;
+                    sq += e * e;
+                    sum += e;
+                    n += 1;
+                }
+            }
+            let nn = n.max(1) as f64;
+            println!(
+                "  {name:>18}: share {:5.1} %  rmse {:.3}  bias {:+.3}  of total sq {:5.1} %",
+                100.0 * n as f64 / (w * h) as f64,
+                (sq / nn).sqrt(),
+                sum / nn,
+                100.0 * sq / tot
+            );
+        }
+    }
+}
