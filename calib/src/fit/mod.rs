@@ -1197,7 +1197,13 @@ impl Jacobian for FisherTracked<'_> {
         let ne = match (next, coarse) {
             (Assembly::Chord(ne), _) => {
                 self.chord_steps.fetch_add(1, Relaxed);
-                self.fuse.store(true, Relaxed);
+                // The next point needs its gradient unless the contraction already says it
+                // settles there (`try_chord`'s expectation test).
+                let settles = match self.chord.lock().expect("chord").as_slice() {
+                    [.., a, b] => b * (b / a) < self.abs_tol,
+                    _ => false,
+                };
+                self.fuse.store(!settles, Relaxed);
                 ne
             }
             (Assembly::Refresh, Some(coarse)) => {
