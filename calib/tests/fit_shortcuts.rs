@@ -5,7 +5,7 @@
 //! default 3x.
 
 use std::sync::Arc;
-use svaf_calib::fit::{fit_stack, fit_stack_reference, prepare, FitOptions};
+use svaf_calib::fit::{build_problem, fit_stack, fit_stack_reference, prepare, start, FitOptions};
 use svaf_calib::simulate::{simulate, Truth};
 
 const TRUTH: &str = r#"
@@ -42,6 +42,45 @@ image_size = 40
 pupil_n = 80
 render_fft_factor = 8
 "#;
+
+/// The simulated stack in a temporary folder (removed by the caller).
+fn simulated(tag: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("svaf-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let tpath = dir.with_extension("toml");
+    std::fs::write(&tpath, TRUTH).unwrap();
+    simulate(&Truth::load(&tpath).unwrap(), TRUTH, &dir, false).unwrap();
+    (dir, tpath)
+}
+
+/// The fused cost and gradient against the cost and the adjoint gradient evaluated apart, and
+/// the start's cost (from the sampling guard's passes) against the problem's cost at `p = 0`.
+#[test]
+fn fused_cost_and_gradient_and_the_start_cost_equal_their_separate_evaluations() {
+    let (dir, tpath) = simulated("fused-cost");
+    let opts = FitOptions {
+        pupil_n: 80,
+        crop: 40,
+        noll: (5..=8).collect(),
+        ..Default::default()
+    };
+    let stack = prepare(&dir, &opts).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_file(&tpath).unwrap();
+    let st = start(&stack, &opts).unwrap();
+    let n_sys = 5 + opts.noll.len();
+    let problem = build_problem(&stack, &opts, &st, (0..n_sys).collect()).unwrap();
+    let p0 = nalgebra::DVector::zeros(problem.n_params());
+    let c0 = problem.cost_of(&p0).unwrap();
+    let sc = st.cost().expect("computed by start");
+    assert!((sc - c0).abs() <= 1e-12 * c0, "{sc} vs {c0}");
+    let p = nalgebra::DVector::from_fn(problem.n_params(), |i, _| 0.3 * ((i as f64) * 0.7).sin());
+    let (c, g) = problem.cost_and_gradient(&p).unwrap();
+    let c_ref = problem.cost_of(&p).unwrap();
+    let g_ref = problem.adjoint_gradient(&p).unwrap();
+    assert!((c - c_ref).abs() <= 1e-12 * c_ref, "{c} vs {c_ref}");
+    assert!((&g - &g_ref).norm() <= 1e-12 * g_ref.norm());
+}
 
 #[test]
 fn fast_levenberg_marquardt_reaches_the_reference_optimum_and_sigma() {

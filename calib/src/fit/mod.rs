@@ -1345,6 +1345,14 @@ pub struct Start {
     cost0: Option<f64>,
 }
 
+impl Start {
+    /// The cost (`chi^2 / 2`) of the active frames at this start, when it was computed with it
+    /// (by [`start`] and [`start_at`], from the sampling guard's forward passes).
+    pub fn cost(&self) -> Option<f64> {
+        self.cost0
+    }
+}
+
 /// Compute the starting point of a fit (see the module docs, step 2).
 pub fn start(stack: &PreparedStack, opts: &FitOptions) -> Result<Start, FitError> {
     let optics = stack.manifest.optics_config();
