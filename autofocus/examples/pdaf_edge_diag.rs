@@ -17,7 +17,12 @@ fn main() {
     let nseg: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(48);
     let optics = OpticsConfig::prototype();
     let cal = Calibration::nominal(optics, 2.0);
-    let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
+    let square = std::env::var("DIAG_SQUARE").is_ok();
+    let scene = if square {
+        svaf_autofocus::pdaf::moving_square(256, 192, 0, 64, 40.0, 0.0, 1.0, 3.0, 7)
+    } else {
+        scenes::step_edge(256, 192, 0.8, 3.1, 5)
+    };
     let truth = scene.depth_d.clone();
     let mut cam = DualPixelCamera::new(
         scene,
@@ -84,6 +89,19 @@ fn main() {
             s.n_regions,
             s.confident_fraction
         );
+        if square {
+            let (mut si, mut ni, mut so, mut no) = (0.0, 0, 0.0, 0);
+            for (d, t) in s.depth_d.data.iter().zip(&truth.data) {
+                if *t > 2.0 {
+                    si += *d as f64;
+                    ni += 1;
+                } else {
+                    so += *d as f64;
+                    no += 1;
+                }
+            }
+            println!("  square mean {:.2}, background mean {:.2}", si / ni as f64, so / no as f64);
+        }
         let mut line_d = String::new();
         let mut line_c = String::new();
         for b in 0..w / 8 {

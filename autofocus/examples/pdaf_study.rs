@@ -15,6 +15,7 @@
 use std::path::PathBuf;
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
+use svaf_autofocus::kernel::PupilPart;
 use svaf_autofocus::pdaf::{self, flags, DisparityGain, MisregisteredCamera, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
 use svaf_autofocus::{metrics, scenes, Camera, GreyImage};
@@ -63,7 +64,23 @@ fn errors(est: &GreyImage, truth: &GreyImage) -> (f64, f64, f64) {
     )
 }
 
-fn study<C: Camera>(name: &str, cam: &mut C, truth: &GreyImage, start: f64, p: &PdafParams) {
+/// The oracle all-in-focus image (noiseless, focus = true depth) and the PSNR of a noisy
+/// capture at the true depth against it (the noise floor of the AIF column).
+fn oracle(cam: &mut DualPixelCamera<GeometricKernel>, truth: &GreyImage) -> (GreyImage, f64) {
+    let o = cam.render(truth, PupilPart::Full).expect("oracle");
+    let c = cam.capture(truth).expect("capture");
+    let floor = metrics::psnr(&c.image, &o, 1.0);
+    (o, floor)
+}
+
+fn study<C: Camera>(
+    name: &str,
+    cam: &mut C,
+    truth: &GreyImage,
+    start: f64,
+    p: &PdafParams,
+    oracle: &GreyImage,
+) {
     let p = PdafParams {
         start_focus_d: Some(start),
         ..p.clone()
@@ -74,8 +91,10 @@ fn study<C: Camera>(name: &str, cam: &mut C, truth: &GreyImage, start: f64, p: &
     for s in &out.history {
         let (all, away, share) = errors(&s.depth_d, truth);
         let last = s.captures == out.captures;
+        // The capture of this step was taken at the previous step's focus map.
+        let aif = metrics::psnr(&s.image, oracle, 1.0);
         println!(
-            "| {name} | {start:.1} | {} | {all:.3} | {away:.3} ({:.0} %) | {:.0} % | {:.3} | {}{} |",
+            "| {name} | {start:.1} | {} | {all:.3} | {away:.3} ({:.0} %) | {aif:.2} | {:.0} % | {:.3} | {}{} |",
             s.captures,
             share * 100.0,
             s.confident_fraction * 100.0,
@@ -89,13 +108,21 @@ fn study<C: Camera>(name: &str, cam: &mut C, truth: &GreyImage, start: f64, p: &
 
 fn static_scenes(nseg: usize) {
     println!("\n## Static scenes\n");
-    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | confident | RMS update (D) | status |");
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | capture PSNR vs oracle (dB) | confident | RMS update (D) | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let p = params(nseg);
-    let run = |name: &str, scene: Scene, start: f64| {
+    let mut floors = Vec::new();
+    let mut run = |name: &str, scene: Scene, start: f64| {
         let truth = scene.depth_d.clone();
         let mut cam = camera(scene, Some(NoiseModel::default()), 1);
-        study(name, &mut cam, &truth, start, &p);
+        let (o, floor) = oracle(
+            &mut camera(cam.sim.scene.clone(), Some(NoiseModel::default()), 99),
+            &truth,
+        );
+        if !floors.iter().any(|(n, _)| n == name) {
+            floors.push((name.to_string(), floor));
+        }
+        study(name, &mut cam, &truth, start, &p, &o);
     };
     for (d, start) in [(3.2f32, 2.0), (1.3, 2.0), (3.6, 0.0), (0.4, 4.0)] {
         run(
@@ -118,6 +145,10 @@ fn static_scenes(nseg: usize) {
             start,
         );
     }
+    println!();
+    for (name, floor) in floors {
+        println!("oracle noise floor {name}: a capture at the true depth, PSNR {floor:.2} dB");
+    }
 }
 
 fn robot(dir: &std::path::Path) {
@@ -126,13 +157,18 @@ fn robot(dir: &std::path::Path) {
         return;
     };
     println!("\n## Robot (1024x1024, 600 superpixels)\n");
-    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | confident | RMS update (D) | status |");
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | capture PSNR vs oracle (dB) | confident | RMS update (D) | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let truth = scene.depth_d.clone();
+    let (o, floor) = oracle(
+        &mut camera(scene.clone(), Some(NoiseModel::default()), 99),
+        &truth,
+    );
     for start in [2.0, 0.0] {
         let mut cam = camera(scene.clone(), Some(NoiseModel::default()), 1);
-        study("robot", &mut cam, &truth, start, &params(600));
+        study("robot", &mut cam, &truth, start, &params(600), &o);
     }
+    println!("\noracle noise floor robot: a capture at the true depth, PSNR {floor:.2} dB");
 }
 
 fn dynamic(nseg: usize) {

@@ -158,38 +158,47 @@ impl BlurKernel for GeometricKernel {
         // Energy per sample: one sample covers (step)^2 px^2 = (step/|scale|)^2 m^2 of pupil.
         let sample_area = (step * inv).powi(2);
         let w_sample = sample_area / full_area;
+        // Each pupil sample is splatted bilinearly onto the four nearest pixel centres (a
+        // scene pixel is a unit box, integrated over a unit-box sensor pixel: their
+        // convolution, a tent, weights the sample). At vanishing blur this is the bilinear
+        // delta of the branch above, so the kernel is continuous in the defocus (the plain
+        // pixel integral rounded a sub-pixel tilt to the nearest pixel: 37 dB against the
+        // in-focus render for a 0.001 D error, `kernels_are_continuous_at_the_delta_threshold`).
+        // Samples lie on one grid `(m + 1/2) / ns` px; a pixel whose whole tent support
+        // `[dx - 1, dx + 1]^2` lies inside the (convex) shape takes the full weight.
+        let full = (ns * ns) as f64 * w_sample;
+        let grid = |v: f64| ((v * ns as f64) - 0.5).ceil() as i64; // first m with (m + 1/2)/ns >= v
         for j in 0..height {
             let dy = (j as i64 + min_dy) as f64;
             for i in 0..width {
                 let dx = (i as i64 + min_dx) as f64;
-                // The aperture (and each half of it) is convex: a pixel whose four corners lie
-                // inside it is inside it whole.
                 let corner =
                     |ux: f64, uy: f64| self.in_aperture(ux * inv, (uy - tilt) * inv, s, part);
-                if corner(dx - 0.5, dy - 0.5)
-                    && corner(dx + 0.5, dy - 0.5)
-                    && corner(dx - 0.5, dy + 0.5)
-                    && corner(dx + 0.5, dy + 0.5)
+                if corner(dx - 1.0, dy - 1.0)
+                    && corner(dx + 1.0, dy - 1.0)
+                    && corner(dx - 1.0, dy + 1.0)
+                    && corner(dx + 1.0, dy + 1.0)
                 {
-                    data[j * width + i] = ((ns * ns) as f64 * w_sample) as f32;
+                    data[j * width + i] = full as f32;
                     continue;
                 }
-                let mut count = 0u32;
-                for b in 0..ns {
-                    let uy = dy - 0.5 + (b as f64 + 0.5) * step;
+                let mut acc = 0.0f64;
+                for b in grid(dy - 1.0)..grid(dy + 1.0) {
+                    let uy = (b as f64 + 0.5) * step;
+                    let ty = 1.0 - (uy - dy).abs();
                     let y = (uy - tilt) * inv;
-                    if y < py0.min(py1) - 1e-12 || y > py0.max(py1) + 1e-12 {
+                    if ty <= 0.0 || y < py0.min(py1) - 1e-12 || y > py0.max(py1) + 1e-12 {
                         continue;
                     }
-                    for a in 0..ns {
-                        let ux = dx - 0.5 + (a as f64 + 0.5) * step;
-                        let x = ux * inv;
-                        if self.in_aperture(x, y, s, part) {
-                            count += 1;
+                    for a in grid(dx - 1.0)..grid(dx + 1.0) {
+                        let ux = (a as f64 + 0.5) * step;
+                        let tx = 1.0 - (ux - dx).abs();
+                        if tx > 0.0 && self.in_aperture(ux * inv, y, s, part) {
+                            acc += tx * ty;
                         }
                     }
                 }
-                data[j * width + i] = (count as f64 * w_sample) as f32;
+                data[j * width + i] = (acc * w_sample) as f32;
             }
         }
         // Fix the sampling error of the total: rescale to the exact area fraction.
@@ -290,16 +299,53 @@ mod tests {
         for &d in &[0.1, 0.5, -0.5, 1.0] {
             let ker = g.kernel(d, 0.0, PupilPart::Full);
             assert!((ker.sum() - 1.0).abs() < 1e-5);
-            // Width of the support ~ 2 * blur radius (+ up to 2 px of pixel coverage).
+            // Width of the support ~ 2 * blur radius (+ up to 3 px: pixel coverage and the
+            // scene pixel's tent).
             let r = g.blur_radius_px(d);
             assert!(
-                (ker.width as f64 - 2.0 * r).abs() <= 2.5,
+                (ker.width as f64 - 2.0 * r).abs() <= 3.5,
                 "d={d} w={} r={r}",
                 ker.width
             );
             // Rest state: centred.
             let (cx, cy) = ker.centroid();
             assert!(cx.abs() < 0.05 && cy.abs() < 0.05, "centroid {cx},{cy}");
+        }
+    }
+
+    /// Weight of `k` at `(dx, dy)` (0 outside its box).
+    fn at(k: &Kernel, dx: i64, dy: i64) -> f64 {
+        let (i, j) = (dx - k.min_dx, dy - k.min_dy);
+        if i < 0 || j < 0 || i >= k.width as i64 || j >= k.height as i64 {
+            return 0.0;
+        }
+        k.data[j as usize * k.width + i as usize] as f64
+    }
+
+    #[test]
+    fn kernels_are_continuous_at_the_delta_threshold() {
+        // Just below 0.02 px of blur the kernel is a bilinear delta at the (tilted) centroid;
+        // just above, the sampled shape. With a fractional tilt the two must agree: rounding
+        // the tilt to the nearest pixel made a 0.001 D focus error cost 37 dB of PSNR.
+        let g = k();
+        for nu in [0.0, 0.07, 0.15, -0.11] {
+            let tilt = g.tilt_px(nu);
+            let d_per_px = 1.0 / g.blur_radius_px(1.0);
+            let below = g.kernel(0.019 * d_per_px, nu, PupilPart::Full);
+            for blur in [0.021, 0.05, 0.2] {
+                let above = g.kernel(blur * d_per_px, nu, PupilPart::Full);
+                let mut l1 = 0.0;
+                for dy in -4..=8 {
+                    for dx in -4..=4 {
+                        l1 += (at(&below, dx, dy) - at(&above, dx, dy)).abs();
+                    }
+                }
+                // A blur of b px moves at most ~b of the weight.
+                assert!(
+                    l1 < 0.02 + 2.0 * blur,
+                    "nu {nu} (tilt {tilt:.3} px), blur {blur}: L1 {l1}"
+                );
+            }
         }
     }
 
