@@ -12,11 +12,13 @@
 //! * Tilt: the image moves by `f0 * 3 s^2 / (sqrt(2) C0)` metres along +y (rows), whatever the
 //!   sign of the ramp (optics.md s. 2, diagonal ramp).
 //!
-//! The kernel is uniform over the mapped shape, integrated over each sensor pixel by
-//! supersampling (`ns x ns` points per pixel, `ns` chosen so the shape spans at least ~8
-//! samples), and energy-normalised so that the *full* aperture sums to 1 (a half pupil then sums
-//! to its share of the light, about 0.5). Blur below 0.02 px is a delta at the shifted centroid,
-//! split bilinearly. A ramp so large that the disks no longer overlap gives an all-zero kernel.
+//! The kernel is uniform over the mapped shape, supersampled (`ns x ns` points per pixel, `ns`
+//! chosen so the shape spans at least ~8 samples, at most 64), each sample splatted bilinearly
+//! onto the pixel centres (a scene pixel is a unit box, a sensor pixel integrates over one: their
+//! convolution is the tent), and energy-normalised so that the *full* aperture sums to 1 (a half
+//! pupil then sums to its share of the light, about 0.5). Blur below 0.02 px is a delta at the
+//! shifted centroid, split bilinearly, which is the same tent: the kernel is continuous in the
+//! defocus (tested). A ramp so large that the disks no longer overlap gives an all-zero kernel.
 
 use crate::kernel::{BlurKernel, Kernel, PupilPart};
 use svaf_model::OpticsConfig;
