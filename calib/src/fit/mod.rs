@@ -1024,7 +1024,7 @@ struct FisherTracked<'a> {
     chord: std::sync::Mutex<Vec<f64>>,
     /// Costs (and gradients, when evaluated together) so far (the last few), to reuse at the
     /// same point.
-    costs: std::sync::Mutex<Vec<(DVector<f64>, f64, Option<DVector<f64>>)>>,
+    costs: std::sync::Mutex<Vec<CostEntry>>,
     /// Evaluate the next trial cost with its gradient.
     fuse: std::sync::atomic::AtomicBool,
     /// The fine model has been assembled at a settling point (no coarse matrices after it).
@@ -1036,6 +1036,9 @@ struct FisherTracked<'a> {
     /// Coarse assemblies made here (for the fit's record; the start's is counted by the caller).
     coarse_assemblies: std::sync::atomic::AtomicUsize,
 }
+
+/// A cached evaluation: the point, its cost and (when evaluated together) its gradient.
+type CostEntry = (DVector<f64>, f64, Option<DVector<f64>>);
 
 /// Relative agreement between the predicted and the actual decrease of the last step needed
 /// before a chord step is tried ([`FisherTracked`]).
