@@ -100,8 +100,13 @@ fn main() {
                     no += 1;
                 }
             }
-            println!("  square mean {:.2}, background mean {:.2}", si / ni as f64, so / no as f64);
+            println!(
+                "  square mean {:.2}, background mean {:.2}",
+                si / ni as f64,
+                so / no as f64
+            );
         }
+        let conf = s.confidence();
         let mut line_d = String::new();
         let mut line_c = String::new();
         for b in 0..w / 8 {
@@ -109,7 +114,7 @@ fn main() {
             for y in 0..h {
                 for x in b * 8..b * 8 + 8 {
                     sd += s.depth_d.get(x, y) as f64;
-                    sc += s.confidence.get(x, y) as f64;
+                    sc += conf.get(x, y) as f64;
                 }
             }
             let n = (8 * h) as f64;

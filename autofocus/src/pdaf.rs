@@ -313,10 +313,12 @@ pub struct Step {
     pub captures: usize,
     /// Depth estimate after this step (= the new focus map), dioptres.
     pub depth_d: GreyImage,
-    /// Confidence per pixel.
-    pub confidence: GreyImage,
-    /// Flag bits per pixel ([`flags`]).
-    pub flags: Vec<u8>,
+    /// The regions of this step (their labels map the per-region values below to pixels).
+    pub regions: Arc<Segmentation>,
+    /// Confidence per region (its superpixels' or its coarse parent's).
+    pub region_confidence: Vec<f32>,
+    /// Flag bits per region ([`flags`]).
+    pub region_flags: Vec<u8>,
     /// The capture's image (sum of the views).
     pub image: GreyImage,
     /// RMS of the focus update over confident pixels, dioptres.
@@ -339,7 +341,41 @@ pub struct Step {
 impl Step {
     /// Share of pixels carrying flag bit `bit`.
     pub fn flag_fraction(&self, bit: u8) -> f64 {
-        self.flags.iter().filter(|&&f| f & bit != 0).count() as f64 / self.flags.len().max(1) as f64
+        let mut n = vec![0usize; self.region_flags.len()];
+        for &l in &self.regions.labels {
+            n[l as usize] += 1;
+        }
+        let hit: usize = n
+            .iter()
+            .zip(&self.region_flags)
+            .filter(|(_, &f)| f & bit != 0)
+            .map(|(&c, _)| c)
+            .sum();
+        hit as f64 / self.regions.labels.len().max(1) as f64
+    }
+
+    /// Confidence per pixel (expanded from the regions; built on demand, so the real-time loop
+    /// does not write a full-size image per frame).
+    pub fn confidence(&self) -> GreyImage {
+        let seg = &self.regions;
+        GreyImage {
+            width: seg.width,
+            height: seg.height,
+            data: seg
+                .labels
+                .iter()
+                .map(|&l| self.region_confidence[l as usize])
+                .collect(),
+        }
+    }
+
+    /// Flag bits per pixel ([`flags`]), expanded from the regions on demand.
+    pub fn flags(&self) -> Vec<u8> {
+        self.regions
+            .labels
+            .iter()
+            .map(|&l| self.region_flags[l as usize])
+            .collect()
     }
 }
 
@@ -613,17 +649,6 @@ impl PdafLoop {
                 .next()
                 .filter(|g| g.confidence >= p.confidence_threshold))
         };
-        let uniform = {
-            let (mn, mx) = self
-                .focus_d
-                .data
-                .iter()
-                .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
-            (mx - mn < 1e-6).then_some(mn as f64)
-        };
-        if let Some(f) = uniform {
-            self.tried.push(f);
-        }
         let mut out = self.apply(&seg, &geo, &est, fallback.as_ref(), &mut global, &cap.image)?;
         let mut probed = false;
         if out.3 == 0.0 {
@@ -669,12 +694,13 @@ impl PdafLoop {
         let t5 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         let n_regions = seg.n_labels;
-        self.last_regions = Some(seg);
+        self.last_regions = Some(seg.clone());
         Ok(Step {
             captures: 0,
             depth_d: self.focus_d.clone(),
-            confidence: out.0,
-            flags: out.1,
+            regions: seg,
+            region_confidence: out.0,
+            region_flags: out.1,
             image: cap.image.clone(),
             rms_update_d: out.2,
             confident_fraction: out.3,
@@ -746,8 +772,8 @@ impl PdafLoop {
         Ok(Some(Fallback { parent_of, est }))
     }
 
-    /// Region estimates -> new focus map. Returns (confidence, flags, rms update, confident
-    /// share). The per-pixel passes run over row blocks in parallel.
+    /// Region estimates -> new focus map. Returns (confidence per region, flags per region, rms
+    /// update, confident share). The per-pixel passes run over row blocks in parallel.
     fn apply(
         &mut self,
         seg: &Segmentation,
@@ -756,7 +782,7 @@ impl PdafLoop {
         fallback: Option<&Fallback>,
         global: &mut dyn FnMut() -> Result<Option<RegionDisparity>>,
         image: &GreyImage,
-    ) -> Result<(GreyImage, Vec<u8>, f64, f64)> {
+    ) -> Result<(Vec<f32>, Vec<u8>, f64, f64)> {
         let p = &self.params;
         let n = seg.n_labels;
         let w = seg.width;
@@ -764,7 +790,8 @@ impl PdafLoop {
         let sat_level = p.saturation_level;
         // Per region: sum of the focus, of the previous update, saturated pixels.
         let block = w * ROW_BLOCK;
-        let (sum_f, sum_prev, sat) = seg
+        // ... and the focus map's range (a uniform map is a focus tried, for the probes).
+        let (sum_f, sum_prev, sat, (fmin, fmax)) = seg
             .labels
             .par_chunks(block)
             .zip(self.focus_d.data.par_chunks(block))
@@ -774,23 +801,30 @@ impl PdafLoop {
                 let mut sf = vec![0.0f64; n];
                 let mut sp = vec![0.0f64; n];
                 let mut st = vec![0usize; n];
+                let (mut mn, mut mx) = (f32::MAX, f32::MIN);
                 for (((&l, &f), &u), &v) in labs.iter().zip(fd).zip(pu).zip(im) {
                     let l = l as usize;
                     sf[l] += f as f64;
                     sp[l] += u as f64;
                     st[l] += (v as f64 >= sat_level) as usize;
+                    mn = mn.min(f);
+                    mx = mx.max(f);
                 }
-                (sf, sp, st)
+                (sf, sp, st, (mn, mx))
             })
             .reduce(
-                || (vec![0.0; n], vec![0.0; n], vec![0; n]),
+                || (vec![0.0; n], vec![0.0; n], vec![0; n], (f32::MAX, f32::MIN)),
                 |mut x, y| {
                     x.0.iter_mut().zip(&y.0).for_each(|(a, b)| *a += b);
                     x.1.iter_mut().zip(&y.1).for_each(|(a, b)| *a += b);
                     x.2.iter_mut().zip(&y.2).for_each(|(a, b)| *a += b);
+                    x.3 = (x.3 .0.min(y.3 .0), x.3 .1.max(y.3 .1));
                     x
                 },
             );
+        if fmax - fmin < 1e-6 {
+            self.tried.push(fmin as f64);
+        }
         let cnt = &geo.n_px;
         let mut fl = vec![0u8; n];
         let mut conf = vec![0.0f64; n];
@@ -962,23 +996,17 @@ impl PdafLoop {
             }
         }
         let conf32: Vec<f32> = conf.iter().map(|&c| c as f32).collect();
-        let mut confidence = GreyImage::filled(seg.width, seg.height, 0.0);
-        let mut pix_flags = vec![0u8; seg.labels.len()];
         self.focus_d
             .data
             .par_chunks_mut(block)
             .zip(self.prev_update.par_chunks_mut(block))
-            .zip(confidence.data.par_chunks_mut(block))
-            .zip(pix_flags.par_chunks_mut(block))
             .zip(seg.labels.par_chunks(block))
             .enumerate()
-            .for_each(|(b, ((((fd, pu), cf), pf), labs))| {
+            .for_each(|(b, ((fd, pu), labs))| {
                 let y0 = b * ROW_BLOCK;
-                for (ry, ((((fd, pu), cf), pf), labs)) in fd
+                for (ry, ((fd, pu), labs)) in fd
                     .chunks_mut(w)
                     .zip(pu.chunks_mut(w))
-                    .zip(cf.chunks_mut(w))
-                    .zip(pf.chunks_mut(w))
                     .zip(labs.chunks(w))
                     .enumerate()
                 {
@@ -993,8 +1021,6 @@ impl PdafLoop {
                             .min(hi);
                         pu[x] = (f - fd[x] as f64) as f32;
                         fd[x] = f as f32;
-                        cf[x] = conf32[l];
-                        pf[x] = fl[l];
                     }
                 }
             });
@@ -1004,8 +1030,8 @@ impl PdafLoop {
             f64::NAN
         };
         Ok((
-            confidence,
-            pix_flags,
+            conf32,
+            fl,
             rms,
             nconf as f64 / seg.labels.len().max(1) as f64,
         ))
@@ -1309,8 +1335,8 @@ pub fn run<C: Camera + ?Sized>(
     }
     Ok(PdafOutput {
         depth_d: last.depth_d.clone(),
-        confidence: last.confidence.clone(),
-        flags: last.flags.clone(),
+        confidence: last.confidence(),
+        flags: last.flags(),
         all_in_focus: last.image.clone(),
         captures: cam.captures(),
         status,

@@ -350,6 +350,16 @@ fn saturated_regions_are_flagged() {
         .count();
     assert!(sat_left > (w / 4) * h / 2, "{sat_left}");
     assert_eq!(sat_right, 0);
+    // The step keeps flags and confidence per region; its per-pixel views and shares agree
+    // with the output's images (expanded through the labels).
+    let last = out.history.last().unwrap();
+    assert_eq!(last.flags(), out.flags);
+    assert_eq!(last.confidence(), out.confidence);
+    for bit in [flags::SATURATED, flags::LOW_TEXTURE, flags::BEYOND_LINEAR] {
+        let direct = out.flags.iter().filter(|&&f| f & bit != 0).count() as f64 / (w * h) as f64;
+        assert!((last.flag_fraction(bit) - direct).abs() < 1e-12);
+    }
+    assert!(last.flag_fraction(flags::SATURATED) > 0.1);
 }
 
 #[test]

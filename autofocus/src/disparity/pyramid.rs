@@ -63,23 +63,40 @@ impl<'a> Level<'a> {
         labels: &[u32],
         nr: usize,
     ) -> Self {
-        let mut runs = Vec::with_capacity(h * 16);
+        // Rows in parallel blocks, concatenated in row order (the same runs as one pass).
+        let block_rows = 64usize;
+        let parts: Vec<(Vec<(u32, u32, u32)>, Vec<usize>, Vec<usize>)> = labels[..w * h]
+            .par_chunks((w * block_rows).max(1))
+            .map(|blk| {
+                let mut runs = Vec::with_capacity(blk.len() / 16 + 1);
+                let mut starts = Vec::with_capacity(block_rows);
+                let mut n_px = vec![0usize; nr];
+                for labs in blk.chunks(w.max(1)) {
+                    starts.push(runs.len());
+                    let mut x0 = 0usize;
+                    while x0 < w {
+                        let lab = labs[x0];
+                        let mut x1 = x0 + 1;
+                        while x1 < w && labs[x1] == lab {
+                            x1 += 1;
+                        }
+                        n_px[lab as usize] += x1 - x0;
+                        runs.push((x0 as u32, x1 as u32, lab));
+                        x0 = x1;
+                    }
+                }
+                (runs, starts, n_px)
+            })
+            .collect();
+        let total: usize = parts.iter().map(|p| p.0.len()).sum();
+        let mut runs = Vec::with_capacity(total);
         let mut row_start = Vec::with_capacity(h + 1);
         let mut n_px = vec![0usize; nr];
-        for y in 0..h {
-            row_start.push(runs.len());
-            let labs = &labels[y * w..(y + 1) * w];
-            let mut x0 = 0usize;
-            while x0 < w {
-                let lab = labs[x0];
-                let mut x1 = x0 + 1;
-                while x1 < w && labs[x1] == lab {
-                    x1 += 1;
-                }
-                n_px[lab as usize] += x1 - x0;
-                runs.push((x0 as u32, x1 as u32, lab));
-                x0 = x1;
-            }
+        for (r, st, np) in parts {
+            let base = runs.len();
+            row_start.extend(st.iter().map(|s| s + base));
+            runs.extend_from_slice(&r);
+            n_px.iter_mut().zip(&np).for_each(|(a, b)| *a += b);
         }
         row_start.push(runs.len());
         Level {
