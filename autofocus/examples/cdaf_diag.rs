@@ -137,17 +137,9 @@ fn main() {
         })
         .collect();
     let local_std = |r: usize| -> Vec<f32> {
-        let m = cdaf::box_blur(&tex, r);
-        let sq = GreyImage {
-            width: w,
-            height: h,
-            data: tex.data.iter().map(|v| v * v).collect(),
-        };
-        let m2 = cdaf::box_blur(&sq, r);
-        m.data
-            .iter()
-            .zip(&m2.data)
-            .map(|(a, b)| (b - a * a).max(0.0).sqrt())
+        cdaf::local_std(&tex, r)
+            .into_iter()
+            .map(|s| s as f32)
             .collect()
     };
     let sd = local_std(4);

@@ -2,9 +2,8 @@
 //! `cargo run --release -p svaf-autofocus --example pdaf_edge_diag -- [start_d] [captures] [segments]`.
 //! Prints, per capture, the mean estimate and confidence in 8-px column bins.
 use svaf_autofocus::dual_pixel::DualPixelCamera;
-use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
-use svaf_autofocus::simulator::{NoiseModel, SimConfig};
+use svaf_autofocus::simulator::NoiseModel;
 use svaf_autofocus::Camera;
 use svaf_autofocus::{metrics, scenes};
 use svaf_calib::calibration::Calibration;
@@ -24,18 +23,7 @@ fn main() {
         scenes::step_edge(256, 192, 0.8, 3.1, 5)
     };
     let truth = scene.depth_d.clone();
-    let mut cam = DualPixelCamera::new(
-        scene,
-        GeometricKernel::new(optics),
-        &cal,
-        SimConfig {
-            dual_pixel: true,
-            noise: Some(NoiseModel::default()),
-            seed: 1,
-            ..SimConfig::default()
-        },
-    )
-    .unwrap();
+    let mut cam = DualPixelCamera::prototype(scene, Some(NoiseModel::default()), 1).unwrap();
     let mut p = PdafParams {
         tolerance_d: 0.0,
         max_captures: caps,

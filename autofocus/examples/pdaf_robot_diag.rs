@@ -3,9 +3,8 @@
 //! After each capture: RMSE and mean error by distance from depth edges, by true depth, and by
 //! local texture (standard deviation of the scene texture in a 9x9 window).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
-use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
-use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
+use svaf_autofocus::simulator::{NoiseModel, Scene};
 use svaf_autofocus::{metrics, Camera};
 use svaf_calib::calibration::Calibration;
 use svaf_model::OpticsConfig;
@@ -23,18 +22,7 @@ fn main() {
     let truth = scene.depth_d.clone();
     let tex = scene.texture.clone();
     let (w, h) = truth.size();
-    let mut cam = DualPixelCamera::new(
-        scene,
-        GeometricKernel::new(optics),
-        &cal,
-        SimConfig {
-            dual_pixel: true,
-            noise: Some(NoiseModel::default()),
-            seed: 1,
-            ..SimConfig::default()
-        },
-    )
-    .unwrap();
+    let mut cam = DualPixelCamera::prototype(scene, Some(NoiseModel::default()), 1).unwrap();
     let mut p = PdafParams {
         tolerance_d: 0.0,
         start_focus_d: Some(start),
@@ -84,25 +72,7 @@ fn main() {
             )
         })
         .collect();
-    let std9: Vec<f32> = (0..w * h)
-        .map(|i| {
-            let (x, y) = ((i % w) as i64, (i / w) as i64);
-            let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0.0f64);
-            for dy in -4..=4i64 {
-                for dx in -4..=4i64 {
-                    let (xx, yy) = (
-                        (x + dx).clamp(0, w as i64 - 1),
-                        (y + dy).clamp(0, h as i64 - 1),
-                    );
-                    let v = tex.get(xx as usize, yy as usize) as f64;
-                    s += v;
-                    s2 += v * v;
-                    n += 1.0;
-                }
-            }
-            ((s2 / n - (s / n).powi(2)).max(0.0).sqrt()) as f32
-        })
-        .collect();
+    let std9 = svaf_autofocus::cdaf::local_std(&tex, 4);
     let tex_masks: Vec<(String, Vec<bool>)> =
         [(0.0, 0.005), (0.005, 0.02), (0.02, 0.05), (0.05, 1.0)]
             .iter()

@@ -377,14 +377,11 @@ pub fn box_blur(img: &GreyImage, r: usize) -> GreyImage {
 
 /// A focus map painting each label's focus.
 pub fn focus_map(seg: &Segmentation, focus: &[f64]) -> GreyImage {
+    let f32s: Vec<f32> = focus.iter().map(|&f| f as f32).collect();
     GreyImage {
         width: seg.width,
         height: seg.height,
-        data: seg
-            .labels
-            .iter()
-            .map(|&l| focus[l as usize] as f32)
-            .collect(),
+        data: seg.paint(&f32s),
     }
 }
 
@@ -639,21 +636,30 @@ fn window_min_max(v: &[f32], w: usize, h: usize, r: usize) -> (Vec<f32>, Vec<f32
     (mn, mx)
 }
 
-/// Pixels whose scene texture has a local standard deviation (over the `(2r + 1)^2` box,
-/// replicated borders) of at least `min_std`: where contrast can be measured at all. A pixel
-/// below it is textureless at that scale; its depth comes from neighbours, not from physics.
-pub fn textured_mask(texture: &GreyImage, r: usize, min_std: f64) -> Vec<bool> {
-    let m = box_blur(texture, r);
+/// Local standard deviation of `img` over the `(2r + 1)^2` box around every pixel (replicated
+/// borders), from box means of the values and their squares.
+pub fn local_std(img: &GreyImage, r: usize) -> Vec<f64> {
+    let m = box_blur(img, r);
     let sq = GreyImage {
-        width: texture.width,
-        height: texture.height,
-        data: texture.data.iter().map(|v| v * v).collect(),
+        width: img.width,
+        height: img.height,
+        data: img.data.iter().map(|v| v * v).collect(),
     };
     let m2 = box_blur(&sq, r);
     m.data
         .iter()
         .zip(&m2.data)
-        .map(|(&a, &b)| ((b as f64 - (a as f64).powi(2)).max(0.0)).sqrt() >= min_std)
+        .map(|(&a, &b)| (b as f64 - (a as f64).powi(2)).max(0.0).sqrt())
+        .collect()
+}
+
+/// Pixels whose scene texture has a local standard deviation ([`local_std`]) of at least
+/// `min_std`: where contrast can be measured at all. A pixel below it is textureless at that
+/// scale; its depth comes from neighbours, not from physics.
+pub fn textured_mask(texture: &GreyImage, r: usize, min_std: f64) -> Vec<bool> {
+    local_std(texture, r)
+        .iter()
+        .map(|&s| s >= min_std)
         .collect()
 }
 

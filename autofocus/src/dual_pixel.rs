@@ -55,6 +55,32 @@ impl<K: BlurKernel> DualPixelCamera<K> {
     }
 }
 
+impl DualPixelCamera<crate::geometric_kernel::GeometricKernel> {
+    /// The prototype's dual-pixel camera on `scene`, as the PDAF studies use it: the geometric
+    /// kernel of [`svaf_model::OpticsConfig::prototype`], its nominal calibration with the focus
+    /// offset at 2 D, detector `noise` (`None`: noiseless) and `seed`; otherwise the default
+    /// [`SimConfig`].
+    ///
+    /// Errors: as [`DualPixelCamera::new`].
+    pub fn prototype(
+        scene: Scene,
+        noise: Option<crate::simulator::NoiseModel>,
+        seed: u64,
+    ) -> Result<Self> {
+        let optics = svaf_model::OpticsConfig::prototype();
+        Self::new(
+            scene,
+            crate::geometric_kernel::GeometricKernel::new(optics),
+            &Calibration::nominal(optics, 2.0),
+            SimConfig {
+                noise,
+                seed,
+                ..SimConfig::default()
+            },
+        )
+    }
+}
+
 impl<K: BlurKernel> Camera for DualPixelCamera<K> {
     fn size(&self) -> (usize, usize) {
         self.sim.size()

@@ -341,10 +341,7 @@ pub struct Step {
 impl Step {
     /// Share of pixels carrying flag bit `bit`.
     pub fn flag_fraction(&self, bit: u8) -> f64 {
-        let mut n = vec![0usize; self.region_flags.len()];
-        for &l in &self.regions.labels {
-            n[l as usize] += 1;
-        }
+        let n = self.regions.sizes();
         let hit: usize = n
             .iter()
             .zip(&self.region_flags)
@@ -361,21 +358,13 @@ impl Step {
         GreyImage {
             width: seg.width,
             height: seg.height,
-            data: seg
-                .labels
-                .iter()
-                .map(|&l| self.region_confidence[l as usize])
-                .collect(),
+            data: seg.paint(&self.region_confidence),
         }
     }
 
     /// Flag bits per pixel ([`flags`]), expanded from the regions on demand.
     pub fn flags(&self) -> Vec<u8> {
-        self.regions
-            .labels
-            .iter()
-            .map(|&l| self.region_flags[l as usize])
-            .collect()
+        self.regions.paint(&self.region_flags)
     }
 }
 

@@ -34,6 +34,13 @@ impl Segmentation {
         s
     }
 
+    /// Every pixel's value from its label, `values[label]`, row-major.
+    ///
+    /// Panics if `values` has fewer than `n_labels` entries.
+    pub fn paint<T: Copy>(&self, values: &[T]) -> Vec<T> {
+        self.labels.iter().map(|&l| values[l as usize]).collect()
+    }
+
     /// Sorted, deduplicated lists of 4-connected neighbouring labels.
     pub fn adjacency(&self) -> Vec<Vec<u32>> {
         let mut adj: Vec<Vec<u32>> = vec![Vec::new(); self.n_labels];
