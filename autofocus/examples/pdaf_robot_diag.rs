@@ -101,13 +101,11 @@ fn main() {
         );
         for (name, m) in masks.iter().chain(&depth_masks).chain(&tex_masks) {
             let (mut sq, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
-            for i in 0..w * h {
-                if m[i] {
-                    let e = (s.depth_d.data[i] - truth.data[i]) as f64;
-                    sq += e * e;
-                    sum += e;
-                    n += 1;
-                }
+            for (i, _) in m.iter().enumerate().filter(|(_, &k)| k) {
+                let e = (s.depth_d.data[i] - truth.data[i]) as f64;
+                sq += e * e;
+                sum += e;
+                n += 1;
             }
             let nn = n.max(1) as f64;
             println!(

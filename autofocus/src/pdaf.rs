@@ -235,7 +235,9 @@ pub struct PdafParams {
     /// one is confident (flag [`flags::COARSE`]); only the rest are filled from neighbours.
     /// Measured on a 0.8 | 3.1 D step edge from 4 D: without it the far half, 1.9 D out of
     /// focus after the first step, is unconfident at full count and is filled from the near
-    /// half's 3.1 D, where it stays (README, PDAF).
+    /// half's 3.1 D, where it stays (README, PDAF). The parents are kept until
+    /// [`PdafLoop::reset_regions`] or a probe, so in [`track`] they are the first frame's: they
+    /// pool texture by place, not by object, in a moving scene.
     pub coarse_fallback: bool,
 }
 

@@ -65,7 +65,9 @@ impl<'a> Level<'a> {
     ) -> Self {
         // Rows in parallel blocks, concatenated in row order (the same runs as one pass).
         let block_rows = 64usize;
-        let parts: Vec<(Vec<(u32, u32, u32)>, Vec<usize>, Vec<usize>)> = labels[..w * h]
+        // Per block: its runs, its rows' starts within them, its pixels per label.
+        type Block = (Vec<(u32, u32, u32)>, Vec<usize>, Vec<usize>);
+        let parts: Vec<Block> = labels[..w * h]
             .par_chunks((w * block_rows).max(1))
             .map(|blk| {
                 let mut runs = Vec::with_capacity(blk.len() / 16 + 1);
