@@ -598,7 +598,7 @@ impl PdafLoop {
             if !(first && p.coarse_first) {
                 self.regions = Some((seg.clone(), n_super, geo.clone()));
             } else if p.coarse_fallback {
-                self.parents = Some(Parents::of(&seg));
+                self.parents = Some(Parents::of(seg.clone()));
             }
             (seg, geo, est, n_super, t1, t2)
         };
@@ -725,10 +725,10 @@ impl PdafLoop {
                 n_segments: (self.params.regions.n_segments / 4).max(4),
                 ..self.params.regions
             };
-            self.parents = Some(Parents::of(&regions::superpixels(image, &rp)));
+            self.parents = Some(Parents::of(Arc::new(regions::superpixels(image, &rp))));
         }
         let par = self.parents.as_mut().expect("parents set above");
-        if par.full_labels_eq(seg) {
+        if Arc::ptr_eq(&par.full, seg) {
             return Ok(None);
         }
         let parent_of = par.map_for(seg);
@@ -1043,7 +1043,9 @@ struct Parents {
 }
 
 impl Parents {
-    fn of(seg: &Segmentation) -> Self {
+    /// Parents from `seg` (shared, not copied: the first capture's regions are also the ones
+    /// that capture estimated, recognised by pointer in [`PdafLoop::coarse_estimates`]).
+    fn of(seg: Arc<Segmentation>) -> Self {
         let mut f = 2;
         while seg.width / (2 * f) >= 256 {
             f *= 2;
@@ -1053,7 +1055,6 @@ impl Parents {
             .map(|i| seg.labels[f * (i / w2) * seg.width + f * (i % w2)])
             .collect();
         Self {
-            full: Arc::new(seg.clone()),
             factor: f,
             small: Segmentation {
                 width: w2,
@@ -1061,12 +1062,9 @@ impl Parents {
                 labels,
                 n_labels: seg.n_labels,
             },
+            full: seg,
             map: None,
         }
-    }
-
-    fn full_labels_eq(&self, seg: &Segmentation) -> bool {
-        self.full.n_labels == seg.n_labels && self.full.labels == seg.labels
     }
 
     /// Child region -> the parent holding most of its pixels (cached per child segmentation).
