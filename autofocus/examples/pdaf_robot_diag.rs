@@ -1,5 +1,5 @@
 //! Where the PDAF depth error on the robot scene comes from (diagnostic):
-//! `cargo run --release -p svaf-autofocus --example pdaf_robot_diag -- [robot_dir] [start_d] [captures]`.
+//! `cargo run --release -p svaf-autofocus --example pdaf_robot_diag -- [robot_dir] [start_d] [captures] [n_segments]`.
 //! After each capture: RMSE and mean error by distance from depth edges, by true depth, and by
 //! local texture (standard deviation of the scene texture in a 9x9 window).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
@@ -14,8 +14,16 @@ fn main() {
     let dir = a
         .next()
         .unwrap_or_else(|| "../shared/data/scenes/robot".into());
-    let start: f64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(2.0);
+    // `truth`: start from the true depth map (is it a fixed point of the loop?).
+    let start_arg = a.next().unwrap_or_else(|| "2".into());
+    let from_truth = start_arg == "truth";
+    let start: f64 = if from_truth {
+        2.0
+    } else {
+        start_arg.parse().unwrap()
+    };
     let caps: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(4);
+    let n_segments: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(600);
     let scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
     let optics = OpticsConfig::prototype();
     let cal = Calibration::nominal(optics, 2.0);
@@ -28,7 +36,7 @@ fn main() {
         start_focus_d: Some(start),
         ..PdafParams::default()
     };
-    p.regions.n_segments = 600;
+    p.regions.n_segments = n_segments;
     let mut lp = PdafLoop::new(
         cam.size(),
         cam.working_range_d(),
@@ -36,6 +44,9 @@ fn main() {
         p,
     )
     .unwrap();
+    if from_truth {
+        lp.focus_d.data.copy_from_slice(&truth.data);
+    }
     // Distance classes from depth edges.
     let masks: Vec<(String, Vec<bool>)> = {
         let m8 = metrics::away_from_depth_edges(&truth, 0.3, 8);
@@ -99,6 +110,23 @@ fn main() {
             s.n_regions,
             s.confident_fraction
         );
+        // The floor of a constant focus per region: each region at its mean true depth.
+        let seg = &s.regions;
+        let mut sum = vec![0.0f64; seg.n_labels];
+        let mut cnt = vec![0usize; seg.n_labels];
+        for (&l, &d) in seg.labels.iter().zip(&truth.data) {
+            sum[l as usize] += d as f64;
+            cnt[l as usize] += 1;
+        }
+        let floor = (seg
+            .labels
+            .iter()
+            .zip(&truth.data)
+            .map(|(&l, &d)| (d as f64 - sum[l as usize] / cnt[l as usize].max(1) as f64).powi(2))
+            .sum::<f64>()
+            / (w * h) as f64)
+            .sqrt();
+        println!("  floor of these regions (each at its mean true depth): rmse {floor:.3}");
         for (name, m) in masks.iter().chain(&depth_masks).chain(&tex_masks) {
             let (mut sq, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
             for (i, _) in m.iter().enumerate().filter(|(_, &k)| k) {

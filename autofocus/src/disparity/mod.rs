@@ -293,6 +293,38 @@ mod tests {
     }
 
     #[test]
+    fn multi_shift_ssd_is_bit_identical_to_one_shift_at_a_time() {
+        // The AVX-512 kernel that loads a run once for 6, 7 or 8 shifts (and the per-shift
+        // fallback for other counts) against the single-shift kernel, on every run length up
+        // to 200 and shifts spread over a 40-px row margin, fixed seed.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            let mut state = 777u64;
+            let mut next = || {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                state >> 33
+            };
+            let row: Vec<f32> = (0..260).map(|_| (next() % 4096) as f32 / 4096.0).collect();
+            let a: Vec<f32> = (0..200).map(|_| (next() % 4096) as f32 / 4096.0).collect();
+            for n in 0..=200 {
+                for nk in [1usize, 5, 6, 7, 8] {
+                    let starts: Vec<usize> = (0..nk).map(|_| (next() % 61) as usize).collect();
+                    let mut out = vec![f32::NAN; nk];
+                    // SAFETY: AVX-512F checked; every start + n <= 60 + 200 = row.len().
+                    unsafe { pyramid::ssd_multi_avx512(&a[..n], &row, &starts, &mut out) };
+                    for (k, &s) in starts.iter().enumerate() {
+                        // SAFETY: AVX-512F checked.
+                        let one = unsafe { pyramid::ssd_avx512(&a[..n], &row[s..s + n]) };
+                        assert_eq!(out[k].to_bits(), one.to_bits(), "n {n} nk {nk} k {k}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn brute_force_and_pyramid_agree_on_integer_shifts() {
         let (w, h) = (160, 96);
         let tex = scenes::texture(w, h, 3);

@@ -189,9 +189,18 @@ fn rows_costs(
     sum: &mut [f64],
     cnt: &mut [u32],
     ssd: impl Fn(&[f32], &[f32]) -> f32,
+    multi: impl Fn(&[f32], &[f32], &[usize], &mut [f32]),
 ) {
     let nk = offsets.len();
     let w = lv.w;
+    let omin = offsets.iter().copied().min().unwrap_or(0);
+    let omax = offsets.iter().copied().max().unwrap_or(0);
+    // Shifts relative to the smallest (the multi-shift path reads the row from there).
+    let mut rel = [0usize; MULTI_MAX];
+    for (r, &o) in rel.iter_mut().zip(offsets) {
+        *r = (o - omin) as usize;
+    }
+    let mut out = [0.0f32; MULTI_MAX];
     for y in ys {
         let lrow = &lv.l[y * w..(y + 1) * w];
         let rrow = &lv.r[y * w..(y + 1) * w];
@@ -201,6 +210,29 @@ fn rows_costs(
                 continue;
             }
             let (x0, x1) = (x0 as i64, x1 as i64);
+            let c = centres[r];
+            if nk <= MULTI_MAX
+                && c + omin >= -lim
+                && c + omax <= lim
+                && x0 + c + omin >= 0
+                && x1 + c + omax <= w as i64
+            {
+                // Every shift in range and the whole run inside the row at each: the view's run
+                // is loaded once for all shifts (the same sums as the per-shift path below).
+                let from = (x0 + c + omin) as usize;
+                let to = (x1 + c + omax) as usize;
+                multi(
+                    &lrow[x0 as usize..x1 as usize],
+                    &rrow[from..to],
+                    &rel[..nk],
+                    &mut out[..nk],
+                );
+                for (k, &v) in out[..nk].iter().enumerate() {
+                    sum[r * nk + k] += v as f64;
+                    cnt[r * nk + k] += (x1 - x0) as u32;
+                }
+                continue;
+            }
             for (k, &o) in offsets.iter().enumerate() {
                 let d = centres[r] + o;
                 if d.abs() > lim {
@@ -221,9 +253,28 @@ fn rows_costs(
     }
 }
 
+/// Most shifts of one run evaluated together ([`rows_costs`]): the level-0 window (7) and the
+/// confidence spans (6).
+const MULTI_MAX: usize = 8;
+
+/// `out[k]` = SSD of `a` against `row[starts[k]..starts[k] + a.len()]`, one shift at a time with
+/// `ssd` (the portable and AVX2 paths).
+#[inline(always)]
+fn multi_each(
+    a: &[f32],
+    row: &[f32],
+    starts: &[usize],
+    out: &mut [f32],
+    ssd: impl Fn(&[f32], &[f32]) -> f32,
+) {
+    for (o, &s) in out.iter_mut().zip(starts) {
+        *o = ssd(a, &row[s..s + a.len()]);
+    }
+}
+
 /// [`rows_costs`] compiled for a set of CPU features, with that set's SSD kernel inlined.
 macro_rules! rows_costs_for {
-    ($name:ident, $features:literal, $kernel:ident) => {
+    ($name:ident, $features:literal, $kernel:ident, $multi:expr) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[allow(clippy::too_many_arguments)]
@@ -248,12 +299,95 @@ macro_rules! rows_costs_for {
                 sum,
                 cnt,
                 |a, b| unsafe { $kernel(a, b) },
+                $multi,
             )
         }
     };
 }
-rows_costs_for!(rows_costs_avx2, "avx2,fma", ssd_avx2);
-rows_costs_for!(rows_costs_avx512, "avx512f,avx2,fma", ssd_avx512);
+rows_costs_for!(
+    rows_costs_avx2,
+    "avx2,fma",
+    ssd_avx2,
+    |a: &[f32], row: &[f32], st: &[usize], out: &mut [f32]| {
+        // SAFETY: inside a function compiled for (and called only with) AVX2 and FMA.
+        multi_each(a, row, st, out, |x, y| unsafe { ssd_avx2(x, y) })
+    }
+);
+rows_costs_for!(
+    rows_costs_avx512,
+    "avx512f,avx2,fma",
+    ssd_avx512,
+    |a: &[f32], row: &[f32], st: &[usize], out: &mut [f32]| {
+        // SAFETY: inside a function compiled for (and called only with) AVX-512F; `rows_costs`
+        // passes `row` as the span from the smallest shift's start to the largest shift's end,
+        // so every `st[k] + a.len()` (relative shifts) lies inside it, one output per shift.
+        unsafe { ssd_multi_avx512(a, row, st, out) }
+    }
+);
+
+/// [`ssd_avx512`] of one run `a` against several runs of `row` (`row[starts[k]..][..a.len()]`
+/// into `out[k]`), loading `a` once per 16 lanes: each sum is bit-identical to
+/// [`ssd_avx512`] on the same pair (the same loads, subtractions, fused multiply-adds and
+/// reduction; tested). At most [`MULTI_MAX`] shifts.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+///
+/// `row[starts[k]..starts[k] + a.len()]` must lie inside `row` for every `k`, and `out` be as
+/// long as `starts` (checked in debug builds only: this is the estimator's inner loop, and
+/// its one caller derives both from the run's bounds).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) unsafe fn ssd_multi_avx512(a: &[f32], row: &[f32], starts: &[usize], out: &mut [f32]) {
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn fixed<const N: usize>(a: &[f32], row: &[f32], starts: &[usize], out: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let n = a.len();
+        let mut st = [0usize; N];
+        st.copy_from_slice(starts);
+        let (pa, pb) = (a.as_ptr(), row.as_ptr());
+        // SAFETY (all loads below): a[i..i + 16] and row[st[k] + i..][..16] lie within the
+        // slices (i + 16 <= n, st[k] + n <= row.len(), checked by the caller), and the masked
+        // tail reads only lanes below n.
+        let mut acc = [_mm512_setzero_ps(); N];
+        let mut i = 0usize;
+        while i + 16 <= n {
+            let x = unsafe { _mm512_loadu_ps(pa.add(i)) };
+            for k in 0..N {
+                let e = unsafe { _mm512_sub_ps(x, _mm512_loadu_ps(pb.add(st[k] + i))) };
+                acc[k] = _mm512_fmadd_ps(e, e, acc[k]);
+            }
+            i += 16;
+        }
+        if i < n {
+            let m: __mmask16 = ((1u32 << (n - i)) - 1) as u16;
+            let x = unsafe { _mm512_maskz_loadu_ps(m, pa.add(i)) };
+            for k in 0..N {
+                let e = unsafe { _mm512_sub_ps(x, _mm512_maskz_loadu_ps(m, pb.add(st[k] + i))) };
+                acc[k] = _mm512_fmadd_ps(e, e, acc[k]);
+            }
+        }
+        for k in 0..N {
+            out[k] = _mm512_reduce_add_ps(acc[k]);
+        }
+    }
+    debug_assert_eq!(starts.len(), out.len(), "one output per shift");
+    debug_assert!(
+        starts.iter().all(|&s| s + a.len() <= row.len()),
+        "every shifted run inside the row"
+    );
+    // SAFETY: the CPU supports AVX-512F and the runs lie inside `row` (the caller's contract).
+    unsafe {
+        match starts.len() {
+            6 => fixed::<6>(a, row, starts, out),
+            7 => fixed::<7>(a, row, starts, out),
+            8 => fixed::<8>(a, row, starts, out),
+            _ => multi_each(a, row, starts, out, |x, y| ssd_avx512(x, y)),
+        }
+    }
+}
 
 /// [`ssd_lanes`] in AVX2: 8 lanes with fused multiply-add, the tail as one masked load.
 /// Tested against the sequential sum.
@@ -370,7 +504,16 @@ fn offset_costs(
                 return (sum, cnt);
             }
             rows_costs(
-                lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt, ssd_lanes,
+                lv,
+                ys,
+                centres,
+                offsets,
+                lim,
+                active,
+                &mut sum,
+                &mut cnt,
+                ssd_lanes,
+                |a, row, st, out| multi_each(a, row, st, out, ssd_lanes),
             );
             (sum, cnt)
         })
