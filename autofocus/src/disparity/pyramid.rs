@@ -120,10 +120,11 @@ fn half(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     out.par_chunks_mut(w2.max(1))
         .enumerate()
         .for_each(|(y, row)| {
-            let a = &src[2 * y * w..];
-            let b = &src[(2 * y + 1) * w..];
-            for (x, o) in row.iter_mut().enumerate() {
-                *o = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
+            let a = &src[2 * y * w..][..2 * w2];
+            let b = &src[(2 * y + 1) * w..][..2 * w2];
+            // Pairs by chunks (no index checks; vectorises), the same sums in the same order.
+            for ((o, p), q) in row.iter_mut().zip(a.chunks_exact(2)).zip(b.chunks_exact(2)) {
+                *o = 0.25 * (p[0] + p[1] + q[0] + q[1]);
             }
         });
     out
