@@ -3,7 +3,8 @@
 //! `cargo run --release -p svaf-autofocus --example pdaf_profile [-- robot_dir [repeats]]`.
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
 //! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the disparity estimate on the loop's regions, the
-//! whole-image estimate, and a full [`PdafLoop::update`] while tracking.
+//! whole-image estimate, a first-frame [`PdafLoop::update`] (a fresh loop) and one while
+//! tracking.
 
 use std::time::Instant;
 use svaf_autofocus::disparity::{self, DisparityParams};
@@ -50,7 +51,13 @@ fn main() {
     .unwrap();
     let cap = cam.capture(&GreyImage::filled(w, h, 2.0)).unwrap();
     let gain = DisparityGain::from_calibration(&calib).unwrap();
-    let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default()).unwrap();
+    let mut lp = PdafLoop::new(
+        (w, h),
+        cam.working_range_d(),
+        gain.clone(),
+        PdafParams::default(),
+    )
+    .unwrap();
     lp.update(&cap).unwrap();
     lp.update(&cap).unwrap();
     let seg = lp.regions().expect("kept regions").clone();
@@ -82,6 +89,30 @@ fn main() {
         min_ms(n, || {
             est.estimate(&l, &r, &one, &dp).unwrap();
         })
+    );
+    let mut first = Vec::new();
+    println!(
+        "update (first frame)    {:8.2} ms",
+        min_ms(n, || {
+            let mut fresh = PdafLoop::new(
+                (w, h),
+                cam.working_range_d(),
+                gain.clone(),
+                PdafParams::default(),
+            )
+            .unwrap();
+            first.push(fresh.update(&cap).unwrap().times);
+        })
+    );
+    let mf = |f: fn(&svaf_autofocus::pdaf::StageTimes) -> f64| {
+        first.iter().map(f).fold(f64::INFINITY, f64::min)
+    };
+    println!(
+        "  stage minima: regions {:.2}, estimate {:.2}, merge {:.2}, update {:.2} ms",
+        mf(|t| t.regions_ms),
+        mf(|t| t.estimate_ms),
+        mf(|t| t.merge_ms),
+        mf(|t| t.update_ms),
     );
     let mut stages = Vec::new();
     println!(

@@ -44,7 +44,34 @@ enum Command {
     Evaluate(cmd::evaluate::EvaluateArgs),
 }
 
+/// glibc's allocator, tuned for per-frame image buffers: blocks up to 32 MB come from the heap
+/// (not a fresh mapping each), and freed memory is returned to the system only above 512 MB.
+/// With the defaults every 5 MB buffer of a PDAF step was mapped and unmapped again, paying
+/// page faults and TLB-shootdown interrupts to the other core: a first-frame update took
+/// 76-78 ms against 61-65 ms tuned (`svaf-calib bench --filter pdaf`, alternating runs); the
+/// tracking step is unchanged. Same effect as
+/// `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=536870912`.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn tune_allocator() {
+    extern "C" {
+        fn mallopt(param: i32, value: i32) -> i32;
+    }
+    // <malloc.h>: M_TRIM_THRESHOLD -1, M_MMAP_THRESHOLD -3.
+    const M_TRIM_THRESHOLD: i32 = -1;
+    const M_MMAP_THRESHOLD: i32 = -3;
+    // SAFETY: mallopt only sets allocator parameters; called before any thread starts. A
+    // refused value (return 0) leaves glibc's default, which is correct, only slower.
+    unsafe {
+        mallopt(M_MMAP_THRESHOLD, 32 << 20);
+        mallopt(M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn tune_allocator() {}
+
 fn main() {
+    tune_allocator();
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Aperture(a) => cmd::aperture::run(a),
