@@ -20,7 +20,12 @@ fn main() {
     let scene = if square {
         svaf_autofocus::pdaf::moving_square(256, 192, 0, 64, 40.0, 0.0, 1.0, 3.0, 7)
     } else {
-        scenes::step_edge(256, 192, 0.8, 3.1, 5)
+        let d: Vec<f32> = std::env::var("EDGE_D")
+            .unwrap_or_else(|_| "0.8,3.1".into())
+            .split(',')
+            .map(|v| v.parse().unwrap())
+            .collect();
+        scenes::step_edge(256, 192, d[0], d[1], 5)
     };
     let truth = scene.depth_d.clone();
     let mut cam = DualPixelCamera::prototype(scene, Some(NoiseModel::default()), 1).unwrap();
@@ -31,6 +36,7 @@ fn main() {
         ..PdafParams::default()
     };
     p.regions.n_segments = nseg;
+    p.regions.merge = std::env::var("NOMERGE").is_err();
     let mut lp = PdafLoop::new(
         cam.size(),
         cam.working_range_d(),

@@ -3,8 +3,8 @@
 //! `cargo run --release -p svaf-autofocus --example pdaf_profile [-- robot_dir [repeats]]`.
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
 //! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the disparity estimate on the loop's regions, the
-//! whole-image estimate, a first-frame [`PdafLoop::update`] (a fresh loop) and one while
-//! tracking.
+//! whole-image estimate, a first-frame [`PdafLoop::update`] (a fresh loop), one segmenting anew
+//! (a moving scene, [`PdafLoop::resegment_next`]) and one while tracking.
 
 use std::time::Instant;
 use svaf_autofocus::disparity::{self, DisparityParams};
@@ -113,6 +113,24 @@ fn main() {
         mf(|t| t.estimate_ms),
         mf(|t| t.merge_ms),
         mf(|t| t.update_ms),
+    );
+    let mut moving = Vec::new();
+    println!(
+        "update (moving scene)   {:8.2} ms",
+        min_ms(n, || {
+            lp.resegment_next();
+            moving.push(lp.update(&cap).unwrap().times);
+        })
+    );
+    let mm = |f: fn(&svaf_autofocus::pdaf::StageTimes) -> f64| {
+        moving.iter().map(f).fold(f64::INFINITY, f64::min)
+    };
+    println!(
+        "  stage minima: regions {:.2}, estimate {:.2}, merge {:.2}, update {:.2} ms",
+        mm(|t| t.regions_ms),
+        mm(|t| t.estimate_ms),
+        mm(|t| t.merge_ms),
+        mm(|t| t.update_ms),
     );
     let mut stages = Vec::new();
     println!(

@@ -506,6 +506,13 @@ impl PdafLoop {
         self.last_regions.as_deref()
     }
 
+    /// Drop the kept regions only: the next update segments its capture anew at the full
+    /// superpixel count and keeps the coarse parents, as [`track`] does on every frame of a
+    /// moving scene.
+    pub fn resegment_next(&mut self) {
+        self.regions = None;
+    }
+
     /// Forget the kept regions: the next step segments its capture anew (a scene change).
     pub fn reset_regions(&mut self) {
         self.regions = None;
@@ -1121,32 +1128,51 @@ struct RegionGeometry {
 
 impl RegionGeometry {
     fn of(seg: &Segmentation) -> Self {
-        let (cx, cy) = centroids(seg);
+        let (cx, cy, n_px) = centroids(seg);
         Self {
             adj: seg.adjacency(),
             cx,
             cy,
-            n_px: seg.sizes(),
+            n_px,
         }
     }
 }
 
-/// Centroids `(x, y)` (pixels) of every region.
-fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>) {
+/// Centroids `(x, y)` (pixels) and sizes of every region: one pass over row blocks in parallel
+/// with integer sums (exact, so the same as a sequential f64 sum of the coordinates).
+fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
     let n = seg.n_labels;
-    let (mut sx, mut sy, mut c) = (vec![0.0; n], vec![0.0; n], vec![0usize; n]);
-    for (i, &l) in seg.labels.iter().enumerate() {
-        let l = l as usize;
-        sx[l] += (i % seg.width) as f64;
-        sy[l] += (i / seg.width) as f64;
-        c[l] += 1;
-    }
-    for l in 0..n {
-        let k = c[l].max(1) as f64;
-        sx[l] /= k;
-        sy[l] /= k;
-    }
-    (sx, sy)
+    let w = seg.width.max(1);
+    let block = w * ROW_BLOCK;
+    let (sx, sy, c) = seg
+        .labels
+        .par_chunks(block)
+        .enumerate()
+        .map(|(b, labs)| {
+            let (mut sx, mut sy, mut c) = (vec![0u64; n], vec![0u64; n], vec![0usize; n]);
+            for (i, &l) in labs.iter().enumerate() {
+                let l = l as usize;
+                sx[l] += (i % w) as u64;
+                sy[l] += (b * ROW_BLOCK + i / w) as u64;
+                c[l] += 1;
+            }
+            (sx, sy, c)
+        })
+        .reduce(
+            || (vec![0u64; n], vec![0u64; n], vec![0usize; n]),
+            |mut a, b| {
+                a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
+                a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
+                a.2.iter_mut().zip(&b.2).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    let k = |l: usize| c[l].max(1) as f64;
+    (
+        (0..n).map(|l| sx[l] as f64 / k(l)).collect(),
+        (0..n).map(|l| sy[l] as f64 / k(l)).collect(),
+        c,
+    )
 }
 
 /// A region's focal plane: slope (dioptres per pixel along x and y) and the span it may cover.
@@ -1362,7 +1388,7 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     let mut out: Vec<FrameReport> = Vec::new();
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
         // The scene moves: segment every frame anew (at the full superpixel count).
-        lp.regions = None;
+        lp.resegment_next();
         let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&lp.focus_d, t));
         let focus_rmse_away_d = truth.as_ref().map(|t| {
             let mask = crate::metrics::away_from_depth_edges(t, 0.3, 16);

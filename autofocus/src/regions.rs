@@ -189,13 +189,36 @@ pub fn merge(
         }
     }
     let roots: Vec<u32> = (0..n as u32).map(|i| find(&mut parent, i)).collect();
-    let labels: Vec<u32> = seg.labels.iter().map(|&l| roots[l as usize]).collect();
-    let merged = Segmentation::compact(labels, seg.width, seg.height);
-    // Old label -> new label, read off any pixel of the old label.
-    let mut map = vec![0u32; n];
-    for (&old, &new) in seg.labels.iter().zip(&merged.labels) {
-        map[old as usize] = new;
-    }
+    // Roots relabelled 0.. in raster order of first appearance (what `Segmentation::compact`
+    // gives), in the same pass that writes the labels.
+    let mut new_of_root = vec![u32::MAX; n];
+    let mut next = 0u32;
+    let labels: Vec<u32> = seg
+        .labels
+        .iter()
+        .map(|&l| {
+            let m = &mut new_of_root[roots[l as usize] as usize];
+            if *m == u32::MAX {
+                *m = next;
+                next += 1;
+            }
+            *m
+        })
+        .collect();
+    let merged = Segmentation {
+        width: seg.width,
+        height: seg.height,
+        labels,
+        n_labels: next as usize,
+    };
+    // Old label -> new label (0 for a label without pixels, as before).
+    let map = roots
+        .iter()
+        .map(|&r| match new_of_root[r as usize] {
+            u32::MAX => 0,
+            v => v,
+        })
+        .collect();
     (merged, map)
 }
 

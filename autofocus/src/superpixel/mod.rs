@@ -42,38 +42,81 @@ impl Segmentation {
     }
 
     /// Sorted, deduplicated lists of 4-connected neighbouring labels.
+    ///
+    /// Row blocks in parallel, each linking its rows to their right and lower neighbours
+    /// (the lower row may belong to the next block), lists joined, sorted and deduplicated:
+    /// the same lists as one pass ([`Segmentation::adjacency_naive`], tested).
     pub fn adjacency(&self) -> Vec<Vec<u32>> {
-        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); self.n_labels];
+        use rayon::prelude::*;
         let (w, h) = (self.width, self.height);
-        // A boundary repeats the same pair pixel after pixel: skip a pair just pushed.
-        let mut link = |a: u32, b: u32| {
-            if adj[a as usize].last() != Some(&b) {
-                adj[a as usize].push(b);
-            }
-            if adj[b as usize].last() != Some(&a) {
-                adj[b as usize].push(a);
-            }
-        };
-        for y in 0..h {
-            let row = &self.labels[y * w..(y + 1) * w];
-            for x in 0..w {
-                let l = row[x];
-                if x + 1 < w && row[x + 1] != l {
-                    link(l, row[x + 1]);
+        let n = self.n_labels;
+        let rows_per = 64usize;
+        let blocks: Vec<Vec<Vec<u32>>> = (0..h.div_ceil(rows_per))
+            .into_par_iter()
+            .map(|b| {
+                let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n];
+                // A boundary repeats the same pair pixel after pixel: skip a pair just pushed.
+                let mut link = |a: u32, b: u32| {
+                    if adj[a as usize].last() != Some(&b) {
+                        adj[a as usize].push(b);
+                    }
+                    if adj[b as usize].last() != Some(&a) {
+                        adj[b as usize].push(a);
+                    }
+                };
+                for y in b * rows_per..((b + 1) * rows_per).min(h) {
+                    let row = &self.labels[y * w..(y + 1) * w];
+                    for x in 0..w {
+                        let l = row[x];
+                        if x + 1 < w && row[x + 1] != l {
+                            link(l, row[x + 1]);
+                        }
+                    }
+                    if y + 1 < h {
+                        let below = &self.labels[(y + 1) * w..(y + 2) * w];
+                        for (&l, &d) in row.iter().zip(below) {
+                            if d != l {
+                                link(l, d);
+                            }
+                        }
+                    }
                 }
-                if y + 1 < h {
-                    let d = self.labels[(y + 1) * w + x];
-                    if d != l {
-                        link(l, d);
+                adj
+            })
+            .collect();
+        let mut it = blocks.into_iter();
+        let mut adj = it.next().unwrap_or_else(|| vec![Vec::new(); n]);
+        for blk in it {
+            for (a, b) in adj.iter_mut().zip(blk) {
+                a.extend_from_slice(&b);
+            }
+        }
+        adj.par_iter_mut().for_each(|a| {
+            a.sort_unstable();
+            a.dedup();
+        });
+        adj
+    }
+
+    /// [`Segmentation::adjacency`] in one pass over every pixel pair (the slow twin).
+    pub fn adjacency_naive(&self) -> Vec<Vec<u32>> {
+        let mut adj: Vec<std::collections::BTreeSet<u32>> = vec![Default::default(); self.n_labels];
+        let (w, h) = (self.width, self.height);
+        for y in 0..h {
+            for x in 0..w {
+                let l = self.labels[y * w + x];
+                for (xx, yy) in [(x + 1, y), (x, y + 1)] {
+                    if xx < w && yy < h {
+                        let d = self.labels[yy * w + xx];
+                        if d != l {
+                            adj[l as usize].insert(d);
+                            adj[d as usize].insert(l);
+                        }
                     }
                 }
             }
         }
-        for a in &mut adj {
-            a.sort_unstable();
-            a.dedup();
-        }
-        adj
+        adj.into_iter().map(|s| s.into_iter().collect()).collect()
     }
 
     /// Relabel so labels are `0..n` in order of first appearance (raster order).
@@ -98,5 +141,37 @@ impl Segmentation {
             labels,
             n_labels: next as usize,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parallel_adjacency_matches_the_one_pass_twin() {
+        // SLIC superpixels over several row blocks (heights not a multiple of the 64-row
+        // block, one shorter than a block), and random labels (every pixel its own boundary),
+        // fixed seeds.
+        for (w, h, k) in [(200, 150, 60), (97, 131, 25), (64, 40, 8)] {
+            let tex = crate::scenes::texture(w, h, 4);
+            let seg = Slic {
+                n_segments: k,
+                ..Slic::default()
+            }
+            .segment_grey(&tex);
+            assert_eq!(seg.adjacency(), seg.adjacency_naive(), "{w}x{h}");
+        }
+        let mut state = 99u64;
+        let labels: Vec<u32> = (0..130 * 70)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((state >> 33) % 9) as u32
+            })
+            .collect();
+        let seg = Segmentation::compact(labels, 130, 70);
+        assert_eq!(seg.adjacency(), seg.adjacency_naive());
     }
 }

@@ -15,6 +15,9 @@
 //!   real-time target (the prototype's 30 frames/s camera);
 //! * `pdaf update (tracking)`: the same loop again and again, regions kept from its first
 //!   frame (what each frame costs while following a scene);
+//! * `pdaf update (moving scene, segmented anew)`: that loop with its regions dropped before
+//!   every run ([`PdafLoop::resegment_next`]), so each frame segments at the full superpixel
+//!   count and merges, as [`svaf_autofocus::pdaf::track`] does on every frame of a moving scene;
 //! * `pdaf update (tracking, again after the peers)`: the tracking row re-measured after the
 //!   peers ran, to show how much the machine's load drifted meanwhile;
 //! * the peers, on the same views in the same run, by `autofocus/benches/pdaf_peers.py`: the
@@ -213,6 +216,31 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     let track = summarise(wall, &st);
     let (text, extra) = describe(&track, &size);
     rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
+
+    // Moving scene: every frame segmented anew at the full count, as `pdaf::track` does.
+    let mut wall = Vec::new();
+    let mut st = Vec::new();
+    let mut regions = (0, 0);
+    for i in 0..=runs {
+        lp.resegment_next();
+        let (ms, step) = time_first(&mut lp, &cap)?;
+        regions = (step.n_superpixels, step.n_regions);
+        if i > 0 {
+            wall.push(ms);
+            st.push(step.times);
+        }
+    }
+    let moving = summarise(wall, &st);
+    let (text, extra) = describe(
+        &moving,
+        &format!("{size}, {} superpixels -> {} regions", regions.0, regions.1),
+    );
+    rows.push((
+        "pdaf update (moving scene, segmented anew)".into(),
+        text,
+        moving.wall_ms,
+        extra,
+    ));
 
     // Peers.
     let (left, right) = match (&cap.left, &cap.right) {
