@@ -24,8 +24,10 @@
 //! # The loop ([`PdafLoop::step`])
 //! 1. Capture with the current focus map (dual-pixel views required).
 //! 2. Regions: SLIC superpixels of the capture ([`crate::regions`]), disparity per superpixel,
-//!    neighbours of similar brightness and disparity merged, disparity re-estimated per merged
-//!    region (each region alone). Coarse first ([`PdafParams::coarse_first`]): the first
+//!    neighbours of similar brightness and depth merged (their disparities referred to the
+//!    focus map's mean, `d + g (F_r - F)`, so that under a focus map two in-focus regions at
+//!    different depths stay apart), disparity re-estimated per merged region (each region
+//!    alone). Coarse first ([`PdafParams::coarse_first`]): the first
 //!    capture, often far from focus, is cut into a quarter of the superpixels; the second,
 //!    sharper one at full count, and those regions are kept for the rest of the run.
 //! 3. Per region: `F_r` = mean current focus over its pixels; `delta = d / g(F_r)`, clamped to
@@ -590,7 +592,14 @@ impl PdafLoop {
             let t2 = Instant::now();
             let n_super = seg0.n_labels;
             let (seg, est) = if rp.merge {
-                let (m, map) = regions::merge(&seg0, &cap.image, &est0, &rp);
+                // Neighbours merge when their depths agree. Under a uniform focus that is
+                // their disparities agreeing; under a focus map (a capture after the first)
+                // each disparity is first referred to the mean focus, `d + g (F_r - F)`, so
+                // two regions both near their own focus but at different depths (residual
+                // disparity ~0 on either side of a depth edge) stay apart.
+                let referred = self.refer_to_mean_focus(&seg0, &est0);
+                let (m, map) =
+                    regions::merge(&seg0, &cap.image, referred.as_ref().unwrap_or(&est0), &rp);
                 if m.n_labels < seg0.n_labels {
                     let e = regions::merged_estimates(&map, &est0, m.n_labels, dp.sigma_ref_px);
                     (m, e)
@@ -714,6 +723,60 @@ impl PdafLoop {
                 pattern_ms: ms(t4, t5),
             },
         })
+    }
+
+    /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r` the
+    /// region's mean focus and `F` the map's ([`PdafLoop::update`], merging); `None` when the
+    /// map is uniform (the disparities themselves compare depths then).
+    fn refer_to_mean_focus(
+        &self,
+        seg: &Segmentation,
+        est: &[RegionDisparity],
+    ) -> Option<Vec<RegionDisparity>> {
+        let n = seg.n_labels;
+        let block = seg.width.max(1) * ROW_BLOCK;
+        let (sum, cnt, mn, mx) = seg
+            .labels
+            .par_chunks(block)
+            .zip(self.focus_d.data.par_chunks(block))
+            .map(|(labs, fd)| {
+                let mut s = vec![0.0f64; n];
+                let mut c = vec![0usize; n];
+                let (mut mn, mut mx) = (f32::MAX, f32::MIN);
+                for (&l, &f) in labs.iter().zip(fd) {
+                    s[l as usize] += f as f64;
+                    c[l as usize] += 1;
+                    mn = mn.min(f);
+                    mx = mx.max(f);
+                }
+                (s, c, mn, mx)
+            })
+            .reduce(
+                || (vec![0.0; n], vec![0; n], f32::MAX, f32::MIN),
+                |mut a, b| {
+                    a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
+                    a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
+                    (a.0, a.1, a.2.min(b.2), a.3.max(b.3))
+                },
+            );
+        if mx - mn <= 1e-6 {
+            return None;
+        }
+        let total: usize = cnt.iter().sum();
+        let mean = sum.iter().sum::<f64>() / total.max(1) as f64;
+        Some(
+            est.iter()
+                .enumerate()
+                .map(|(r, e)| {
+                    let f_r = sum[r] / cnt[r].max(1) as f64;
+                    RegionDisparity {
+                        disparity_px: e.disparity_px
+                            + self.gain.px_per_d_at_focus(f_r) * (f_r - mean),
+                        ..*e
+                    }
+                })
+                .collect(),
+        )
     }
 
     /// The parents' estimates for `seg`'s regions at reduced resolution (`None` without parents,

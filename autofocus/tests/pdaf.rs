@@ -296,6 +296,35 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
 }
 
 #[test]
+fn a_slant_in_focus_is_a_fixed_point() {
+    // Started at the true depth, the loop must stay there. It did not while superpixels merged
+    // on raw disparity: under a focus map every in-focus region reads ~0 px, so all 12 coarse
+    // regions merged into one and the slant was flattened to its mean (0.58 D RMS after one
+    // capture); they now merge on disparities referred to the mean focus.
+    let scene = scenes::tilted_plane(256, 192, 1.0, 3.0, 4);
+    let truth = scene.depth_d.clone();
+    let mut cam = dual_camera(scene, true);
+    let p = PdafParams {
+        tolerance_d: 0.0,
+        regions: RegionParams {
+            n_segments: 48,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut lp = pdaf::PdafLoop::new(cam.size(), cam.working_range_d(), gain(), p).unwrap();
+    lp.focus_d.data.copy_from_slice(&truth.data);
+    for k in 0..3 {
+        let s = lp.step(&mut cam).unwrap();
+        let rmse = metrics::rmse(&s.depth_d, &truth);
+        // The first capture's coarse regions clamp each plane to the span of the values
+        // fitted, which leaves the slant's two ends about 0.1 D short (0.06 D RMS).
+        let limit = if k == 0 { 0.08 } else { 0.05 };
+        assert!(rmse < limit, "capture {k}: rmse {rmse}");
+    }
+}
+
+#[test]
 fn textureless_scene_stops_with_a_flag() {
     let (w, h) = (96, 64);
     let scene = Scene::new(GreyImage::filled(w, h, 0.4), GreyImage::filled(w, h, 2.8)).unwrap();
