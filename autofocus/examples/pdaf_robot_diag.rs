@@ -127,6 +127,19 @@ fn main() {
             / (w * h) as f64)
             .sqrt();
         println!("  floor of these regions (each at its mean true depth): rmse {floor:.3}");
+        for (name, m) in &masks {
+            let (mut sq, mut n) = (0.0f64, 0usize);
+            for (i, (&l, &d)) in seg.labels.iter().zip(&truth.data).enumerate() {
+                if m[i] {
+                    sq += (d as f64 - sum[l as usize] / cnt[l as usize].max(1) as f64).powi(2);
+                    n += 1;
+                }
+            }
+            println!(
+                "    floor {name:>12}: rmse {:.3}",
+                (sq / n.max(1) as f64).sqrt()
+            );
+        }
         for (name, m) in masks.iter().chain(&depth_masks).chain(&tex_masks) {
             let (mut sq, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
             for (i, _) in m.iter().enumerate().filter(|(_, &k)| k) {
