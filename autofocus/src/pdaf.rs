@@ -509,8 +509,8 @@ impl PdafLoop {
     }
 
     /// Drop the kept regions only: the next update segments its capture anew at the full
-    /// superpixel count and keeps the coarse parents, as [`track`] does on every frame of a
-    /// moving scene.
+    /// superpixel count and keeps the coarse parents, as [`track`] does after a frame whose
+    /// update exceeded the lag tolerance (the scene moved).
     pub fn resegment_next(&mut self) {
         self.regions = None;
     }
@@ -1444,14 +1444,27 @@ pub struct FrameReport {
 
 /// Follow a moving scene: one capture per frame, each frame's estimate sets the next frame's
 /// focus. `frames` yields a camera per frame (the scene at that time) and its true depth.
+///
+/// Regions: the first frame, and every frame after one whose measured update exceeded
+/// `lag_tolerance_d` (the scene changed), is segmented anew at the full superpixel count
+/// ([`PdafLoop::resegment_next`]); while the updates stay small the regions are kept, so a
+/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`: about 26 ms against
+/// 60-84 ms for a re-segmented frame on 1224x1024). Measured on the moving square (10 frames,
+/// 2 / 8 / 32 px per frame): re-segmenting every frame gave 0.62 / 0.55 / 0.67 D, keeping the
+/// regions throughout 0.59 / 0.57 / 0.58 D; the approaching planes were the same either way.
 pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,
 ) -> Result<Vec<FrameReport>> {
     let mut out: Vec<FrameReport> = Vec::new();
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
-        // The scene moves: segment every frame anew (at the full superpixel count).
-        lp.resegment_next();
+        // The scene changed (first frame, or the last update was large): segment anew.
+        if out
+            .last()
+            .is_none_or(|f| !(f.rms_update_d <= lp.params.lag_tolerance_d))
+        {
+            lp.resegment_next();
+        }
         let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&lp.focus_d, t));
         let focus_rmse_away_d = truth.as_ref().map(|t| {
             let mask = crate::metrics::away_from_depth_edges(t, 0.3, 16);

@@ -325,6 +325,46 @@ fn a_slant_in_focus_is_a_fixed_point() {
 }
 
 #[test]
+fn tracking_follows_a_slow_plane_and_flags_a_fast_one() {
+    // An approaching plane, one capture per frame: at 0.05 D/frame the focus error is the
+    // one-frame lag and no frame lags; at 0.5 D/frame the loop falls behind and says so.
+    let (w, h) = (192usize, 128usize);
+    for (rate, slow) in [(0.05f32, true), (0.5, false)] {
+        let at = |t: usize| {
+            let d = (1.2 + rate * t as f32).min(3.9);
+            scenes::tilted_plane(w, h, d, d, 6)
+        };
+        let p = PdafParams {
+            start_focus_d: Some(2.0),
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut lp = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), p).unwrap();
+        let mut cam = dual_camera(at(0), true);
+        for _ in 0..3 {
+            lp.step(&mut cam).unwrap();
+        }
+        let frames = (1..=5).map(|t| {
+            let s = at(t);
+            let truth = s.depth_d.clone();
+            (dual_camera(s, true), Some(truth))
+        });
+        let rep = pdaf::track(&mut lp, frames).unwrap();
+        let errs: Vec<f64> = rep.iter().map(|r| r.focus_rmse_d.unwrap()).collect();
+        let lagging = rep.iter().filter(|r| r.lagging).count();
+        if slow {
+            assert!(errs.iter().all(|&e| e < 0.08), "errors {errs:?}");
+            assert_eq!(lagging, 0, "errors {errs:?}");
+        } else {
+            assert!(lagging >= 2, "lagging {lagging}, errors {errs:?}");
+        }
+    }
+}
+
+#[test]
 fn textureless_scene_stops_with_a_flag() {
     let (w, h) = (96, 64);
     let scene = Scene::new(GreyImage::filled(w, h, 0.4), GreyImage::filled(w, h, 2.8)).unwrap();

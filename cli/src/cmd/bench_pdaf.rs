@@ -17,7 +17,7 @@
 //!   frame (what each frame costs while following a scene);
 //! * `pdaf update (moving scene, segmented anew)`: that loop with its regions dropped before
 //!   every run ([`PdafLoop::resegment_next`]), so each frame segments at the full superpixel
-//!   count and merges, as [`svaf_autofocus::pdaf::track`] does on every frame of a moving scene;
+//!   count and merges, as [`svaf_autofocus::pdaf::track`] does after a frame with a large update;
 //! * `pdaf update (tracking, again after the peers)`: the tracking row re-measured after the
 //!   peers ran, to show how much the machine's load drifted meanwhile;
 //! * the peers, on the same views in the same run, by `autofocus/benches/pdaf_peers.py`: the
@@ -217,7 +217,8 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     let (text, extra) = describe(&track, &size);
     rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
 
-    // Moving scene: every frame segmented anew at the full count, as `pdaf::track` does.
+    // Moving scene: every frame segmented anew at the full count (what `pdaf::track` does after
+    // a frame whose update exceeded the lag tolerance).
     let mut wall = Vec::new();
     let mut st = Vec::new();
     let mut regions = (0, 0);
