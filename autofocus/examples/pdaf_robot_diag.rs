@@ -1,7 +1,11 @@
 //! Where the PDAF depth error on the robot scene comes from (diagnostic):
 //! `cargo run --release -p svaf-autofocus --example pdaf_robot_diag -- [robot_dir] [start_d] [captures] [n_segments]`.
-//! After each capture: RMSE and mean error by distance from depth edges, by true depth, and by
-//! local texture (standard deviation of the scene texture in a 9x9 window).
+//! After each capture: RMSE and mean error by distance from depth edges, by true depth, by
+//! local texture (standard deviation of the scene texture in a 9x9 window) and, beyond 64 px
+//! from an edge, by region confidence; and the floor of a constant focus per region (each at
+//! its mean true depth), overall and by distance from edges. `start_d` may be `truth` (start
+//! from the true depth map: is it a fixed point?); `SURF_CONST=1` uses a constant focus per
+//! region instead of the planar surface.
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::{NoiseModel, Scene};
@@ -37,6 +41,9 @@ fn main() {
         ..PdafParams::default()
     };
     p.regions.n_segments = n_segments;
+    if std::env::var("SURF_CONST").is_ok() {
+        p.surface = svaf_autofocus::pdaf::FocalSurface::Constant;
+    }
     let mut lp = PdafLoop::new(
         cam.size(),
         cam.working_range_d(),
@@ -53,6 +60,7 @@ fn main() {
         let m16 = metrics::away_from_depth_edges(&truth, 0.3, 16);
         let m32 = metrics::away_from_depth_edges(&truth, 0.3, 32);
         let m64 = metrics::away_from_depth_edges(&truth, 0.3, 64);
+        let m128 = metrics::away_from_depth_edges(&truth, 0.3, 128);
         let n = w * h;
         vec![
             ("edge <8px".into(), (0..n).map(|i| !m8[i]).collect()),
@@ -68,7 +76,11 @@ fn main() {
                 "edge 32-64".into(),
                 (0..n).map(|i| m32[i] && !m64[i]).collect(),
             ),
-            ("edge >64".into(), m64.clone()),
+            (
+                "edge 64-128".into(),
+                (0..n).map(|i| m64[i] && !m128[i]).collect(),
+            ),
+            ("edge >128".into(), m128.clone()),
         ]
     };
     let depth_masks: Vec<(String, Vec<bool>)> = (0..4)
@@ -140,7 +152,27 @@ fn main() {
                 (sq / n.max(1) as f64).sqrt()
             );
         }
-        for (name, m) in masks.iter().chain(&depth_masks).chain(&tex_masks) {
+        // Far from edges (beyond 64 px), by the region's confidence this capture.
+        let conf = s.confidence();
+        let m64 = &masks[masks.len() - 2].1;
+        let m128 = &masks[masks.len() - 1].1;
+        let conf_masks: Vec<(String, Vec<bool>)> = [(0.0, 0.3), (0.3, 0.7), (0.7, 1.01)]
+            .iter()
+            .map(|&(lo, hi)| {
+                (
+                    format!(">64px conf {lo}-{hi}"),
+                    (0..w * h)
+                        .map(|i| (m64[i] || m128[i]) && conf.data[i] >= lo && conf.data[i] < hi)
+                        .collect(),
+                )
+            })
+            .collect();
+        for (name, m) in masks
+            .iter()
+            .chain(&depth_masks)
+            .chain(&tex_masks)
+            .chain(&conf_masks)
+        {
             let (mut sq, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
             for (i, _) in m.iter().enumerate().filter(|(_, &k)| k) {
                 let e = (s.depth_d.data[i] - truth.data[i]) as f64;
