@@ -51,13 +51,7 @@ fn main() {
     .unwrap();
     let cap = cam.capture(&GreyImage::filled(w, h, 2.0)).unwrap();
     let gain = DisparityGain::from_calibration(&calib).unwrap();
-    let mut lp = PdafLoop::new(
-        (w, h),
-        cam.working_range_d(),
-        gain.clone(),
-        PdafParams::default(),
-    )
-    .unwrap();
+    let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default()).unwrap();
     lp.update(&cap).unwrap();
     lp.update(&cap).unwrap();
     let seg = lp.regions().expect("kept regions").clone();
@@ -94,13 +88,8 @@ fn main() {
     println!(
         "update (first frame)    {:8.2} ms",
         min_ms(n, || {
-            let mut fresh = PdafLoop::new(
-                (w, h),
-                cam.working_range_d(),
-                gain.clone(),
-                PdafParams::default(),
-            )
-            .unwrap();
+            let mut fresh =
+                PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default()).unwrap();
             first.push(fresh.update(&cap).unwrap().times);
         })
     );
