@@ -30,6 +30,26 @@ fn minimum(costs: &[f64], r: i64) -> f64 {
     d
 }
 
+/// Sums over the 16-px stripe at `x0` (rows 8..h-8) of `e = a(x) - b(x + s)`: `(sum e^2,
+/// sum e, count)`, pixels whose shifted partner leaves the image skipped.
+fn stripe_sums(a: &GreyImage, b: &GreyImage, x0: usize, s: i64) -> (f64, f64, f64) {
+    let (w, h) = a.size();
+    let (mut se2, mut se, mut n) = (0.0f64, 0.0f64, 0.0f64);
+    for y in 8..h - 8 {
+        for x in x0..x0 + 16 {
+            let xr = x as i64 + s;
+            if xr < 0 || xr >= w as i64 {
+                continue;
+            }
+            let e = (a.get(x, y) - b.get(xr as usize, y)) as f64;
+            se2 += e * e;
+            se += e;
+            n += 1.0;
+        }
+    }
+    (se2, se, n)
+}
+
 fn main() {
     let optics = OpticsConfig::prototype();
     let gain = DisparityGain::from_calibration(&Calibration::nominal(optics, 2.0)).unwrap();
@@ -58,19 +78,7 @@ fn main() {
             let mut ssd = Vec::new();
             let mut zssd = Vec::new();
             for s in -rad..=rad {
-                let (mut se2, mut se, mut n) = (0.0f64, 0.0f64, 0.0f64);
-                for y in 8..h - 8 {
-                    for x in s0..s0 + 16 {
-                        let xr = x as i64 + s;
-                        if xr < 0 || xr >= w as i64 {
-                            continue;
-                        }
-                        let e = (l.get(x, y) - r.get(xr as usize, y)) as f64;
-                        se2 += e * e;
-                        se += e;
-                        n += 1.0;
-                    }
-                }
+                let (se2, se, n) = stripe_sums(&l, &r, s0, s);
                 ssd.push(se2 / n);
                 zssd.push((se2 - se * se / n) / n);
             }
@@ -138,18 +146,7 @@ fn main() {
                 let rad = 40i64;
                 let costs: Vec<f64> = (-rad..=rad)
                     .map(|s| {
-                        let (mut se2, mut n) = (0.0f64, 0.0f64);
-                        for y in 8..h - 8 {
-                            for x in s0..s0 + 16 {
-                                let xr = x as i64 + s;
-                                if xr < 0 || xr >= w as i64 {
-                                    continue;
-                                }
-                                let e = (a.get(x, y) - b.get(xr as usize, y)) as f64;
-                                se2 += e * e;
-                                n += 1.0;
-                            }
-                        }
+                        let (se2, _, n) = stripe_sums(a, b, s0, s);
                         if n > 0.0 {
                             se2 / n
                         } else {
@@ -165,18 +162,7 @@ fn main() {
             let mut line = String::new();
             let mut best = (0i64, f64::MAX);
             for s in (-64i64..=64).step_by(4) {
-                let (mut se2, mut n) = (0.0f64, 0.0f64);
-                for y in 8..h - 8 {
-                    for x in s0..s0 + 16 {
-                        let xr = x as i64 + s;
-                        if xr < 0 || xr >= w as i64 {
-                            continue;
-                        }
-                        let e = (l.get(x, y) - r.get(xr as usize, y)) as f64;
-                        se2 += e * e;
-                        n += 1.0;
-                    }
-                }
+                let (se2, _, n) = stripe_sums(&l, &r, s0, s);
                 let c = se2 / n;
                 if c < best.1 {
                     best = (s, c);

@@ -93,16 +93,7 @@ fn main() {
             first.push(fresh.update(&cap).unwrap().times);
         })
     );
-    let mf = |f: fn(&svaf_autofocus::pdaf::StageTimes) -> f64| {
-        first.iter().map(f).fold(f64::INFINITY, f64::min)
-    };
-    println!(
-        "  stage minima: regions {:.2}, estimate {:.2}, merge {:.2}, update {:.2} ms",
-        mf(|t| t.regions_ms),
-        mf(|t| t.estimate_ms),
-        mf(|t| t.merge_ms),
-        mf(|t| t.update_ms),
-    );
+    print_stage_minima(&first);
     let mut moving = Vec::new();
     println!(
         "update (moving scene)   {:8.2} ms",
@@ -111,16 +102,7 @@ fn main() {
             moving.push(lp.update(&cap).unwrap().times);
         })
     );
-    let mm = |f: fn(&svaf_autofocus::pdaf::StageTimes) -> f64| {
-        moving.iter().map(f).fold(f64::INFINITY, f64::min)
-    };
-    println!(
-        "  stage minima: regions {:.2}, estimate {:.2}, merge {:.2}, update {:.2} ms",
-        mm(|t| t.regions_ms),
-        mm(|t| t.estimate_ms),
-        mm(|t| t.merge_ms),
-        mm(|t| t.update_ms),
-    );
+    print_stage_minima(&moving);
     let mut stages = Vec::new();
     println!(
         "update (tracking)       {:8.2} ms",
@@ -128,6 +110,11 @@ fn main() {
             stages.push(lp.update(&cap).unwrap().times);
         })
     );
+    print_stage_minima(&stages);
+}
+
+/// Each stage's minimum over the timed updates.
+fn print_stage_minima(stages: &[svaf_autofocus::pdaf::StageTimes]) {
     let m = |f: fn(&svaf_autofocus::pdaf::StageTimes) -> f64| {
         stages.iter().map(f).fold(f64::INFINITY, f64::min)
     };

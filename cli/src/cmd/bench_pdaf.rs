@@ -86,6 +86,19 @@ struct Timing {
     stages: StageTimes,
 }
 
+/// `one` once to warm up, then `runs` timed calls: the median timing and the last step.
+fn timed(runs: usize, mut one: impl FnMut() -> Result<(f64, Step)>) -> Result<(Timing, Step)> {
+    let mut last = one()?.1;
+    let (mut wall, mut st) = (Vec::new(), Vec::new());
+    for _ in 0..runs {
+        let (ms, step) = one()?;
+        wall.push(ms);
+        st.push(step.times);
+        last = step;
+    }
+    Ok((summarise(wall, &st), last))
+}
+
 fn summarise(wall: Vec<f64>, st: &[StageTimes]) -> Timing {
     let m = |f: fn(&StageTimes) -> f64| median(st.iter().map(f).collect());
     Timing {
@@ -175,24 +188,18 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         let s = lp.update(cap)?;
         Ok((t0.elapsed().as_secs_f64() * 1e3, s))
     };
-    let mut wall = Vec::new();
-    let mut st = Vec::new();
     let mut max_disp = 0;
-    let mut regions = (0, 0);
-    for i in 0..=runs {
+    let (first, step) = timed(runs, || {
         let mut lp = new_loop()?;
         max_disp = lp.params.disparity.max_disparity_px;
-        let (ms, step) = time_first(&mut lp, &cap)?;
-        regions = (step.n_superpixels, step.n_regions);
-        if i > 0 {
-            wall.push(ms);
-            st.push(step.times);
-        }
-    }
-    let first = summarise(wall, &st);
+        time_first(&mut lp, &cap)
+    })?;
     let (text, extra) = describe(
         &first,
-        &format!("{size}, {} superpixels -> {} regions", regions.0, regions.1),
+        &format!(
+            "{size}, {} superpixels -> {} regions",
+            step.n_superpixels, step.n_regions
+        ),
     );
     rows.push((
         "pdaf update (first frame)".into(),
@@ -204,37 +211,22 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     // Tracking: one loop, regions kept.
     let mut lp = new_loop()?;
     lp.update(&cap)?;
-    let mut wall = Vec::new();
-    let mut st = Vec::new();
-    for i in 0..=runs {
-        let (ms, step) = time_first(&mut lp, &cap)?;
-        if i > 0 {
-            wall.push(ms);
-            st.push(step.times);
-        }
-    }
-    let track = summarise(wall, &st);
+    let (track, _) = timed(runs, || time_first(&mut lp, &cap))?;
     let (text, extra) = describe(&track, &size);
     rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
 
     // Moving scene: every frame segmented anew at the full count (what `pdaf::track` does after
     // a frame whose update exceeded the lag tolerance).
-    let mut wall = Vec::new();
-    let mut st = Vec::new();
-    let mut regions = (0, 0);
-    for i in 0..=runs {
+    let (moving, step) = timed(runs, || {
         lp.resegment_next();
-        let (ms, step) = time_first(&mut lp, &cap)?;
-        regions = (step.n_superpixels, step.n_regions);
-        if i > 0 {
-            wall.push(ms);
-            st.push(step.times);
-        }
-    }
-    let moving = summarise(wall, &st);
+        time_first(&mut lp, &cap)
+    })?;
     let (text, extra) = describe(
         &moving,
-        &format!("{size}, {} superpixels -> {} regions", regions.0, regions.1),
+        &format!(
+            "{size}, {} superpixels -> {} regions",
+            step.n_superpixels, step.n_regions
+        ),
     );
     rows.push((
         "pdaf update (moving scene, segmented anew)".into(),
@@ -295,14 +287,7 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         )),
     }
     // The tracking step again: how much the load drifted while the peers ran.
-    let mut wall = Vec::new();
-    let mut st = Vec::new();
-    for _ in 0..runs {
-        let (ms, step) = time_first(&mut lp, &cap)?;
-        wall.push(ms);
-        st.push(step.times);
-    }
-    let again = summarise(wall, &st);
+    let (again, _) = timed(runs, || time_first(&mut lp, &cap))?;
     let (text, extra) = describe(&again, &size);
     rows.push((
         "pdaf update (tracking, again after the peers)".into(),
