@@ -124,29 +124,21 @@ fn main() {
         );
         // The floor of a constant focus per region: each region at its mean true depth.
         let seg = &s.regions;
-        let mut sum = vec![0.0f64; seg.n_labels];
-        let mut cnt = vec![0usize; seg.n_labels];
-        for (&l, &d) in seg.labels.iter().zip(&truth.data) {
-            sum[l as usize] += d as f64;
-            cnt[l as usize] += 1;
-        }
-        let floor = (seg
+        let means = svaf_autofocus::regions::mean_per_region(seg, &truth);
+        let sq: Vec<f64> = seg
             .labels
             .iter()
             .zip(&truth.data)
-            .map(|(&l, &d)| (d as f64 - sum[l as usize] / cnt[l as usize].max(1) as f64).powi(2))
-            .sum::<f64>()
-            / (w * h) as f64)
-            .sqrt();
+            .map(|(&l, &d)| (d as f64 - means[l as usize]).powi(2))
+            .collect();
+        let floor = (sq.iter().sum::<f64>() / (w * h) as f64).sqrt();
         println!("  floor of these regions (each at its mean true depth): rmse {floor:.3}");
         for (name, m) in &masks {
-            let (mut sq, mut n) = (0.0f64, 0usize);
-            for (i, (&l, &d)) in seg.labels.iter().zip(&truth.data).enumerate() {
-                if m[i] {
-                    sq += (d as f64 - sum[l as usize] / cnt[l as usize].max(1) as f64).powi(2);
-                    n += 1;
-                }
-            }
+            let (sq, n) = sq
+                .iter()
+                .zip(m)
+                .filter(|(_, &k)| k)
+                .fold((0.0f64, 0usize), |(s, n), (&e, _)| (s + e, n + 1));
             println!(
                 "    floor {name:>12}: rmse {:.3}",
                 (sq / n.max(1) as f64).sqrt()

@@ -598,8 +598,7 @@ impl PdafLoop {
                 // two regions both near their own focus but at different depths (residual
                 // disparity ~0 on either side of a depth edge) stay apart.
                 let referred = self.refer_to_mean_focus(&seg0, &est0);
-                let (m, map) =
-                    regions::merge(&seg0, &cap.image, referred.as_ref().unwrap_or(&est0), &rp);
+                let (m, map) = regions::merge(&seg0, &cap.image, &referred, &rp);
                 if m.n_labels < seg0.n_labels {
                     let e = regions::merged_estimates(&map, &est0, m.n_labels, dp.sigma_ref_px);
                     (m, e)
@@ -726,57 +725,29 @@ impl PdafLoop {
     }
 
     /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r` the
-    /// region's mean focus and `F` the map's ([`PdafLoop::update`], merging); `None` when the
-    /// map is uniform (the disparities themselves compare depths then).
+    /// region's mean focus ([`regions::mean_per_region`]) and `F` the map's
+    /// ([`PdafLoop::update`], merging). Under a uniform map every `F_r = F` and the disparities
+    /// are unchanged (they compare depths themselves then).
     fn refer_to_mean_focus(
         &self,
         seg: &Segmentation,
         est: &[RegionDisparity],
-    ) -> Option<Vec<RegionDisparity>> {
-        let n = seg.n_labels;
-        let block = seg.width.max(1) * ROW_BLOCK;
-        let (sum, cnt, mn, mx) = seg
-            .labels
-            .par_chunks(block)
-            .zip(self.focus_d.data.par_chunks(block))
-            .map(|(labs, fd)| {
-                let mut s = vec![0.0f64; n];
-                let mut c = vec![0usize; n];
-                let (mut mn, mut mx) = (f32::MAX, f32::MIN);
-                for (&l, &f) in labs.iter().zip(fd) {
-                    s[l as usize] += f as f64;
-                    c[l as usize] += 1;
-                    mn = mn.min(f);
-                    mx = mx.max(f);
-                }
-                (s, c, mn, mx)
+    ) -> Vec<RegionDisparity> {
+        let f = regions::mean_per_region(seg, &self.focus_d);
+        let total: usize = est.iter().map(|e| e.n_px).sum();
+        let mean = f
+            .iter()
+            .zip(est)
+            .map(|(f, e)| f * e.n_px as f64)
+            .sum::<f64>()
+            / total.max(1) as f64;
+        est.iter()
+            .zip(&f)
+            .map(|(e, &f_r)| RegionDisparity {
+                disparity_px: e.disparity_px + self.gain.px_per_d_at_focus(f_r) * (f_r - mean),
+                ..*e
             })
-            .reduce(
-                || (vec![0.0; n], vec![0; n], f32::MAX, f32::MIN),
-                |mut a, b| {
-                    a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
-                    a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
-                    (a.0, a.1, a.2.min(b.2), a.3.max(b.3))
-                },
-            );
-        if mx - mn <= 1e-6 {
-            return None;
-        }
-        let total: usize = cnt.iter().sum();
-        let mean = sum.iter().sum::<f64>() / total.max(1) as f64;
-        Some(
-            est.iter()
-                .enumerate()
-                .map(|(r, e)| {
-                    let f_r = sum[r] / cnt[r].max(1) as f64;
-                    RegionDisparity {
-                        disparity_px: e.disparity_px
-                            + self.gain.px_per_d_at_focus(f_r) * (f_r - mean),
-                        ..*e
-                    }
-                })
-                .collect(),
-        )
+            .collect()
     }
 
     /// The parents' estimates for `seg`'s regions at reduced resolution (`None` without parents,
@@ -1450,8 +1421,9 @@ pub struct FrameReport {
 /// ([`PdafLoop::resegment_next`]); while the updates stay small the regions are kept, so a
 /// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`: about 26 ms against
 /// 60-84 ms for a re-segmented frame on 1224x1024). Measured on the moving square (10 frames,
-/// 2 / 8 / 32 px per frame): re-segmenting every frame gave 0.62 / 0.55 / 0.67 D, keeping the
-/// regions throughout 0.59 / 0.57 / 0.58 D; the approaching planes were the same either way.
+/// 2 / 8 / 32 px per frame, `examples/pdaf_study.rs`): 0.581 / 0.580 / 0.578 D, against
+/// 0.623 / 0.554 / 0.666 D when every frame was re-segmented (the study at commit 6a60364); the
+/// approaching planes were the same either way.
 pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,

@@ -232,6 +232,32 @@ struct FrameGeom {
     k_phase: f64,
 }
 
+/// The split cubic's quadratic phase terms of one frame (shared by the forward model and the
+/// fast Jacobian columns; `psf_jacobian_reference` keeps its own copy as the slow twin):
+/// `W = k3 a_half (c2 (x^2 - y^2) + 2 s2 x y) + lxr x + lyr y + ...`.
+struct CubicTerms {
+    k3: f64,
+    a_half: f64,
+    c2: f64,
+    s2: f64,
+    lxr: f64,
+    lyr: f64,
+}
+
+impl FrameGeom {
+    fn cubic_terms(&self, c0_m2: f64) -> CubicTerms {
+        let k3 = -(3.0 / c0_m2);
+        CubicTerms {
+            k3,
+            a_half: 0.5 * (self.spx - self.spy),
+            c2: self.ct * self.ct - self.st * self.st,
+            s2: 2.0 * self.st * self.ct,
+            lxr: -k3 * (self.spx * self.spx * self.ct - self.spy * self.spy * self.st),
+            lyr: -k3 * (self.spx * self.spx * self.st + self.spy * self.spy * self.ct),
+        }
+    }
+}
+
 impl PupilPsf {
     /// Plan a model for the given optics, sampling, spectrum and Zernike Noll indices.
     ///
@@ -528,14 +554,18 @@ impl PupilPsf {
         }
         st.edge.extend((0..ns).filter(|&k| st.da[k] != 0.0));
         // Phase: a quadratic polynomial in (x, y) plus the Zernike path.
-        let a_half = 0.5 * (g.spx - g.spy);
-        let k3 = -(3.0 / sys.c0_m2);
-        let c2 = g.ct * g.ct - g.st * g.st;
-        let s2 = 2.0 * g.st * g.ct;
+        let CubicTerms {
+            k3,
+            a_half,
+            c2,
+            s2,
+            lxr,
+            lyr,
+        } = g.cubic_terms(sys.c0_m2);
         // W = qa r^2/2 + astig * (c2 (x^2 - y^2) + 2 s2 x y) + lx x + ly y + zpath
         let astig = k3 * a_half;
-        let lx = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st) + g.ux;
-        let ly = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct) + g.uy - g.walk;
+        let lx = lxr + g.ux;
+        let ly = lyr + g.uy - g.walk;
         for k in 0..ns {
             let x = self.sx[k];
             let y = self.sy[k];
@@ -880,12 +910,14 @@ impl PupilPsf {
         let kappa = o.defocus_scale();
         let ncol = self.n_jacobian_columns();
         let c0 = sys.c0_m2;
-        let k3 = -(3.0 / c0);
-        let a_half = 0.5 * (g.spx - g.spy);
-        let c2 = g.ct * g.ct - g.st * g.st;
-        let s2 = 2.0 * g.st * g.ct;
-        let lxr = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st);
-        let lyr = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct);
+        let CubicTerms {
+            k3,
+            a_half,
+            c2,
+            s2,
+            lxr,
+            lyr,
+        } = g.cubic_terms(c0);
         let r = o.stop_radius_m;
         // [x, y, x^2, x y, y^2] in metres, then scaled to (u, v).
         let norm = |a: [f64; 5]| [a[0] * r, a[1] * r, a[2] * r * r, a[3] * r * r, a[4] * r * r];
@@ -930,12 +962,14 @@ impl PupilPsf {
         let kappa = o.defocus_scale();
         let ncol = self.n_jacobian_columns();
         let c0 = sys.c0_m2;
-        let k3 = -(3.0 / c0);
-        let a_half = 0.5 * (g.spx - g.spy);
-        let c2 = g.ct * g.ct - g.st * g.st;
-        let s2 = 2.0 * g.st * g.ct;
-        let lxr = -k3 * (g.spx * g.spx * g.ct - g.spy * g.spy * g.st);
-        let lyr = -k3 * (g.spx * g.spx * g.st + g.spy * g.spy * g.ct);
+        let CubicTerms {
+            k3,
+            a_half,
+            c2,
+            s2,
+            lxr,
+            lyr,
+        } = g.cubic_terms(c0);
         let (sx, sy, sr2) = (&self.sx, &self.sy, &self.sr2);
         let ns = self.support.len();
         match col {
