@@ -1,6 +1,10 @@
 //! Column profile of the PDAF depth estimate across a step edge (diagnostic):
 //! `cargo run --release -p svaf-autofocus --example pdaf_edge_diag -- [start_d] [captures] [segments]`.
-//! Prints, per capture, the mean estimate and confidence in 8-px column bins.
+//! Prints, per capture, the mean estimate and confidence in 8-px column bins. `MATCH=1`: one
+//! more capture under the final map, and every region's box, needed correction, reading,
+//! confidence and match ratio; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
+//! noiseless) when it alone moves to its true depth (or 1 D off, when already there), over
+//! its contrast under the final map.
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::NoiseModel;
@@ -73,6 +77,115 @@ fn main() {
                     100.0 * nl as f64 / n as f64
                 );
             }
+        }
+    }
+    if std::env::var("MATCH").is_ok() {
+        // One more capture under the final map: each region's estimate and match ratio, against
+        // the correction it needs.
+        let seg = lp.last_regions().expect("regions").clone();
+        let cap = cam.capture(&lp.focus_d).unwrap();
+        let dp = svaf_autofocus::disparity::DisparityParams {
+            max_disparity_px: lp.params.disparity.max_disparity_px,
+            ..Default::default()
+        };
+        let e = svaf_autofocus::disparity::by_name("pyramid")
+            .unwrap()
+            .estimate(
+                cap.left.as_ref().unwrap(),
+                cap.right.as_ref().unwrap(),
+                &seg,
+                &dp,
+            )
+            .unwrap();
+        let mt = svaf_autofocus::regions::mean_per_region(&seg, &truth);
+        let mf = svaf_autofocus::regions::mean_per_region(&seg, &lp.focus_d);
+        let gain = DisparityGain::from_calibration(&cal).unwrap();
+        let mut bbox = vec![(usize::MAX, usize::MAX, 0usize, 0usize); seg.n_labels];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let b = &mut bbox[l as usize];
+            let (x, y) = (i % w, i / w);
+            *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
+        }
+        for (r, e) in e.iter().enumerate() {
+            print!(
+                "  x {:3}..{:3} y {:3}..{:3}",
+                bbox[r].0, bbox[r].2, bbox[r].1, bbox[r].3
+            );
+            println!(
+                "  region {r:3}: focus {:.2} truth {:.2} needed {:+.2} D | reads {:+.2} D conf {:.2} match_ratio {:.1}",
+                mf[r],
+                mt[r],
+                mt[r] - mf[r],
+                e.disparity_px / gain.px_per_d_at_focus(mf[r]),
+                e.confidence,
+                e.match_ratio
+            );
+        }
+    }
+    if std::env::var("CONTRAST").is_ok() {
+        // Would contrast tell the right focus of the regions PDAF leaves far off? For each
+        // region: its mean squared Laplacian (noiseless capture) under the final map, and with
+        // only that region moved to its true mean depth.
+        use svaf_autofocus::kernel::PupilPart;
+        let seg = lp.last_regions().expect("regions").clone();
+        let scene2 = if square {
+            svaf_autofocus::pdaf::moving_square(256, 192, 0, 64, 40.0, 0.0, 1.0, 3.0, 7)
+        } else {
+            let d: Vec<f32> = std::env::var("EDGE_D")
+                .unwrap_or_else(|_| "0.8,3.1".into())
+                .split(',')
+                .map(|v| v.parse().unwrap())
+                .collect();
+            scenes::step_edge(256, 192, d[0], d[1], 5)
+        };
+        let quiet = DualPixelCamera::prototype(scene2, None, 0).unwrap();
+        let lap = |img: &svaf_autofocus::GreyImage, r: usize| -> f64 {
+            let (mut s, mut n) = (0.0f64, 0usize);
+            for y in 1..h - 1 {
+                for x in 1..w - 1 {
+                    if seg.labels[y * w + x] as usize != r {
+                        continue;
+                    }
+                    let c = img.get(x, y) as f64;
+                    let l = 4.0 * c
+                        - img.get(x - 1, y) as f64
+                        - img.get(x + 1, y) as f64
+                        - img.get(x, y - 1) as f64
+                        - img.get(x, y + 1) as f64;
+                    s += l * l;
+                    n += 1;
+                }
+            }
+            s / n.max(1) as f64
+        };
+        let render = |f: &svaf_autofocus::GreyImage| {
+            let l = quiet.render(f, PupilPart::Left).unwrap();
+            let r = quiet.render(f, PupilPart::Right).unwrap();
+            svaf_autofocus::GreyImage::from_fn(w, h, |x, y| l.get(x, y) + r.get(x, y))
+        };
+        let base = render(&lp.focus_d);
+        let mt = svaf_autofocus::regions::mean_per_region(&seg, &truth);
+        let mf = svaf_autofocus::regions::mean_per_region(&seg, &lp.focus_d);
+        for r in 0..seg.n_labels {
+            let alt_f = if (mt[r] - mf[r]).abs() > 0.3 {
+                mt[r]
+            } else {
+                mf[r] + 1.0
+            };
+            let mut f = lp.focus_d.clone();
+            for (i, &l) in seg.labels.iter().enumerate() {
+                if l as usize == r {
+                    f.data[i] = alt_f as f32;
+                }
+            }
+            let alt = render(&f);
+            println!(
+                "  contrast region {r:3}: focus {:.2} truth {:.2} | at {:.2}: contrast x{:.2}",
+                mf[r],
+                mt[r],
+                alt_f,
+                lap(&alt, r) / lap(&base, r).max(1e-30)
+            );
         }
     }
     for s in &history {

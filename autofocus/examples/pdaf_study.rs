@@ -8,7 +8,7 @@
 //!    focus: an approaching plane and a moving square, the focus error per frame;
 //! 3. failure modes: detector noise, no texture, saturation, a mis-registered SLM.
 //!
-//! Environment: `PDAF_ONLY=static|dynamic|failure|robot` runs one part, `PDAF_SEG` sets the
+//! Environment: `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one part, `PDAF_SEG` sets the
 //! superpixel count of the small scenes (default 48), `PDAF_NONORM` turns the simulator's
 //! coverage normalisation off.
 
@@ -169,6 +169,49 @@ fn robot(dir: &std::path::Path) {
         study("robot", &mut cam, &truth, start, &params(600), &o);
     }
     println!("\noracle noise floor robot: a capture at the true depth, PSNR {floor:.2} dB");
+}
+
+/// The edge probe ([`svaf_autofocus::pdaf::PdafParams::edge_probe_after`]) after the 3rd update:
+/// the 4th capture is the probe, so its image (the PSNR column) is not all in focus.
+fn edge_probe(nseg: usize, dir: &std::path::Path) {
+    println!("\n## Edge probe after the 3rd update (the 4th capture is the probe)\n");
+    println!("| scene | start (D) | captures | depth RMSE (D) | away from edges (share) | capture PSNR vs oracle (dB) | confident | RMS update (D) | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let with_probe = |n: usize| PdafParams {
+        edge_probe_after: 3,
+        ..params(n)
+    };
+    let mut cases: Vec<(String, Scene, f64, usize)> = Vec::new();
+    for start in [2.0, 0.0, 4.0] {
+        cases.push((
+            "tilted plane 256x192 (1-3 D)".into(),
+            scenes::tilted_plane(256, 192, 1.0, 3.0, 4),
+            start,
+            nseg,
+        ));
+    }
+    for start in [2.0, 0.0, 4.0] {
+        cases.push((
+            "step edge 256x192 (0.8 / 3.1 D)".into(),
+            scenes::step_edge(256, 192, 0.8, 3.1, 5),
+            start,
+            nseg,
+        ));
+    }
+    if let Ok(scene) = Scene::load(dir) {
+        for start in [2.0, 0.0] {
+            cases.push(("robot".into(), scene.clone(), start, 600));
+        }
+    }
+    for (name, scene, start, n) in cases {
+        let truth = scene.depth_d.clone();
+        let (o, _) = oracle(
+            &mut camera(scene.clone(), Some(NoiseModel::default()), 99),
+            &truth,
+        );
+        let mut cam = camera(scene, Some(NoiseModel::default()), 1);
+        study(&name, &mut cam, &truth, start, &with_probe(n), &o);
+    }
 }
 
 fn dynamic(nseg: usize) {
@@ -350,5 +393,8 @@ fn main() {
     }
     if want("robot") {
         robot(&robot_dir);
+    }
+    if want("probe") {
+        edge_probe(nseg, &robot_dir);
     }
 }

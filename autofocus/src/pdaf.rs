@@ -59,6 +59,13 @@
 //! 1-2 D off, which alone is ~0.5 D of whole-image RMSE. `examples/pdaf_study.rs` reports the
 //! RMSE over all pixels and away from depth edges.
 //!
+//! The converse also happens: a near region focused far too far is blurred past its own width,
+//! its blurred alpha lets the background through, and that background, sharp at this focus,
+//! reads a disparity near 0, as if the region were in focus. Disparity alone cannot tell the
+//! two apart; contrast can. The optional edge probe ([`PdafParams::edge_probe_after`]) spends
+//! one capture showing every region at a large focus step at its most different neighbour's
+//! focus, and keeps whichever focus made the region sharper.
+//!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
 //! neighbours), saturated (more than `saturated_fraction` of the region's pixels at or above
@@ -189,6 +196,9 @@ pub mod flags {
     /// Unconfident alone; the estimate is its coarse parent region's
     /// ([`super::PdafParams::coarse_fallback`]).
     pub const COARSE: u8 = 16;
+    /// Moved to a neighbour's focus by the edge probe ([`super::PdafParams::edge_probe_after`]):
+    /// the region was sharper there.
+    pub const EDGE_PROBE: u8 = 32;
 }
 
 /// Loop settings.
@@ -241,6 +251,24 @@ pub struct PdafParams {
     /// [`PdafLoop::reset_regions`] or a probe, so in [`track`] they are the first frame's: they
     /// pool texture by place, not by object, in a moving scene.
     pub coarse_fallback: bool,
+    /// Edge probe (off by default): after this many updates (0: never) the next capture is a
+    /// contrast probe instead of a PDAF step. Every region bordering one focused at least
+    /// `edge_probe_step_d` away is shown at the focus of its most different neighbour; the
+    /// probe capture keeps it there when its contrast ([`region_contrast`]) grew more than
+    /// `edge_probe_gain` times (plus a noise margin), else puts it back, and every other
+    /// region takes its usual PDAF step from the probe capture. Why: at a depth edge PDAF
+    /// alone cannot tell a region in focus from a badly defocused near object, whose blurred
+    /// alpha lets the background through: the background's texture, sharp at that focus,
+    /// reads a disparity near 0 too (README, PDAF). The probe capture's own image is not all
+    /// in focus (the probed regions are shown at a trial focus). [`track`] never probes.
+    /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows): step
+    /// edge from 2 / 0 / 4 D 0.561 / 0.578 / 0.807 -> 0.454 / 0.477 / 0.540 D, robot from 2 / 0 D
+    /// 0.731 / 0.772 -> 0.640 / 0.699 D; planes and the tilted plane unchanged.
+    pub edge_probe_after: usize,
+    /// Edge probe: smallest focus difference to a neighbour, dioptres.
+    pub edge_probe_step_d: f64,
+    /// Edge probe: contrast ratio that moves a region.
+    pub edge_probe_gain: f64,
 }
 
 /// How the focus varies inside a region ([`PdafParams::surface`]).
@@ -284,6 +312,9 @@ impl Default for PdafParams {
             surface: FocalSurface::Planar,
             surface_tolerance_d: 0.1,
             coarse_fallback: true,
+            edge_probe_after: 0,
+            edge_probe_step_d: 0.5,
+            edge_probe_gain: 2.0,
         }
     }
 }
@@ -406,6 +437,24 @@ pub struct PdafLoop {
     last_regions: Option<Arc<Segmentation>>,
     tried: Vec<f64>,
     start_d: f64,
+    /// Updates so far (the edge probe's schedule).
+    updates: usize,
+    /// The edge probe the next capture answers.
+    edge_probe: Option<EdgeProbe>,
+}
+
+/// A pending edge probe ([`PdafParams::edge_probe_after`]).
+struct EdgeProbe {
+    /// The regions it was set up on.
+    seg: Arc<Segmentation>,
+    /// The focus map the update computed, before the probed regions were moved.
+    base: Vec<f32>,
+    /// Contrast per region in the capture before.
+    base_contrast: Vec<f64>,
+    /// The focus each probed region was shown at.
+    alt: Vec<Option<f64>>,
+    /// The noise margin a probed region's contrast must also clear ([`contrast_noise`]).
+    floor: f64,
 }
 
 impl std::fmt::Debug for PdafLoop {
@@ -450,6 +499,20 @@ impl PdafLoop {
         if params.max_captures == 0 {
             return Err(out_of_range("max_captures", ">= 1", 0));
         }
+        if !(params.edge_probe_gain >= 1.0 && params.edge_probe_gain.is_finite()) {
+            return Err(out_of_range(
+                "edge_probe_gain",
+                "a finite ratio >= 1",
+                params.edge_probe_gain,
+            ));
+        }
+        if !(params.edge_probe_step_d > 0.0 && params.edge_probe_step_d.is_finite()) {
+            return Err(out_of_range(
+                "edge_probe_step_d",
+                "a finite value > 0 dioptres",
+                params.edge_probe_step_d,
+            ));
+        }
         if !(params.max_step_d > 0.0) {
             return Err(out_of_range("max_step_d", "> 0", params.max_step_d));
         }
@@ -475,6 +538,8 @@ impl PdafLoop {
             last_regions: None,
             tried: Vec::new(),
             start_d: start,
+            updates: 0,
+            edge_probe: None,
         })
     }
 
@@ -655,6 +720,11 @@ impl PdafLoop {
                 .next()
                 .filter(|g| g.confidence >= p.confidence_threshold))
         };
+        let pending = self.edge_probe.take();
+        let schedule = p.edge_probe_after > 0
+            && self.updates + 1 == p.edge_probe_after
+            && pending.is_none()
+            && !p.resegment;
         let mut out = self.apply(&seg, &geo, &est, fallback.as_ref(), &mut global, &cap.image)?;
         let mut probed = false;
         if out.3 == 0.0 {
@@ -681,6 +751,66 @@ impl PdafLoop {
                 probed = true;
                 out.2 = (target - old).abs();
                 out.1.iter_mut().for_each(|f| *f |= flags::BEYOND_LINEAR);
+            }
+        }
+        self.updates += 1;
+        let mut edge_probed = false;
+        if !probed {
+            if let Some(pr) = pending.filter(|pr| Arc::ptr_eq(&pr.seg, &seg)) {
+                // This capture was the probe: keep the regions that grew sharper.
+                let c = region_contrast(&seg, &cap.image, sigma);
+                // Per probed region: Some(true) stays at the probe's focus, Some(false) goes back.
+                let stay: Vec<Option<bool>> = (0..seg.n_labels)
+                    .map(|r| {
+                        pr.alt[r].map(|_| c[r] > p.edge_probe_gain * pr.base_contrast[r] + pr.floor)
+                    })
+                    .collect();
+                for (f, s) in out.1.iter_mut().zip(&stay) {
+                    if *s == Some(true) {
+                        *f |= flags::EDGE_PROBE;
+                    }
+                }
+                for (i, &l) in seg.labels.iter().enumerate() {
+                    match stay[l as usize] {
+                        Some(true) => {
+                            self.focus_d.data[i] = pr.alt[l as usize].expect("probed") as f32;
+                            self.prev_update[i] = 0.0;
+                        }
+                        Some(false) => {
+                            self.focus_d.data[i] = pr.base[i];
+                            self.prev_update[i] = 0.0;
+                        }
+                        None => {}
+                    }
+                }
+            } else if schedule {
+                let after = regions::mean_per_region(&seg, &self.focus_d);
+                let n = seg.n_labels;
+                let alt: Vec<Option<f64>> = (0..n)
+                    .map(|r| {
+                        geo.adj[r]
+                            .iter()
+                            .map(|&q| after[q as usize])
+                            .max_by(|a, b| (a - after[r]).abs().total_cmp(&(b - after[r]).abs()))
+                            .filter(|f| (f - after[r]).abs() >= p.edge_probe_step_d)
+                    })
+                    .collect();
+                if alt.iter().any(Option::is_some) {
+                    let base = self.focus_d.data.clone();
+                    for (i, &l) in seg.labels.iter().enumerate() {
+                        if let Some(f) = alt[l as usize] {
+                            self.focus_d.data[i] = f as f32;
+                        }
+                    }
+                    self.edge_probe = Some(EdgeProbe {
+                        seg: seg.clone(),
+                        base,
+                        base_contrast: region_contrast(&seg, &cap.image, sigma),
+                        alt,
+                        floor: contrast_noise(sigma),
+                    });
+                    edge_probed = true;
+                }
             }
         }
         let t4 = Instant::now();
@@ -713,7 +843,7 @@ impl PdafLoop {
             n_regions,
             n_superpixels: n_super,
             noise_sigma: sigma,
-            probed,
+            probed: probed || edge_probed,
             times: StageTimes {
                 regions_ms: ms(t0, t1),
                 estimate_ms: ms(t1, t2),
@@ -1315,6 +1445,68 @@ fn plane_fits(
 }
 
 /// Noise sigma of one view (Immerkaer), from the central quarter of a large image.
+/// Block size of [`region_contrast`].
+const CONTRAST_BLOCK: usize = 4;
+
+/// The noise's share of [`region_contrast`] before it is subtracted: each central difference
+/// is of two block means of the sum image, whose noise is `2 sigma^2 / CONTRAST_BLOCK^2` (the
+/// image is the sum of two views of noise `sigma`): `2 * 2 * 2 sigma^2 / 16`.
+fn contrast_noise(sigma: f64) -> f64 {
+    8.0 * sigma * sigma / (CONTRAST_BLOCK * CONTRAST_BLOCK) as f64
+}
+
+/// Contrast per region for the edge probe ([`PdafParams::edge_probe_after`]): the mean squared
+/// central-difference gradient of `image`'s `4 x 4` block means over the blocks whose label
+/// (their top-left pixel's) is the region's and is also the label 2 blocks away in each axis
+/// direction (so a region's border, where a sharp neighbour's edge would count, is left out),
+/// less the noise's share ([`contrast_noise`]), at least 0. Measured on the study's noise (10000
+/// e-): a 4-neighbour Laplacian at full or half resolution is below the noise in most regions of
+/// the step edge, so nothing could be decided.
+fn region_contrast(seg: &Segmentation, image: &GreyImage, sigma: f64) -> Vec<f64> {
+    let f = CONTRAST_BLOCK;
+    let small = regions::downsample_mean(image, f);
+    let (w, h) = small.size();
+    let full_w = seg.width;
+    let lab_at = |x: usize, y: usize| seg.labels[(y * f) * full_w + x * f];
+    let n = seg.n_labels;
+    const E: usize = 2;
+    let (sum, cnt) = (E..h.saturating_sub(E))
+        .into_par_iter()
+        .fold(
+            || (vec![0.0f64; n], vec![0usize; n]),
+            |(mut s, mut c), y| {
+                let row = |yy: usize| &small.data[yy * w..(yy + 1) * w];
+                let (up, mid, down) = (row(y - 1), row(y), row(y + 1));
+                for x in E..w.saturating_sub(E) {
+                    let r = lab_at(x, y);
+                    if [(x - E, y), (x + E, y), (x, y - E), (x, y + E)]
+                        .iter()
+                        .any(|&(a, b)| lab_at(a, b) != r)
+                    {
+                        continue;
+                    }
+                    let (gx, gy) = (mid[x + 1] - mid[x - 1], down[x] - up[x]);
+                    s[r as usize] += (gx * gx + gy * gy) as f64;
+                    c[r as usize] += 1;
+                }
+                (s, c)
+            },
+        )
+        .reduce(
+            || (vec![0.0; n], vec![0; n]),
+            |mut a, b| {
+                a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
+                a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    let noise = contrast_noise(sigma);
+    sum.iter()
+        .zip(&cnt)
+        .map(|(s, &c)| (s / c.max(1) as f64 - noise).max(0.0))
+        .collect()
+}
+
 fn noise_of(view: &GreyImage) -> f64 {
     let (w, h) = view.size();
     if w * h > 256 * 256 {
@@ -1429,6 +1621,20 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     frames: I,
 ) -> Result<Vec<FrameReport>> {
     let mut out: Vec<FrameReport> = Vec::new();
+    // A probe compares two frames' contrast, which a moving scene confounds.
+    let probe_after = std::mem::replace(&mut lp.params.edge_probe_after, 0);
+    lp.edge_probe = None;
+    let frames_out = track_frames(lp, frames, &mut out);
+    lp.params.edge_probe_after = probe_after;
+    frames_out?;
+    Ok(out)
+}
+
+fn track_frames<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
+    lp: &mut PdafLoop,
+    frames: I,
+    out: &mut Vec<FrameReport>,
+) -> Result<()> {
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
         // The scene changed (first frame, or the last update was large): segment anew.
         if out
@@ -1458,7 +1664,7 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
             lagging,
         });
     }
-    Ok(out)
+    Ok(())
 }
 
 /// A dynamic test scene at frame `t`: a textured background plane at `bg_d` and a textured
@@ -1539,6 +1745,66 @@ impl<C: Camera> Camera for MisregisteredCamera<C> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn region_contrast_matches_a_per_block_loop() {
+        // The parallel pass against one plain loop over the 4x4 block means, on a random
+        // image with irregular labels (fixed seed), noise share 0 and with a noise share.
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (161usize, 131usize);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let image = GreyImage::from_fn(w, h, |_, _| rng.gen::<f32>());
+        let seg = Segmentation {
+            width: w,
+            height: h,
+            labels: (0..w * h)
+                .map(|i| (((i % w) / 37 + (i / w) / 29 * 3) % 7) as u32)
+                .collect(),
+            n_labels: 7,
+        };
+        for sigma in [0.0, 0.05] {
+            let fast = region_contrast(&seg, &image, sigma);
+            let f = CONTRAST_BLOCK;
+            let (bw, bh) = (w / f, h / f);
+            let block = |bx: usize, by: usize| -> f64 {
+                let mut s = 0.0f64;
+                for y in by * f..by * f + f {
+                    for x in bx * f..bx * f + f {
+                        s += image.get(x, y) as f64;
+                    }
+                }
+                s / (f * f) as f64
+            };
+            let label = |bx: usize, by: usize| seg.labels[by * f * w + bx * f];
+            let mut sum = vec![0.0f64; 7];
+            let mut cnt = vec![0usize; 7];
+            for by in 2..bh - 2 {
+                for bx in 2..bw - 2 {
+                    let r = label(bx, by);
+                    let inside = label(bx - 2, by) == r
+                        && label(bx + 2, by) == r
+                        && label(bx, by - 2) == r
+                        && label(bx, by + 2) == r;
+                    if inside {
+                        let gx = block(bx + 1, by) - block(bx - 1, by);
+                        let gy = block(bx, by + 1) - block(bx, by - 1);
+                        sum[r as usize] += gx * gx + gy * gy;
+                        cnt[r as usize] += 1;
+                    }
+                }
+            }
+            let noise = 8.0 * sigma * sigma / 16.0;
+            for r in 0..7 {
+                let slow = (sum[r] / cnt[r].max(1) as f64 - noise).max(0.0);
+                assert!(
+                    (fast[r] - slow).abs() <= 1e-5 * slow.max(1e-3),
+                    "region {r}, sigma {sigma}: {} vs {slow}",
+                    fast[r]
+                );
+            }
+            assert!(cnt.iter().filter(|&&c| c > 0).count() >= 3);
+        }
+    }
 
     /// Centroid of the right half-aperture by sampling the pupil on a fine grid.
     fn centroid_sampled(r2: f64, r1: f64, s: f64) -> f64 {

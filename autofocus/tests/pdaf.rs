@@ -470,3 +470,39 @@ fn regions_follow_the_capture() {
     );
     assert!(seg.n_labels >= 4);
 }
+
+#[test]
+fn the_edge_probe_moves_regions_stuck_at_the_wrong_side_of_a_depth_edge() {
+    // A 0.8 | 3.1 D step edge from 2 D: after 3 updates, regions of the far half next to the
+    // edge sit near the near half's focus and read a disparity near 0 (the blurred near side
+    // lets the far texture through). Probing them at their far neighbours' focus on the 4th
+    // capture and keeping the sharper focus lowers the error; the probe step says it probed.
+    let run = |edge_probe_after: usize| {
+        let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
+        let truth = scene.depth_d.clone();
+        let mut cam = dual_camera(scene, true);
+        let p = PdafParams {
+            start_focus_d: Some(2.0),
+            tolerance_d: 0.0,
+            edge_probe_after,
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
+        assert_eq!(out.captures, 4);
+        let moved = out.history[3].flag_fraction(flags::EDGE_PROBE);
+        let probed = out.history[2].probed;
+        (metrics::rmse(&out.depth_d, &truth), moved, probed)
+    };
+    let (with, moved, probed) = run(3);
+    let (without, unmoved, unprobed) = run(0);
+    assert!(probed && !unprobed, "the third step sets the probe");
+    assert!(moved > 0.0 && unmoved == 0.0, "moved share {moved}");
+    assert!(
+        with < 0.9 * without,
+        "with the probe {with} D, without {without} D"
+    );
+}

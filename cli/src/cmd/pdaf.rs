@@ -63,6 +63,11 @@ pub struct PdafArgs {
     /// SLIC superpixels of the first capture (default: the loop's).
     #[arg(long)]
     pub segments: Option<usize>,
+    /// Make the capture after this many updates a contrast probe of the regions at depth
+    /// edges (0: never, the default). Sharper depth edges for one capture that is not itself
+    /// all in focus; see README, PDAF, edge probe.
+    #[arg(long, default_value_t = 0)]
+    pub edge_probe_after: usize,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
     #[arg(long, allow_hyphen_values = true)]
     pub start_focus_d: Option<f64>,
@@ -160,6 +165,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         }
         params.tolerance_d = t;
     }
+    params.edge_probe_after = a.edge_probe_after;
     if let Some(n) = a.segments {
         if n == 0 {
             bail!("--segments: expected at least 1, got 0");
@@ -173,6 +179,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "command": "pdaf",
         "estimator": params.estimator,
         "segments": params.regions.n_segments,
+        "edge_probe_after": params.edge_probe_after,
         "max_captures": params.max_captures,
         "tolerance_d": params.tolerance_d,
         "start_focus_d": params.start_focus_d,
