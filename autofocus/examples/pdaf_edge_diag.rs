@@ -4,7 +4,8 @@
 //! more capture under the final map, and every region's box, needed correction, reading,
 //! confidence and match ratio; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
 //! noiseless) when it alone moves to its true depth (or 1 D off, when already there), over
-//! its contrast under the final map.
+//! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
+//! the edge probe after update `k`.
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::NoiseModel;
@@ -41,6 +42,17 @@ fn main() {
     };
     p.regions.n_segments = nseg;
     p.regions.merge = std::env::var("NOMERGE").is_err();
+    // Edge probe ([`PdafParams::edge_probe_after`]): `EDGE_PROBE=k`, `EDGE_GAIN`, `EDGE_STEP`.
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    if let Some(k) = env("EDGE_PROBE") {
+        p.edge_probe_after = k as usize;
+    }
+    if let Some(g) = env("EDGE_GAIN") {
+        p.edge_probe_gain = g;
+    }
+    if let Some(d) = env("EDGE_STEP") {
+        p.edge_probe_step_d = d;
+    }
     let mut lp = PdafLoop::new(
         cam.size(),
         cam.working_range_d(),

@@ -8,7 +8,9 @@
 //! region instead of the planar surface. `REGIONS=1`: after each capture, the worst interior
 //! confident regions (needed against applied correction) and the share of pixels moved the
 //! wrong way; `PROBE=1`: under the final map, what those regions read noiselessly (pyramid and
-//! brute force) and with noise; `REGION=k`: region `k`'s box and raw estimates each capture.
+//! brute force) and with noise; `REGION=k`: region `k`'s box and raw estimates each capture
+//! (`CURVE=1`: and its cost by shift, with the pixels left inside the image); `EDGE_PROBE=k`
+//! (with `EDGE_GAIN`, `EDGE_STEP`): the edge probe after update `k`.
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::{NoiseModel, Scene};
@@ -44,6 +46,17 @@ fn main() {
         ..PdafParams::default()
     };
     p.regions.n_segments = n_segments;
+    // Edge probe ([`PdafParams::edge_probe_after`]): `EDGE_PROBE=k`, `EDGE_GAIN`, `EDGE_STEP`.
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    if let Some(k) = env("EDGE_PROBE") {
+        p.edge_probe_after = k as usize;
+    }
+    if let Some(g) = env("EDGE_GAIN") {
+        p.edge_probe_gain = g;
+    }
+    if let Some(d) = env("EDGE_STEP") {
+        p.edge_probe_step_d = d;
+    }
     if std::env::var("SURF_CONST").is_ok() {
         p.surface = svaf_autofocus::pdaf::FocalSurface::Constant;
     }
