@@ -14,15 +14,9 @@ use svaf_autofocus::{metrics, scenes};
 use svaf_calib::calibration::Calibration;
 use svaf_model::OpticsConfig;
 
-fn main() {
-    let mut a = std::env::args().skip(1);
-    let start: f64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(2.0);
-    let caps: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(4);
-    let nseg: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(48);
-    let optics = OpticsConfig::prototype();
-    let cal = Calibration::nominal(optics, 2.0);
-    let square = std::env::var("DIAG_SQUARE").is_ok();
-    let scene = if square {
+/// The moving square's first frame (`DIAG_SQUARE`), else the step edge (`EDGE_D=far,near`).
+fn make_scene(square: bool) -> svaf_autofocus::simulator::Scene {
+    if square {
         svaf_autofocus::pdaf::moving_square(256, 192, 0, 64, 40.0, 0.0, 1.0, 3.0, 7)
     } else {
         let d: Vec<f32> = std::env::var("EDGE_D")
@@ -31,7 +25,18 @@ fn main() {
             .map(|v| v.parse().unwrap())
             .collect();
         scenes::step_edge(256, 192, d[0], d[1], 5)
-    };
+    }
+}
+
+fn main() {
+    let mut a = std::env::args().skip(1);
+    let start: f64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(2.0);
+    let caps: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(4);
+    let nseg: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(48);
+    let optics = OpticsConfig::prototype();
+    let cal = Calibration::nominal(optics, 2.0);
+    let square = std::env::var("DIAG_SQUARE").is_ok();
+    let scene = make_scene(square);
     let truth = scene.depth_d.clone();
     let mut cam = DualPixelCamera::prototype(scene, Some(NoiseModel::default()), 1).unwrap();
     let mut p = PdafParams {
@@ -140,17 +145,7 @@ fn main() {
         // only that region moved to its true mean depth.
         use svaf_autofocus::kernel::PupilPart;
         let seg = lp.last_regions().expect("regions").clone();
-        let scene2 = if square {
-            svaf_autofocus::pdaf::moving_square(256, 192, 0, 64, 40.0, 0.0, 1.0, 3.0, 7)
-        } else {
-            let d: Vec<f32> = std::env::var("EDGE_D")
-                .unwrap_or_else(|_| "0.8,3.1".into())
-                .split(',')
-                .map(|v| v.parse().unwrap())
-                .collect();
-            scenes::step_edge(256, 192, d[0], d[1], 5)
-        };
-        let quiet = DualPixelCamera::prototype(scene2, None, 0).unwrap();
+        let quiet = DualPixelCamera::prototype(make_scene(square), None, 0).unwrap();
         let lap = |img: &svaf_autofocus::GreyImage, r: usize| -> f64 {
             let (mut s, mut n) = (0.0f64, 0usize);
             for y in 1..h - 1 {

@@ -217,6 +217,23 @@ fn beyond_the_linear_range_the_loop_still_converges() {
     assert!(rmse < 0.05, "rmse {rmse}");
 }
 
+/// The 0.8 | 3.1 D step edge (256x192, 48 superpixels, noisy) run from `start_d` with the
+/// loop's defaults changed by `tweak`.
+fn run_step_edge(start_d: f64, tweak: impl FnOnce(&mut PdafParams)) -> pdaf::PdafOutput {
+    let mut cam = dual_camera(scenes::step_edge(256, 192, 0.8, 3.1, 5), true);
+    let mut p = PdafParams {
+        start_focus_d: Some(start_d),
+        tolerance_d: 0.0,
+        regions: RegionParams {
+            n_segments: 48,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    tweak(&mut p);
+    pdaf::run(&mut cam, gain(), &p, None).unwrap()
+}
+
 #[test]
 fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
     // A 0.8 | 3.1 D step edge from 4 D: after the first step the far half is ~1.9 D out of
@@ -224,19 +241,7 @@ fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
     // from the near half (3.1 D) and stays there. With it, the far half's coarse parents
     // measure its defocus and it comes back. Compared away from the edge's halo (x < 64).
     let run = |coarse_fallback: bool| {
-        let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
-        let mut cam = dual_camera(scene, true);
-        let p = PdafParams {
-            start_focus_d: Some(4.0),
-            tolerance_d: 0.0,
-            coarse_fallback,
-            regions: RegionParams {
-                n_segments: 48,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
+        let out = run_step_edge(4.0, |p| p.coarse_fallback = coarse_fallback);
         let far: Vec<f64> = (0..192)
             .flat_map(|y| (0..64).map(move |x| (x, y)))
             .map(|(x, y)| out.depth_d.get(x, y) as f64)
@@ -477,21 +482,9 @@ fn the_edge_probe_moves_regions_stuck_at_the_wrong_side_of_a_depth_edge() {
     // edge sit near the near half's focus and read a disparity near 0 (the blurred near side
     // lets the far texture through). Probing them at their far neighbours' focus on the 4th
     // capture and keeping the sharper focus lowers the error; the probe step says it probed.
+    let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
     let run = |edge_probe_after: usize| {
-        let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
-        let truth = scene.depth_d.clone();
-        let mut cam = dual_camera(scene, true);
-        let p = PdafParams {
-            start_focus_d: Some(2.0),
-            tolerance_d: 0.0,
-            edge_probe_after,
-            regions: RegionParams {
-                n_segments: 48,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let out = pdaf::run(&mut cam, gain(), &p, None).unwrap();
+        let out = run_step_edge(2.0, |p| p.edge_probe_after = edge_probe_after);
         assert_eq!(out.captures, 4);
         let moved = out.history[3].flag_fraction(flags::EDGE_PROBE);
         let probed = out.history[2].probed;
