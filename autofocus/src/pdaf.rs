@@ -254,13 +254,15 @@ pub struct PdafParams {
     /// Edge probe (off by default): after this many updates (0: never) the next capture is a
     /// contrast probe instead of a PDAF step. Every region bordering one focused at least
     /// `edge_probe_step_d` away is shown at the focus of its most different neighbour; the
-    /// probe capture keeps it there when its contrast ([`region_contrast`]) grew more than
-    /// `edge_probe_gain` times (plus a noise margin), else puts it back, and every other
+    /// probe capture keeps it there when its contrast (gradient energy of 4x4 block means
+    /// over the region's interior, less the noise's) grew more than `edge_probe_gain` times
+    /// (plus a noise margin), else puts it back, and every other
     /// region takes its usual PDAF step from the probe capture. Why: at a depth edge PDAF
     /// alone cannot tell a region in focus from a badly defocused near object, whose blurred
     /// alpha lets the background through: the background's texture, sharp at that focus,
     /// reads a disparity near 0 too (README, PDAF). The probe capture's own image is not all
-    /// in focus (the probed regions are shown at a trial focus). [`track`] never probes.
+    /// in focus (the probed regions are shown at a trial focus). The schedule counts the
+    /// loop's updates since it was made, so it probes once. [`track`] never probes.
     /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows): step
     /// edge from 2 / 0 / 4 D 0.561 / 0.578 / 0.807 -> 0.454 / 0.477 / 0.540 D, robot from 2 / 0 D
     /// 0.731 / 0.772 -> 0.640 / 0.699 D; planes and the tilted plane unchanged.
