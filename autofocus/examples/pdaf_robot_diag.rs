@@ -34,6 +34,7 @@ fn main() {
     let caps: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(4);
     let n_segments: usize = a.next().map(|s| s.parse().unwrap()).unwrap_or(600);
     let scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
+    let probe_scene = scene.clone();
     let optics = OpticsConfig::prototype();
     let cal = Calibration::nominal(optics, 2.0);
     let truth = scene.depth_d.clone();
@@ -123,7 +124,7 @@ fn main() {
             })
             .collect();
     let show_regions = std::env::var("REGIONS").is_ok();
-    let probe_scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
+    let mut quiet = DualPixelCamera::prototype(probe_scene.clone(), None, 0).unwrap();
     let mut last = None;
     for _ in 0..caps {
         let old = lp.focus_d.clone();
@@ -144,12 +145,6 @@ fn main() {
                     y1 = y1.max(i / w);
                 }
             }
-            let mut quiet = DualPixelCamera::prototype(
-                Scene::load(std::path::Path::new(&dir)).unwrap(),
-                None,
-                0,
-            )
-            .unwrap();
             let cap = quiet.capture(&old).unwrap();
             let dp = svaf_autofocus::disparity::DisparityParams {
                 max_disparity_px: lp.params.disparity.max_disparity_px,
@@ -312,6 +307,7 @@ fn main() {
         probe_final(
             &s,
             &lp,
+            &mut quiet,
             probe_scene,
             &truth,
             &masks[masks.len() - 2].1,
@@ -402,10 +398,11 @@ fn print_interior_regions(
 }
 
 /// Under the loop's final focus map and regions: what the worst interior confident regions
-/// read (pyramid and brute force, noiseless and noisy) against what they need.
+/// read (pyramid and brute force, noiseless on `quiet`, and noisy) against what they need.
 fn probe_final(
     s: &svaf_autofocus::pdaf::Step,
     lp: &PdafLoop,
+    quiet: &mut DualPixelCamera<svaf_autofocus::geometric_kernel::GeometricKernel>,
     scene: Scene,
     truth: &svaf_autofocus::image::GreyImage,
     m64: &[bool],
@@ -422,7 +419,6 @@ fn probe_final(
         inside[l as usize] += (m64[i] || m128[i]) as usize;
         cnt[l as usize] += 1;
     }
-    let mut quiet = DualPixelCamera::prototype(scene.clone(), None, 0).unwrap();
     let mut noisy = DualPixelCamera::prototype(scene, Some(NoiseModel::default()), 7).unwrap();
     let gain =
         DisparityGain::from_calibration(&Calibration::nominal(OpticsConfig::prototype(), 2.0))

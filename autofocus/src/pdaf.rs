@@ -368,8 +368,9 @@ pub struct Step {
     pub n_superpixels: usize,
     /// Noise sigma used (one view).
     pub noise_sigma: f64,
-    /// Nothing was measurable (too far from focus or no texture): the next capture probes a
-    /// new uniform focus ([`PdafLoop::update`]).
+    /// The next capture is a probe, not an estimate: nothing was measurable (too far from
+    /// focus or no texture) and it tries a new uniform focus ([`PdafLoop::update`]), or it is
+    /// the edge probe ([`PdafParams::edge_probe_after`]). `depth_d` is then the probe's map.
     pub probed: bool,
     /// Stage times.
     pub times: StageTimes,
@@ -723,10 +724,16 @@ impl PdafLoop {
                 .filter(|g| g.confidence >= p.confidence_threshold))
         };
         let pending = self.edge_probe.take();
+        // Only on regions the next capture keeps (not the coarse first segmentation), or the
+        // probe could not be answered and its trial focus would stay.
         let schedule = p.edge_probe_after > 0
             && self.updates + 1 == p.edge_probe_after
             && pending.is_none()
-            && !p.resegment;
+            && !p.resegment
+            && self
+                .regions
+                .as_ref()
+                .is_some_and(|(kept, _, _)| Arc::ptr_eq(kept, &seg));
         let mut out = self.apply(&seg, &geo, &est, fallback.as_ref(), &mut global, &cap.image)?;
         let mut probed = false;
         if out.3 == 0.0 {

@@ -499,3 +499,18 @@ fn the_edge_probe_moves_regions_stuck_at_the_wrong_side_of_a_depth_edge() {
         "with the probe {with} D, without {without} D"
     );
 }
+
+#[test]
+fn the_edge_probe_waits_for_regions_that_are_kept() {
+    // After the 1st update the regions are the coarse first segmentation, which the next
+    // capture replaces: a probe set there could not be answered, so none is set.
+    let out = run_step_edge(2.0, |p| {
+        p.edge_probe_after = 1;
+        p.max_captures = 2;
+    });
+    assert!(out.history.iter().all(|s| !s.probed));
+    assert!(out
+        .history
+        .iter()
+        .all(|s| s.flag_fraction(flags::EDGE_PROBE) == 0.0));
+}
