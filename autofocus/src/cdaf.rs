@@ -309,6 +309,45 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
 /// Noise standard deviation of an image (Immerkaer 1996: mean absolute response of the
 /// Laplacian-difference mask, which cancels smooth structure).
 pub fn estimate_noise_sigma(img: &GreyImage) -> f64 {
+    estimate_noise_sigma_in(img, 0, 0, img.width, img.height)
+}
+
+/// [`estimate_noise_sigma`] of the `cw x ch` window at `(x0, y0)` (column, row) of `img`,
+/// without copying it; the window is cut to the image. Rows in parallel, each row's absolute
+/// responses summed in f64, then the rows': the same value as the pixel loop
+/// ([`estimate_noise_sigma_naive`] of the cropped window) up to f64 rounding (tested).
+pub fn estimate_noise_sigma_in(img: &GreyImage, x0: usize, y0: usize, cw: usize, ch: usize) -> f64 {
+    use rayon::prelude::*;
+    let (x0, y0) = (x0.min(img.width), y0.min(img.height));
+    let (cw, ch) = (cw.min(img.width - x0), ch.min(img.height - y0));
+    if cw < 3 || ch < 3 {
+        return 0.0;
+    }
+    let w = img.width;
+    let row = |y: usize| &img.data[(y0 + y) * w + x0..][..cw];
+    let s: f64 = (1..ch - 1)
+        .into_par_iter()
+        .map(|y| {
+            let (a, b, c) = (row(y - 1), row(y), row(y + 1));
+            let mut s = 0.0f64;
+            for x in 1..cw - 1 {
+                let p = |r: &[f32], i: usize| r[i] as f64;
+                let v = p(a, x - 1) - 2.0 * p(a, x) + p(a, x + 1) - 2.0 * p(b, x - 1)
+                    + 4.0 * p(b, x)
+                    - 2.0 * p(b, x + 1)
+                    + p(c, x - 1)
+                    - 2.0 * p(c, x)
+                    + p(c, x + 1);
+                s += v.abs();
+            }
+            s
+        })
+        .sum();
+    (std::f64::consts::PI / 2.0).sqrt() * s / (6.0 * ((cw - 2) * (ch - 2)) as f64)
+}
+
+/// [`estimate_noise_sigma`] pixel by pixel in one sequential sum (the slow twin).
+pub fn estimate_noise_sigma_naive(img: &GreyImage) -> f64 {
     let (w, h) = img.size();
     if w < 3 || h < 3 {
         return 0.0;
@@ -714,6 +753,36 @@ mod tests {
     use crate::simulator::{Scene, SimConfig, SimulatedCamera};
     use svaf_calib::calibration::Calibration;
     use svaf_model::OpticsConfig;
+
+    #[test]
+    fn windowed_noise_estimate_matches_the_pixel_loop_on_the_crop() {
+        // Noise plus texture; whole image, an inner window, one cut at the image border, and
+        // windows too small for the mask.
+        let (w, h) = (97, 61);
+        let tex = scenes::texture(w, h, 8);
+        let mut state = 7u64;
+        let img = GreyImage::from_fn(w, h, |x, y| {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            tex.get(x, y) + 0.02 * ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
+        });
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-12);
+        let whole = estimate_noise_sigma_naive(&img);
+        assert!(whole > 0.0);
+        assert!(close(estimate_noise_sigma(&img), whole));
+        for (x0, y0, cw, ch) in [(24, 15, 48, 30), (60, 40, 37, 21), (0, 0, 5, 4)] {
+            let naive = estimate_noise_sigma_naive(&img.crop(x0, y0, cw, ch));
+            let fast = estimate_noise_sigma_in(&img, x0, y0, cw, ch);
+            assert!(close(fast, naive), "{x0},{y0} {cw}x{ch}: {fast} vs {naive}");
+        }
+        let cut = estimate_noise_sigma_in(&img, 80, 50, 40, 40);
+        assert!(close(
+            cut,
+            estimate_noise_sigma_naive(&img.crop(80, 50, 17, 11))
+        ));
+        assert_eq!(estimate_noise_sigma_in(&img, 10, 10, 2, 30), 0.0);
+    }
 
     fn camera(scene: Scene, seed: u64) -> SimulatedCamera<GeometricKernel> {
         SimulatedCamera::new(

@@ -185,3 +185,19 @@ pub fn rgb_to_linear_grey(rgb: &image::RgbImage) -> GreyImage {
         data,
     }
 }
+/// Sum of `v` in f64, in 8 independent lanes (so it vectorises and no add waits on the last),
+/// the lanes then added pairwise: the sequential sum up to f64 rounding.
+#[inline]
+pub(crate) fn sum_lanes(v: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let mut it = v.chunks_exact(8);
+    for c in &mut it {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += x as f64;
+        }
+    }
+    for (a, &x) in acc.iter_mut().zip(it.remainder()) {
+        *a += x as f64;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}

@@ -83,7 +83,7 @@ use crate::error::{out_of_range, AfError, Result};
 use crate::image::GreyImage;
 use crate::regions::{self, RegionParams};
 use crate::simulator::Scene;
-use crate::superpixel::Segmentation;
+use crate::superpixel::{for_runs, Segmentation};
 use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
@@ -654,30 +654,32 @@ impl PdafLoop {
             } else {
                 p.regions
             };
-            let seg0 = regions::superpixels(&cap.image, &rp);
+            let (seg0, adj0) = regions::superpixels_with_adjacency(&cap.image, &rp);
             let t1 = Instant::now();
             let est0 = self.estimator.estimate(left, right, &seg0, &dp)?;
             let t2 = Instant::now();
             let n_super = seg0.n_labels;
-            let (seg, est) = if rp.merge {
+            let (seg, est, adj) = if rp.merge {
                 // Neighbours merge when their depths agree. Under a uniform focus that is
                 // their disparities agreeing; under a focus map (a capture after the first)
                 // each disparity is first referred to the mean focus, `d + g (F_r - F)`, so
                 // two regions both near their own focus but at different depths (residual
                 // disparity ~0 on either side of a depth edge) stay apart.
                 let referred = self.refer_to_mean_focus(&seg0, &est0);
-                let (m, map) = regions::merge(&seg0, &cap.image, &referred, &rp);
+                let (m, map) =
+                    regions::merge_with_adjacency(&seg0, &adj0, &cap.image, &referred, &rp);
                 if m.n_labels < seg0.n_labels {
                     let e = regions::merged_estimates(&map, &est0, m.n_labels, dp.sigma_ref_px);
-                    (m, e)
+                    let adj = regions::merged_adjacency(&adj0, &map, m.n_labels);
+                    (m, e, adj)
                 } else {
-                    (seg0, est0)
+                    (seg0, est0, adj0)
                 }
             } else {
-                (seg0, est0)
+                (seg0, est0, adj0)
             };
             let seg = Arc::new(seg);
-            let geo = Arc::new(RegionGeometry::of(&seg));
+            let geo = Arc::new(RegionGeometry::with_adjacency(&seg, adj));
             if !(first && p.coarse_first) {
                 self.regions = Some((seg.clone(), n_super, geo.clone()));
             } else if p.coarse_fallback {
@@ -973,14 +975,16 @@ impl PdafLoop {
                 let mut sp = vec![0.0f64; n];
                 let mut st = vec![0usize; n];
                 let (mut mn, mut mx) = (f32::MAX, f32::MIN);
-                for (((&l, &f), &u), &v) in labs.iter().zip(fd).zip(pu).zip(im) {
-                    let l = l as usize;
-                    sf[l] += f as f64;
-                    sp[l] += u as f64;
-                    st[l] += (v as f64 >= sat_level) as usize;
-                    mn = mn.min(f);
-                    mx = mx.max(f);
-                }
+                // Label runs per row: each run's sums in registers, then added to its label's.
+                for_runs(labs, |l, i0, i1| {
+                    let (f, u, v) = (&fd[i0..i1], &pu[i0..i1], &im[i0..i1]);
+                    sf[l] += crate::image::sum_lanes(f);
+                    sp[l] += crate::image::sum_lanes(u);
+                    st[l] += v.iter().filter(|&&v| v as f64 >= sat_level).count();
+                    let (a, b) = min_max_lanes(f);
+                    mn = mn.min(a);
+                    mx = mx.max(b);
+                });
                 (sf, sp, st, (mn, mx))
             })
             .reduce(
@@ -1123,7 +1127,10 @@ impl PdafLoop {
         // Per region: the focus is the plane (clamped to its span and the range) where the
         // region moved, else it keeps its focus (a region nobody could fill); the RMS update
         // counts the confident and the globally moved regions. Each region's surface is
-        // `a + gx x + gy y` clamped to its span and then to the range.
+        // `a + gx x + gy y` clamped to its span and then to the range, one clamp to
+        // `[c(lo), c(hi)]` with `c` the clamp to the range (the same value: clamping to a span and
+        // then to the range is clamping to the span's ends clamped to the range).
+        let c = |v: f64| v.max(lo).min(hi);
         struct Surface {
             a: f64,
             gx: f64,
@@ -1142,16 +1149,16 @@ impl PdafLoop {
                         a: filled[l] - pl.gx * cx[l] - pl.gy * cy[l],
                         gx: pl.gx,
                         gy: pl.gy,
-                        lo: pl.lo.min(filled[l]),
-                        hi: pl.hi.max(filled[l]),
+                        lo: c(pl.lo.min(filled[l])),
+                        hi: c(pl.hi.max(filled[l])),
                     }
                 } else {
                     Surface {
                         a: cur[l],
                         gx: 0.0,
                         gy: 0.0,
-                        lo: f64::NEG_INFINITY,
-                        hi: f64::INFINITY,
+                        lo,
+                        hi,
                     }
                 }
             })
@@ -1182,17 +1189,25 @@ impl PdafLoop {
                     .enumerate()
                 {
                     let y = (y0 + ry) as f64;
-                    for x in 0..fd.len() {
-                        let l = labs[x] as usize;
+                    for_runs(labs, |l, x0, x1| {
                         let q = &surf[l];
-                        let f = (q.a + q.gx * x as f64 + q.gy * y)
-                            .max(q.lo)
-                            .min(q.hi)
-                            .max(lo)
-                            .min(hi);
-                        pu[x] = (f - fd[x] as f64) as f32;
-                        fd[x] = f as f32;
-                    }
+                        let run = pu[x0..x1].iter_mut().zip(&mut fd[x0..x1]);
+                        if q.gx == 0.0 {
+                            // One value along the run (`a + 0 x` is `a`).
+                            let f = (q.a + q.gy * y).max(q.lo).min(q.hi);
+                            for (pu, fd) in run {
+                                *pu = (f - *fd as f64) as f32;
+                                *fd = f as f32;
+                            }
+                        } else {
+                            // Columns as i32 (rows are far shorter): an SSE2 conversion.
+                            for ((pu, fd), x) in run.zip(x0 as i32..x1 as i32) {
+                                let f = (q.a + q.gx * x as f64 + q.gy * y).max(q.lo).min(q.hi);
+                                *pu = (f - *fd as f64) as f32;
+                                *fd = f as f32;
+                            }
+                        }
+                    });
                 }
             });
         let rms = if nconf > 0 {
@@ -1255,10 +1270,40 @@ impl Parents {
             }
         }
         let np = self.full.n_labels;
-        let mut overlap = vec![0u32; seg.n_labels * np];
-        for (&c, &q) in seg.labels.iter().zip(&self.full.labels) {
-            overlap[c as usize * np + q as usize] += 1;
-        }
+        let size = seg.n_labels * np;
+        // Row blocks in parallel; along a row the (child, parent) pair repeats pixel after
+        // pixel, so each run of one pair is counted in a register and added once.
+        let chunk = 32 * seg.width.max(1);
+        let overlap = seg
+            .labels
+            .par_chunks(chunk)
+            .zip(self.full.labels.par_chunks(chunk))
+            .fold(
+                || vec![0u32; size],
+                |mut ov, (cs, qs)| {
+                    let mut it = cs.iter().zip(qs);
+                    if let Some((&c0, &q0)) = it.next() {
+                        let (mut pair, mut k) = ((c0, q0), 1u32);
+                        for (&c, &q) in it {
+                            if (c, q) == pair {
+                                k += 1;
+                            } else {
+                                ov[pair.0 as usize * np + pair.1 as usize] += k;
+                                (pair, k) = ((c, q), 1);
+                            }
+                        }
+                        ov[pair.0 as usize * np + pair.1 as usize] += k;
+                    }
+                    ov
+                },
+            )
+            .reduce(
+                || vec![0u32; size],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
         let m: Arc<Vec<u32>> = Arc::new(
             overlap
                 .chunks(np)
@@ -1283,6 +1328,27 @@ struct Fallback {
     est: Vec<RegionDisparity>,
 }
 
+/// `(min, max)` of `v` (`(f32::MAX, f32::MIN)` when empty), in 8 lanes.
+#[inline]
+fn min_max_lanes(v: &[f32]) -> (f32, f32) {
+    let (mut mn, mut mx) = ([f32::MAX; 8], [f32::MIN; 8]);
+    let mut it = v.chunks_exact(8);
+    for c in &mut it {
+        for k in 0..8 {
+            mn[k] = mn[k].min(c[k]);
+            mx[k] = mx[k].max(c[k]);
+        }
+    }
+    for (k, &x) in it.remainder().iter().enumerate() {
+        mn[k] = mn[k].min(x);
+        mx[k] = mx[k].max(x);
+    }
+    (
+        mn.iter().fold(f32::MAX, |a, &b| a.min(b)),
+        mx.iter().fold(f32::MIN, |a, &b| a.max(b)),
+    )
+}
+
 /// Rows per block of the parallel per-pixel passes.
 const ROW_BLOCK: usize = 32;
 
@@ -1300,14 +1366,10 @@ struct RegionGeometry {
 }
 
 impl RegionGeometry {
-    fn of(seg: &Segmentation) -> Self {
+    /// The geometry of `seg` whose adjacency ([`Segmentation::adjacency`]) is `adj`.
+    fn with_adjacency(seg: &Segmentation, adj: Vec<Vec<u32>>) -> Self {
         let (cx, cy, n_px) = centroids(seg);
-        Self {
-            adj: seg.adjacency(),
-            cx,
-            cy,
-            n_px,
-        }
+        Self { adj, cx, cy, n_px }
     }
 }
 
@@ -1323,11 +1385,15 @@ fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
         .enumerate()
         .map(|(b, labs)| {
             let (mut sx, mut sy, mut c) = (vec![0u64; n], vec![0u64; n], vec![0usize; n]);
-            for (i, &l) in labs.iter().enumerate() {
-                let l = l as usize;
-                sx[l] += (i % w) as u64;
-                sy[l] += (b * ROW_BLOCK + i / w) as u64;
-                c[l] += 1;
+            // Per run `x0..x1` of row `y`: the column sum in closed form, `y` times its length.
+            for (r, row) in labs.chunks(w).enumerate() {
+                let y = (b * ROW_BLOCK + r) as u64;
+                for_runs(row, |l, x0, x1| {
+                    let (x0, x1) = (x0 as u64, x1 as u64);
+                    sx[l] += (x0 + x1 - 1) * (x1 - x0) / 2;
+                    sy[l] += y * (x1 - x0);
+                    c[l] += (x1 - x0) as usize;
+                });
             }
             (sx, sy, c)
         })
@@ -1519,7 +1585,7 @@ fn region_contrast(seg: &Segmentation, image: &GreyImage, sigma: f64) -> Vec<f64
 fn noise_of(view: &GreyImage) -> f64 {
     let (w, h) = view.size();
     if w * h > 256 * 256 {
-        crate::cdaf::estimate_noise_sigma(&view.crop(w / 4, h / 4, w / 2, h / 2))
+        crate::cdaf::estimate_noise_sigma_in(view, w / 4, h / 4, w / 2, h / 2)
     } else {
         crate::cdaf::estimate_noise_sigma(view)
     }

@@ -75,8 +75,14 @@ pub fn downsample_mean(img: &GreyImage, f: usize) -> GreyImage {
         out.par_chunks_mut(w2).enumerate().for_each(|(y, row)| {
             for j in 0..f {
                 let src = &img.data[(y * f + j) * w..(y * f + j) * w + w2 * f];
-                for (o, block) in row.iter_mut().zip(src.chunks_exact(f)) {
-                    *o += block.iter().sum::<f32>();
+                match f {
+                    2 => add_block_sums::<2>(row, src),
+                    4 => add_block_sums::<4>(row, src),
+                    _ => {
+                        for (o, block) in row.iter_mut().zip(src.chunks_exact(f)) {
+                            *o += block.iter().sum::<f32>();
+                        }
+                    }
                 }
             }
             row.iter_mut().for_each(|o| *o *= norm);
@@ -88,6 +94,16 @@ pub fn downsample_mean(img: &GreyImage, f: usize) -> GreyImage {
         };
     }
     downsample_mean_clamped(img, f)
+}
+
+/// `row[i] += sum(src[F i..F i + F])` (left to right, the sum `Iterator::sum` gives) with the
+/// block width known at compile time, so the loop unrolls and vectorises.
+#[inline]
+fn add_block_sums<const F: usize>(row: &mut [f32], src: &[f32]) {
+    for (o, block) in row.iter_mut().zip(src.chunks_exact(F)) {
+        let b: &[f32; F] = block.try_into().expect("chunks of F");
+        *o += b[1..].iter().fold(b[0], |a, &v| a + v);
+    }
 }
 
 /// [`downsample_mean`] pixel by pixel with clamped reads (the slow twin; also the path for an
@@ -110,31 +126,109 @@ fn downsample_mean_clamped(img: &GreyImage, f: usize) -> GreyImage {
 
 /// SLIC superpixels of `image` (see the module docs).
 pub fn superpixels(image: &GreyImage, p: &RegionParams) -> Segmentation {
+    let (small, f) = slic_small(image, p);
+    if f == 1 {
+        return small;
+    }
+    upsample_labels(&small, image.width, image.height, f)
+}
+
+/// [`superpixels`] and their adjacency ([`Segmentation::adjacency`]), found on the labels
+/// before upsampling: nearest-neighbour upsampling makes two labels touch exactly where they
+/// touch in the small image, so that is the same adjacency from `1 / downsample^2` of the
+/// pixels (tested).
+pub fn superpixels_with_adjacency(
+    image: &GreyImage,
+    p: &RegionParams,
+) -> (Segmentation, Vec<Vec<u32>>) {
+    let (small, f) = slic_small(image, p);
+    let adj = small.adjacency();
+    if f == 1 {
+        return (small, adj);
+    }
+    (upsample_labels(&small, image.width, image.height, f), adj)
+}
+
+/// SLIC on the `downsample x downsample` block means, and that factor.
+fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
     let f = p.downsample.max(1);
-    let small = downsample_mean(image, f);
     let slic = Slic {
         n_segments: p.n_segments.max(1),
         compactness: p.compactness,
         max_iter: p.slic_iterations,
         ..Slic::default()
     };
-    let seg = slic.segment_grey(&small);
-    if f == 1 {
-        return seg;
+    (slic.segment_grey(&downsample_mean(image, f)), f)
+}
+
+/// Nearest-neighbour upsampling of `small`'s labels by `f` to `w x h` (columns and rows past
+/// `f` times the small size take the last small column or row). Rows in parallel; each small
+/// row's label runs are filled `f` wide. The raster map from big to small pixels is monotone
+/// and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
+/// stays compact and needs no relabelling pass (tested against relabelling).
+pub fn upsample_labels(small: &Segmentation, w: usize, h: usize, f: usize) -> Segmentation {
+    use rayon::prelude::*;
+    let f = f.max(1);
+    let (sw, sh) = (small.width, small.height);
+    let mut labels = vec![0u32; w * h];
+    if sw > 0 && sh > 0 && w > 0 {
+        labels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let src = &small.labels[(y / f).min(sh - 1) * sw..][..sw];
+            let (body, tail) = row.split_at_mut((sw * f).min(w));
+            for (o, &l) in body.chunks_mut(f).zip(src) {
+                o.fill(l);
+            }
+            tail.fill(src[sw - 1]);
+        });
     }
-    let (w, h) = image.size();
-    let labels = (0..w * h)
-        .map(|i| {
-            let x = ((i % w) / f).min(small.width - 1);
-            let y = ((i / w) / f).min(small.height - 1);
-            seg.labels[y * small.width + x]
-        })
-        .collect();
-    Segmentation::compact(labels, w, h)
+    Segmentation {
+        width: w,
+        height: h,
+        labels,
+        n_labels: small.n_labels,
+    }
 }
 
 /// Mean of `image` over each label.
+///
+/// Row blocks in parallel, each summing its label runs (f64 lanes per run, no store-to-load
+/// chain through the per-label sums), the block sums then added: the same means
+/// as one sequential pass up to the f64 rounding of the sums (tested).
 pub fn mean_per_region(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
+    use rayon::prelude::*;
+    let n = seg.n_labels;
+    let w = seg.width.max(1);
+    let block = w * 32;
+    let (s, c) = seg
+        .labels
+        .par_chunks(block)
+        .zip(image.data.par_chunks(block))
+        .fold(
+            || (vec![0.0f64; n], vec![0usize; n]),
+            |(mut s, mut c), (labs, vals)| {
+                crate::superpixel::for_runs(labs, |l, i0, i1| {
+                    s[l] += crate::image::sum_lanes(&vals[i0..i1]);
+                    c[l] += i1 - i0;
+                });
+                (s, c)
+            },
+        )
+        .reduce(
+            || (vec![0.0f64; n], vec![0usize; n]),
+            |mut a, b| {
+                a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
+                a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    s.iter()
+        .zip(&c)
+        .map(|(a, &k)| a / k.max(1) as f64)
+        .collect()
+}
+
+/// [`mean_per_region`] in one sequential pass over the pixels (the slow twin).
+pub fn mean_per_region_naive(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
     let mut s = vec![(0.0f64, 0usize); seg.n_labels];
     for (&l, &v) in seg.labels.iter().zip(&image.data) {
         s[l as usize].0 += v as f64;
@@ -159,9 +253,20 @@ pub fn merge(
     est: &[RegionDisparity],
     p: &RegionParams,
 ) -> (Segmentation, Vec<u32>) {
+    merge_with_adjacency(seg, &seg.adjacency(), image, est, p)
+}
+
+/// [`merge`] given `seg`'s adjacency ([`Segmentation::adjacency`]), which the caller keeps to
+/// derive the merged regions' adjacency ([`merged_adjacency`]) without another pass.
+pub fn merge_with_adjacency(
+    seg: &Segmentation,
+    adj: &[Vec<u32>],
+    image: &GreyImage,
+    est: &[RegionDisparity],
+    p: &RegionParams,
+) -> (Segmentation, Vec<u32>) {
     let n = seg.n_labels;
     let mean = mean_per_region(seg, image);
-    let adj = seg.adjacency();
     let mut parent: Vec<u32> = (0..n as u32).collect();
     for a in 0..n {
         for &b in &adj[a] {
@@ -189,37 +294,107 @@ pub fn merge(
         }
     }
     let roots: Vec<u32> = (0..n as u32).map(|i| find(&mut parent, i)).collect();
-    // Roots relabelled 0.. in raster order of first appearance (what `Segmentation::compact`
-    // gives), in the same pass that writes the labels.
-    let mut new_of_root = vec![u32::MAX; n];
-    let mut next = 0u32;
-    let labels: Vec<u32> = seg
-        .labels
-        .iter()
-        .map(|&l| {
-            let m = &mut new_of_root[roots[l as usize] as usize];
-            if *m == u32::MAX {
-                *m = next;
-                next += 1;
-            }
-            *m
-        })
-        .collect();
+    let map = compact_map(seg, &roots);
     let merged = Segmentation {
         width: seg.width,
         height: seg.height,
-        labels,
-        n_labels: next as usize,
+        labels: relabel(&seg.labels, &map),
+        n_labels: map.n_new,
     };
-    // Old label -> new label (0 for a label without pixels, as before).
-    let map = roots
-        .iter()
-        .map(|&r| match new_of_root[r as usize] {
-            u32::MAX => 0,
-            v => v,
-        })
-        .collect();
-    (merged, map)
+    (merged, map.old_to_new)
+}
+
+/// Old label -> new label for `roots` (old label -> the old label naming its group), new
+/// labels `0..n_new` in raster order of each group's first pixel (what [`Segmentation::compact`]
+/// of the relabelled image gives). A label without pixels maps to its group's label, a group
+/// without pixels to 0.
+struct CompactMap {
+    old_to_new: Vec<u32>,
+    n_new: usize,
+}
+
+fn compact_map(seg: &Segmentation, roots: &[u32]) -> CompactMap {
+    use rayon::prelude::*;
+    let n = seg.n_labels;
+    let w = seg.width.max(1);
+    // Each label's first pixel (raster index), row blocks in parallel, at run starts only.
+    let first_px = seg
+        .labels
+        .par_chunks(w * 32)
+        .enumerate()
+        .fold(
+            || vec![usize::MAX; n],
+            |mut first, (b, labs)| {
+                let base = b * w * 32;
+                let mut prev = u32::MAX;
+                for (i, &l) in labs.iter().enumerate() {
+                    if l != prev {
+                        let f = &mut first[l as usize];
+                        *f = (*f).min(base + i);
+                        prev = l;
+                    }
+                }
+                first
+            },
+        )
+        .reduce(
+            || vec![usize::MAX; n],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, &y)| *x = (*x).min(y));
+                a
+            },
+        );
+    let mut group_first = vec![usize::MAX; n];
+    for (l, &r) in roots.iter().enumerate() {
+        let g = &mut group_first[r as usize];
+        *g = (*g).min(first_px[l]);
+    }
+    let mut order: Vec<usize> = (0..n).filter(|&r| group_first[r] != usize::MAX).collect();
+    order.sort_unstable_by_key(|&r| group_first[r]);
+    let mut new_of_root = vec![0u32; n];
+    for (k, &r) in order.iter().enumerate() {
+        new_of_root[r] = k as u32;
+    }
+    CompactMap {
+        old_to_new: roots.iter().map(|&r| new_of_root[r as usize]).collect(),
+        n_new: order.len(),
+    }
+}
+
+/// `map[label]` for every pixel, rows in parallel.
+fn relabel(labels: &[u32], map: &CompactMap) -> Vec<u32> {
+    use rayon::prelude::*;
+    let mut out = vec![0u32; labels.len()];
+    out.par_chunks_mut(1 << 15)
+        .zip(labels.par_chunks(1 << 15))
+        .for_each(|(o, l)| {
+            o.iter_mut()
+                .zip(l)
+                .for_each(|(o, &l)| *o = map.old_to_new[l as usize]);
+        });
+    out
+}
+
+/// The adjacency of a merged segmentation from its superpixels' ([`Segmentation::adjacency`]
+/// of the superpixels, `map` from [`merge`]): two merged regions touch where two of their
+/// superpixels do. Sorted and deduplicated, so equal to the merged segmentation's own
+/// adjacency (tested).
+pub fn merged_adjacency(adj: &[Vec<u32>], map: &[u32], n_new: usize) -> Vec<Vec<u32>> {
+    let mut out: Vec<Vec<u32>> = vec![Vec::new(); n_new];
+    for (a, nb) in adj.iter().enumerate() {
+        let ma = map[a];
+        for &b in nb {
+            let mb = map[b as usize];
+            if mb != ma {
+                out[ma as usize].push(mb);
+            }
+        }
+    }
+    for l in &mut out {
+        l.sort_unstable();
+        l.dedup();
+    }
+    out
 }
 
 /// The estimates of the merged regions of [`merge`] from their superpixels' estimates, without
@@ -398,5 +573,102 @@ mod tests {
         assert_eq!((seg.width, seg.height), (64, 48));
         assert!(seg.n_labels >= 6 && seg.n_labels <= 30, "{}", seg.n_labels);
         assert!(seg.sizes().iter().all(|&s| s > 0));
+    }
+    /// Nearest-neighbour upsampling pixel by pixel, then relabelled (the slow twin).
+    fn upsample_naive(small: &Segmentation, w: usize, h: usize, f: usize) -> Segmentation {
+        let labels = (0..w * h)
+            .map(|i| {
+                let x = ((i % w) / f).min(small.width - 1);
+                let y = ((i / w) / f).min(small.height - 1);
+                small.labels[y * small.width + x]
+            })
+            .collect();
+        Segmentation::compact(labels, w, h)
+    }
+
+    #[test]
+    fn upsampled_labels_match_the_relabelled_pixel_loop() {
+        // Sizes that are and are not multiples of f (trailing columns and rows), SLIC labels
+        // on the block means, as `superpixels` makes them.
+        for (w, h, f, k) in [
+            (64, 48, 2, 12),
+            (67, 45, 2, 20),
+            (50, 31, 3, 9),
+            (129, 70, 4, 30),
+        ] {
+            let img = crate::scenes::texture(w, h, 5);
+            let p = RegionParams {
+                n_segments: k,
+                downsample: f,
+                ..Default::default()
+            };
+            let small = Slic {
+                n_segments: k,
+                compactness: p.compactness,
+                max_iter: p.slic_iterations,
+                ..Slic::default()
+            }
+            .segment_grey(&downsample_mean(&img, f));
+            let fast = superpixels(&img, &p);
+            let slow = upsample_naive(&small, w, h, f);
+            let differ = fast
+                .labels
+                .iter()
+                .zip(&slow.labels)
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(differ, 0, "{w}x{h} / {f}: labels differ");
+            assert_eq!(fast, slow, "{w}x{h} / {f}");
+            assert_eq!(fast, upsample_labels(&small, w, h, f));
+            let (seg, adj) = superpixels_with_adjacency(&img, &p);
+            assert_eq!(seg, fast);
+            assert_eq!(adj, fast.adjacency_naive(), "{w}x{h} / {f}");
+        }
+    }
+
+    #[test]
+    fn region_means_match_the_sequential_pass() {
+        // More rows than one 32-row block, labels in many runs.
+        let (w, h) = (150, 101);
+        let img = crate::scenes::texture(w, h, 3);
+        let seg = Slic {
+            n_segments: 40,
+            ..Slic::default()
+        }
+        .segment_grey(&img);
+        let fast = mean_per_region(&seg, &img);
+        let slow = mean_per_region_naive(&seg, &img);
+        assert_eq!(fast.len(), seg.n_labels);
+        for (a, b) in fast.iter().zip(&slow) {
+            assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn merged_labels_are_compact_and_their_adjacency_follows_from_the_superpixels() {
+        // SLIC superpixels over several 32-row blocks, every second neighbour pair alike in
+        // disparity and brightness (one image level), so groups of several superpixels form.
+        let (w, h) = (160, 120);
+        let img = crate::scenes::texture(w, h, 9);
+        let seg = Slic {
+            n_segments: 60,
+            ..Slic::default()
+        }
+        .segment_grey(&img);
+        let flat = GreyImage::filled(w, h, 0.5);
+        let e: Vec<RegionDisparity> = (0..seg.n_labels)
+            .map(|l| est(if l % 3 == 0 { 4.0 } else { 1.0 }, 0.9))
+            .collect();
+        let adj = seg.adjacency();
+        let (m, map) = merge_with_adjacency(&seg, &adj, &flat, &e, &RegionParams::default());
+        assert!(
+            m.n_labels < seg.n_labels && m.n_labels > 1,
+            "{}",
+            m.n_labels
+        );
+        assert_eq!(m.labels, seg.paint(&map));
+        assert_eq!(Segmentation::compact(m.labels.clone(), w, h), m);
+        assert_eq!(merged_adjacency(&adj, &map, m.n_labels), m.adjacency());
+        assert_eq!(merge(&seg, &flat, &e, &RegionParams::default()), (m, map));
     }
 }

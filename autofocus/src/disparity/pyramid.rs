@@ -75,17 +75,10 @@ impl<'a> Level<'a> {
                 let mut n_px = vec![0usize; nr];
                 for labs in blk.chunks(w.max(1)) {
                     starts.push(runs.len());
-                    let mut x0 = 0usize;
-                    while x0 < w {
-                        let lab = labs[x0];
-                        let mut x1 = x0 + 1;
-                        while x1 < w && labs[x1] == lab {
-                            x1 += 1;
-                        }
-                        n_px[lab as usize] += x1 - x0;
-                        runs.push((x0 as u32, x1 as u32, lab));
-                        x0 = x1;
-                    }
+                    crate::superpixel::for_runs(labs, |lab, x0, x1| {
+                        n_px[lab] += x1 - x0;
+                        runs.push((x0 as u32, x1 as u32, lab as u32));
+                    });
                 }
                 (runs, starts, n_px)
             })

@@ -11,6 +11,34 @@ pub mod slic;
 pub use boundary::{boundary_recall, boundary_recall_naive};
 pub use slic::Slic;
 
+/// End of the run of values equal to `r[x0]` that starts at `x0` (blocks of 8 compared at once:
+/// runs are tens of pixels long).
+#[inline(always)]
+pub fn run_end(r: &[u32], x0: usize) -> usize {
+    let v = r[x0];
+    let mut x = x0 + 1;
+    while x + 8 <= r.len() && r[x..x + 8].iter().fold(true, |a, &q| a & (q == v)) {
+        x += 8;
+    }
+    while x < r.len() && r[x] == v {
+        x += 1;
+    }
+    x
+}
+
+/// `f(label, i0, i1)` for every maximal run `labels[i0..i1]` of one label, in order (the
+/// per-pixel passes over a segmentation walk runs: a label's sums stay in registers along a
+/// run instead of waiting on the last store to the same label).
+#[inline(always)]
+pub fn for_runs(labels: &[u32], mut f: impl FnMut(usize, usize, usize)) {
+    let mut i0 = 0;
+    while i0 < labels.len() {
+        let i1 = run_end(labels, i0);
+        f(labels[i0] as usize, i0, i1);
+        i0 = i1;
+    }
+}
+
 /// A label per pixel, labels `0..n_labels`, every label used.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Segmentation {
@@ -66,15 +94,28 @@ impl Segmentation {
                 };
                 for y in b * rows_per..((b + 1) * rows_per).min(h) {
                     let row = &self.labels[y * w..(y + 1) * w];
-                    for x in 0..w {
-                        let l = row[x];
-                        if x + 1 < w && row[x + 1] != l {
-                            link(l, row[x + 1]);
+                    // Along the row, neighbours differ only where a run ends.
+                    for_runs(row, |l, _, x1| {
+                        if x1 < w {
+                            link(l as u32, row[x1]);
                         }
-                    }
+                    });
                     if y + 1 < h {
                         let below = &self.labels[(y + 1) * w..(y + 2) * w];
-                        for (&l, &d) in row.iter().zip(below) {
+                        // Blocks of 8 equal to the row below (most of them) are skipped at once.
+                        let mut it = row.chunks_exact(8).zip(below.chunks_exact(8));
+                        let mut x = 0;
+                        for (a, d) in &mut it {
+                            if a.iter().zip(d).fold(false, |m, (p, q)| m | (p != q)) {
+                                for (&l, &d) in a.iter().zip(d) {
+                                    if d != l {
+                                        link(l, d);
+                                    }
+                                }
+                            }
+                            x += 8;
+                        }
+                        for (&l, &d) in row[x..].iter().zip(&below[x..]) {
                             if d != l {
                                 link(l, d);
                             }

@@ -45,7 +45,7 @@
 //! # Failure behaviour
 //! `n_segments` is clamped to `[1, N]`; an empty image gives an empty segmentation.
 
-use super::Segmentation;
+use super::{run_end, Segmentation};
 use crate::image::GreyImage;
 use rayon::prelude::*;
 
@@ -1129,21 +1129,6 @@ fn band<K: TileKernel>(
             d[5] += n as f64;
         }
     }
-}
-
-/// End of the run of values equal to `r[x0]` that starts at `x0` (blocks of 8 compared at once:
-/// runs are tens of pixels long).
-#[inline(always)]
-fn run_end(r: &[u32], x0: usize) -> usize {
-    let v = r[x0];
-    let mut x = x0 + 1;
-    while x + 8 <= r.len() && r[x..x + 8].iter().fold(true, |a, &q| a & (q == v)) {
-        x += 8;
-    }
-    while x < r.len() && r[x] == v {
-        x += 1;
-    }
-    x
 }
 
 fn nearest_any_padded(p: &Padded, centres: &[Centre], x: usize, y: usize, wsp: f32) -> u32 {
