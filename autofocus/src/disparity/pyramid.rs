@@ -20,7 +20,7 @@
 //! there, which is most of the time). The SSD of a run is an AVX2 or AVX-512 kernel with one
 //! masked tail load (portable 8-lane code without them); rows are split into blocks processed
 //! in parallel. On the benchmark's 1224x1024 robot pair with ~550 regions and a +-112 px range
-//! the estimate takes 10-17 ms on 2 cores (README, real time).
+//! the estimate takes 9-13 ms on 2 cores (README, real time).
 //!
 //! # Failure behaviour
 //! A region with no pixel at a coarse level starts the next level at 0. A periodic texture can
