@@ -1821,6 +1821,96 @@ impl<C: Camera> Camera for MisregisteredCamera<C> {
 mod tests {
     use super::*;
 
+    /// SLIC labels over several 32-row blocks (fixed seed), the shape the loop's passes see.
+    fn slic_labels(w: usize, h: usize, k: usize, seed: u64) -> Segmentation {
+        crate::superpixel::Slic {
+            n_segments: k,
+            ..Default::default()
+        }
+        .segment_grey(&crate::scenes::texture(w, h, seed))
+    }
+
+    #[test]
+    fn run_centroids_match_per_pixel_sums() {
+        // Exact integer sums either way, so the centroids are equal, not close.
+        let seg = slic_labels(157, 101, 40, 3);
+        let (cx, cy, n) = centroids(&seg);
+        let mut sx = vec![0u64; seg.n_labels];
+        let mut sy = vec![0u64; seg.n_labels];
+        let mut c = vec![0usize; seg.n_labels];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            sx[l as usize] += (i % seg.width) as u64;
+            sy[l as usize] += (i / seg.width) as u64;
+            c[l as usize] += 1;
+        }
+        assert_eq!(n, c);
+        for l in 0..seg.n_labels {
+            assert_eq!(cx[l], sx[l] as f64 / c[l] as f64);
+            assert_eq!(cy[l], sy[l] as f64 / c[l] as f64);
+        }
+    }
+
+    #[test]
+    fn parents_map_matches_per_pixel_overlap_counts() {
+        // Children and parents from different SLIC runs, so regions straddle parents.
+        let (w, h) = (150, 110);
+        let parents = slic_labels(w, h, 10, 4);
+        let child = Arc::new(slic_labels(w, h, 45, 9));
+        let mut par = Parents::of(Arc::new(parents.clone()));
+        let map = par.map_for(&child);
+        let np = parents.n_labels;
+        let mut ov = vec![0u32; child.n_labels * np];
+        for (&c, &q) in child.labels.iter().zip(&parents.labels) {
+            ov[c as usize * np + q as usize] += 1;
+        }
+        let want: Vec<u32> = ov
+            .chunks(np)
+            .map(|row| {
+                let best = *row.iter().max().expect("parents");
+                // The last of equal maxima, as `Iterator::max_by_key` returns.
+                row.iter().rposition(|&k| k == best).expect("max") as u32
+            })
+            .collect();
+        assert_eq!(*map, want);
+    }
+
+    #[test]
+    fn one_clamp_to_the_clamped_span_is_the_two_clamps() {
+        // The focus write's identity: clamp(clamp(f, a, b), lo, hi) = clamp(f, c(a), c(b)) with
+        // c the clamp to [lo, hi], for spans inside, across and outside the range.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (lo, hi) = (0.0f64, 4.0f64);
+        let c = |v: f64| v.max(lo).min(hi);
+        for _ in 0..20_000 {
+            let a: f64 = rng.gen_range(-3.0..7.0);
+            let b = a + rng.gen_range(0.0..5.0);
+            let f: f64 = rng.gen_range(-5.0..9.0);
+            let two = f.max(a).min(b).max(lo).min(hi);
+            assert_eq!(f.max(c(a)).min(c(b)), two, "f {f} span {a}..{b}");
+        }
+        let two = 2.5f64
+            .max(f64::NEG_INFINITY)
+            .min(f64::INFINITY)
+            .max(lo)
+            .min(hi);
+        assert_eq!(2.5f64.max(c(f64::NEG_INFINITY)).min(c(f64::INFINITY)), two);
+    }
+
+    #[test]
+    fn lane_sums_and_extremes_match_the_sequential_ones() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for n in [0usize, 1, 7, 8, 9, 63, 1000] {
+            let v: Vec<f32> = (0..n).map(|_| rng.gen_range(-2.0..3.0)).collect();
+            let seq: f64 = v.iter().map(|&x| x as f64).sum();
+            assert!((crate::image::sum_lanes(&v) - seq).abs() <= 1e-12 * (1.0 + seq.abs()));
+            let (mn, mx) = min_max_lanes(&v);
+            assert_eq!(mn, v.iter().copied().fold(f32::MAX, f32::min));
+            assert_eq!(mx, v.iter().copied().fold(f32::MIN, f32::max));
+        }
+    }
+
     #[test]
     fn region_contrast_matches_a_per_block_loop() {
         // The parallel pass against one plain loop over the 4x4 block means, on a random

@@ -165,7 +165,9 @@ fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
 /// `f` times the small size take the last small column or row). Rows in parallel; each small
 /// row's label runs are filled `f` wide. The raster map from big to small pixels is monotone
 /// and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
-/// stays compact and needs no relabelling pass (tested against relabelling).
+/// stays compact and needs no relabelling pass (tested against relabelling). Expects
+/// `w >= f * small.width` and `h >= f * small.height` (what [`downsample_mean`] leaves), so
+/// every small pixel, and so every label, appears.
 pub fn upsample_labels(small: &Segmentation, w: usize, h: usize, f: usize) -> Segmentation {
     use rayon::prelude::*;
     let f = f.max(1);
@@ -304,15 +306,16 @@ pub fn merge_with_adjacency(
     (merged, map.old_to_new)
 }
 
-/// Old label -> new label for `roots` (old label -> the old label naming its group), new
-/// labels `0..n_new` in raster order of each group's first pixel (what [`Segmentation::compact`]
-/// of the relabelled image gives). A label without pixels maps to its group's label, a group
-/// without pixels to 0.
+/// Old label -> new label, and the new label count.
 struct CompactMap {
     old_to_new: Vec<u32>,
     n_new: usize,
 }
 
+/// Old label -> new label for `roots` (old label -> the old label naming its group), new
+/// labels `0..n_new` in raster order of each group's first pixel (what [`Segmentation::compact`]
+/// of the relabelled image gives). A label without pixels maps to its group's label, a group
+/// without pixels to 0.
 fn compact_map(seg: &Segmentation, roots: &[u32]) -> CompactMap {
     use rayon::prelude::*;
     let n = seg.n_labels;
