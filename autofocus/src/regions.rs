@@ -614,31 +614,30 @@ mod tests {
             .segment_grey(&downsample_mean(&img, f));
             let fast = superpixels(&img, &p);
             let slow = upsample_naive(&small, w, h, f);
-            let differ = fast
-                .labels
-                .iter()
-                .zip(&slow.labels)
-                .filter(|(a, b)| a != b)
-                .count();
-            assert_eq!(differ, 0, "{w}x{h} / {f}: labels differ");
-            assert_eq!(fast, slow, "{w}x{h} / {f}");
-            assert_eq!(fast, upsample_labels(&small, w, h, f));
+            // `assert!`, not `assert_eq!`: a failure would print every label.
+            assert!(fast == slow, "{w}x{h} / {f}: labels differ");
+            assert!(fast == upsample_labels(&small, w, h, f));
             let (seg, adj) = superpixels_with_adjacency(&img, &p);
-            assert_eq!(seg, fast);
+            assert!(seg == fast);
             assert_eq!(adj, fast.adjacency_naive(), "{w}x{h} / {f}");
         }
+    }
+
+    /// SLIC superpixels of a seeded texture, and the texture.
+    fn slic_on_texture(w: usize, h: usize, k: usize, seed: u64) -> (Segmentation, GreyImage) {
+        let img = crate::scenes::texture(w, h, seed);
+        let seg = Slic {
+            n_segments: k,
+            ..Slic::default()
+        }
+        .segment_grey(&img);
+        (seg, img)
     }
 
     #[test]
     fn region_means_match_the_sequential_pass() {
         // More rows than one 32-row block, labels in many runs.
-        let (w, h) = (150, 101);
-        let img = crate::scenes::texture(w, h, 3);
-        let seg = Slic {
-            n_segments: 40,
-            ..Slic::default()
-        }
-        .segment_grey(&img);
+        let (seg, img) = slic_on_texture(150, 101, 40, 3);
         let fast = mean_per_region(&seg, &img);
         let slow = mean_per_region_naive(&seg, &img);
         assert_eq!(fast.len(), seg.n_labels);
@@ -649,15 +648,10 @@ mod tests {
 
     #[test]
     fn merged_labels_are_compact_and_their_adjacency_follows_from_the_superpixels() {
-        // SLIC superpixels over several 32-row blocks, every second neighbour pair alike in
-        // disparity and brightness (one image level), so groups of several superpixels form.
+        // SLIC superpixels over several 32-row blocks, one brightness (a flat image) and a
+        // third of them at another disparity, so groups of several superpixels form.
         let (w, h) = (160, 120);
-        let img = crate::scenes::texture(w, h, 9);
-        let seg = Slic {
-            n_segments: 60,
-            ..Slic::default()
-        }
-        .segment_grey(&img);
+        let (seg, _) = slic_on_texture(w, h, 60, 9);
         let flat = GreyImage::filled(w, h, 0.5);
         let e: Vec<RegionDisparity> = (0..seg.n_labels)
             .map(|l| est(if l % 3 == 0 { 4.0 } else { 1.0 }, 0.9))
@@ -669,9 +663,9 @@ mod tests {
             "{}",
             m.n_labels
         );
-        assert_eq!(m.labels, seg.paint(&map));
-        assert_eq!(Segmentation::compact(m.labels.clone(), w, h), m);
+        assert!(m.labels == seg.paint(&map));
+        assert!(Segmentation::compact(m.labels.clone(), w, h) == m);
         assert_eq!(merged_adjacency(&adj, &map, m.n_labels), m.adjacency());
-        assert_eq!(merge(&seg, &flat, &e, &RegionParams::default()), (m, map));
+        assert!(merge(&seg, &flat, &e, &RegionParams::default()) == (m, map));
     }
 }
