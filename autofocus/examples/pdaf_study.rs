@@ -214,8 +214,15 @@ fn edge_probe(nseg: usize, dir: &std::path::Path) {
     }
 }
 
-fn dynamic(nseg: usize) {
-    println!("\n## Dynamic scenes (one capture per frame; 3 captures on frame 0 first)\n");
+fn dynamic(nseg: usize, prediction: f64) {
+    if prediction == 0.0 {
+        println!("\n## Dynamic scenes (one capture per frame; 3 captures on frame 0 first)\n");
+    } else {
+        println!(
+            "\n## Dynamic scenes with motion prediction (`motion_prediction_gain` {prediction}; \
+             otherwise as above)\n"
+        );
+    }
     println!(
         "| scene | speed | frames | focus RMSE per frame (D) | mean | mean away from edges | lagging frames |"
     );
@@ -230,6 +237,7 @@ fn dynamic(nseg: usize) {
             gain(),
             PdafParams {
                 start_focus_d: Some(2.0),
+                motion_prediction_gain: prediction,
                 ..params(nseg)
             },
         )
@@ -386,7 +394,8 @@ fn main() {
         static_scenes(nseg);
     }
     if want("dynamic") {
-        dynamic(nseg);
+        dynamic(nseg, 0.0);
+        dynamic(nseg, 1.0);
     }
     if want("failure") {
         failure(nseg);

@@ -75,7 +75,10 @@
 //! depth-edge bands do this). The run ends with a [`Status`]: converged, out of captures, no
 //! texture anywhere, or oscillating. In tracking ([`track`]) a frame is flagged `lagging` when
 //! the measured update stays above `lag_tolerance_d` for two frames in a row: the scene moves
-//! faster than the loop follows.
+//! faster than the loop follows. With `motion_prediction_gain` above 0, tracking leads the
+//! focus by the predicted change where a pixel's estimate changed the same way twice (motion
+//! in depth; a sideways edge changes a pixel once), which removes the one-frame lag on a
+//! plane moving steadily in depth (README, PDAF).
 
 use crate::camera::{Camera, Capture};
 use crate::disparity::{self, DisparityEstimator, DisparityParams, RegionDisparity};
@@ -271,6 +274,14 @@ pub struct PdafParams {
     pub edge_probe_step_d: f64,
     /// Edge probe: contrast ratio that moves a region.
     pub edge_probe_gain: f64,
+    /// Motion prediction in [`track`] (0: off, the default): each frame's focus is its
+    /// estimate plus this fraction of the change since the last frame's estimate, at pixels
+    /// whose estimate moved by at least `lag_tolerance_d` (smaller changes are noise or
+    /// convergence, and left alone), clamped to the range. A constant-velocity predictor, as in
+    /// servo autofocus: a target moving steadily in depth is met where it will be at the next
+    /// capture instead of where it was. The step's `depth_d` stays the estimate. Outside
+    /// [`track`] (repeated captures of one scene) it does nothing.
+    pub motion_prediction_gain: f64,
 }
 
 /// How the focus varies inside a region ([`PdafParams::surface`]).
@@ -317,6 +328,7 @@ impl Default for PdafParams {
             edge_probe_after: 0,
             edge_probe_step_d: 0.5,
             edge_probe_gain: 2.0,
+            motion_prediction_gain: 0.0,
         }
     }
 }
@@ -444,6 +456,11 @@ pub struct PdafLoop {
     updates: usize,
     /// The edge probe the next capture answers.
     edge_probe: Option<EdgeProbe>,
+    /// Set by [`track`]: every update is a new frame (motion prediction applies).
+    tracking: bool,
+    /// The last frame's estimate and its change from the one before (motion prediction).
+    last_estimate: Option<Vec<f32>>,
+    last_velocity: Option<Vec<f32>>,
 }
 
 /// A pending edge probe ([`PdafParams::edge_probe_after`]).
@@ -502,6 +519,13 @@ impl PdafLoop {
         if params.max_captures == 0 {
             return Err(out_of_range("max_captures", ">= 1", 0));
         }
+        if !(0.0..=2.0).contains(&params.motion_prediction_gain) {
+            return Err(out_of_range(
+                "motion_prediction_gain",
+                "in [0, 2]",
+                params.motion_prediction_gain,
+            ));
+        }
         if !(params.edge_probe_gain >= 1.0 && params.edge_probe_gain.is_finite()) {
             return Err(out_of_range(
                 "edge_probe_gain",
@@ -543,6 +567,9 @@ impl PdafLoop {
             start_d: start,
             updates: 0,
             edge_probe: None,
+            tracking: false,
+            last_estimate: None,
+            last_velocity: None,
         })
     }
 
@@ -824,6 +851,49 @@ impl PdafLoop {
                 }
             }
         }
+        // Motion prediction (tracking only): the estimate is kept for the step and the next
+        // frame; the focus the pattern shows is moved on by the predicted change.
+        let estimate = if self.tracking && p.motion_prediction_gain > 0.0 && !probed {
+            let now = self.focus_d.data.clone();
+            let n = now.len();
+            // Per pixel: this frame's change `v` and the last frame's `u`. A change is motion in
+            // depth when it repeats (both at least the tolerance, the same sign, within half of
+            // `v` of each other); an edge moving sideways over a pixel changes it once.
+            let mut vel = vec![0.0f32; n];
+            if let Some(prev) = self.last_estimate.as_ref().filter(|v| v.len() == n) {
+                let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
+                let (lo, hi) = self.range;
+                let last_vel = self.last_velocity.as_ref().filter(|v| v.len() == n);
+                vel.par_iter_mut()
+                    .zip(now.par_iter().zip(prev.par_iter()))
+                    .for_each(|(v, (&e, &q))| *v = e - q);
+                if let Some(u) = last_vel {
+                    self.focus_d
+                        .data
+                        .par_iter_mut()
+                        .zip(now.par_iter().zip(vel.par_iter().zip(u.par_iter())))
+                        .for_each(|(f, (&e, (&v, &u)))| {
+                            let (v, u) = (v as f64, u as f64);
+                            let repeats = v.abs() >= tol
+                                && u.abs() >= tol
+                                && v * u > 0.0
+                                && (v - u).abs() <= 0.5 * v.abs();
+                            if repeats {
+                                *f = (e as f64 + g * v).clamp(lo, hi) as f32;
+                            }
+                        });
+                }
+            }
+            self.last_velocity = Some(vel);
+            self.last_estimate = Some(now.clone());
+            Some(GreyImage {
+                width: w,
+                height: h,
+                data: now,
+            })
+        } else {
+            None
+        };
         let t4 = Instant::now();
         if let Some((gen, scratch, buf)) = &mut self.pattern {
             // The focus map is lent to the generator (moved, not copied) and given back.
@@ -844,7 +914,7 @@ impl PdafLoop {
         self.last_regions = Some(seg.clone());
         Ok(Step {
             captures: 0,
-            depth_d: self.focus_d.clone(),
+            depth_d: estimate.unwrap_or_else(|| self.focus_d.clone()),
             regions: seg,
             region_confidence: out.0,
             region_flags: out.1,
@@ -1699,7 +1769,12 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     // A probe compares two frames' contrast, which a moving scene confounds.
     let probe_after = std::mem::replace(&mut lp.params.edge_probe_after, 0);
     lp.edge_probe = None;
+    // Every update a new frame: motion prediction applies, from this call's frames only.
+    lp.tracking = true;
+    (lp.last_estimate, lp.last_velocity) = (None, None);
     let frames_out = track_frames(lp, frames, &mut out);
+    lp.tracking = false;
+    (lp.last_estimate, lp.last_velocity) = (None, None);
     lp.params.edge_probe_after = probe_after;
     frames_out?;
     Ok(out)

@@ -369,6 +369,63 @@ fn tracking_follows_a_slow_plane_and_flags_a_fast_one() {
     }
 }
 
+/// Focus RMSE per frame of `track` over frames 1..=n of `at`, after 3 captures of frame 0.
+fn track_errors(at: &dyn Fn(usize) -> Scene, n: usize, prediction: f64) -> Vec<f64> {
+    let s0 = at(0);
+    let (w, h) = s0.texture.size();
+    let p = PdafParams {
+        start_focus_d: Some(2.0),
+        motion_prediction_gain: prediction,
+        regions: RegionParams {
+            n_segments: 48,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut lp = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), p).unwrap();
+    let mut cam = dual_camera(s0, true);
+    for _ in 0..3 {
+        lp.step(&mut cam).unwrap();
+    }
+    let frames = (1..=n).map(|t| {
+        let s = at(t);
+        let truth = s.depth_d.clone();
+        (dual_camera(s, true), Some(truth))
+    });
+    let rep = pdaf::track(&mut lp, frames).unwrap();
+    rep.iter().map(|r| r.focus_rmse_d.unwrap()).collect()
+}
+
+#[test]
+fn motion_prediction_removes_the_lag_on_a_plane_moving_in_depth_only() {
+    // A plane approaching at 0.2 D/frame: without prediction every frame is one step (0.2 D)
+    // behind; with it, once the change has repeated, the focus meets the plane. A square
+    // moving sideways changes each pixel once, which is not predicted: no frame gets worse.
+    let (w, h) = (192usize, 128usize);
+    let plane = |t: usize| {
+        let d = (1.2 + 0.2 * t as f32).min(3.9);
+        scenes::tilted_plane(w, h, d, d, 6)
+    };
+    let (lag, pred) = (track_errors(&plane, 5, 0.0), track_errors(&plane, 5, 1.0));
+    assert!(lag[2..].iter().all(|&e| e > 0.15), "without: {lag:?}");
+    assert!(
+        pred[3..].iter().all(|&e| e < 0.05),
+        "with: {pred:?} (without {lag:?})"
+    );
+    let square = |t: usize| pdaf::moving_square(w, h, t, 48, 30.0, 8.0, 1.0, 3.0, 7);
+    let (a, b) = (track_errors(&square, 4, 0.0), track_errors(&square, 4, 1.0));
+    for (x, y) in a.iter().zip(&b) {
+        assert!(y <= &(x + 0.01), "square: with {b:?}, without {a:?}");
+    }
+    // Out of range is an error that names the field.
+    let bad = PdafParams {
+        motion_prediction_gain: 3.0,
+        ..Default::default()
+    };
+    let e = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), bad).unwrap_err();
+    assert!(e.to_string().contains("motion_prediction_gain"), "{e}");
+}
+
 #[test]
 fn textureless_scene_stops_with_a_flag() {
     let (w, h) = (96, 64);
