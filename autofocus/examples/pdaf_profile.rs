@@ -4,13 +4,15 @@
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
 //! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the disparity estimate on the loop's regions, the
 //! whole-image estimate, a first-frame [`PdafLoop::update`] (a fresh loop), one segmenting anew
-//! (a moving scene, [`PdafLoop::resegment_next`]) and one while tracking.
+//! (a moving scene, [`PdafLoop::resegment_next`]) and one while tracking. With
+//! `LOOP=track` or `LOOP=moving` it runs the benchmark's own frame in a loop instead
+//! (`bench_loop`; `repeats` updates, for a profiler).
 
 use std::time::Instant;
 use svaf_autofocus::disparity::{self, DisparityParams};
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
-use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
+use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams, StageTimes};
 use svaf_autofocus::simulator::{Scene, SimConfig};
 use svaf_autofocus::superpixel::Segmentation;
 use svaf_autofocus::{Camera, GreyImage};
@@ -39,16 +41,12 @@ fn main() {
         .unwrap_or_else(|| "../shared/data/scenes/robot".into());
     let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(15);
     let scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
+    if let Ok(mode) = std::env::var("LOOP") {
+        bench_loop(&scene, mode == "moving", n);
+        return;
+    }
     let (w, h) = scene.texture.size();
-    let optics = OpticsConfig::prototype();
-    let calib = Calibration::nominal(optics, 2.0);
-    let mut cam = DualPixelCamera::new(
-        scene,
-        GeometricKernel::new(optics),
-        &calib,
-        SimConfig::default(),
-    )
-    .unwrap();
+    let (mut cam, calib) = camera(scene);
     let cap = cam.capture(&GreyImage::filled(w, h, 2.0)).unwrap();
     let gain = DisparityGain::from_calibration(&calib).unwrap();
     let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default()).unwrap();
@@ -111,6 +109,83 @@ fn main() {
         })
     );
     print_stage_minima(&stages);
+}
+
+/// The noise-on dual-pixel camera of the prototype optics and its nominal calibration.
+fn camera(scene: Scene) -> (DualPixelCamera<GeometricKernel>, Calibration) {
+    let optics = OpticsConfig::prototype();
+    let calib = Calibration::nominal(optics, 2.0);
+    let cam = DualPixelCamera::new(
+        scene,
+        GeometricKernel::new(optics),
+        &calib,
+        SimConfig::default(),
+    )
+    .expect("camera");
+    (cam, calib)
+}
+
+/// Reflect index `i` into `0..n`.
+fn fold(i: usize, n: usize) -> usize {
+    let p = 2 * n.max(2) - 2;
+    let j = i % p;
+    if j < n {
+        j
+    } else {
+        p - j
+    }
+}
+
+/// `LOOP=track|moving`: the benchmark's frame (`svaf-calib bench --filter pdaf`: the robot
+/// mirrored to 1224x1024, a uniform 2 D, the prototype pattern generator attached) updated
+/// `n` times, with the regions kept or dropped before every update
+/// ([`PdafLoop::resegment_next`]); prints the median and minimum wall ms and each stage's
+/// median. For a profiler (`perf record -g --call-graph dwarf`), which found session 8's
+/// single-threaded per-pixel passes (README, PDAF real time).
+fn bench_loop(robot: &Scene, moving: bool, n: usize) {
+    let (w, h) = (1224, 1024);
+    let mirror = |img: &GreyImage| {
+        GreyImage::from_fn(w, h, |x, y| {
+            img.get(fold(x, img.width), fold(y, img.height))
+        })
+    };
+    let scene = Scene::new(mirror(&robot.texture), mirror(&robot.depth_d)).expect("scene");
+    let (mut cam, calib) = camera(scene);
+    let cap = cam.capture(&GreyImage::filled(w, h, 2.0)).expect("capture");
+    let gain = DisparityGain::from_calibration(&calib).expect("gain");
+    let gen = svaf_calib::pattern::bench::prototype_generator();
+    let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default())
+        .expect("loop")
+        .with_pattern(gen);
+    lp.update(&cap).expect("first frame");
+    let (mut wall, mut st) = (Vec::new(), Vec::new());
+    for _ in 0..n.max(1) {
+        if moving {
+            lp.resegment_next();
+        }
+        let t = Instant::now();
+        let s = lp.update(&cap).expect("update");
+        wall.push(t.elapsed().as_secs_f64() * 1e3);
+        st.push(s.times);
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let min = wall.iter().copied().fold(f64::INFINITY, f64::min);
+    let m = |f: fn(&StageTimes) -> f64| median(st.iter().map(f).collect());
+    println!(
+        "{} x{}: wall median {:.2} ms (min {min:.2}); stage medians: regions {:.2}, estimate \
+         {:.2}, merge {:.2}, update {:.2}, pattern {:.2} ms",
+        if moving { "moving" } else { "tracking" },
+        wall.len(),
+        median(wall.clone()),
+        m(|t| t.regions_ms),
+        m(|t| t.estimate_ms),
+        m(|t| t.merge_ms),
+        m(|t| t.update_ms),
+        m(|t| t.pattern_ms)
+    );
 }
 
 /// Each stage's minimum over the timed updates.
