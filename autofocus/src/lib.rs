@@ -10,6 +10,14 @@
 //! * [`focus`]: contrast measures per region ([`focus::Tenengrad`], ...), chosen by name.
 //! * [`cdaf`]: the paper's spatially-varying contrast search (3 captures per iteration, or 2 with
 //!   the centre capture reused), with depth, confidence and all-in-focus outputs.
+//! * Phase detection: [`dual_pixel`] renders the two half-pupil views; [`disparity`] estimates a
+//!   signed disparity with a confidence per region ([`disparity::Pyramid`], with the exhaustive
+//!   [`disparity::BruteForce`] as its twin); [`regions`] cuts the capture into SLIC superpixels
+//!   merged by brightness and disparity; [`pdaf`] runs the single-shot loop (capture, regions,
+//!   disparity, focus update through the calibrated disparity gain, SLM pattern) with
+//!   [`pdaf::run`] on one scene, [`pdaf::track`] over frames of a moving one (optionally leading
+//!   the focus by a motion prediction), and [`pdaf::PdafLoop::update`] as the real-time step;
+//!   [`replay_dual_pixel`] plays back recorded pairs.
 //! * [`scenes`] (synthetic test scenes) and [`metrics`] (PSNR, SSIM, RMSE).
 //!
 //! Conventions: SI units (metres, dioptres), `(x, y) = (col, row)`, images row-major `f32`.
@@ -29,6 +37,30 @@
 //! let out = cdaf::run(&mut cam, &params).unwrap();
 //! assert_eq!(out.captures, cam.captures());
 //! assert_eq!(out.depth_d.size(), (48, 32));
+//! ```
+//!
+//! The phase-detection loop on a dual-pixel camera, two captures of a plane at 2.6 D from a
+//! start at 2 D:
+//!
+//! ```
+//! use svaf_autofocus::{pdaf, scenes};
+//! use svaf_autofocus::dual_pixel::DualPixelCamera;
+//! use svaf_autofocus::geometric_kernel::GeometricKernel;
+//! use svaf_autofocus::simulator::SimConfig;
+//! use svaf_calib::calibration::Calibration;
+//! use svaf_model::OpticsConfig;
+//!
+//! let optics = OpticsConfig::prototype();
+//! let calib = Calibration::nominal(optics, 2.0);
+//! let scene = scenes::tilted_plane(96, 64, 2.6, 2.6, 3);
+//! let config = SimConfig { dual_pixel: true, ..Default::default() };
+//! let mut cam = DualPixelCamera::new(scene, GeometricKernel::new(optics), &calib, config).unwrap();
+//! let gain = pdaf::DisparityGain::from_calibration(&calib).unwrap();
+//! let mut params = pdaf::PdafParams { max_captures: 2, start_focus_d: Some(2.0), ..Default::default() };
+//! params.regions.n_segments = 12;
+//! let out = pdaf::run(&mut cam, gain, &params, None).unwrap();
+//! let err = out.depth_d.data.iter().map(|&d| (d - 2.6).abs()).fold(0.0f32, f32::max);
+//! assert!(err < 0.2, "largest error {err} D");
 //! ```
 pub mod baselines;
 pub mod camera;
