@@ -201,3 +201,24 @@ pub(crate) fn sum_lanes(v: &[f32]) -> f64 {
     }
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
+
+/// `(min, max)` of `v` (`(f32::MAX, f32::MIN)` when empty), in 8 lanes.
+#[inline]
+pub(crate) fn min_max_lanes(v: &[f32]) -> (f32, f32) {
+    let (mut mn, mut mx) = ([f32::MAX; 8], [f32::MIN; 8]);
+    let mut it = v.chunks_exact(8);
+    for c in &mut it {
+        for k in 0..8 {
+            mn[k] = mn[k].min(c[k]);
+            mx[k] = mx[k].max(c[k]);
+        }
+    }
+    for (k, &x) in it.remainder().iter().enumerate() {
+        mn[k] = mn[k].min(x);
+        mx[k] = mx[k].max(x);
+    }
+    (
+        mn.iter().fold(f32::MAX, |a, &b| a.min(b)),
+        mx.iter().fold(f32::MIN, |a, &b| a.max(b)),
+    )
+}

@@ -863,26 +863,24 @@ impl PdafLoop {
             if let Some(prev) = self.last_estimate.as_ref().filter(|v| v.len() == n) {
                 let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
                 let (lo, hi) = self.range;
-                let last_vel = self.last_velocity.as_ref().filter(|v| v.len() == n);
-                vel.par_iter_mut()
-                    .zip(now.par_iter().zip(prev.par_iter()))
-                    .for_each(|(v, (&e, &q))| *v = e - q);
-                if let Some(u) = last_vel {
-                    self.focus_d
-                        .data
-                        .par_iter_mut()
-                        .zip(now.par_iter().zip(vel.par_iter().zip(u.par_iter())))
-                        .for_each(|(f, (&e, (&v, &u)))| {
-                            let (v, u) = (v as f64, u as f64);
-                            let repeats = v.abs() >= tol
-                                && u.abs() >= tol
-                                && v * u > 0.0
-                                && (v - u).abs() <= 0.5 * v.abs();
-                            if repeats {
-                                *f = (e as f64 + g * v).clamp(lo, hi) as f32;
-                            }
-                        });
-                }
+                // Without a last change (the first frame after one) nothing repeats yet.
+                let last_vel = self.last_velocity.as_deref().filter(|v| v.len() == n);
+                self.focus_d
+                    .data
+                    .par_iter_mut()
+                    .zip(vel.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(i, (f, v))| {
+                        *v = now[i] - prev[i];
+                        let (v, u) = (*v as f64, last_vel.map_or(0.0, |u| u[i] as f64));
+                        let repeats = v.abs() >= tol
+                            && u.abs() >= tol
+                            && v * u > 0.0
+                            && (v - u).abs() <= 0.5 * v.abs();
+                        if repeats {
+                            *f = (now[i] as f64 + g * v).clamp(lo, hi) as f32;
+                        }
+                    });
             }
             self.last_velocity = Some(vel);
             self.last_estimate = Some(now.clone());
@@ -1051,7 +1049,7 @@ impl PdafLoop {
                     sf[l] += crate::image::sum_lanes(f);
                     sp[l] += crate::image::sum_lanes(u);
                     st[l] += v.iter().filter(|&&v| v as f64 >= sat_level).count();
-                    let (a, b) = min_max_lanes(f);
+                    let (a, b) = crate::image::min_max_lanes(f);
                     mn = mn.min(a);
                     mx = mx.max(b);
                 });
@@ -1396,27 +1394,6 @@ struct Fallback {
     parent_of: Arc<Vec<u32>>,
     /// Per parent, in full-resolution pixels.
     est: Vec<RegionDisparity>,
-}
-
-/// `(min, max)` of `v` (`(f32::MAX, f32::MIN)` when empty), in 8 lanes.
-#[inline]
-fn min_max_lanes(v: &[f32]) -> (f32, f32) {
-    let (mut mn, mut mx) = ([f32::MAX; 8], [f32::MIN; 8]);
-    let mut it = v.chunks_exact(8);
-    for c in &mut it {
-        for k in 0..8 {
-            mn[k] = mn[k].min(c[k]);
-            mx[k] = mx[k].max(c[k]);
-        }
-    }
-    for (k, &x) in it.remainder().iter().enumerate() {
-        mn[k] = mn[k].min(x);
-        mx[k] = mx[k].max(x);
-    }
-    (
-        mn.iter().fold(f32::MAX, |a, &b| a.min(b)),
-        mx.iter().fold(f32::MIN, |a, &b| a.max(b)),
-    )
 }
 
 /// Rows per block of the parallel per-pixel passes.
@@ -1980,7 +1957,7 @@ mod tests {
             let v: Vec<f32> = (0..n).map(|_| rng.gen_range(-2.0..3.0)).collect();
             let seq: f64 = v.iter().map(|&x| x as f64).sum();
             assert!((crate::image::sum_lanes(&v) - seq).abs() <= 1e-12 * (1.0 + seq.abs()));
-            let (mn, mx) = min_max_lanes(&v);
+            let (mn, mx) = crate::image::min_max_lanes(&v);
             assert_eq!(mn, v.iter().copied().fold(f32::MAX, f32::min));
             assert_eq!(mx, v.iter().copied().fold(f32::MIN, f32::max));
         }
