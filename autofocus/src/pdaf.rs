@@ -681,32 +681,34 @@ impl PdafLoop {
             } else {
                 p.regions
             };
-            let (seg0, adj0) = regions::superpixels_with_adjacency(&cap.image, &rp);
+            let sp0 = regions::superpixels_multiscale(&cap.image, &rp);
             let t1 = Instant::now();
-            let est0 = self.estimator.estimate(left, right, &seg0, &dp)?;
+            let est0 = self.estimator.estimate(left, right, &sp0.full, &dp)?;
             let t2 = Instant::now();
-            let n_super = seg0.n_labels;
-            let (seg, est, adj) = if rp.merge {
+            let n_super = sp0.full.n_labels;
+            let (sp, est) = if rp.merge {
                 // Neighbours merge when their depths agree. Under a uniform focus that is
                 // their disparities agreeing; under a focus map (a capture after the first)
                 // each disparity is first referred to the mean focus, `d + g (F_r - F)`, so
                 // two regions both near their own focus but at different depths (residual
-                // disparity ~0 on either side of a depth edge) stay apart.
-                let referred = self.refer_to_mean_focus(&seg0, &est0);
-                let (m, map) =
-                    regions::merge_with_adjacency(&seg0, &adj0, &cap.image, &referred, &rp);
-                if m.n_labels < seg0.n_labels {
-                    let e = regions::merged_estimates(&map, &est0, m.n_labels, dp.sigma_ref_px);
-                    let adj = regions::merged_adjacency(&adj0, &map, m.n_labels);
-                    (m, e, adj)
+                // disparity ~0 on either side of a depth edge) stay apart. The brightness the
+                // merge compares and the focus are averaged in one pass.
+                let (bright, focus) =
+                    regions::means_per_region(&sp0.full, &cap.image, &self.focus_d);
+                let referred = self.refer_to_mean_focus(&focus, &est0);
+                let (m, map) = regions::merge_superpixels(&sp0, &bright, &referred, &rp);
+                if m.full.n_labels < n_super {
+                    let e =
+                        regions::merged_estimates(&map, &est0, m.full.n_labels, dp.sigma_ref_px);
+                    (m, e)
                 } else {
-                    (seg0, est0, adj0)
+                    (sp0, est0)
                 }
             } else {
-                (seg0, est0, adj0)
+                (sp0, est0)
             };
-            let seg = Arc::new(seg);
-            let geo = Arc::new(RegionGeometry::with_adjacency(&seg, adj));
+            let (seg, geo) = RegionGeometry::of(sp);
+            let (seg, geo) = (Arc::new(seg), Arc::new(geo));
             if !(first && p.coarse_first) {
                 self.regions = Some((seg.clone(), n_super, geo.clone()));
             } else if p.coarse_fallback {
@@ -933,16 +935,11 @@ impl PdafLoop {
         })
     }
 
-    /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r` the
-    /// region's mean focus ([`regions::mean_per_region`]) and `F` the map's
+    /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r = f[r]`
+    /// the region's mean focus ([`regions::means_per_region`]) and `F` the map's
     /// ([`PdafLoop::update`], merging). Under a uniform map every `F_r = F` and the disparities
     /// are unchanged (they compare depths themselves then).
-    fn refer_to_mean_focus(
-        &self,
-        seg: &Segmentation,
-        est: &[RegionDisparity],
-    ) -> Vec<RegionDisparity> {
-        let f = regions::mean_per_region(seg, &self.focus_d);
+    fn refer_to_mean_focus(&self, f: &[f64], est: &[RegionDisparity]) -> Vec<RegionDisparity> {
         let total: usize = est.iter().map(|e| e.n_px).sum();
         let mean = f
             .iter()
@@ -951,7 +948,7 @@ impl PdafLoop {
             .sum::<f64>()
             / total.max(1) as f64;
         est.iter()
-            .zip(&f)
+            .zip(f)
             .map(|(e, &f_r)| RegionDisparity {
                 disparity_px: e.disparity_px + self.gain.px_per_d_at_focus(f_r) * (f_r - mean),
                 ..*e
@@ -1339,9 +1336,16 @@ impl Parents {
         }
         let np = self.full.n_labels;
         let size = seg.n_labels * np;
-        // Row blocks in parallel; along a row the (child, parent) pair repeats pixel after
-        // pixel, so each run of one pair is counted in a register and added once.
-        let chunk = 32 * seg.width.max(1);
+        // One row block per thread: each holds a whole child x parent table (76 k counts at
+        // 1224 px), so finer blocks would spend their time zeroing and adding tables (17
+        // tables took 1.6-2.2 ms of a moving frame, one per thread 1.0-1.4 ms). Along a row the (child,
+        // parent) pair repeats pixel after pixel, so each run of one pair (a parent run inside
+        // a child run, both found 8 labels at a time) is counted once.
+        let rows = seg
+            .height
+            .div_ceil(rayon::current_num_threads().max(1))
+            .max(1);
+        let chunk = rows * seg.width.max(1);
         let overlap = seg
             .labels
             .par_chunks(chunk)
@@ -1349,19 +1353,10 @@ impl Parents {
             .fold(
                 || vec![0u32; size],
                 |mut ov, (cs, qs)| {
-                    let mut it = cs.iter().zip(qs);
-                    if let Some((&c0, &q0)) = it.next() {
-                        let (mut pair, mut k) = ((c0, q0), 1u32);
-                        for (&c, &q) in it {
-                            if (c, q) == pair {
-                                k += 1;
-                            } else {
-                                ov[pair.0 as usize * np + pair.1 as usize] += k;
-                                (pair, k) = ((c, q), 1);
-                            }
-                        }
-                        ov[pair.0 as usize * np + pair.1 as usize] += k;
-                    }
+                    for_runs(cs, |c, i0, i1| {
+                        let row = &mut ov[c * np..][..np];
+                        for_runs(&qs[i0..i1], |q, j0, j1| row[q] += (j1 - j0) as u32);
+                    });
                     ov
                 },
             )
@@ -1413,39 +1408,56 @@ struct RegionGeometry {
 }
 
 impl RegionGeometry {
-    /// The geometry of `seg` whose adjacency ([`Segmentation::adjacency`]) is `adj`.
-    fn with_adjacency(seg: &Segmentation, adj: Vec<Vec<u32>>) -> Self {
-        let (cx, cy, n_px) = centroids(seg);
-        Self { adj, cx, cy, n_px }
+    /// The full-resolution labels of superpixels and their geometry (centroids from the small
+    /// labels).
+    fn of(sp: regions::Superpixels) -> (Segmentation, Self) {
+        let (cx, cy, n_px) =
+            centroids_upsampled(&sp.small, sp.factor, sp.full.width, sp.full.height);
+        let adj = sp.adjacency;
+        (sp.full, Self { adj, cx, cy, n_px })
     }
 }
 
-/// Centroids `(x, y)` (pixels) and sizes of every region: one pass over row blocks in parallel
-/// with integer sums (exact, so the same as a sequential f64 sum of the coordinates).
-fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
+/// Centroids `(x, y)` (pixels) and sizes of every region of `seg` upsampled by `f` to `w x h`
+/// ([`regions::upsample_labels`]), from `seg`'s own label runs: a run of small columns
+/// `x0..x1` in small row `y` covers the full columns `f x0 .. f x1` and rows `f y .. f (y + 1)`
+/// (the last small column and row reach the image's edge), whose coordinate sums are closed
+/// forms. Row blocks in parallel, integer sums, so exact: the same centroids as a sequential
+/// sum over the upsampled labels (tested), from `1 / f^2` of the pixels.
+fn centroids_upsampled(
+    seg: &Segmentation,
+    f: usize,
+    w: usize,
+    h: usize,
+) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
     let n = seg.n_labels;
-    let w = seg.width.max(1);
-    let block = w * ROW_BLOCK;
+    let (sw, sh) = (seg.width.max(1), seg.height);
+    // Full-resolution start of small column / row `k` (`k = sw` or `sh`: the image's edge).
+    let ex = |k: usize| if k >= sw { w } else { f * k } as u64;
+    let ey = |k: usize| if k >= sh { h } else { f * k } as u64;
+    let block = sw * ROW_BLOCK;
     let (sx, sy, c) = seg
         .labels
         .par_chunks(block)
         .enumerate()
         .map(|(b, labs)| {
-            let (mut sx, mut sy, mut c) = (vec![0u64; n], vec![0u64; n], vec![0usize; n]);
-            // Per run `x0..x1` of row `y`: the column sum in closed form, `y` times its length.
-            for (r, row) in labs.chunks(w).enumerate() {
-                let y = (b * ROW_BLOCK + r) as u64;
-                for_runs(row, |l, x0, x1| {
-                    let (x0, x1) = (x0 as u64, x1 as u64);
-                    sx[l] += (x0 + x1 - 1) * (x1 - x0) / 2;
-                    sy[l] += y * (x1 - x0);
-                    c[l] += (x1 - x0) as usize;
+            let (mut sx, mut sy, mut c) = (vec![0u64; n], vec![0u64; n], vec![0u64; n]);
+            for (r, row) in labs.chunks(sw).enumerate() {
+                let yr = b * ROW_BLOCK + r;
+                let (y0, y1) = (ey(yr), ey(yr + 1));
+                let (ny, ysum) = (y1 - y0, (y0 + y1 - 1) * (y1 - y0) / 2);
+                for_runs(row, |l, a, z| {
+                    let (x0, x1) = (ex(a), ex(z));
+                    let nx = x1 - x0;
+                    sx[l] += ny * ((x0 + x1 - 1) * nx / 2);
+                    sy[l] += nx * ysum;
+                    c[l] += nx * ny;
                 });
             }
             (sx, sy, c)
         })
         .reduce(
-            || (vec![0u64; n], vec![0u64; n], vec![0usize; n]),
+            || (vec![0u64; n], vec![0u64; n], vec![0u64; n]),
             |mut a, b| {
                 a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
                 a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
@@ -1457,7 +1469,7 @@ fn centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
     (
         (0..n).map(|l| sx[l] as f64 / k(l)).collect(),
         (0..n).map(|l| sy[l] as f64 / k(l)).collect(),
-        c,
+        c.into_iter().map(|v| v as usize).collect(),
     )
 }
 
@@ -1882,11 +1894,8 @@ mod tests {
         .segment_grey(&crate::scenes::texture(w, h, seed))
     }
 
-    #[test]
-    fn run_centroids_match_per_pixel_sums() {
-        // Exact integer sums either way, so the centroids are equal, not close.
-        let seg = slic_labels(157, 101, 40, 3);
-        let (cx, cy, n) = centroids(&seg);
+    /// Centroids and sizes by a sum over every pixel (the slow twin of `centroids_upsampled`).
+    fn pixel_centroids(seg: &Segmentation) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
         let mut sx = vec![0u64; seg.n_labels];
         let mut sy = vec![0u64; seg.n_labels];
         let mut c = vec![0usize; seg.n_labels];
@@ -1895,10 +1904,29 @@ mod tests {
             sy[l as usize] += (i / seg.width) as u64;
             c[l as usize] += 1;
         }
-        assert_eq!(n, c);
-        for l in 0..seg.n_labels {
-            assert_eq!(cx[l], sx[l] as f64 / c[l] as f64);
-            assert_eq!(cy[l], sy[l] as f64 / c[l] as f64);
+        let cx = (0..seg.n_labels)
+            .map(|l| sx[l] as f64 / c[l] as f64)
+            .collect();
+        let cy = (0..seg.n_labels)
+            .map(|l| sy[l] as f64 / c[l] as f64)
+            .collect();
+        (cx, cy, c)
+    }
+
+    #[test]
+    fn run_centroids_match_per_pixel_sums() {
+        // Exact integer sums either way, so the centroids are equal, not close. Labels at full
+        // resolution (`f = 1`), and small labels whose upsampling (sizes that are and are not
+        // multiples of `f`: the last small column and row reach the image's edge) is summed.
+        let seg = slic_labels(157, 101, 40, 3);
+        assert!(centroids_upsampled(&seg, 1, 157, 101) == pixel_centroids(&seg));
+        for (w, h, f) in [(160, 96, 2), (157, 101, 2), (131, 70, 3), (203, 150, 4)] {
+            let small = slic_labels(w / f, h / f, 30, 5);
+            let full = regions::upsample_labels(&small, w, h, f);
+            assert!(
+                centroids_upsampled(&small, f, w, h) == pixel_centroids(&full),
+                "{w}x{h} / {f}"
+            );
         }
     }
 

@@ -141,12 +141,41 @@ pub fn superpixels_with_adjacency(
     image: &GreyImage,
     p: &RegionParams,
 ) -> (Segmentation, Vec<Vec<u32>>) {
-    let (small, f) = slic_small(image, p);
-    let adj = small.adjacency();
-    if f == 1 {
-        return (small, adj);
+    let sp = superpixels_multiscale(image, p);
+    (sp.full, sp.adjacency)
+}
+
+/// Superpixels at both resolutions: the labels SLIC made on the block means (`small`), the
+/// same labels at full resolution (`full`, [`upsample_labels`] by `factor`) and their
+/// adjacency. Per-region passes that only need the labels (compaction, centroids) run on
+/// `small`, `1 / factor^2` of the pixels ([`merge_superpixels`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Superpixels {
+    /// Full-resolution labels.
+    pub full: Segmentation,
+    /// The labels at `1 / factor` resolution; `full` is their upsampling.
+    pub small: Segmentation,
+    /// Block size between `small` and `full` (1: the same labels).
+    pub factor: usize,
+    /// 4-connected neighbours of every label ([`Segmentation::adjacency`]).
+    pub adjacency: Vec<Vec<u32>>,
+}
+
+/// [`superpixels`] with the small labels and the adjacency kept ([`Superpixels`]).
+pub fn superpixels_multiscale(image: &GreyImage, p: &RegionParams) -> Superpixels {
+    let (small, factor) = slic_small(image, p);
+    let adjacency = small.adjacency();
+    let full = if factor == 1 {
+        small.clone()
+    } else {
+        upsample_labels(&small, image.width, image.height, factor)
+    };
+    Superpixels {
+        full,
+        small,
+        factor,
+        adjacency,
     }
-    (upsample_labels(&small, image.width, image.height, f), adj)
 }
 
 /// SLIC on the `downsample x downsample` block means, and that factor.
@@ -162,8 +191,9 @@ fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
 }
 
 /// Nearest-neighbour upsampling of `small`'s labels by `f` to `w x h` (columns and rows past
-/// `f` times the small size take the last small column or row). Rows in parallel; each small
-/// row's label runs are filled `f` wide. The raster map from big to small pixels is monotone
+/// `f` times the small size take the last small column or row). Small rows in parallel: each
+/// one's first full row is expanded, its other rows copied from it (0.82 -> 0.48 ms at
+/// 1224x1024, `f = 2`, against filling every row). The raster map from big to small pixels is monotone
 /// and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
 /// stays compact and needs no relabelling pass (tested against relabelling). Expects
 /// `w >= f * small.width` and `h >= f * small.height` (what [`downsample_mean`] leaves), so
@@ -174,14 +204,28 @@ pub fn upsample_labels(small: &Segmentation, w: usize, h: usize, f: usize) -> Se
     let (sw, sh) = (small.width, small.height);
     let mut labels = vec![0u32; w * h];
     if sw > 0 && sh > 0 && w > 0 {
-        labels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let src = &small.labels[(y / f).min(sh - 1) * sw..][..sw];
+        // Per small row its `f` full rows (rows past `f sh` take the last small row): the
+        // first expanded, the others copied from it.
+        let expand = |row: &mut [u32], sy: usize| {
+            let src = &small.labels[sy * sw..][..sw];
             let (body, tail) = row.split_at_mut((sw * f).min(w));
-            for (o, &l) in body.chunks_mut(f).zip(src) {
-                o.fill(l);
+            match f {
+                2 => body.chunks_exact_mut(2).zip(src).for_each(|(o, &l)| {
+                    o[0] = l;
+                    o[1] = l;
+                }),
+                _ => body.chunks_mut(f).zip(src).for_each(|(o, &l)| o.fill(l)),
             }
             tail.fill(src[sw - 1]);
-        });
+        };
+        labels
+            .par_chunks_mut(w * f)
+            .enumerate()
+            .for_each(|(k, rows)| {
+                let (first, rest) = rows.split_at_mut(w);
+                expand(first, k.min(sh - 1));
+                rest.chunks_mut(w).for_each(|r| r.copy_from_slice(first));
+            });
     }
     Segmentation {
         width: w,
@@ -229,6 +273,46 @@ pub fn mean_per_region(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
         .collect()
 }
 
+/// [`mean_per_region`] of two images in one pass over the labels (the runs are found once).
+pub fn means_per_region(seg: &Segmentation, a: &GreyImage, b: &GreyImage) -> (Vec<f64>, Vec<f64>) {
+    use rayon::prelude::*;
+    let n = seg.n_labels;
+    let w = seg.width.max(1);
+    let block = w * 32;
+    let (sa, sb, c) = seg
+        .labels
+        .par_chunks(block)
+        .zip(a.data.par_chunks(block))
+        .zip(b.data.par_chunks(block))
+        .fold(
+            || (vec![0.0f64; n], vec![0.0f64; n], vec![0usize; n]),
+            |(mut sa, mut sb, mut c), ((labs, va), vb)| {
+                crate::superpixel::for_runs(labs, |l, i0, i1| {
+                    sa[l] += crate::image::sum_lanes(&va[i0..i1]);
+                    sb[l] += crate::image::sum_lanes(&vb[i0..i1]);
+                    c[l] += i1 - i0;
+                });
+                (sa, sb, c)
+            },
+        )
+        .reduce(
+            || (vec![0.0f64; n], vec![0.0f64; n], vec![0usize; n]),
+            |mut x, y| {
+                x.0.iter_mut().zip(&y.0).for_each(|(p, q)| *p += q);
+                x.1.iter_mut().zip(&y.1).for_each(|(p, q)| *p += q);
+                x.2.iter_mut().zip(&y.2).for_each(|(p, q)| *p += q);
+                x
+            },
+        );
+    let mean = |s: &[f64]| -> Vec<f64> {
+        s.iter()
+            .zip(&c)
+            .map(|(v, &k)| v / k.max(1) as f64)
+            .collect()
+    };
+    (mean(&sa), mean(&sb))
+}
+
 /// [`mean_per_region`] in one sequential pass over the pixels (the slow twin).
 pub fn mean_per_region_naive(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
     let mut s = vec![(0.0f64, 0usize); seg.n_labels];
@@ -267,8 +351,60 @@ pub fn merge_with_adjacency(
     est: &[RegionDisparity],
     p: &RegionParams,
 ) -> (Segmentation, Vec<u32>) {
-    let n = seg.n_labels;
-    let mean = mean_per_region(seg, image);
+    let roots = merge_roots(adj, &mean_per_region(seg, image), est, p);
+    let map = compact_map(seg, &roots);
+    let merged = Segmentation {
+        width: seg.width,
+        height: seg.height,
+        labels: relabel(&seg.labels, &map),
+        n_labels: map.n_new,
+    };
+    (merged, map.old_to_new)
+}
+
+/// [`merge_with_adjacency`] on [`Superpixels`], given the mean brightness of every superpixel
+/// ([`mean_per_region`] of the image over `sp.full`, which the caller may have found with
+/// another mean, [`means_per_region`]). The same merged labels and map (tested): the merged
+/// labels are compacted on the small labels (nearest-neighbour upsampling keeps the order of
+/// first appearance) and upsampled instead of relabelled at full resolution. Returns the merged
+/// superpixels (their adjacency from the superpixels', [`merged_adjacency`]) and the map.
+pub fn merge_superpixels(
+    sp: &Superpixels,
+    mean: &[f64],
+    est: &[RegionDisparity],
+    p: &RegionParams,
+) -> (Superpixels, Vec<u32>) {
+    let roots = merge_roots(&sp.adjacency, mean, est, p);
+    let map = compact_map(&sp.small, &roots);
+    let small = Segmentation {
+        width: sp.small.width,
+        height: sp.small.height,
+        labels: relabel(&sp.small.labels, &map),
+        n_labels: map.n_new,
+    };
+    let full = if sp.factor == 1 {
+        small.clone()
+    } else {
+        upsample_labels(&small, sp.full.width, sp.full.height, sp.factor)
+    };
+    let adjacency = merged_adjacency(&sp.adjacency, &map.old_to_new, map.n_new);
+    let merged = Superpixels {
+        full,
+        small,
+        factor: sp.factor,
+        adjacency,
+    };
+    (merged, map.old_to_new)
+}
+
+/// The union-find of [`merge`]: for every label, the label naming its group.
+fn merge_roots(
+    adj: &[Vec<u32>],
+    mean: &[f64],
+    est: &[RegionDisparity],
+    p: &RegionParams,
+) -> Vec<u32> {
+    let n = adj.len();
     let mut parent: Vec<u32> = (0..n as u32).collect();
     for a in 0..n {
         for &b in &adj[a] {
@@ -295,15 +431,7 @@ pub fn merge_with_adjacency(
             }
         }
     }
-    let roots: Vec<u32> = (0..n as u32).map(|i| find(&mut parent, i)).collect();
-    let map = compact_map(seg, &roots);
-    let merged = Segmentation {
-        width: seg.width,
-        height: seg.height,
-        labels: relabel(&seg.labels, &map),
-        n_labels: map.n_new,
-    };
-    (merged, map.old_to_new)
+    (0..n as u32).map(|i| find(&mut parent, i)).collect()
 }
 
 /// Old label -> new label, and the new label count.
@@ -643,6 +771,47 @@ mod tests {
         assert_eq!(fast.len(), seg.n_labels);
         for (a, b) in fast.iter().zip(&slow) {
             assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn two_means_in_one_pass_are_the_single_means() {
+        let (seg, img) = slic_on_texture(150, 101, 40, 3);
+        let other = crate::scenes::texture(150, 101, 8);
+        let (a, b) = means_per_region(&seg, &img, &other);
+        // Up to the f64 rounding of sums the parallel blocks may group differently.
+        let close = |x: &[f64], y: &[f64]| {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-12)
+        };
+        assert!(close(&a, &mean_per_region_naive(&seg, &img)));
+        assert!(close(&b, &mean_per_region_naive(&seg, &other)));
+    }
+
+    #[test]
+    fn merging_on_the_small_labels_matches_merging_at_full_resolution() {
+        // Even and odd sizes, factors 2 and 3; a flat image (brightness never blocks a merge)
+        // and a third of the superpixels at another disparity, so groups of several form.
+        for (w, h, f) in [(160, 120, 2), (167, 121, 2), (151, 98, 3)] {
+            let img = crate::scenes::texture(w, h, 9);
+            let p = RegionParams {
+                n_segments: 60,
+                downsample: f,
+                ..Default::default()
+            };
+            let sp = superpixels_multiscale(&img, &p);
+            assert!(sp.full == superpixels(&img, &p));
+            let flat = GreyImage::filled(w, h, 0.5);
+            let e: Vec<RegionDisparity> = (0..sp.full.n_labels)
+                .map(|l| est(if l % 3 == 0 { 4.0 } else { 1.0 }, 0.9))
+                .collect();
+            let mean = mean_per_region(&sp.full, &flat);
+            let (m, map) = merge_superpixels(&sp, &mean, &e, &p);
+            let (slow, slow_map) = merge_with_adjacency(&sp.full, &sp.adjacency, &flat, &e, &p);
+            assert!(m.full.n_labels > 1 && m.full.n_labels < sp.full.n_labels);
+            assert!(m.full == slow, "{w}x{h} / {f}: merged labels differ");
+            assert_eq!(map, slow_map);
+            assert!(m.full == upsample_labels(&m.small, w, h, f));
+            assert_eq!(m.adjacency, slow.adjacency());
         }
     }
 
