@@ -280,7 +280,8 @@ pub struct PdafParams {
     /// convergence, and left alone), clamped to the range. A constant-velocity predictor, as in
     /// servo autofocus: a target moving steadily in depth is met where it will be at the next
     /// capture instead of where it was. The step's `depth_d` stays the estimate. Outside
-    /// [`track`] (repeated captures of one scene) it does nothing.
+    /// [`track`] or [`PdafLoop::set_tracking`] (repeated captures of one scene) it does
+    /// nothing.
     pub motion_prediction_gain: f64,
 }
 
@@ -610,6 +611,19 @@ impl PdafLoop {
         self.regions = None;
     }
 
+    /// Treat the following updates as frames of a moving scene (`true`, what [`track`] sets for
+    /// its frames) or as repeated captures of one scene (`false`, the default). Frames get the
+    /// motion prediction ([`PdafParams::motion_prediction_gain`]) and no edge probe (a moving
+    /// scene confounds its contrast comparison). Either way the motion history is cleared. For
+    /// a caller that drives its own camera frame by frame instead of through [`track`].
+    pub fn set_tracking(&mut self, on: bool) {
+        self.tracking = on;
+        (self.last_estimate, self.last_velocity) = (None, None);
+        if on {
+            self.edge_probe = None;
+        }
+    }
+
     /// Forget the kept regions: the next step segments its capture anew (a scene change).
     pub fn reset_regions(&mut self) {
         self.regions = None;
@@ -758,6 +772,7 @@ impl PdafLoop {
         // Only on regions the next capture keeps (not the coarse first segmentation), or the
         // probe could not be answered and its trial focus would stay.
         let schedule = p.edge_probe_after > 0
+            && !self.tracking
             && self.updates + 1 == p.edge_probe_after
             && pending.is_none()
             && !p.resegment
@@ -860,32 +875,50 @@ impl PdafLoop {
             let n = now.len();
             // Per pixel: this frame's change `v` and the last frame's `u`. A change is motion in
             // depth when it repeats (both at least the tolerance, the same sign, within half of
-            // `v` of each other); an edge moving sideways over a pixel changes it once.
-            let mut vel = vec![0.0f32; n];
-            if let Some(prev) = self.last_estimate.as_ref().filter(|v| v.len() == n) {
-                let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
-                let (lo, hi) = self.range;
-                // Without a last change (the first frame after one) nothing repeats yet.
-                let last_vel = self.last_velocity.as_deref().filter(|v| v.len() == n);
-                self.focus_d
-                    .data
-                    .par_iter_mut()
-                    .zip(vel.par_iter_mut())
-                    .enumerate()
-                    .for_each(|(i, (f, v))| {
-                        *v = now[i] - prev[i];
-                        let (v, u) = (*v as f64, last_vel.map_or(0.0, |u| u[i] as f64));
-                        let repeats = v.abs() >= tol
-                            && u.abs() >= tol
-                            && v * u > 0.0
-                            && (v - u).abs() <= 0.5 * v.abs();
-                        if repeats {
-                            *f = (now[i] as f64 + g * v).clamp(lo, hi) as f32;
-                        }
-                    });
+            // `v` of each other); an edge moving sideways over a pixel changes it once. One
+            // pass updates the focus and, in place, the last estimate and change, in f32 and
+            // branch-free (it vectorises): it reads and writes three maps (15 MB at 1224x1024),
+            // measured at 2.4 ms a frame against 3.0-3.6 ms for the f64 branching form.
+            match self.last_estimate.as_mut().filter(|v| v.len() == n) {
+                Some(prev) => {
+                    let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
+                    let (lo, hi) = self.range;
+                    // Without a last change (the first frame after one) nothing repeats yet.
+                    let had_velocity = self.last_velocity.as_ref().is_some_and(|v| v.len() == n);
+                    if !had_velocity {
+                        self.last_velocity = Some(vec![0.0; n]);
+                    }
+                    let vel = self.last_velocity.as_mut().expect("set above");
+                    let block = w * ROW_BLOCK;
+                    self.focus_d
+                        .data
+                        .par_chunks_mut(block)
+                        .zip(prev.par_chunks_mut(block))
+                        .zip(vel.par_chunks_mut(block))
+                        .for_each(|((fs, ps), vs)| {
+                            let u_on = if had_velocity { 1.0f32 } else { 0.0 };
+                            let (g, tol) = (g as f32, tol as f32);
+                            let (lo, hi) = (lo as f32, hi as f32);
+                            // Branch-free (vectorises): the repeat test as a select.
+                            for ((f, e0), vu) in fs.iter_mut().zip(ps).zip(vs) {
+                                let e = *f;
+                                let v = e - *e0;
+                                let u = *vu * u_on;
+                                let repeats = (v.abs() >= tol)
+                                    & (u.abs() >= tol)
+                                    & (v * u > 0.0)
+                                    & ((v - u).abs() <= 0.5 * v.abs());
+                                let moved = (e + g * v).max(lo).min(hi);
+                                *f = if repeats { moved } else { e };
+                                (*e0, *vu) = (e, v);
+                            }
+                        });
+                }
+                None => {
+                    self.last_estimate = Some(now.clone());
+                    self.last_velocity = None;
+                }
             }
-            self.last_velocity = Some(vel);
-            self.last_estimate = Some(now.clone());
             Some(GreyImage {
                 width: w,
                 height: h,
@@ -1745,8 +1778,8 @@ pub struct FrameReport {
 /// Regions: the first frame, and every frame after one whose measured update exceeded
 /// `lag_tolerance_d` (the scene changed), is segmented anew at the full superpixel count
 /// ([`PdafLoop::resegment_next`]); while the updates stay small the regions are kept, so a
-/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`: about 26 ms against
-/// 60-84 ms for a re-segmented frame on 1224x1024). Measured on the moving square (10 frames,
+/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`: 21-23 ms against
+/// 35-38 ms for a re-segmented frame on 1224x1024, session 9). Measured on the moving square (10 frames,
 /// 2 / 8 / 32 px per frame, `examples/pdaf_study.rs`): 0.581 / 0.580 / 0.578 D, against
 /// 0.623 / 0.554 / 0.666 D when every frame was re-segmented (the study at commit 6a60364); the
 /// approaching planes were the same either way.
@@ -1755,16 +1788,11 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     frames: I,
 ) -> Result<Vec<FrameReport>> {
     let mut out: Vec<FrameReport> = Vec::new();
-    // A probe compares two frames' contrast, which a moving scene confounds.
-    let probe_after = std::mem::replace(&mut lp.params.edge_probe_after, 0);
-    lp.edge_probe = None;
-    // Every update a new frame: motion prediction applies, from this call's frames only.
-    lp.tracking = true;
-    (lp.last_estimate, lp.last_velocity) = (None, None);
+    // Every update a new frame: motion prediction applies, from this call's frames only, and
+    // no edge probe.
+    lp.set_tracking(true);
     let frames_out = track_frames(lp, frames, &mut out);
-    lp.tracking = false;
-    (lp.last_estimate, lp.last_velocity) = (None, None);
-    lp.params.edge_probe_after = probe_after;
+    lp.set_tracking(false);
     frames_out?;
     Ok(out)
 }

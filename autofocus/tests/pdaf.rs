@@ -427,6 +427,54 @@ fn motion_prediction_removes_the_lag_on_a_plane_moving_in_depth_only() {
 }
 
 #[test]
+fn a_loop_driven_frame_by_frame_predicts_only_when_told_it_tracks() {
+    // The approaching plane of the test above, one `step` per frame by hand: repeated
+    // captures (the default) ignore the gain, bit for bit; `set_tracking(true)` makes them
+    // frames, and the focus meets the plane as under `track`.
+    let (w, h) = (192usize, 128usize);
+    let plane = |t: usize| {
+        let d = (1.2 + 0.2 * t as f32).min(3.9);
+        scenes::tilted_plane(w, h, d, d, 6)
+    };
+    let errors = |prediction: f64, tracking: bool| -> (Vec<f64>, Vec<f32>) {
+        let p = PdafParams {
+            start_focus_d: Some(2.0),
+            motion_prediction_gain: prediction,
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut lp = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), p).unwrap();
+        let mut cam = dual_camera(plane(0), true);
+        for _ in 0..3 {
+            lp.step(&mut cam).unwrap();
+        }
+        lp.set_tracking(tracking);
+        let mut err = Vec::new();
+        let mut last = Vec::new();
+        for t in 1..=5 {
+            let s = plane(t);
+            let truth = s.depth_d.clone();
+            let mut cam = dual_camera(s, true);
+            lp.resegment_next();
+            // The focus this frame is captured under, against its truth (as `track` reports).
+            err.push(svaf_autofocus::metrics::rmse(&lp.focus_d, &truth));
+            last = lp.step(&mut cam).unwrap().depth_d.data;
+        }
+        (err, last)
+    };
+    let (plain, plain_last) = errors(0.0, false);
+    let (ignored, ignored_last) = errors(1.0, false);
+    assert_eq!(plain, ignored);
+    assert!(plain_last == ignored_last);
+    let (pred, _) = errors(1.0, true);
+    assert!(plain[2..].iter().all(|&e| e > 0.15), "without: {plain:?}");
+    assert!(pred[3..].iter().all(|&e| e < 0.05), "with: {pred:?}");
+}
+
+#[test]
 fn textureless_scene_stops_with_a_flag() {
     let (w, h) = (96, 64);
     let scene = Scene::new(GreyImage::filled(w, h, 0.4), GreyImage::filled(w, h, 2.8)).unwrap();

@@ -15,6 +15,9 @@
 //!   real-time target (the prototype's 30 frames/s camera);
 //! * `pdaf update (tracking)`: the same loop again and again, regions kept from its first
 //!   frame (what each frame costs while following a scene);
+//! * `pdaf update (tracking, motion prediction on)`: the tracking row with
+//!   `motion_prediction_gain = 1` in tracking mode ([`PdafLoop::set_tracking`]), and its ratio
+//!   to the tracking row;
 //! * `pdaf update (moving scene, segmented anew)`: that loop with its regions dropped before
 //!   every run ([`PdafLoop::resegment_next`]), so each frame segments at the full superpixel
 //!   count and merges, as [`svaf_autofocus::pdaf::track`] does after a frame with a large update;
@@ -214,6 +217,36 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     let (track, _) = timed(runs, || time_first(&mut lp, &cap))?;
     let (text, extra) = describe(&track, &size);
     rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
+
+    // Tracking with motion prediction (gain 1, `PdafLoop::set_tracking`): what its passes over
+    // the focus map add. The scene holds still, so no change repeats and the focus stays the
+    // estimate, but every pixel is still tested.
+    let mut lp_mp = PdafLoop::new(
+        (w, h),
+        range,
+        gain,
+        PdafParams {
+            motion_prediction_gain: 1.0,
+            ..PdafParams::default()
+        },
+    )?
+    .with_pattern(gen.clone());
+    lp_mp.update(&cap)?;
+    lp_mp.set_tracking(true);
+    let (mp, _) = timed(runs, || time_first(&mut lp_mp, &cap))?;
+    let (text, extra) = describe(
+        &mp,
+        &format!(
+            "{size}; over tracking {:.2}",
+            mp.wall_ms / track.wall_ms.max(1e-9)
+        ),
+    );
+    rows.push((
+        "pdaf update (tracking, motion prediction on)".into(),
+        text,
+        mp.wall_ms,
+        extra,
+    ));
 
     // Moving scene: every frame segmented anew at the full count (what `pdaf::track` does after
     // a frame whose update exceeded the lag tolerance).
