@@ -369,10 +369,9 @@ fn tracking_follows_a_slow_plane_and_flags_a_fast_one() {
     }
 }
 
-/// Focus RMSE per frame of `track` over frames 1..=n of `at`, after 3 captures of frame 0.
-fn track_errors(at: &dyn Fn(usize) -> Scene, n: usize, prediction: f64) -> Vec<f64> {
-    let s0 = at(0);
-    let (w, h) = s0.texture.size();
+/// A loop (48 superpixels, start 2 D, the given motion prediction gain) after 3 captures of
+/// `s0`.
+fn settled_loop(s0: Scene, prediction: f64) -> pdaf::PdafLoop {
     let p = PdafParams {
         start_focus_d: Some(2.0),
         motion_prediction_gain: prediction,
@@ -382,11 +381,17 @@ fn track_errors(at: &dyn Fn(usize) -> Scene, n: usize, prediction: f64) -> Vec<f
         },
         ..Default::default()
     };
-    let mut lp = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), p).unwrap();
+    let mut lp = pdaf::PdafLoop::new(s0.texture.size(), (0.0, 4.0), gain(), p).unwrap();
     let mut cam = dual_camera(s0, true);
     for _ in 0..3 {
         lp.step(&mut cam).unwrap();
     }
+    lp
+}
+
+/// Focus RMSE per frame of `track` over frames 1..=n of `at`, after 3 captures of frame 0.
+fn track_errors(at: &dyn Fn(usize) -> Scene, n: usize, prediction: f64) -> Vec<f64> {
+    let mut lp = settled_loop(at(0), prediction);
     let frames = (1..=n).map(|t| {
         let s = at(t);
         let truth = s.depth_d.clone();
@@ -396,16 +401,19 @@ fn track_errors(at: &dyn Fn(usize) -> Scene, n: usize, prediction: f64) -> Vec<f
     rep.iter().map(|r| r.focus_rmse_d.unwrap()).collect()
 }
 
+/// A 192x128 textured plane approaching at 0.2 D/frame from 1.2 D, frame `t`.
+fn approaching_plane(t: usize) -> Scene {
+    let d = (1.2 + 0.2 * t as f32).min(3.9);
+    scenes::tilted_plane(192, 128, d, d, 6)
+}
+
 #[test]
 fn motion_prediction_removes_the_lag_on_a_plane_moving_in_depth_only() {
     // A plane approaching at 0.2 D/frame: without prediction every frame is one step (0.2 D)
     // behind; with it, once the change has repeated, the focus meets the plane. A square
     // moving sideways changes each pixel once, which is not predicted: no frame gets worse.
     let (w, h) = (192usize, 128usize);
-    let plane = |t: usize| {
-        let d = (1.2 + 0.2 * t as f32).min(3.9);
-        scenes::tilted_plane(w, h, d, d, 6)
-    };
+    let plane = approaching_plane;
     let (lag, pred) = (track_errors(&plane, 5, 0.0), track_errors(&plane, 5, 1.0));
     assert!(lag[2..].iter().all(|&e| e > 0.15), "without: {lag:?}");
     assert!(
@@ -431,26 +439,9 @@ fn a_loop_driven_frame_by_frame_predicts_only_when_told_it_tracks() {
     // The approaching plane of the test above, one `step` per frame by hand: repeated
     // captures (the default) ignore the gain, bit for bit; `set_tracking(true)` makes them
     // frames, and the focus meets the plane as under `track`.
-    let (w, h) = (192usize, 128usize);
-    let plane = |t: usize| {
-        let d = (1.2 + 0.2 * t as f32).min(3.9);
-        scenes::tilted_plane(w, h, d, d, 6)
-    };
+    let plane = approaching_plane;
     let errors = |prediction: f64, tracking: bool| -> (Vec<f64>, Vec<f32>) {
-        let p = PdafParams {
-            start_focus_d: Some(2.0),
-            motion_prediction_gain: prediction,
-            regions: RegionParams {
-                n_segments: 48,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let mut lp = pdaf::PdafLoop::new((w, h), (0.0, 4.0), gain(), p).unwrap();
-        let mut cam = dual_camera(plane(0), true);
-        for _ in 0..3 {
-            lp.step(&mut cam).unwrap();
-        }
+        let mut lp = settled_loop(plane(0), prediction);
         lp.set_tracking(tracking);
         let mut err = Vec::new();
         let mut last = Vec::new();
