@@ -193,8 +193,8 @@ fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
 /// Nearest-neighbour upsampling of `small`'s labels by `f` to `w x h` (columns and rows past
 /// `f` times the small size take the last small column or row). Small rows in parallel: each
 /// one's first full row is expanded, its other rows copied from it (0.82 -> 0.48 ms at
-/// 1224x1024, `f = 2`, against filling every row). The raster map from big to small pixels is monotone
-/// and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
+/// 1224x1024, `f = 2`, against filling every row). The raster map from big to small pixels is
+/// monotone and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
 /// stays compact and needs no relabelling pass (tested against relabelling). Expects
 /// `w >= f * small.width` and `h >= f * small.height` (what [`downsample_mean`] leaves), so
 /// every small pixel, and so every label, appears.
@@ -239,78 +239,62 @@ pub fn upsample_labels(small: &Segmentation, w: usize, h: usize, f: usize) -> Se
 ///
 /// Row blocks in parallel, each summing its label runs (f64 lanes per run, no store-to-load
 /// chain through the per-label sums), the block sums then added: the same means
-/// as one sequential pass up to the f64 rounding of the sums (tested).
+/// as one sequential pass up to the f64 rounding of the sums (tested). `image` has the labels'
+/// size (panics otherwise).
 pub fn mean_per_region(seg: &Segmentation, image: &GreyImage) -> Vec<f64> {
-    use rayon::prelude::*;
-    let n = seg.n_labels;
-    let w = seg.width.max(1);
-    let block = w * 32;
-    let (s, c) = seg
-        .labels
-        .par_chunks(block)
-        .zip(image.data.par_chunks(block))
-        .fold(
-            || (vec![0.0f64; n], vec![0usize; n]),
-            |(mut s, mut c), (labs, vals)| {
-                crate::superpixel::for_runs(labs, |l, i0, i1| {
-                    s[l] += crate::image::sum_lanes(&vals[i0..i1]);
-                    c[l] += i1 - i0;
-                });
-                (s, c)
-            },
-        )
-        .reduce(
-            || (vec![0.0f64; n], vec![0usize; n]),
-            |mut a, b| {
-                a.0.iter_mut().zip(&b.0).for_each(|(x, y)| *x += y);
-                a.1.iter_mut().zip(&b.1).for_each(|(x, y)| *x += y);
-                a
-            },
-        );
-    s.iter()
-        .zip(&c)
-        .map(|(a, &k)| a / k.max(1) as f64)
-        .collect()
+    let [m] = means_of(seg, [image]);
+    m
 }
 
 /// [`mean_per_region`] of two images in one pass over the labels (the runs are found once).
 pub fn means_per_region(seg: &Segmentation, a: &GreyImage, b: &GreyImage) -> (Vec<f64>, Vec<f64>) {
+    let [ma, mb] = means_of(seg, [a, b]);
+    (ma, mb)
+}
+
+/// The means of `K` images over each label (see [`mean_per_region`]). Every image has the
+/// labels' size (panics otherwise).
+fn means_of<const K: usize>(seg: &Segmentation, images: [&GreyImage; K]) -> [Vec<f64>; K] {
     use rayon::prelude::*;
+    assert!(
+        images.iter().all(|i| i.data.len() == seg.labels.len()),
+        "region means: an image of another size than the labels"
+    );
     let n = seg.n_labels;
-    let w = seg.width.max(1);
-    let block = w * 32;
-    let (sa, sb, c) = seg
+    let block = seg.width.max(1) * 32;
+    let zero = || {
+        (
+            std::array::from_fn::<_, K, _>(|_| vec![0.0f64; n]),
+            vec![0usize; n],
+        )
+    };
+    let (s, c) = seg
         .labels
         .par_chunks(block)
-        .zip(a.data.par_chunks(block))
-        .zip(b.data.par_chunks(block))
-        .fold(
-            || (vec![0.0f64; n], vec![0.0f64; n], vec![0usize; n]),
-            |(mut sa, mut sb, mut c), ((labs, va), vb)| {
-                crate::superpixel::for_runs(labs, |l, i0, i1| {
-                    sa[l] += crate::image::sum_lanes(&va[i0..i1]);
-                    sb[l] += crate::image::sum_lanes(&vb[i0..i1]);
-                    c[l] += i1 - i0;
-                });
-                (sa, sb, c)
-            },
-        )
-        .reduce(
-            || (vec![0.0f64; n], vec![0.0f64; n], vec![0usize; n]),
-            |mut x, y| {
-                x.0.iter_mut().zip(&y.0).for_each(|(p, q)| *p += q);
-                x.1.iter_mut().zip(&y.1).for_each(|(p, q)| *p += q);
-                x.2.iter_mut().zip(&y.2).for_each(|(p, q)| *p += q);
-                x
-            },
-        );
-    let mean = |s: &[f64]| -> Vec<f64> {
-        s.iter()
+        .enumerate()
+        .fold(zero, |(mut s, mut c), (b, labs)| {
+            let base = b * block;
+            crate::superpixel::for_runs(labs, |l, i0, i1| {
+                for (sk, img) in s.iter_mut().zip(&images) {
+                    sk[l] += crate::image::sum_lanes(&img.data[base + i0..base + i1]);
+                }
+                c[l] += i1 - i0;
+            });
+            (s, c)
+        })
+        .reduce(zero, |mut x, y| {
+            for (a, b) in x.0.iter_mut().zip(&y.0) {
+                a.iter_mut().zip(b).for_each(|(p, q)| *p += q);
+            }
+            x.1.iter_mut().zip(&y.1).for_each(|(p, q)| *p += q);
+            x
+        });
+    s.map(|sk| {
+        sk.iter()
             .zip(&c)
             .map(|(v, &k)| v / k.max(1) as f64)
             .collect()
-    };
-    (mean(&sa), mean(&sb))
+    })
 }
 
 /// [`mean_per_region`] in one sequential pass over the pixels (the slow twin).
