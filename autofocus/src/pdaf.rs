@@ -878,7 +878,9 @@ impl PdafLoop {
             // `v` of each other); an edge moving sideways over a pixel changes it once. One
             // pass updates the focus and, in place, the last estimate and change, in f32 and
             // branch-free (it vectorises): it reads and writes three maps (15 MB at 1224x1024),
-            // measured at 2.4 ms a frame against 3.0-3.6 ms for the f64 branching form.
+            // measured at 2.4 ms a frame against 3.0-3.6 ms for the f64 branching form. The maps
+            // are f32 anyway; f32 arithmetic moves a predicted focus by a rounding of its last
+            // bits (`pdaf_study`'s prediction table is unchanged).
             match self.last_estimate.as_mut().filter(|v| v.len() == n) {
                 Some(prev) => {
                     let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
@@ -1371,9 +1373,9 @@ impl Parents {
         let size = seg.n_labels * np;
         // One row block per thread: each holds a whole child x parent table (76 k counts at
         // 1224 px), so finer blocks would spend their time zeroing and adding tables (17
-        // tables took 1.6-2.2 ms of a moving frame, one per thread 1.0-1.4 ms). Along a row the (child,
-        // parent) pair repeats pixel after pixel, so each run of one pair (a parent run inside
-        // a child run, both found 8 labels at a time) is counted once.
+        // tables took 1.6-2.2 ms of a moving frame, one per thread 1.0-1.4 ms). Along a row
+        // the (child, parent) pair repeats pixel after pixel, so each run of one pair (a
+        // parent run inside a child run, both found 8 labels at a time) is counted once.
         let rows = seg
             .height
             .div_ceil(rayon::current_num_threads().max(1))
@@ -1778,11 +1780,11 @@ pub struct FrameReport {
 /// Regions: the first frame, and every frame after one whose measured update exceeded
 /// `lag_tolerance_d` (the scene changed), is segmented anew at the full superpixel count
 /// ([`PdafLoop::resegment_next`]); while the updates stay small the regions are kept, so a
-/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`: 21-23 ms against
-/// 35-38 ms for a re-segmented frame on 1224x1024, session 9). Measured on the moving square (10 frames,
-/// 2 / 8 / 32 px per frame, `examples/pdaf_study.rs`): 0.581 / 0.580 / 0.578 D, against
-/// 0.623 / 0.554 / 0.666 D when every frame was re-segmented (the study at commit 6a60364); the
-/// approaching planes were the same either way.
+/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`, session 9: 22-30 ms
+/// against 32-38 ms for a re-segmented frame on 1224x1024, with the machine's load). Measured
+/// on the moving square (10 frames, 2 / 8 / 32 px per frame, `examples/pdaf_study.rs`): 0.581 /
+/// 0.580 / 0.578 D, against 0.623 / 0.554 / 0.666 D when every frame was re-segmented (the
+/// study at commit 6a60364); the approaching planes were the same either way.
 pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,
