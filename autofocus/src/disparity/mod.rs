@@ -4,8 +4,9 @@
 //! The disparity `d` (sensor pixels) is the horizontal shift of the **right** view (half pupil
 //! `x > 0`) relative to the **left** one: `right(x + d, y) ~ left(x, y)`. A point at depth `D`
 //! under focus `F` is spread by the half-pupil kernels whose centroids sit at
-//! `+-g_half * (D - F)`, so `d = g (D - F)` with `g > 0` (px per dioptre, [`crate::pdaf::gain`]):
-//! positive disparity means the object is nearer (more dioptres) than the focus.
+//! `+-g_half * (D - F)`, so `d = g (D - F)` with `g > 0` (px per dioptre,
+//! [`crate::pdaf::DisparityGain`]): positive disparity means the object is nearer (more
+//! dioptres) than the focus.
 //!
 //! # Cost
 //! Both estimators minimise the same per-region cost over integer shifts `d`:

@@ -10,9 +10,9 @@
 //!   estimate. A region whose minimum lies on its window's edge (and not on the search limit)
 //!   is searched again around it, up to 4 times, so the result is the same local minimum the
 //!   exhaustive search would find whenever the coarse levels put the window in its basin.
-//! * Level 0 ends with the shared parabola and confidence ([`super::finish`]), so on the same
-//!   data the two estimators agree to rounding when the coarse levels find the global basin
-//!   (tested).
+//! * Level 0 ends with the shared parabola and confidence (`finish` in the parent module),
+//!   so on the same data the two estimators agree to rounding when the coarse levels find the
+//!   global basin (tested).
 //!
 //! # Cost
 //! Per level one pass over each label run (runs found once per level) for every shift: 7 per
