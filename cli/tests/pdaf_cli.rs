@@ -163,6 +163,25 @@ fn write_scene(dir: &Path, tex: &GreyImage, depth: &GreyImage) {
     d.save(dir.join("diopter.png")).unwrap();
 }
 
+/// `autofocus pdaf` on scene folder `sd` into `o` with `segments` superpixels, at most
+/// `captures` captures, from a uniform 2 D.
+fn scene_args<'a>(sd: &'a str, o: &'a str, segments: &'a str, captures: &'a str) -> Vec<&'a str> {
+    vec![
+        "autofocus",
+        "pdaf",
+        "--scene",
+        sd,
+        "--out",
+        o,
+        "--segments",
+        segments,
+        "--max-captures",
+        captures,
+        "--start-focus-d",
+        "2.0",
+    ]
+}
+
 #[test]
 fn pdaf_on_a_simulated_scene_reports_the_error_against_its_depth() {
     let t = tempfile::tempdir().unwrap();
@@ -172,24 +191,8 @@ fn pdaf_on_a_simulated_scene_reports_the_error_against_its_depth() {
     write_scene(&sd, &s.texture, &s.depth_d);
     let out = t.path().join("out");
     let (sd, o) = (sd.to_str().unwrap(), out.to_str().unwrap());
-    let args = [
-        "autofocus",
-        "pdaf",
-        "--scene",
-        sd,
-        "--out",
-        o,
-        "--segments",
-        "24",
-        "--max-captures",
-        "2",
-        "--start-focus-d",
-        "2.0",
-        "--tolerance-d",
-        "0.001",
-        "--seed",
-        "3",
-    ];
+    let mut args = scene_args(sd, o, "24", "2");
+    args.extend(["--tolerance-d", "0.001", "--seed", "3"]);
     run_ok(&args);
     let meta = check_outputs(&out, (w, h));
     assert_eq!(meta["source"]["seed"], 3);
@@ -275,4 +278,73 @@ fn pdaf_errors_on_a_missing_replay_file_and_on_a_focal_stack() {
     ]);
     assert!(e.contains("nope.json"), "{e}");
     assert_clean(t.path(), &["rep"]);
+}
+
+#[test]
+fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
+    // A plane approaching at 0.2 D/frame: without prediction each frame's focus is a step
+    // behind; with `--motion-prediction-gain 1` it meets the plane once the change repeats
+    // (the library test `motion_prediction_removes_the_lag_on_a_plane_moving_in_depth_only`).
+    let t = tempfile::tempdir().unwrap();
+    let s = scenes::tilted_plane(192, 128, 1.2, 1.2, 6);
+    let sd = t.path().join("scene");
+    write_scene(&sd, &s.texture, &s.depth_d);
+    let sd = sd.to_str().unwrap();
+    let run = |gain: &str| -> Vec<f64> {
+        let out = t.path().join(format!("out{gain}"));
+        let o = out.to_str().unwrap();
+        let mut args = scene_args(sd, o, "48", "3");
+        args.extend(["--frames", "5", "--approach-d-per-frame", "0.2"]);
+        args.extend(["--motion-prediction-gain", gain]);
+        let stdout = run_ok(&args);
+        assert!(stdout.contains("focus_rmse_D"), "{stdout}");
+        let meta = check_outputs(&out, (192, 128));
+        assert_eq!(meta["tracking"]["frames"], 5);
+        let rows = meta["frames"].as_array().unwrap();
+        assert_eq!(rows.len(), 5);
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| {
+                assert_eq!(r["frame"].as_u64().unwrap() as usize, i + 1);
+                r["focus_rmse_d"].as_f64().unwrap()
+            })
+            .collect()
+    };
+    let (lag, pred) = (run("0"), run("1"));
+    assert!(lag[2..].iter().all(|&e| e > 0.15), "without: {lag:?}");
+    assert!(
+        pred[3..].iter().all(|&e| e < 0.08),
+        "with: {pred:?} (without {lag:?})"
+    );
+
+    // A gain out of range: an error naming the field, before any capture, nothing written.
+    let bad = t.path().join("bad");
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--scene",
+        sd,
+        "--out",
+        bad.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--motion-prediction-gain",
+        "3",
+    ]);
+    assert!(e.contains("motion_prediction_gain"), "{e}");
+    assert!(!bad.exists());
+    // Frames need a simulated scene (a replay cannot move).
+    let r = t.path().join("r");
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        sample().to_str().unwrap(),
+        "--out",
+        r.to_str().unwrap(),
+        "--frames",
+        "2",
+    ]);
+    assert!(e.contains("--frames") && e.contains("--scene"), "{e}");
+    assert!(!r.exists());
 }

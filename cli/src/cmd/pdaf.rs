@@ -17,6 +17,12 @@
 //! it the prototype's 4000x2464 SLM and its registration (for 1224x1024) scaled to the image
 //! size. Linear grey response, 2 pi at grey 256, continuous ramps, the camera's working range.
 //!
+//! Moving scenes (`--frames N`, with `--shift-px-per-frame`, `--approach-d-per-frame` and
+//! `--motion-prediction-gain`): after the loop, the simulated scene moves and the loop follows
+//! it for `N` frames, one capture each; `depth.json` gets `frames` (focus RMSE per frame
+//! against that frame's depth, also away from depth edges, the estimate's RMSE, the RMS
+//! update, the `lagging` flag) and a `tracking` summary. The depth maps stay the run's.
+//!
 //! Failure: every error (bad folder, manifest, calibration, a focal-stack replay that has no
 //! dual-pixel views) is printed with its cause chain and the exit code is non-zero; outputs go
 //! to a staging folder renamed into place only when complete, and an existing `--out` is
@@ -94,6 +100,23 @@ pub struct PdafArgs {
     /// Simulate without detector noise.
     #[arg(long)]
     pub noiseless: bool,
+    /// After the loop, follow the scene moving for this many frames, one capture each: each
+    /// frame's estimate sets the next frame's focus (`svaf_autofocus::pdaf::track`). The
+    /// focus error per frame is printed and written to `depth.json` (`frames`). Needs
+    /// `--scene`.
+    #[arg(long, default_value_t = 0)]
+    pub frames: usize,
+    /// Frames: the scene (texture and depth) moves right by this many pixels per frame,
+    /// wrapping around (negative: left).
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    pub shift_px_per_frame: i64,
+    /// Frames: every depth changes by this many dioptres per frame (positive: approaching),
+    /// clamped to the working range.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub approach_d_per_frame: f64,
+    /// Frames: motion prediction gain in [0, 2] (0: off); see README, PDAF, dynamic scenes.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub motion_prediction_gain: f64,
 }
 
 /// The SLM pattern generator for a camera of `size` over `range_d` (see the module docs).
@@ -166,6 +189,17 @@ pub fn run(a: PdafArgs) -> Result<()> {
         params.tolerance_d = t;
     }
     params.edge_probe_after = a.edge_probe_after;
+    if a.frames > 0 && a.scene.is_none() {
+        bail!("--frames: expected --scene (a simulated scene to move), got a replay");
+    }
+    // Validated with the other parameters when the loop is made, before any capture.
+    params.motion_prediction_gain = a.motion_prediction_gain;
+    if !a.approach_d_per_frame.is_finite() {
+        bail!(
+            "--approach-d-per-frame: expected a finite rate in dioptres per frame, got {}",
+            a.approach_d_per_frame
+        );
+    }
     if let Some(n) = a.segments {
         if n == 0 {
             bail!("--segments: expected at least 1, got 0");
@@ -185,6 +219,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "start_focus_d": params.start_focus_d,
         "calibration_sha256": prov.calibration_sha256,
     });
+    let mut frames = None;
     let slm_size;
     let (out, range, truth) = if let Some(dir) = &a.scene {
         let scene = Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?;
@@ -198,11 +233,28 @@ pub fn run(a: PdafArgs) -> Result<()> {
             ..SimConfig::default()
         };
         let truth = scene.depth_d.clone();
+        let moving = (a.frames > 0).then(|| scene.clone());
         let mut cam = DualPixelCamera::new(scene, GeometricKernel::new(cal.optics), &cal, config)
             .context("dual-pixel camera for the scene")?;
         let gen = prepare(&a, &cal, &cam)?;
         slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
         let out = pdaf::run(&mut cam, gain, &params, gen)?;
+        if let Some(scene) = &moving {
+            let rows = follow(&a, scene, &cal, config, gain, &params, &out, &mut cam)?;
+            let errs: Vec<f64> = rows
+                .iter()
+                .filter_map(|r| r["focus_rmse_d"].as_f64())
+                .collect();
+            summary["tracking"] = serde_json::json!({
+                "frames": a.frames,
+                "shift_px_per_frame": a.shift_px_per_frame,
+                "approach_d_per_frame": a.approach_d_per_frame,
+                "motion_prediction_gain": a.motion_prediction_gain,
+                "mean_focus_rmse_d": errs.iter().sum::<f64>() / errs.len().max(1) as f64,
+                "lagging_frames": rows.iter().filter(|r| r["lagging"] == true).count(),
+            });
+            frames = Some(rows);
+        }
         summary["source"] = serde_json::json!({"scene": dir, "seed": a.seed,
             "noise": !a.noiseless});
         (out, cam.working_range_d(), Some(truth))
@@ -224,10 +276,16 @@ pub fn run(a: PdafArgs) -> Result<()> {
         .map(|(i, s)| row(s, step_status(&out, i, params.tolerance_d), truth.as_ref()))
         .collect();
     print_table(&rows);
+    if let Some(f) = &frames {
+        print_frames(f);
+    }
     summary["captures"] = out.captures.into();
     summary["status"] = serde_json::to_value(out.status)?;
     summary["history"] = rows.into();
     summary["working_range_d"] = serde_json::json!([range.0, range.1]);
+    if let Some(rows) = frames {
+        summary["frames"] = rows.into();
+    }
     if let Some(t) = &truth {
         let mask: Vec<bool> = out
             .flags
@@ -266,6 +324,99 @@ pub fn run(a: PdafArgs) -> Result<()> {
         a.out.display()
     );
     Ok(())
+}
+
+/// `scene` at frame `t`: texture and depth moved right by `t * shift_px` pixels (wrapping),
+/// every depth changed by `t * approach_d` dioptres and clamped to `range`.
+fn moved_scene(
+    s: &Scene,
+    t: usize,
+    shift_px: i64,
+    approach_d: f64,
+    range: (f64, f64),
+) -> Result<Scene> {
+    let (w, h) = s.texture.size();
+    let dx = (shift_px * t as i64).rem_euclid(w.max(1) as i64) as usize;
+    let src = |x: usize| (x + w - dx) % w;
+    let texture = GreyImage::from_fn(w, h, |x, y| s.texture.get(src(x), y));
+    let depth = GreyImage::from_fn(w, h, |x, y| {
+        (s.depth_d.get(src(x), y) as f64 + approach_d * t as f64).clamp(range.0, range.1) as f32
+    });
+    Scene::new(texture, depth).with_context(|| format!("the scene at frame {t}"))
+}
+
+/// `--frames`: a loop started from the run's focus map captures frame 0 once (its regions),
+/// then [`pdaf::track`] follows frames `1..=frames` (detector noise seeded `seed + t`). One
+/// JSON row per frame.
+#[allow(clippy::too_many_arguments)]
+fn follow(
+    a: &PdafArgs,
+    scene: &Scene,
+    cal: &Calibration,
+    config: SimConfig,
+    gain: DisparityGain,
+    params: &PdafParams,
+    out: &PdafOutput,
+    cam: &mut DualPixelCamera<GeometricKernel>,
+) -> Result<Vec<serde_json::Value>> {
+    let range = cam.working_range_d();
+    let mut lp = pdaf::PdafLoop::new(cam.size(), range, gain, params.clone())
+        .context("the tracking loop")?;
+    lp.focus_d = out.depth_d.clone();
+    lp.step(cam).context("frame 0 under the loop's focus map")?;
+    let cams = (1..=a.frames)
+        .map(|t| {
+            let s = moved_scene(
+                scene,
+                t,
+                a.shift_px_per_frame,
+                a.approach_d_per_frame,
+                range,
+            )?;
+            let truth = s.depth_d.clone();
+            let c = SimConfig {
+                seed: config.seed.wrapping_add(t as u64),
+                ..config
+            };
+            let cam = DualPixelCamera::new(s, GeometricKernel::new(cal.optics), cal, c)
+                .with_context(|| format!("dual-pixel camera for frame {t}"))?;
+            Ok((cam, Some(truth)))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let reports = pdaf::track(&mut lp, cams).context("tracking the moving scene")?;
+    Ok(reports
+        .iter()
+        .map(|r| {
+            let opt = |v: Option<f64>| v.map_or(serde_json::Value::Null, finite_or_null);
+            serde_json::json!({
+                "frame": r.frame + 1,
+                "focus_rmse_d": opt(r.focus_rmse_d),
+                "focus_rmse_away_d": opt(r.focus_rmse_away_d),
+                "estimate_rmse_d": opt(r.estimate_rmse_d),
+                "rms_update_d": finite_or_null(r.rms_update_d),
+                "lagging": r.lagging,
+            })
+        })
+        .collect())
+}
+
+fn print_frames(rows: &[serde_json::Value]) {
+    println!(
+        "{:>5} {:>13} {:>12} {:>12} {:>10} {:>7}",
+        "frame", "focus_rmse_D", "away_edge_D", "estimate_D", "rms_upd_D", "lagging"
+    );
+    for r in rows {
+        let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "{:>5} {:>13.3} {:>12.3} {:>12.3} {:>10.4} {:>7}",
+            r["frame"].as_u64().unwrap_or(0),
+            f("focus_rmse_d"),
+            f("focus_rmse_away_d"),
+            f("estimate_rmse_d"),
+            f("rms_update_d"),
+            if r["lagging"] == true { "yes" } else { "" }
+        );
+    }
 }
 
 /// The generator for `--pattern` (checked before the first capture).
