@@ -133,22 +133,12 @@ pub fn superpixels(image: &GreyImage, p: &RegionParams) -> Segmentation {
     upsample_labels(&small, image.width, image.height, f)
 }
 
-/// [`superpixels`] and their adjacency ([`Segmentation::adjacency`]), found on the labels
-/// before upsampling: nearest-neighbour upsampling makes two labels touch exactly where they
-/// touch in the small image, so that is the same adjacency from `1 / downsample^2` of the
-/// pixels (tested).
-pub fn superpixels_with_adjacency(
-    image: &GreyImage,
-    p: &RegionParams,
-) -> (Segmentation, Vec<Vec<u32>>) {
-    let sp = superpixels_multiscale(image, p);
-    (sp.full, sp.adjacency)
-}
-
 /// Superpixels at both resolutions: the labels SLIC made on the block means (`small`), the
 /// same labels at full resolution (`full`, [`upsample_labels`] by `factor`) and their
 /// adjacency. Per-region passes that only need the labels (compaction, centroids) run on
-/// `small`, `1 / factor^2` of the pixels ([`merge_superpixels`]).
+/// `small`, `1 / factor^2` of the pixels ([`merge_superpixels`]). The adjacency is found on
+/// the small labels: nearest-neighbour upsampling makes two labels touch exactly where they
+/// touch in the small image, so that is the same adjacency (tested).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Superpixels {
     /// Full-resolution labels.
@@ -193,9 +183,10 @@ fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
 /// Nearest-neighbour upsampling of `small`'s labels by `f` to `w x h` (columns and rows past
 /// `f` times the small size take the last small column or row). Small rows in parallel: each
 /// one's first full row is expanded, its other rows copied from it (0.82 -> 0.48 ms at
-/// 1224x1024, `f = 2`, against filling every row). The raster map from big to small pixels is
-/// monotone and onto, so a compact `small` (labels in order of first appearance, what SLIC returns)
-/// stays compact and needs no relabelling pass (tested against relabelling). Expects
+/// 1224x1024, `f = 2`, against filling every row; a one-off timing). The raster map from big
+/// to small pixels is monotone and onto, so a compact `small` (labels in order of first
+/// appearance, what SLIC returns) stays compact and needs no relabelling pass (tested against
+/// relabelling). Expects
 /// `w >= f * small.width` and `h >= f * small.height` (what [`downsample_mean`] leaves), so
 /// every small pixel, and so every label, appears.
 pub fn upsample_labels(small: &Segmentation, w: usize, h: usize, f: usize) -> Segmentation {
@@ -729,9 +720,9 @@ mod tests {
             // `assert!`, not `assert_eq!`: a failure would print every label.
             assert!(fast == slow, "{w}x{h} / {f}: labels differ");
             assert!(fast == upsample_labels(&small, w, h, f));
-            let (seg, adj) = superpixels_with_adjacency(&img, &p);
-            assert!(seg == fast);
-            assert_eq!(adj, fast.adjacency_naive(), "{w}x{h} / {f}");
+            let sp = superpixels_multiscale(&img, &p);
+            assert!(sp.full == fast && sp.small == small && sp.factor == f);
+            assert_eq!(sp.adjacency, fast.adjacency_naive(), "{w}x{h} / {f}");
         }
     }
 

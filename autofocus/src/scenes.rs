@@ -119,3 +119,52 @@ pub fn grating(w: usize, h: usize, period_px: f32, depth_d: f32) -> Scene {
 pub fn robot(dir: &Path) -> Result<Scene> {
     Scene::load(dir)
 }
+
+/// `scene` moved rigidly to frame `t` of a sequence: texture and depth shifted right by
+/// `t * shift_px` pixels (wrapping around; negative: left), every depth changed by
+/// `t * approach_d` dioptres (positive: nearer) and clamped to `range_d`. The
+/// `svaf-calib autofocus pdaf --frames` sequence.
+pub fn moved(
+    scene: &Scene,
+    t: usize,
+    shift_px: i64,
+    approach_d: f64,
+    range_d: (f64, f64),
+) -> Scene {
+    let (w, h) = scene.texture.size();
+    let dx = (shift_px * t as i64).rem_euclid(w.max(1) as i64) as usize;
+    let src = |x: usize| (x + w - dx) % w;
+    Scene {
+        texture: GreyImage::from_fn(w, h, |x, y| scene.texture.get(src(x), y)),
+        depth_d: GreyImage::from_fn(w, h, |x, y| {
+            let d = scene.depth_d.get(src(x), y) as f64 + approach_d * t as f64;
+            d.clamp(range_d.0, range_d.1) as f32
+        }),
+    }
+}
+
+#[cfg(test)]
+mod moved_tests {
+    use super::*;
+
+    #[test]
+    fn a_moved_scene_shifts_wraps_and_approaches_within_the_range() {
+        let s = step_edge(40, 8, 1.0, 3.0, 2);
+        // Frame 0 and a whole-width shift are the scene itself.
+        assert_eq!(moved(&s, 0, 7, 0.5, (0.0, 4.0)), s);
+        assert_eq!(moved(&s, 2, 20, 0.0, (0.0, 4.0)), s);
+        // 3 px right per frame, 0.4 D nearer, at frame 2: pixel x shows x - 6 (wrapped).
+        let m = moved(&s, 2, 3, 0.4, (0.0, 3.5));
+        for (x, y) in [(0, 0), (6, 3), (39, 7)] {
+            let xs = (x + 40 - 6) % 40;
+            assert_eq!(m.texture.get(x, y), s.texture.get(xs, y));
+            let want = (s.depth_d.get(xs, y) as f64 + 0.8).min(3.5) as f32;
+            assert_eq!(m.depth_d.get(x, y), want);
+        }
+        // Left shifts wrap the other way.
+        assert_eq!(
+            moved(&s, 1, -3, 0.0, (0.0, 4.0)).texture.get(0, 0),
+            s.texture.get(3, 0)
+        );
+    }
+}

@@ -39,7 +39,7 @@ use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafOutput, PdafParams, Status, Step};
 use svaf_autofocus::replay_dual_pixel::DualPixelReplay;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
-use svaf_autofocus::{metrics, Camera, GreyImage};
+use svaf_autofocus::{metrics, scenes, Camera, GreyImage};
 use svaf_calib::calibration::Calibration;
 use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
 use svaf_calib::register::HomographyFile;
@@ -326,25 +326,6 @@ pub fn run(a: PdafArgs) -> Result<()> {
     Ok(())
 }
 
-/// `scene` at frame `t`: texture and depth moved right by `t * shift_px` pixels (wrapping),
-/// every depth changed by `t * approach_d` dioptres and clamped to `range`.
-fn moved_scene(
-    s: &Scene,
-    t: usize,
-    shift_px: i64,
-    approach_d: f64,
-    range: (f64, f64),
-) -> Result<Scene> {
-    let (w, h) = s.texture.size();
-    let dx = (shift_px * t as i64).rem_euclid(w.max(1) as i64) as usize;
-    let src = |x: usize| (x + w - dx) % w;
-    let texture = GreyImage::from_fn(w, h, |x, y| s.texture.get(src(x), y));
-    let depth = GreyImage::from_fn(w, h, |x, y| {
-        (s.depth_d.get(src(x), y) as f64 + approach_d * t as f64).clamp(range.0, range.1) as f32
-    });
-    Scene::new(texture, depth).with_context(|| format!("the scene at frame {t}"))
-}
-
 /// `--frames`: a loop started from the run's focus map captures frame 0 once (its regions),
 /// then [`pdaf::track`] follows frames `1..=frames` (detector noise seeded `seed + t`). One
 /// JSON row per frame.
@@ -364,26 +345,35 @@ fn follow(
         .context("the tracking loop")?;
     lp.focus_d = out.depth_d.clone();
     lp.step(cam).context("frame 0 under the loop's focus map")?;
-    let cams = (1..=a.frames)
-        .map(|t| {
-            let s = moved_scene(
-                scene,
-                t,
-                a.shift_px_per_frame,
-                a.approach_d_per_frame,
-                range,
-            )?;
-            let truth = s.depth_d.clone();
-            let c = SimConfig {
-                seed: config.seed.wrapping_add(t as u64),
-                ..config
-            };
-            let cam = DualPixelCamera::new(s, GeometricKernel::new(cal.optics), cal, c)
-                .with_context(|| format!("dual-pixel camera for frame {t}"))?;
-            Ok((cam, Some(truth)))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    // Each frame's camera is made when `track` asks for it (a sequence of the robot would not
+    // fit in memory at once); the first error ends the sequence and is returned.
+    let mut failed = None;
+    let cams = (1..=a.frames).map_while(|t| {
+        let s = scenes::moved(
+            scene,
+            t,
+            a.shift_px_per_frame,
+            a.approach_d_per_frame,
+            range,
+        );
+        let truth = s.depth_d.clone();
+        let c = SimConfig {
+            seed: config.seed.wrapping_add(t as u64),
+            ..config
+        };
+        match DualPixelCamera::new(s, GeometricKernel::new(cal.optics), cal, c) {
+            Ok(cam) => Some((cam, Some(truth))),
+            Err(e) => {
+                failed =
+                    Some(anyhow::Error::new(e).context(format!("dual-pixel camera for frame {t}")));
+                None
+            }
+        }
+    });
     let reports = pdaf::track(&mut lp, cams).context("tracking the moving scene")?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
     Ok(reports
         .iter()
         .map(|r| {
