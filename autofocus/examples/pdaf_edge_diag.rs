@@ -1,8 +1,9 @@
 //! Column profile of the PDAF depth estimate across a step edge (diagnostic):
 //! `cargo run --release -p svaf-autofocus --example pdaf_edge_diag -- [start_d] [captures] [segments]`.
 //! Prints, per capture, the mean estimate and confidence in 8-px column bins. `MATCH=1`: one
-//! more capture under the final map, and every region's box, needed correction, reading,
-//! confidence and match ratio; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
+//! more capture under the final map, and every region's box, focus span (lowest..highest
+//! pixel), needed correction, reading, confidence and match ratio; `SURF_CONST=1`: a constant
+//! focus per region instead of the planar surface; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
 //! noiseless) when it alone moves to its true depth (or 1 D off, when already there), over
 //! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
 //! the edge probe after update `k`.
@@ -47,6 +48,9 @@ fn main() {
     };
     p.regions.n_segments = nseg;
     p.regions.merge = std::env::var("NOMERGE").is_err();
+    if std::env::var("SURF_CONST").is_ok() {
+        p.surface = svaf_autofocus::pdaf::FocalSurface::Constant;
+    }
     // Edge probe ([`PdafParams::edge_probe_after`]): `EDGE_PROBE=k`, `EDGE_GAIN`, `EDGE_STEP`.
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     if let Some(k) = env("EDGE_PROBE") {
@@ -123,10 +127,15 @@ fn main() {
             let (x, y) = (i % w, i / w);
             *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y));
         }
+        let mut span = vec![(f32::MAX, f32::MIN); seg.n_labels];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let s = &mut span[l as usize];
+            *s = (s.0.min(lp.focus_d.data[i]), s.1.max(lp.focus_d.data[i]));
+        }
         for (r, e) in e.iter().enumerate() {
             print!(
-                "  x {:3}..{:3} y {:3}..{:3}",
-                bbox[r].0, bbox[r].2, bbox[r].1, bbox[r].3
+                "  x {:3}..{:3} y {:3}..{:3} F {:.2}..{:.2}",
+                bbox[r].0, bbox[r].2, bbox[r].1, bbox[r].3, span[r].0, span[r].1
             );
             println!(
                 "  region {r:3}: focus {:.2} truth {:.2} needed {:+.2} D | reads {:+.2} D conf {:.2} match_ratio {:.1}",

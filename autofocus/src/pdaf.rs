@@ -641,14 +641,30 @@ impl PdafLoop {
             });
         }
         let cap = cam.capture(&self.focus_d)?;
-        let mut s = self.update(&cap)?;
+        let mut s = self.update_owned(cap)?;
         s.captures = cam.captures();
         Ok(s)
     }
 
     /// Estimate from one dual-pixel capture taken with the current focus map, update the focus
-    /// map and write the pattern (the per-frame work without the capture itself).
+    /// map and write the pattern (the per-frame work without the capture itself). The step's
+    /// `image` is a copy of the capture's; [`PdafLoop::update_owned`] moves it instead.
     pub fn update(&mut self, cap: &Capture) -> Result<Step> {
+        let mut s = self.update_inner(cap)?;
+        s.image = cap.image.clone();
+        Ok(s)
+    }
+
+    /// [`PdafLoop::update`] on a capture it keeps: its image becomes the step's `image`, without
+    /// the copy (5 MB at 1224x1024; what [`PdafLoop::step`] and [`track`] run).
+    pub fn update_owned(&mut self, cap: Capture) -> Result<Step> {
+        let mut s = self.update_inner(&cap)?;
+        s.image = cap.image;
+        Ok(s)
+    }
+
+    /// The update; the step's `image` is left empty for the caller to fill.
+    fn update_inner(&mut self, cap: &Capture) -> Result<Step> {
         let (left, right) = match (&cap.left, &cap.right) {
             (Some(l), Some(r)) => (l, r),
             _ => {
@@ -726,7 +742,7 @@ impl PdafLoop {
             if !(first && p.coarse_first) {
                 self.regions = Some((seg.clone(), n_super, geo.clone()));
             } else if p.coarse_fallback {
-                self.parents = Some(Parents::of(seg.clone()));
+                self.parents = Some(Parents::of(seg.clone(), Some(geo.small.clone())));
             }
             (seg, geo, est, n_super, t1, t2)
         };
@@ -738,7 +754,7 @@ impl PdafLoop {
             .sum();
         let fallback =
             if p.coarse_fallback && unconfident_px as f64 >= COARSE_MIN_SHARE * (w * h) as f64 {
-                self.coarse_estimates(&seg, left, right, &cap.image, &dp)?
+                self.coarse_estimates(&seg, left, right, &geo.small, &cap.image, &dp)?
             } else {
                 None
             };
@@ -953,7 +969,11 @@ impl PdafLoop {
             regions: seg,
             region_confidence: out.0,
             region_flags: out.1,
-            image: cap.image.clone(),
+            image: GreyImage {
+                width: 0,
+                height: 0,
+                data: Vec::new(),
+            },
             rms_update_d: out.2,
             confident_fraction: out.3,
             n_regions,
@@ -999,6 +1019,7 @@ impl PdafLoop {
         seg: &Arc<Segmentation>,
         left: &GreyImage,
         right: &GreyImage,
+        small: &SmallLabels,
         image: &GreyImage,
         dp: &DisparityParams,
     ) -> Result<Option<Fallback>> {
@@ -1007,13 +1028,14 @@ impl PdafLoop {
                 n_segments: (self.params.regions.n_segments / 4).max(4),
                 ..self.params.regions
             };
-            self.parents = Some(Parents::of(Arc::new(regions::superpixels(image, &rp))));
+            let (full, small) = SmallLabels::split(regions::superpixels_multiscale(image, &rp));
+            self.parents = Some(Parents::of(Arc::new(full), Some(Arc::new(small))));
         }
         let par = self.parents.as_mut().expect("parents set above");
         if Arc::ptr_eq(&par.full, seg) {
             return Ok(None);
         }
-        let parent_of = par.map_for(seg);
+        let parent_of = par.map_for(seg, Some(small));
         let f = par.factor;
         let (lh, rh) = (
             regions::downsample_mean(left, f),
@@ -1333,6 +1355,8 @@ struct Parents {
     factor: usize,
     /// The labels at `1 / factor` resolution (each block's top-left pixel's).
     small: Segmentation,
+    /// The labels SLIC made, when known: the parents' labels upsampled from them.
+    slic_small: Option<Arc<SmallLabels>>,
     /// Child regions the last map was made for, and the map.
     map: Option<(Arc<Segmentation>, Arc<Vec<u32>>)>,
 }
@@ -1340,7 +1364,7 @@ struct Parents {
 impl Parents {
     /// Parents from `seg` (shared, not copied: the first capture's regions are also the ones
     /// that capture estimated, recognised by pointer in [`PdafLoop::coarse_estimates`]).
-    fn of(seg: Arc<Segmentation>) -> Self {
+    fn of(seg: Arc<Segmentation>, slic_small: Option<Arc<SmallLabels>>) -> Self {
         let mut f = 2;
         while seg.width / (2 * f) >= 256 {
             f *= 2;
@@ -1358,17 +1382,46 @@ impl Parents {
                 n_labels: seg.n_labels,
             },
             full: seg,
+            slic_small,
             map: None,
         }
     }
 
     /// Child region -> the parent holding most of its pixels (cached per child segmentation).
-    fn map_for(&mut self, seg: &Arc<Segmentation>) -> Arc<Vec<u32>> {
+    /// When the children's labels were upsampled from `small` on the same grid as the
+    /// parents', the overlaps are counted on the small labels, each small pixel weighted by the
+    /// full pixels it stands for: the same counts from `1 / f^2` of the pixels (tested against
+    /// per-pixel counts). Else at full resolution.
+    fn map_for(&mut self, seg: &Arc<Segmentation>, small: Option<&SmallLabels>) -> Arc<Vec<u32>> {
         if let Some((s, m)) = &self.map {
             if Arc::ptr_eq(s, seg) {
                 return m.clone();
             }
         }
+        let np = self.full.n_labels;
+        let overlap = match (small, &self.slic_small) {
+            (Some(c), Some(q)) if c.same_grid(q) && c.full == (seg.width, seg.height) => {
+                overlap_upsampled(c, q, seg.n_labels, np)
+            }
+            _ => self.overlap_full(seg),
+        };
+        let m: Arc<Vec<u32>> = Arc::new(
+            overlap
+                .chunks(np)
+                .map(|row| {
+                    row.iter()
+                        .enumerate()
+                        .max_by_key(|&(_, &k)| k)
+                        .map_or(0, |(q, _)| q as u32)
+                })
+                .collect(),
+        );
+        self.map = Some((seg.clone(), m.clone()));
+        m
+    }
+
+    /// Child x parent pixel counts over the full-resolution labels.
+    fn overlap_full(&self, seg: &Segmentation) -> Vec<u32> {
         let np = self.full.n_labels;
         let size = seg.n_labels * np;
         // One row block per thread: each holds a whole child x parent table (76 k counts at
@@ -1402,20 +1455,61 @@ impl Parents {
                     a
                 },
             );
-        let m: Arc<Vec<u32>> = Arc::new(
-            overlap
-                .chunks(np)
-                .map(|row| {
-                    row.iter()
-                        .enumerate()
-                        .max_by_key(|&(_, &k)| k)
-                        .map_or(0, |(q, _)| q as u32)
-                })
-                .collect(),
-        );
-        self.map = Some((seg.clone(), m.clone()));
-        m
+        overlap
     }
+}
+
+/// Child x parent counts of the full pixels, from two label sets on the same small grid
+/// ([`SmallLabels::same_grid`]). A small pixel stands for `f x f` full ones, except in the
+/// last small column and row, which [`regions::upsample_labels`] stretches to the image's edge
+/// (`w - f (sw - 1)` columns, `h - f (sh - 1)` rows). One row block per thread, as in
+/// [`Parents::overlap_full`].
+fn overlap_upsampled(c: &SmallLabels, q: &SmallLabels, nc: usize, np: usize) -> Vec<u32> {
+    let (sw, sh) = (c.labels.width, c.labels.height);
+    let (w, h) = c.full;
+    let f = c.factor;
+    let size = nc * np;
+    if sw == 0 || sh == 0 {
+        return vec![0; size];
+    }
+    let last_col = (w - f * (sw - 1)) as u32;
+    let last_row = h - f * (sh - 1);
+    let rows = sh.div_ceil(rayon::current_num_threads().max(1)).max(1);
+    c.labels
+        .labels
+        .par_chunks(rows * sw)
+        .zip(q.labels.labels.par_chunks(rows * sw))
+        .enumerate()
+        .fold(
+            || vec![0u32; size],
+            |mut ov, (b, (cs, qs))| {
+                for (r, (cr, qr)) in cs.chunks(sw).zip(qs.chunks(sw)).enumerate() {
+                    let y = b * rows + r;
+                    let wy = (if y + 1 == sh { last_row } else { f }) as u32;
+                    for_runs(cr, |cl, i0, i1| {
+                        let row = &mut ov[cl * np..][..np];
+                        for_runs(&qr[i0..i1], |ql, j0, j1| {
+                            let (a, e) = (i0 + j0, i0 + j1);
+                            // Columns `a..e`: f each, the last small column its stretch.
+                            let wx = if e == sw {
+                                f as u32 * (e - a - 1) as u32 + last_col
+                            } else {
+                                f as u32 * (e - a) as u32
+                            };
+                            row[ql] += wx * wy;
+                        });
+                    });
+                }
+                ov
+            },
+        )
+        .reduce(
+            || vec![0u32; size],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        )
 }
 
 /// The coarse parents' estimates for the current regions.
@@ -1440,16 +1534,60 @@ struct RegionGeometry {
     cy: Vec<f64>,
     /// Pixels per region.
     n_px: Vec<usize>,
+    /// The labels the full ones were upsampled from ([`Parents::map_for`] counts overlaps there).
+    small: Arc<SmallLabels>,
+}
+
+/// Labels at `1 / factor` resolution whose nearest-neighbour upsampling
+/// ([`regions::upsample_labels`]) to `full` is a segmentation's labels.
+#[derive(Debug, Clone, PartialEq)]
+struct SmallLabels {
+    labels: Segmentation,
+    factor: usize,
+    full: (usize, usize),
+}
+
+impl SmallLabels {
+    /// The full labels of `sp` and their small labels (moved, not copied).
+    fn split(sp: regions::Superpixels) -> (Segmentation, Self) {
+        let full = (sp.full.width, sp.full.height);
+        (
+            sp.full,
+            Self {
+                labels: sp.small,
+                factor: sp.factor,
+                full,
+            },
+        )
+    }
+
+    /// Two label sets upsampled the same way: equal factors, small sizes and full sizes.
+    fn same_grid(&self, o: &Self) -> bool {
+        self.factor == o.factor
+            && self.full == o.full
+            && (self.labels.width, self.labels.height) == (o.labels.width, o.labels.height)
+    }
 }
 
 impl RegionGeometry {
     /// The full-resolution labels of superpixels and their geometry (centroids from the small
     /// labels).
-    fn of(sp: regions::Superpixels) -> (Segmentation, Self) {
+    fn of(mut sp: regions::Superpixels) -> (Segmentation, Self) {
         let (cx, cy, n_px) =
             centroids_upsampled(&sp.small, sp.factor, sp.full.width, sp.full.height);
-        let adj = sp.adjacency;
-        (sp.full, Self { adj, cx, cy, n_px })
+        let adj = std::mem::take(&mut sp.adjacency);
+        let (full, small) = SmallLabels::split(sp);
+        let small = Arc::new(small);
+        (
+            full,
+            Self {
+                adj,
+                cx,
+                cy,
+                n_px,
+                small,
+            },
+        )
     }
 }
 
@@ -1966,8 +2104,8 @@ mod tests {
         let (w, h) = (150, 110);
         let parents = slic_labels(w, h, 10, 4);
         let child = Arc::new(slic_labels(w, h, 45, 9));
-        let mut par = Parents::of(Arc::new(parents.clone()));
-        let map = par.map_for(&child);
+        let mut par = Parents::of(Arc::new(parents.clone()), None);
+        let map = par.map_for(&child, None);
         let np = parents.n_labels;
         let mut ov = vec![0u32; child.n_labels * np];
         for (&c, &q) in child.labels.iter().zip(&parents.labels) {
@@ -1982,6 +2120,38 @@ mod tests {
             })
             .collect();
         assert_eq!(*map, want);
+    }
+
+    #[test]
+    fn parents_map_on_small_labels_matches_per_pixel_overlap_counts() {
+        // Children and parents upsampled from small labels of different SLIC runs; sizes that
+        // are and are not multiples of the factor (the last small column and row stretch to
+        // the edge), so the weights of the last column and row are exercised. The map from the
+        // weighted small counts equals the per-pixel one, and so do the counts themselves.
+        for (w, h, f) in [(160, 96, 2), (157, 101, 2), (131, 70, 3)] {
+            let (sw, sh) = (w / f, h / f);
+            let small = |k, seed| SmallLabels {
+                labels: slic_labels(sw, sh, k, seed),
+                factor: f,
+                full: (w, h),
+            };
+            let (cs, ps) = (small(45, 9), small(10, 4));
+            let child = Arc::new(regions::upsample_labels(&cs.labels, w, h, f));
+            let parents = Arc::new(regions::upsample_labels(&ps.labels, w, h, f));
+            let np = parents.n_labels;
+            let mut ov = vec![0u32; child.n_labels * np];
+            for (&c, &q) in child.labels.iter().zip(&parents.labels) {
+                ov[c as usize * np + q as usize] += 1;
+            }
+            assert_eq!(
+                overlap_upsampled(&cs, &ps, child.n_labels, np),
+                ov,
+                "{w}x{h} / {f}"
+            );
+            let per_pixel = Parents::of(parents.clone(), None).map_for(&child, None);
+            let on_small = Parents::of(parents, Some(Arc::new(ps))).map_for(&child, Some(&cs));
+            assert_eq!(on_small, per_pixel, "{w}x{h} / {f}");
+        }
     }
 
     #[test]

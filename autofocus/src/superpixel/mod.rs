@@ -39,6 +39,10 @@ pub fn for_runs(labels: &[u32], mut f: impl FnMut(usize, usize, usize)) {
     }
 }
 
+/// Label count up to which [`Segmentation::adjacency`] collects pairs in an `n x n` bit matrix
+/// per row block (2048 labels: 512 kB per block); above it, in per-label lists.
+pub const ADJACENCY_BITMAP_MAX_LABELS: usize = 2048;
+
 /// A label per pixel, labels `0..n_labels`, every label used.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Segmentation {
@@ -71,57 +75,113 @@ impl Segmentation {
 
     /// Sorted, deduplicated lists of 4-connected neighbouring labels.
     ///
-    /// Row blocks in parallel, each linking its rows to their right and lower neighbours
-    /// (the lower row may belong to the next block), lists joined, sorted and deduplicated:
-    /// the same lists as one pass ([`Segmentation::adjacency_naive`], tested).
+    /// Row blocks in parallel. Each row is cut into label runs once; a run's right neighbour
+    /// is the next run, and its lower neighbours are the runs of the row below that overlap it
+    /// (a merge walk over the two rows' runs), so the work is per run, not per pixel. Up to
+    /// [`ADJACENCY_BITMAP_MAX_LABELS`] labels, each block sets bits in an `n x n` bit matrix
+    /// (at 600 labels, 45 kB: it stays in cache) and the blocks' matrices are OR-ed, so the
+    /// lists come out sorted and unique with no sort (1224x1024 robot, 600 superpixels at
+    /// `f = 2`: 0.9-1.0 ms with per-label lists sorted afterwards, a one-off timing). Above
+    /// it, per-label lists are joined, sorted and deduplicated. Either gives the same lists as
+    /// one pass over every pixel pair ([`Segmentation::adjacency_naive`], tested on both).
     pub fn adjacency(&self) -> Vec<Vec<u32>> {
+        self.adjacency_with(ADJACENCY_BITMAP_MAX_LABELS)
+    }
+
+    /// [`Segmentation::adjacency`] with the bit matrix used up to `bitmap_max` labels.
+    fn adjacency_with(&self, bitmap_max: usize) -> Vec<Vec<u32>> {
         use rayon::prelude::*;
         let (w, h) = (self.width, self.height);
         let n = self.n_labels;
         let rows_per = 64usize;
-        let blocks: Vec<Vec<Vec<u32>>> = (0..h.div_ceil(rows_per))
+        let n_blocks = h.div_ceil(rows_per);
+        // Runs of one row as (end column, label); a run starts where the previous one ends.
+        let runs_of = |y: usize, out: &mut Vec<(u32, u32)>| {
+            out.clear();
+            for_runs(&self.labels[y * w..(y + 1) * w], |l, _, x1| {
+                out.push((x1 as u32, l as u32))
+            });
+        };
+        // Every neighbouring pair of one row block, to `link` (possibly repeated).
+        let pairs = |b: usize, link: &mut dyn FnMut(u32, u32)| {
+            let (y0, y1) = (b * rows_per, ((b + 1) * rows_per).min(h));
+            let (mut cur, mut below) = (Vec::new(), Vec::new());
+            runs_of(y0, &mut cur);
+            for y in y0..y1 {
+                // Along the row, neighbours differ only where a run ends.
+                for pair in cur.windows(2) {
+                    link(pair[0].1, pair[1].1);
+                }
+                if y + 1 < h {
+                    runs_of(y + 1, &mut below);
+                    // Two runs touch vertically when their column spans overlap; the walk
+                    // advances whichever ends first (both when they end together).
+                    let (mut i, mut j) = (0, 0);
+                    while i < cur.len() && j < below.len() {
+                        let ((ea, la), (eb, lb)) = (cur[i], below[j]);
+                        if la != lb {
+                            link(la, lb);
+                        }
+                        if ea <= eb {
+                            i += 1;
+                        }
+                        if eb <= ea {
+                            j += 1;
+                        }
+                    }
+                    std::mem::swap(&mut cur, &mut below);
+                }
+            }
+        };
+        if n <= bitmap_max {
+            let words = n.div_ceil(64);
+            let bits = (0..n_blocks)
+                .into_par_iter()
+                .fold(
+                    || vec![0u64; n * words],
+                    |mut m, b| {
+                        pairs(b, &mut |a, c| {
+                            let (a, c) = (a as usize, c as usize);
+                            m[a * words + c / 64] |= 1 << (c % 64);
+                            m[c * words + a / 64] |= 1 << (a % 64);
+                        });
+                        m
+                    },
+                )
+                .reduce_with(|mut x, y| {
+                    x.iter_mut().zip(&y).for_each(|(a, b)| *a |= b);
+                    x
+                })
+                .unwrap_or_else(|| vec![0u64; n * words]);
+            return bits
+                .chunks(words.max(1))
+                .take(n)
+                .map(|row| {
+                    let mut list = Vec::new();
+                    for (k, &word) in row.iter().enumerate() {
+                        let mut v = word;
+                        while v != 0 {
+                            list.push((k * 64) as u32 + v.trailing_zeros());
+                            v &= v - 1;
+                        }
+                    }
+                    list
+                })
+                .collect();
+        }
+        let blocks: Vec<Vec<Vec<u32>>> = (0..n_blocks)
             .into_par_iter()
             .map(|b| {
                 let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n];
-                // A boundary repeats the same pair pixel after pixel: skip a pair just pushed.
-                let mut link = |a: u32, b: u32| {
-                    if adj[a as usize].last() != Some(&b) {
-                        adj[a as usize].push(b);
+                // A boundary repeats the same pair row after row: skip a pair just pushed.
+                pairs(b, &mut |a, c| {
+                    if adj[a as usize].last() != Some(&c) {
+                        adj[a as usize].push(c);
                     }
-                    if adj[b as usize].last() != Some(&a) {
-                        adj[b as usize].push(a);
+                    if adj[c as usize].last() != Some(&a) {
+                        adj[c as usize].push(a);
                     }
-                };
-                for y in b * rows_per..((b + 1) * rows_per).min(h) {
-                    let row = &self.labels[y * w..(y + 1) * w];
-                    // Along the row, neighbours differ only where a run ends.
-                    for_runs(row, |l, _, x1| {
-                        if x1 < w {
-                            link(l as u32, row[x1]);
-                        }
-                    });
-                    if y + 1 < h {
-                        let below = &self.labels[(y + 1) * w..(y + 2) * w];
-                        // Blocks of 8 equal to the row below (most of them) are skipped at once.
-                        let mut it = row.chunks_exact(8).zip(below.chunks_exact(8));
-                        let mut x = 0;
-                        for (a, d) in &mut it {
-                            if a.iter().zip(d).fold(false, |m, (p, q)| m | (p != q)) {
-                                for (&l, &d) in a.iter().zip(d) {
-                                    if d != l {
-                                        link(l, d);
-                                    }
-                                }
-                            }
-                            x += 8;
-                        }
-                        for (&l, &d) in row[x..].iter().zip(&below[x..]) {
-                            if d != l {
-                                link(l, d);
-                            }
-                        }
-                    }
-                }
+                });
                 adj
             })
             .collect();
@@ -202,6 +262,11 @@ mod tests {
             }
             .segment_grey(&tex);
             assert_eq!(seg.adjacency(), seg.adjacency_naive(), "{w}x{h}");
+            assert_eq!(
+                seg.adjacency_with(0),
+                seg.adjacency_naive(),
+                "{w}x{h} lists"
+            );
         }
         let mut state = 99u64;
         let labels: Vec<u32> = (0..130 * 70)
@@ -214,5 +279,16 @@ mod tests {
             .collect();
         let seg = Segmentation::compact(labels, 130, 70);
         assert_eq!(seg.adjacency(), seg.adjacency_naive());
+        assert_eq!(seg.adjacency_with(0), seg.adjacency_naive());
+        // More labels than the bit matrix takes (4-px squares, 2640 labels, on the list path),
+        // and a label count not a multiple of 64 on the bit path.
+        let (w, h) = (4 * 66, 4 * 40);
+        let squares: Vec<u32> = (0..w * h)
+            .map(|i| ((i / w / 4) * (w / 4) + (i % w) / 4) as u32)
+            .collect();
+        let seg = Segmentation::compact(squares, w, h);
+        assert!(seg.n_labels > ADJACENCY_BITMAP_MAX_LABELS);
+        assert_eq!(seg.adjacency(), seg.adjacency_naive());
+        assert_eq!(seg.adjacency_with(usize::MAX), seg.adjacency_naive());
     }
 }
