@@ -163,10 +163,8 @@ fn bench_loop(robot: &Scene, moving: bool, n: usize) {
         if moving {
             lp.resegment_next();
         }
-        // The bench's form: an owned copy of the capture, made before the clock starts.
-        let own = cap.clone();
         let t = Instant::now();
-        let s = lp.update_owned(own).expect("update");
+        let s = lp.update(&cap).expect("update");
         wall.push(t.elapsed().as_secs_f64() * 1e3);
         st.push(s.times);
     }

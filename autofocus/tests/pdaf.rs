@@ -610,3 +610,32 @@ fn the_edge_probe_waits_for_regions_that_are_kept() {
         .iter()
         .all(|s| s.flag_fraction(flags::EDGE_PROBE) == 0.0));
 }
+
+#[test]
+fn an_owned_update_is_the_borrowed_update_without_the_copy() {
+    // Two loops on the same captures of a step edge (a new segmentation, then kept regions,
+    // the coarse fallback): `update_owned` must give the same step as `update`, image included.
+    let scene = scenes::step_edge(128, 96, 0.8, 3.1, 5);
+    let mut cam = dual_camera(scene, true);
+    let p = PdafParams {
+        regions: RegionParams {
+            n_segments: 40,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (size, range) = (cam.size(), cam.working_range_d());
+    let mut a = pdaf::PdafLoop::new(size, range, gain(), p.clone()).unwrap();
+    let mut b = pdaf::PdafLoop::new(size, range, gain(), p).unwrap();
+    for k in 0..3 {
+        let cap = cam.capture(&a.focus_d).unwrap();
+        let want = cap.image.clone();
+        let sa = a.update(&cap).unwrap();
+        let sb = b.update_owned(cap).unwrap();
+        assert_eq!(sa.image, want, "capture {k}");
+        assert_eq!(sb.image, want, "capture {k}");
+        assert_eq!(sa.depth_d, sb.depth_d, "capture {k}");
+        assert_eq!(sa.region_flags, sb.region_flags, "capture {k}");
+        assert_eq!(a.focus_d, b.focus_d, "capture {k}");
+    }
+}

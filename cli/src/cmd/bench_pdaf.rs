@@ -1,8 +1,8 @@
 //! PDAF real-time benchmark for `svaf-calib bench` / `svaf-calib autofocus bench`.
 //!
-//! One iteration of the loop, [`PdafLoop::update_owned`] (what [`PdafLoop::step`] runs after
-//! the exposure: noise estimate, superpixels, disparity, merge, focus update, SLM pattern;
-//! each run on its own copy of the capture, made before the clock starts), on one 1224x1024
+//! One iteration of the loop, [`PdafLoop::update`] (everything but the exposure: noise
+//! estimate, superpixels, disparity, merge, focus update, SLM pattern; and a copy of the
+//! capture's image into the step, which [`PdafLoop::step`] moves instead), on one 1224x1024
 //! dual-pixel pair, writing a 4000x2464 SLM pattern (the prototype generator of
 //! `svaf_calib::pattern::bench`: nominal calibration, prototype homography, linear grey
 //! response). The pair is rendered once by [`DualPixelCamera`] (noise on, seed 1) at a uniform
@@ -186,12 +186,11 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     let size = format!("{w}x{h} {name} -> {sw}x{sh} pattern");
     let mut rows = Vec::new();
 
-    // First frame: a fresh loop per run. Each run updates on its own copy of the capture (made
-    // before the clock starts), as `PdafLoop::step` does on the one its camera hands over.
+    // First frame: a fresh loop per run. `update` copies the capture's image into the step,
+    // which `PdafLoop::step` (`update_owned`) does not: 5 MB more than the loop copies.
     let time_first = |lp: &mut PdafLoop, cap: &Capture| -> Result<(f64, Step)> {
-        let own = cap.clone();
         let t0 = Instant::now();
-        let s = lp.update_owned(own)?;
+        let s = lp.update(cap)?;
         Ok((t0.elapsed().as_secs_f64() * 1e3, s))
     };
     let mut max_disp = 0;
