@@ -115,7 +115,9 @@ fn tables() -> &'static LabTables {
     })
 }
 
-#[inline]
+/// CIELAB's `f(t)` from the interpolated cube-root table: the scalar twin of the grey path
+/// ([`LabImage::from_linear_grey`] computes it branch-free, bit for bit, tested).
+#[cfg(test)]
 fn lab_f(t: f32, cbrt: &[f32]) -> f32 {
     if t > LAB_EPS {
         let u = (t.min(1.1) / 1.1) * CBRT_N as f32;
@@ -240,6 +242,56 @@ fn lab_chunk_generic(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: 
     }
 }
 
+/// L* of linear grey values, `116 lab_f(clamp(y, 0, 1.1)) - 16` with [`lab_f`]'s table, into
+/// `out`: AVX-512 or AVX2 builds of the same branch-free loop (the table read becomes a gather),
+/// so the values are bit-identical to [`lab_f`]'s (tested).
+fn grey_chunk(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512 F is available (checked just above).
+            return unsafe { grey_chunk_avx512(y, out, cbrt) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked just above).
+            return unsafe { grey_chunk_avx2(y, out, cbrt) };
+        }
+    }
+    grey_chunk_generic(y, out, cbrt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn grey_chunk_avx512(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
+    grey_chunk_generic(y, out, cbrt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn grey_chunk_avx2(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
+    grey_chunk_generic(y, out, cbrt)
+}
+
+#[inline(always)]
+fn grey_chunk_generic(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
+    // The table has CBRT_N + 2 entries and `i <= CBRT_N - 1`, so `i + 1` is in it.
+    assert!(cbrt.len() >= CBRT_N + 1);
+    for (o, &v) in out.iter_mut().zip(y) {
+        // `lab_f(clamp(v, 0, 1.1))`, both branches computed and one selected.
+        let t = v.clamp(0.0, 1.1);
+        let u = (t.min(1.1) / 1.1) * CBRT_N as f32;
+        // In u32 (the same integer as `u as usize` on [0, CBRT_N]): its conversions vectorise.
+        let i = (u as u32).min(CBRT_N as u32 - 1);
+        let fr = u - i as f32;
+        let i = i as usize;
+        // SAFETY: `i + 1 <= CBRT_N < cbrt.len()` (asserted above).
+        let (c0, c1) = unsafe { (*cbrt.get_unchecked(i), *cbrt.get_unchecked(i + 1)) };
+        let c = c0 + fr * (c1 - c0);
+        let lin = 7.787 * t + 16.0 / 116.0;
+        *o = 116.0 * (if t > LAB_EPS { c } else { lin }) - 16.0;
+    }
+}
+
 impl LabImage {
     /// CIELAB (D65) of an 8-bit sRGB image.
     pub fn from_rgb8(rgb: &image::RgbImage) -> Self {
@@ -273,12 +325,12 @@ impl LabImage {
     /// L* of a linear grey image (a* = b* = 0).
     pub fn from_linear_grey(img: &GreyImage) -> Self {
         let t = tables();
-        let l = img
-            .data
-            .par_iter()
-            .map(|&y| 116.0 * lab_f(y.clamp(0.0, 1.1), &t.cbrt) - 16.0)
-            .collect();
         let n = img.data.len();
+        const CH: usize = 4096;
+        let mut l = vec![0.0f32; n];
+        l.par_chunks_mut(CH)
+            .zip(img.data.par_chunks(CH))
+            .for_each(|(o, y)| grey_chunk(y, o, &t.cbrt));
         Self {
             width: img.width,
             height: img.height,
@@ -1430,6 +1482,33 @@ mod tests {
             let n: i32 = rng.gen_range(-8..8);
             image::Rgb(c.map(|v| (v as i32 + n).clamp(0, 255) as u8))
         })
+    }
+
+    #[test]
+    fn grey_lightness_is_the_table_formula_bit_for_bit() {
+        // The vectorised grey path against the scalar `lab_f`, on a dense sweep over and beyond
+        // the clamp (negative, the linear part below LAB_EPS, the table, above 1.1) and every
+        // table knot, at odd lengths (vector tails).
+        let t = tables();
+        let mut y: Vec<f32> = (0..200_003)
+            .map(|i| -0.05 + 1.25 * i as f32 / 200_000.0)
+            .collect();
+        y.extend((0..=CBRT_N).map(|i| 1.1 * i as f32 / CBRT_N as f32));
+        y.extend([0.0, LAB_EPS, 1.1, 1.2, f32::MIN_POSITIVE, -0.0]);
+        let img = GreyImage {
+            width: y.len(),
+            height: 1,
+            data: y.clone(),
+        };
+        let lab = LabImage::from_linear_grey(&img);
+        for (k, (&v, &got)) in y.iter().zip(&lab.l).enumerate() {
+            let want = 116.0 * lab_f(v.clamp(0.0, 1.1), &t.cbrt) - 16.0;
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "y[{k}] = {v}: {got} vs {want}"
+            );
+        }
     }
 
     #[test]
