@@ -242,9 +242,9 @@ fn lab_chunk_generic(px: &[u8], l: &mut [f32], a: &mut [f32], b: &mut [f32], t: 
     }
 }
 
-/// L* of linear grey values, `116 lab_f(clamp(y, 0, 1.1)) - 16` with [`lab_f`]'s table, into
-/// `out`: AVX-512 or AVX2 builds of the same branch-free loop (the table read becomes a gather),
-/// so the values are bit-identical to [`lab_f`]'s (tested).
+/// L* of linear grey values, `116 f(clamp(y, 0, 1.1)) - 16` with `f` CIELAB's cube root from
+/// the interpolated table, into `out`: AVX-512 or AVX2 builds of the same branch-free loop (the
+/// table read becomes a gather), bit-identical to the scalar `lab_f` (test-only twin, tested).
 fn grey_chunk(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
     #[cfg(target_arch = "x86_64")]
     {
