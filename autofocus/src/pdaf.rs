@@ -1401,7 +1401,7 @@ impl Parents {
         let np = self.full.n_labels;
         let overlap = match (small, &self.slic_small) {
             (Some(c), Some(q)) if c.same_grid(q) && c.full == (seg.width, seg.height) => {
-                overlap_upsampled(c, q, seg.n_labels, np)
+                overlap_upsampled(&c.labels, &q.labels, c.factor, c.full)
             }
             _ => self.overlap_full(seg),
         };
@@ -1420,55 +1420,33 @@ impl Parents {
         m
     }
 
-    /// Child x parent pixel counts over the full-resolution labels.
+    /// Child x parent pixel counts over the full-resolution labels: [`overlap_upsampled`] at
+    /// factor 1 (every pixel weight 1).
     fn overlap_full(&self, seg: &Segmentation) -> Vec<u32> {
-        let np = self.full.n_labels;
-        let size = seg.n_labels * np;
-        // One row block per thread: each holds a whole child x parent table (76 k counts at
-        // 1224 px), so finer blocks would spend their time zeroing and adding tables (17
-        // tables took 1.6-2.2 ms of a moving frame, one per thread 1.0-1.4 ms). Along a row
-        // the (child, parent) pair repeats pixel after pixel, so each run of one pair (a
-        // parent run inside a child run, both found 8 labels at a time) is counted once.
-        let rows = seg
-            .height
-            .div_ceil(rayon::current_num_threads().max(1))
-            .max(1);
-        let chunk = rows * seg.width.max(1);
-        let overlap = seg
-            .labels
-            .par_chunks(chunk)
-            .zip(self.full.labels.par_chunks(chunk))
-            .fold(
-                || vec![0u32; size],
-                |mut ov, (cs, qs)| {
-                    for_runs(cs, |c, i0, i1| {
-                        let row = &mut ov[c * np..][..np];
-                        for_runs(&qs[i0..i1], |q, j0, j1| row[q] += (j1 - j0) as u32);
-                    });
-                    ov
-                },
-            )
-            .reduce(
-                || vec![0u32; size],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            );
-        overlap
+        overlap_upsampled(seg, &self.full, 1, (seg.width, seg.height))
     }
 }
 
-/// Child x parent counts of the full pixels, from two label sets on the same small grid
-/// ([`SmallLabels::same_grid`]). A small pixel stands for `f x f` full ones, except in the
-/// last small column and row, which [`regions::upsample_labels`] stretches to the image's edge
-/// (`w - f (sw - 1)` columns, `h - f (sh - 1)` rows). One row block per thread, as in
-/// [`Parents::overlap_full`].
-fn overlap_upsampled(c: &SmallLabels, q: &SmallLabels, nc: usize, np: usize) -> Vec<u32> {
-    let (sw, sh) = (c.labels.width, c.labels.height);
-    let (w, h) = c.full;
-    let f = c.factor;
-    let size = nc * np;
+/// Child x parent counts of the full pixels, from child labels `c` and parent labels `q` on the
+/// same grid, each the `1 / f` labels of a `full`-size segmentation ([`SmallLabels::same_grid`];
+/// `f = 1`: the full labels themselves). A small pixel stands for `f x f` full ones, except in
+/// the last small column and row, which [`regions::upsample_labels`] stretches to the image's
+/// edge (`w - f (sw - 1)` columns, `h - f (sh - 1)` rows).
+///
+/// One row block per thread: each holds a whole child x parent table (76 k counts at 1224 px),
+/// so finer blocks would spend their time zeroing and adding tables (17 tables took 1.6-2.2 ms
+/// of a moving frame, one per thread 1.0-1.4 ms). Along a row the (child, parent) pair repeats
+/// pixel after pixel, so each run of one pair (a parent run inside a child run, both found 8
+/// labels at a time) is counted once.
+fn overlap_upsampled(
+    c: &Segmentation,
+    q: &Segmentation,
+    f: usize,
+    (w, h): (usize, usize),
+) -> Vec<u32> {
+    let (sw, sh) = (c.width, c.height);
+    let np = q.n_labels;
+    let size = c.n_labels * np;
     if sw == 0 || sh == 0 {
         return vec![0; size];
     }
@@ -1476,9 +1454,8 @@ fn overlap_upsampled(c: &SmallLabels, q: &SmallLabels, nc: usize, np: usize) -> 
     let last_row = h - f * (sh - 1);
     let rows = sh.div_ceil(rayon::current_num_threads().max(1)).max(1);
     c.labels
-        .labels
         .par_chunks(rows * sw)
-        .zip(q.labels.labels.par_chunks(rows * sw))
+        .zip(q.labels.par_chunks(rows * sw))
         .enumerate()
         .fold(
             || vec![0u32; size],
@@ -2144,7 +2121,7 @@ mod tests {
                 ov[c as usize * np + q as usize] += 1;
             }
             assert_eq!(
-                overlap_upsampled(&cs, &ps, child.n_labels, np),
+                overlap_upsampled(&cs.labels, &ps.labels, f, (w, h)),
                 ov,
                 "{w}x{h} / {f}"
             );
