@@ -6,7 +6,8 @@
 //! focus per region instead of the planar surface; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
 //! noiseless) when it alone moves to its true depth (or 1 D off, when already there), over
 //! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
-//! the edge probe after update `k`.
+//! the edge probe after update `k`. `ESTIMATOR=brute-force`, `SEAM_STEP` (0: no focus seams),
+//! `SEAM_SHARE`: the estimator and the focus-seam settings ([`PdafParams::seam_step_d`]).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::NoiseModel;
@@ -48,6 +49,12 @@ fn main() {
     };
     p.regions.n_segments = nseg;
     p.regions.merge = std::env::var("NOMERGE").is_err();
+    if let Ok(e) = std::env::var("ESTIMATOR") {
+        p.estimator = e;
+    }
+    let env = |k: &str| std::env::var(k).ok().map(|v| v.parse::<f64>().unwrap());
+    p.seam_step_d = env("SEAM_STEP").unwrap_or(p.seam_step_d);
+    p.seam_min_share = env("SEAM_SHARE").unwrap_or(p.seam_min_share);
     if std::env::var("SURF_CONST").is_ok() {
         p.surface = svaf_autofocus::pdaf::FocalSurface::Constant;
     }

@@ -1,5 +1,6 @@
 //! PDAF accuracy per scene and capture, dynamic scenes and failure modes (release build):
 //! `cargo run --release -p svaf-autofocus --example pdaf_study [-- robot_dir]`.
+//! `PDAF_SEAM_STEP=0` turns the focus seams off (`PdafParams::seam_step_d`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
 //!
 //! Prints Markdown tables (the committed copy is `measurements/studies/pdaf_study.md`):
 //! 1. static scenes from several starts: depth RMSE per capture over all pixels and away from
@@ -50,6 +51,12 @@ fn params(n_segments: usize) -> PdafParams {
         ..PdafParams::default()
     };
     p.regions.n_segments = n_segments;
+    if let Some(v) = std::env::var("PDAF_SEAM_STEP")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        p.seam_step_d = v;
+    }
     p
 }
 

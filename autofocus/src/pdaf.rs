@@ -266,9 +266,11 @@ pub struct PdafParams {
     /// reads a disparity near 0 too (README, PDAF). The probe capture's own image is not all
     /// in focus (the probed regions are shown at a trial focus). The schedule counts the
     /// loop's updates since it was made, so it probes once. [`track`] never probes.
-    /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows): step
-    /// edge from 2 / 0 / 4 D 0.561 / 0.578 / 0.807 -> 0.454 / 0.477 / 0.540 D, robot from 2 / 0 D
-    /// 0.731 / 0.772 -> 0.640 / 0.699 D; planes and the tilted plane unchanged.
+    /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows), with
+    /// the focus seams ([`PdafParams::seam_step_d`]): step edge from 2 / 0 / 4 D 0.283 / 0.467 /
+    /// 0.792 -> 0.373 / 0.523 / 0.473 D, robot from 2 / 0 D 0.709 / 0.698 -> 0.650 / 0.679 D;
+    /// without seams 0.561 / 0.578 / 0.807 -> 0.454 / 0.477 / 0.540 D and 0.731 / 0.772 ->
+    /// 0.640 / 0.699 D; planes and the tilted plane unchanged.
     pub edge_probe_after: usize,
     /// Edge probe: smallest focus difference to a neighbour, dioptres.
     pub edge_probe_step_d: f64,
@@ -283,6 +285,21 @@ pub struct PdafParams {
     /// [`track`] or [`PdafLoop::set_tracking`] (repeated captures of one scene) it does
     /// nothing.
     pub motion_prediction_gain: f64,
+    /// Focus seams (0: off): a focus step above this between row neighbours of the map a
+    /// capture was taken under cuts the disparity cost's support, so a pixel is compared only
+    /// with partners under the same focus ([`disparity::FocusSeams`]), dioptres. Why: the shift
+    /// model `right(x + d) ~ left(x)` holds only under one focus, and a region far from its
+    /// depth, blurred wider than itself, otherwise reads its sharp neighbour across the seam as
+    /// a confident disparity it did not measure (README, PDAF, focus seams). Measured after 4
+    /// captures (`pdaf_study`): step edge from 2 / 0 / 4 D 0.561 / 0.578 / 0.807 -> 0.283 /
+    /// 0.467 / 0.792 D, robot from 2 / 0 D 0.731 / 0.772 -> 0.709 / 0.698 D, the tilted plane
+    /// under 2000 e- 0.045 -> 0.052 D, planes unchanged; tracking's estimate stage costs about
+    /// 4 ms more. The coarse fallback uses the seams of the focus map at its resolution; the
+    /// whole-image fallback estimate is taken without seams.
+    pub seam_step_d: f64,
+    /// Focus seams: a shift whose pixels with a partner between the same seams are fewer than
+    /// this share of those with a partner inside the image is not evaluated, in [0, 1].
+    pub seam_min_share: f64,
 }
 
 /// How the focus varies inside a region ([`PdafParams::surface`]).
@@ -330,6 +347,8 @@ impl Default for PdafParams {
             edge_probe_step_d: 0.5,
             edge_probe_gain: 2.0,
             motion_prediction_gain: 0.0,
+            seam_step_d: 0.15,
+            seam_min_share: 0.25,
         }
     }
 }
@@ -527,6 +546,20 @@ impl PdafLoop {
                 params.motion_prediction_gain,
             ));
         }
+        if !(params.seam_step_d >= 0.0 && params.seam_step_d.is_finite()) {
+            return Err(out_of_range(
+                "seam_step_d",
+                "a finite step >= 0 dioptres (0: no focus seams)",
+                params.seam_step_d,
+            ));
+        }
+        if !(0.0..=1.0).contains(&params.seam_min_share) {
+            return Err(out_of_range(
+                "seam_min_share",
+                "in [0, 1]",
+                params.seam_min_share,
+            ));
+        }
         if !(params.edge_probe_gain >= 1.0 && params.edge_probe_gain.is_finite()) {
             return Err(out_of_range(
                 "edge_probe_gain",
@@ -698,7 +731,9 @@ impl PdafLoop {
         };
         let (seg, geo, est, n_super, t1, t2) = if let Some((seg, n_super, geo)) = kept {
             let t1 = Instant::now();
-            let est = self.estimator.estimate(left, right, &seg, &dp)?;
+            let est =
+                self.estimator
+                    .estimate_with(left, right, &seg, self.seams().as_ref(), &dp)?;
             (seg, geo, est, n_super, t1, Instant::now())
         } else {
             let first = self.segmentations == 0;
@@ -713,7 +748,9 @@ impl PdafLoop {
             };
             let sp0 = regions::superpixels_multiscale(&cap.image, &rp);
             let t1 = Instant::now();
-            let est0 = self.estimator.estimate(left, right, &sp0.full, &dp)?;
+            let est0 =
+                self.estimator
+                    .estimate_with(left, right, &sp0.full, self.seams().as_ref(), &dp)?;
             let t2 = Instant::now();
             let n_super = sp0.full.n_labels;
             let (sp, est) = if rp.merge {
@@ -994,6 +1031,15 @@ impl PdafLoop {
     /// the region's mean focus ([`regions::means_per_region`]) and `F` the map's
     /// ([`PdafLoop::update`], merging). Under a uniform map every `F_r = F` and the disparities
     /// are unchanged (they compare depths themselves then).
+    /// The focus seams of the map the current capture was taken under (`None` when off).
+    fn seams(&self) -> Option<disparity::FocusSeams<'_>> {
+        (self.params.seam_step_d > 0.0).then_some(disparity::FocusSeams {
+            focus_d: &self.focus_d,
+            step_d: self.params.seam_step_d as f32,
+            min_share: self.params.seam_min_share,
+        })
+    }
+
     fn refer_to_mean_focus(&self, f: &[f64], est: &[RegionDisparity]) -> Vec<RegionDisparity> {
         let total: usize = est.iter().map(|e| e.n_px).sum();
         let mean = f
@@ -1031,12 +1077,21 @@ impl PdafLoop {
             let (full, small) = SmallLabels::split(regions::superpixels_multiscale(image, &rp));
             self.parents = Some(Parents::of(Arc::new(full), Some(Arc::new(small))));
         }
-        let par = self.parents.as_mut().expect("parents set above");
+        let par = self.parents.as_ref().expect("parents set above");
         if Arc::ptr_eq(&par.full, seg) {
             return Ok(None);
         }
-        let parent_of = par.map_for(seg, Some(small));
         let f = par.factor;
+        // The focus map at the reduced resolution, for its seams.
+        let focus_small = self
+            .seams()
+            .map(|_| regions::downsample_mean(&self.focus_d, f));
+        let seams = self
+            .seams()
+            .zip(focus_small.as_ref())
+            .map(|(s, fs)| disparity::FocusSeams { focus_d: fs, ..s });
+        let par = self.parents.as_mut().expect("parents set above");
+        let parent_of = par.map_for(seg, Some(small));
         let (lh, rh) = (
             regions::downsample_mean(left, f),
             regions::downsample_mean(right, f),
@@ -1056,7 +1111,7 @@ impl PdafLoop {
         };
         let est = self
             .estimator
-            .estimate(&lh, &rh, &par.small, &dph)?
+            .estimate_with(&lh, &rh, &par.small, seams.as_ref(), &dph)?
             .into_iter()
             .map(|e| RegionDisparity {
                 disparity_px: f as f64 * e.disparity_px,

@@ -333,6 +333,19 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
     ]);
     assert!(e.contains("motion_prediction_gain"), "{e}");
     assert!(!bad.exists());
+    // A negative seam step is refused before any capture, naming the field.
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        sample().to_str().unwrap(),
+        "--out",
+        bad.to_str().unwrap(),
+        "--seam-step-d",
+        "-0.1",
+    ]);
+    assert!(e.contains("seam_step_d") && e.contains(">= 0"), "{e}");
+    assert!(!bad.exists());
     // Frames need a simulated scene (a replay cannot move).
     let r = t.path().join("r");
     let e = run_err(&[

@@ -4,8 +4,8 @@
 //! Cost: `O(w h (2 max + 1))`, one plain loop per shift and pixel in `f64`. Use it in tests and
 //! on small images; it finds the global minimum of the cost by construction.
 
-use super::{check_inputs, finish, noise_sigma, prior};
-use super::{DisparityEstimator, DisparityParams, RegionDisparity};
+use super::{check_inputs, check_seams, drop_thin_support, finish, noise_sigma, prior, RowSeams};
+use super::{DisparityEstimator, DisparityParams, FocusSeams, RegionDisparity};
 use crate::error::Result;
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;
@@ -19,26 +19,52 @@ impl DisparityEstimator for BruteForce {
         "brute-force"
     }
 
-    fn estimate(
+    fn estimate_with(
         &self,
         left: &GreyImage,
         right: &GreyImage,
         regions: &Segmentation,
+        seams: Option<&FocusSeams>,
         p: &DisparityParams,
     ) -> Result<Vec<RegionDisparity>> {
         check_inputs(left, right, regions, p)?;
+        check_seams(left, seams)?;
         let (w, h) = left.size();
         let m = p.max_disparity_px as i64;
         let nd = (2 * m + 1) as usize;
         let nr = regions.n_labels;
         let sigma = noise_sigma(left, p);
+        // Each pixel's partner interval: the row between the seams around it (the whole row
+        // without seams).
+        let mut bounds = vec![(0i64, w as i64); w * h];
+        if let Some(s) = seams {
+            let all = RowSeams::of(s.focus_d, s.step_d);
+            for y in 0..h {
+                let mut lo = 0i64;
+                let mut next = all.row(y).iter().map(|&c| c as i64).chain([w as i64]);
+                let mut hi = next.next().unwrap_or(w as i64);
+                for x in 0..w as i64 {
+                    if x == hi {
+                        lo = hi;
+                        hi = next.next().unwrap_or(w as i64);
+                    }
+                    bounds[y * w + x as usize] = (lo, hi);
+                }
+            }
+        }
         let mut sum = vec![0.0f64; nr * nd];
-        let mut cnt = vec![0usize; nr * nd];
+        let mut cnt = vec![0u32; nr * nd];
+        // The counts the image borders alone leave.
+        let mut img = vec![0u32; nr * nd];
         for (k, d) in (-m..=m).enumerate() {
             for y in 0..h {
                 for x in 0..w {
                     let xs = x as i64 + d;
-                    if xs < 0 || xs >= w as i64 {
+                    let (lo, hi) = bounds[y * w + x];
+                    if (0..w as i64).contains(&xs) {
+                        img[regions.labels[y * w + x] as usize * nd + k] += 1;
+                    }
+                    if xs < lo || xs >= hi {
                         continue;
                     }
                     let e = left.get(x, y) as f64 - right.get(xs as usize, y) as f64;
@@ -49,6 +75,9 @@ impl DisparityEstimator for BruteForce {
             }
         }
         let sizes = regions.sizes();
+        if let Some(s) = seams {
+            drop_thin_support(&mut cnt, &img, s.min_share);
+        }
         Ok((0..nr)
             .map(|r| {
                 let n = sizes[r];

@@ -30,6 +30,23 @@
 //! near 0. `match_ratio = C(d0) / (2 sigma^2)` is near 1 when the views differ by a shift plus
 //! noise.
 //!
+//! # Focus seams
+//! Under a focus map a pixel's views are its own focus's blur of the light arriving there
+//! (the SLM is conjugate to the sensor), so `right(x + d) ~ left(x)` holds only while `x + d`
+//! sits under the same focus as `x`. Across a step of the map (a *seam*, where the focus of
+//! row neighbours differs by more than [`FocusSeams::step_d`]) the partner is another blur:
+//! a region far from its focus, blurred wider than itself, then reads its sharp neighbour's
+//! texture across the seam as a cost rise, a confident disparity it did not measure.
+//! With [`FocusSeams`] the cost of a shift counts only pixels whose partner lies between the
+//! same two seams of its row, and a shift that keeps fewer than [`FocusSeams::min_share`] of
+//! the pixels the image borders alone would leave it is not evaluated (as a shift past the
+//! search limit). Under a uniform focus there is no seam and the estimate is the plain one,
+//! bit for bit (tested). Cost: with seams at most region borders the estimate takes about
+//! 1.2x as long (README, real time). Measured on
+//! the 0.8 | 3.1 D step edge after 4 captures from 2 / 0 / 4 D: 0.561 / 0.578 / 0.807 D
+//! without, 0.283 / 0.467 / 0.792 D with (README, PDAF). The pyramid maps the full-resolution
+//! seams to each level: a level pixel lies in the span holding its block's centre sample.
+//!
 //! # Estimators
 //! * [`brute_force::BruteForce`]: every integer shift in `[-max, max]` at full resolution, a
 //!   plain per-pixel loop (the slow twin).
@@ -92,22 +109,113 @@ pub struct RegionDisparity {
     pub n_px: usize,
 }
 
+/// The focus map the views were captured under, and where its seams cut the cost's support
+/// (see the module docs, "Focus seams").
+#[derive(Debug, Clone, Copy)]
+pub struct FocusSeams<'a> {
+    /// Focus per pixel, dioptres, the views' size.
+    pub focus_d: &'a GreyImage,
+    /// A focus step between row neighbours above this is a seam, dioptres (> 0).
+    pub step_d: f32,
+    /// A shift whose pixels with a partner between the same seams are fewer than this share of
+    /// those with a partner inside the image is not evaluated, in [0, 1].
+    pub min_share: f64,
+}
+
+/// The seams of every row of a focus map: each `x` in `1..w` with `|f[x] - f[x - 1]| > step`;
+/// row `y`'s are `cuts[start[y]..start[y + 1]]`, increasing.
+pub(crate) struct RowSeams {
+    cuts: Vec<u32>,
+    start: Vec<usize>,
+}
+
+impl RowSeams {
+    /// The seams of `focus` (rows in parallel blocks).
+    pub(crate) fn of(focus: &GreyImage, step: f32) -> Self {
+        use rayon::prelude::*;
+        let (w, h) = focus.size();
+        let block = 64usize;
+        let parts: Vec<(Vec<u32>, Vec<usize>)> = focus.data[..w * h]
+            .par_chunks((w * block).max(1))
+            .map(|blk| {
+                let (mut cuts, mut start) = (Vec::new(), Vec::with_capacity(block));
+                for row in blk.chunks(w.max(1)) {
+                    start.push(cuts.len());
+                    for (x, pair) in row.windows(2).enumerate() {
+                        if (pair[1] - pair[0]).abs() > step {
+                            cuts.push(x as u32 + 1);
+                        }
+                    }
+                }
+                (cuts, start)
+            })
+            .collect();
+        let mut cuts = Vec::new();
+        let mut start = Vec::with_capacity(h + 1);
+        for (c, st) in parts {
+            let base = cuts.len();
+            start.extend(st.iter().map(|s| s + base));
+            cuts.extend_from_slice(&c);
+        }
+        start.push(cuts.len());
+        Self { cuts, start }
+    }
+
+    /// Row `y`'s seams.
+    pub(crate) fn row(&self, y: usize) -> &[u32] {
+        &self.cuts[self.start[y]..self.start[y + 1]]
+    }
+
+    /// No seam anywhere.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.cuts.is_empty()
+    }
+}
+
+/// Zeroes every (region, shift) count below `min_share` of the count the image borders alone
+/// leave (`img`, same layout), so that shift reads as not evaluated.
+pub(crate) fn drop_thin_support<C>(cnt: &mut [C], img: &[C], min_share: f64)
+where
+    C: Copy + Default + Into<f64>,
+{
+    for (c, &i) in cnt.iter_mut().zip(img) {
+        if (*c).into() < min_share * i.into() {
+            *c = C::default();
+        }
+    }
+}
+
 /// A disparity estimator: per-region horizontal disparity and confidence.
 pub trait DisparityEstimator: Send + Sync {
     /// Short name (`brute-force`, `pyramid`).
     fn name(&self) -> &'static str;
 
-    /// Estimate every region's disparity between `left` and `right` (same size as `regions`).
+    /// Estimate every region's disparity between `left` and `right` (same size as `regions`),
+    /// each pixel compared only with partners between the same focus seams when `seams` is
+    /// given.
     ///
-    /// Errors: [`crate::AfError::SizeMismatch`] for views or labels of different sizes,
-    /// [`crate::AfError::OutOfRange`] for a zero search range.
+    /// Errors: [`crate::AfError::SizeMismatch`] for views, labels or focus map of different
+    /// sizes, [`crate::AfError::OutOfRange`] for a zero search range or a seam step or share
+    /// out of range.
+    fn estimate_with(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        seams: Option<&FocusSeams>,
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>>;
+
+    /// [`DisparityEstimator::estimate_with`] without seams (every partner inside the image).
     fn estimate(
         &self,
         left: &GreyImage,
         right: &GreyImage,
         regions: &Segmentation,
         p: &DisparityParams,
-    ) -> Result<Vec<RegionDisparity>>;
+    ) -> Result<Vec<RegionDisparity>> {
+        self.estimate_with(left, right, regions, None, p)
+    }
 }
 
 /// The estimators by name.
@@ -142,6 +250,20 @@ pub(crate) fn check_inputs(
     }
     if p.max_disparity_px == 0 {
         return Err(out_of_range("max_disparity_px", ">= 1", 0));
+    }
+    Ok(())
+}
+
+/// [`check_inputs`] and the seams' focus map size and settings.
+pub(crate) fn check_seams(left: &GreyImage, seams: Option<&FocusSeams>) -> Result<()> {
+    if let Some(s) = seams {
+        left.check_same_size(s.focus_d, "focus map vs dual-pixel views")?;
+        if s.step_d.is_nan() || s.step_d <= 0.0 {
+            return Err(out_of_range("seam step_d", "> 0 dioptres", s.step_d));
+        }
+        if !(0.0..=1.0).contains(&s.min_share) {
+            return Err(out_of_range("seam min_share", "in [0, 1]", s.min_share));
+        }
     }
     Ok(())
 }
@@ -379,6 +501,128 @@ mod tests {
         }
     }
 
+    /// A focus map of column bands: `f[i]` on `[cuts[i - 1], cuts[i])`.
+    fn banded_focus(w: usize, h: usize, cuts: &[usize], f: &[f32]) -> GreyImage {
+        GreyImage::from_fn(w, h, |x, _| f[cuts.iter().filter(|&&c| x >= c).count()])
+    }
+
+    /// 160x96 texture in 40x48 blocks shifted by `(i * 5 % m) - m / 2`: views, regions,
+    /// shifts.
+    fn seam_case(m: i64) -> (GreyImage, GreyImage, Segmentation, Vec<i64>) {
+        let (w, h) = (160, 96);
+        let tex = scenes::texture(w, h, 3);
+        let seg = grid(w, h, 40, 48);
+        let shifts: Vec<i64> = (0..seg.n_labels as i64)
+            .map(|i| (i * 5 % m) - m / 2)
+            .collect();
+        let (l, r) = shifted_pair(&tex, &seg, &shifts);
+        (l, r, seg, shifts)
+    }
+
+    fn seams_of(focus_d: &GreyImage) -> FocusSeams<'_> {
+        FocusSeams {
+            focus_d,
+            step_d: 0.15,
+            min_share: 0.25,
+        }
+    }
+
+    #[test]
+    fn a_focus_without_seams_changes_nothing() {
+        // A uniform focus (and steps below the seam threshold) has no seam: both estimators
+        // give the plain estimate bit for bit.
+        let (l, r, seg, _) = seam_case(13);
+        let p = DisparityParams {
+            max_disparity_px: 16,
+            noise_sigma: Some(0.01),
+            ..Default::default()
+        };
+        let gentle = banded_focus(l.width, l.height, &[50, 90], &[1.0, 1.1, 1.2]);
+        for est in [&BruteForce as &dyn DisparityEstimator, &Pyramid] {
+            let plain = est.estimate(&l, &r, &seg, &p).unwrap();
+            let with = est
+                .estimate_with(&l, &r, &seg, Some(&seams_of(&gentle)), &p)
+                .unwrap();
+            assert_eq!(plain, with, "{}", est.name());
+        }
+    }
+
+    #[test]
+    fn brute_force_and_pyramid_agree_within_focus_seams() {
+        // Seams through the middle of regions (runs cut) and on region borders; true shifts
+        // within each region's support. The pyramid must find the brute force's minimum.
+        let (l, r, seg, shifts) = seam_case(11);
+        let p = DisparityParams {
+            max_disparity_px: 16,
+            noise_sigma: Some(0.0),
+            ..Default::default()
+        };
+        let focus = banded_focus(l.width, l.height, &[40, 70, 125], &[0.5, 2.0, 2.1, 3.5]);
+        let seams = seams_of(&focus);
+        let bf = BruteForce
+            .estimate_with(&l, &r, &seg, Some(&seams), &p)
+            .unwrap();
+        let py = Pyramid
+            .estimate_with(&l, &r, &seg, Some(&seams), &p)
+            .unwrap();
+        // The seams did cut the support (the costs, so the confidences, moved).
+        assert_ne!(BruteForce.estimate(&l, &r, &seg, &p).unwrap(), bf);
+        for (i, (&s, (a, b))) in shifts.iter().zip(bf.iter().zip(&py)).enumerate() {
+            assert!(
+                (a.disparity_px - s as f64).abs() < 0.15,
+                "region {i}: brute force {} vs true {s}",
+                a.disparity_px
+            );
+            assert!(
+                (a.disparity_px - b.disparity_px).abs() < 1e-6
+                    && (a.confidence - b.confidence).abs() < 1e-6,
+                "region {i}: brute force {a:?} vs pyramid {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_seam_hides_a_sharp_neighbour_from_a_blurred_region() {
+        // Left block in focus (both views the same texture), right block blurred flat (grey
+        // plus independent noise) under another focus. Without seams the right block's cost
+        // rises wherever its partners reach the sharp texture, so it gets a confident shift it
+        // did not measure (measured: +5.9 px at confidence 0.92). With the seam those pairs
+        // are left out and it has no confidence.
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let (w, h) = (128, 64);
+        let tex = scenes::texture(w, h, 5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let nd = Normal::new(0.0, 0.005).unwrap();
+        let mut view = |_: u8| {
+            GreyImage::from_fn(w, h, |x, y| {
+                let n = nd.sample(&mut rng) as f32;
+                if x < 64 {
+                    tex.get(x, y) + n
+                } else {
+                    0.5 + n
+                }
+            })
+        };
+        let (l, r) = (view(0), view(1));
+        let seg = grid(w, h, 64, 64);
+        let p = DisparityParams {
+            max_disparity_px: 32,
+            noise_sigma: Some(0.005),
+            ..Default::default()
+        };
+        let focus = banded_focus(w, h, &[64], &[0.8, 3.1]);
+        let seams = seams_of(&focus);
+        for est in [&BruteForce as &dyn DisparityEstimator, &Pyramid] {
+            let plain = est.estimate(&l, &r, &seg, &p).unwrap();
+            let with = est.estimate_with(&l, &r, &seg, Some(&seams), &p).unwrap();
+            assert!(plain[1].confidence > 0.5, "{}: {:?}", est.name(), plain[1]);
+            assert!(with[1].confidence < 0.05, "{}: {:?}", est.name(), with[1]);
+            // The sharp block is measured as before: 0 px, confident.
+            assert!(with[0].confidence > 0.9 && with[0].disparity_px.abs() < 0.1);
+        }
+    }
+
     #[test]
     fn bad_inputs_are_errors() {
         let a = GreyImage::filled(8, 8, 0.5);
@@ -393,5 +637,21 @@ mod tests {
         };
         assert!(Pyramid.estimate(&a, &a, &seg, &p0).is_err());
         assert!(by_name("nope").is_err() && by_name("pyramid").is_ok());
+        // Seams: a focus map of another size, a non-positive step, a share outside [0, 1].
+        let f9 = GreyImage::filled(9, 8, 1.0);
+        let f8 = GreyImage::filled(8, 8, 1.0);
+        let bad = [(&f9, 0.15, 0.25), (&f8, 0.0, 0.25), (&f8, 0.15, 1.5)];
+        for (focus_d, step_d, min_share) in bad {
+            let s = FocusSeams {
+                focus_d,
+                step_d,
+                min_share,
+            };
+            for est in [&BruteForce as &dyn DisparityEstimator, &Pyramid] {
+                let e = est.estimate_with(&a, &a, &seg, Some(&s), &p).unwrap_err();
+                let msg = e.to_string();
+                assert!(msg.contains("focus map") || msg.contains("seam"), "{msg}");
+            }
+        }
     }
 }

@@ -28,8 +28,8 @@
 //! confidence, as for any block matcher); a textureless region gets the prior's 0 and a low
 //! confidence.
 
-use super::{check_inputs, finish, noise_sigma, prior};
-use super::{DisparityEstimator, DisparityParams, RegionDisparity};
+use super::{check_inputs, check_seams, drop_thin_support, finish, noise_sigma, prior, RowSeams};
+use super::{DisparityEstimator, DisparityParams, FocusSeams, RegionDisparity};
 use crate::error::Result;
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;
@@ -48,13 +48,24 @@ struct Level<'a> {
     l: Cow<'a, [f32]>,
     r: Cow<'a, [f32]>,
     /// Runs `(x0, x1, label)` in row order; row `y`'s are `runs[row_start[y]..row_start[y + 1]]`.
+    /// With focus seams a run is also cut at every seam.
     runs: Vec<(u32, u32, u32)>,
+    /// Per run, the interval `[lo, hi)` its pixels' partners must lie in: the row between the
+    /// seams around the run (`[0, w)` without seams).
+    bounds: Vec<(u32, u32)>,
     row_start: Vec<usize>,
     /// Pixels per label.
     n_px: Vec<usize>,
+    /// Seams: a shift keeping fewer than this share of the pixels the image borders alone
+    /// would leave is not evaluated (0: no seams, no floor).
+    min_share: f64,
 }
 
 impl<'a> Level<'a> {
+    /// `seams`: the full-resolution seams, its height and this level's block size `b`, when
+    /// seams cut the support. A level pixel lies in the full-resolution span that holds its
+    /// block's centre sample (the one its label comes from), so a level seam sits at the
+    /// first level pixel whose centre is at or past a full-resolution seam of the centre row.
     fn new(
         w: usize,
         h: usize,
@@ -62,35 +73,73 @@ impl<'a> Level<'a> {
         r: Cow<'a, [f32]>,
         labels: &[u32],
         nr: usize,
+        seams: Option<(&RowSeams, usize, usize)>,
     ) -> Self {
         // Rows in parallel blocks, concatenated in row order (the same runs as one pass).
         let block_rows = 64usize;
-        // Per block: its runs, its rows' starts within them, its pixels per label.
-        type Block = (Vec<(u32, u32, u32)>, Vec<usize>, Vec<usize>);
+        // Per block: its runs and their bounds, its rows' starts within them, its pixels per
+        // label.
+        type Block = (
+            Vec<(u32, u32, u32)>,
+            Vec<(u32, u32)>,
+            Vec<usize>,
+            Vec<usize>,
+        );
         let parts: Vec<Block> = labels[..w * h]
             .par_chunks((w * block_rows).max(1))
-            .map(|blk| {
+            .enumerate()
+            .map(|(b, blk)| {
                 let mut runs = Vec::with_capacity(blk.len() / 16 + 1);
+                let mut bounds = Vec::with_capacity(blk.len() / 16 + 1);
                 let mut starts = Vec::with_capacity(block_rows);
                 let mut n_px = vec![0usize; nr];
-                for labs in blk.chunks(w.max(1)) {
+                let mut cuts: Vec<u32> = Vec::new();
+                for (i, labs) in blk.chunks(w.max(1)).enumerate() {
                     starts.push(runs.len());
+                    let y = b * block_rows + i;
+                    if let Some((all, h0, b)) = seams {
+                        cuts.clear();
+                        let ys = (y * b + b / 2).min(h0 - 1);
+                        for &c in all.row(ys) {
+                            let ck = (c as usize).saturating_sub(b / 2).div_ceil(b) as u32;
+                            if ck > 0 && (ck as usize) < w && cuts.last() != Some(&ck) {
+                                cuts.push(ck);
+                            }
+                        }
+                    }
+                    // The next seam after the current run's start, walked along the row.
+                    let mut j = 0usize;
                     crate::superpixel::for_runs(labs, |lab, x0, x1| {
                         n_px[lab] += x1 - x0;
-                        runs.push((x0 as u32, x1 as u32, lab as u32));
+                        let (mut a, x1) = (x0 as u32, x1 as u32);
+                        while j < cuts.len() && cuts[j] <= a {
+                            j += 1;
+                        }
+                        let mut lo = if j > 0 { cuts[j - 1] } else { 0 };
+                        while j < cuts.len() && cuts[j] < x1 {
+                            runs.push((a, cuts[j], lab as u32));
+                            bounds.push((lo, cuts[j]));
+                            (lo, a) = (cuts[j], cuts[j]);
+                            j += 1;
+                        }
+                        let hi = cuts.get(j).copied().unwrap_or(w as u32);
+                        runs.push((a, x1, lab as u32));
+                        bounds.push((lo, hi));
                     });
                 }
-                (runs, starts, n_px)
+                (runs, bounds, starts, n_px)
             })
             .collect();
         let total: usize = parts.iter().map(|p| p.0.len()).sum();
         let mut runs = Vec::with_capacity(total);
+        let mut bounds = Vec::with_capacity(total);
         let mut row_start = Vec::with_capacity(h + 1);
         let mut n_px = vec![0usize; nr];
-        for (r, st, np) in parts {
+        for (r, bd, st, np) in parts {
             let base = runs.len();
             row_start.extend(st.iter().map(|s| s + base));
             runs.extend_from_slice(&r);
+            bounds.extend_from_slice(&bd);
             n_px.iter_mut().zip(&np).for_each(|(a, b)| *a += b);
         }
         row_start.push(runs.len());
@@ -100,10 +149,33 @@ impl<'a> Level<'a> {
             l,
             r,
             runs,
+            bounds,
             row_start,
             n_px,
+            min_share: 0.0,
         }
     }
+}
+
+/// The `w x h` image `src` sampled at the centre of each `b x b` block, `w2 x h2` blocks
+/// (a level's labels and focus).
+fn centre_samples<T: Copy + Default + Send + Sync>(
+    src: &[T],
+    (w, h): (usize, usize),
+    (w2, h2): (usize, usize),
+    b: usize,
+) -> Vec<T> {
+    let mut out = vec![T::default(); w2 * h2];
+    out.par_chunks_mut(w2.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let ys = (y * b + b / 2).min(h - 1);
+            let src = &src[ys * w..(ys + 1) * w];
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = src[(x * b + b / 2).min(w - 1)];
+            }
+        });
+    out
 }
 
 /// 2x2 block means of a `w x h` image (odd last row/column dropped).
@@ -182,6 +254,7 @@ fn rows_costs(
     active: &[bool],
     sum: &mut [f64],
     cnt: &mut [u32],
+    cnt_img: &mut [u32],
     ssd: impl Fn(&[f32], &[f32]) -> f32,
     multi: impl Fn(&[f32], &[f32], &[usize], &mut [f32]),
 ) {
@@ -198,32 +271,47 @@ fn rows_costs(
     for y in ys {
         let lrow = &lv.l[y * w..(y + 1) * w];
         let rrow = &lv.r[y * w..(y + 1) * w];
-        for &(x0, x1, lab) in &lv.runs[lv.row_start[y]..lv.row_start[y + 1]] {
+        let span = lv.row_start[y]..lv.row_start[y + 1];
+        for (&(x0, x1, lab), &(lo, hi)) in lv.runs[span.clone()].iter().zip(&lv.bounds[span]) {
             let r = lab as usize;
             if !active[r] {
                 continue;
             }
-            let (x0, x1) = (x0 as i64, x1 as i64);
+            let (x0, x1, lo, hi) = (x0 as i64, x1 as i64, lo as i64, hi as i64);
             let c = centres[r];
-            if nk <= MULTI_MAX
-                && c + omin >= -lim
-                && c + omax <= lim
-                && x0 + c + omin >= 0
-                && x1 + c + omax <= w as i64
-            {
-                // Every shift in range and the whole run inside the row at each: the view's run
-                // is loaded once for all shifts (the same sums as the per-shift path below).
-                let from = (x0 + c + omin) as usize;
-                let to = (x1 + c + omax) as usize;
+            let in_lim = nk <= MULTI_MAX && c + omin >= -lim && c + omax <= lim;
+            // Every shift in range and the whole run's partners inside [lo, hi) at each: the
+            // view's run is loaded once for all shifts (the same sums as the per-shift path
+            // below). Between seams, the middle of the run, whose partners lie in [lo, hi) at
+            // every shift, still goes through that kernel and only the run's ends shift by
+            // shift (runs bounded by the image alone keep the per-shift path, as before).
+            let whole = in_lim && x0 + c + omin >= lo && x1 + c + omax <= hi;
+            let (ia, ib) = if whole {
+                (x0, x1)
+            } else {
+                (x0.max(lo - c - omin), x1.min(hi - c - omax))
+            };
+            let middle =
+                whole || (in_lim && (lo > 0 || hi < w as i64) && ib - ia >= MULTI_MIN_MIDDLE);
+            if middle {
+                let from = (ia + c + omin) as usize;
+                let to = (ib + c + omax) as usize;
                 multi(
-                    &lrow[x0 as usize..x1 as usize],
+                    &lrow[ia as usize..ib as usize],
                     &rrow[from..to],
                     &rel[..nk],
                     &mut out[..nk],
                 );
+            }
+            if whole {
                 for (k, &v) in out[..nk].iter().enumerate() {
                     sum[r * nk + k] += v as f64;
                     cnt[r * nk + k] += (x1 - x0) as u32;
+                }
+                if !cnt_img.is_empty() {
+                    for c in &mut cnt_img[r * nk..(r + 1) * nk] {
+                        *c += (x1 - x0) as u32;
+                    }
                 }
                 continue;
             }
@@ -232,20 +320,50 @@ fn rows_costs(
                 if d.abs() > lim {
                     continue;
                 }
-                // x in [x0, x1) with x + d in [0, w).
-                let xa = x0.max(-d);
-                let xb = x1.min(w as i64 - d);
+                if !cnt_img.is_empty() {
+                    let n = x1.min(w as i64 - d) - x0.max(-d);
+                    cnt_img[r * nk + k] += n.max(0) as u32;
+                }
+                // x in [x0, x1) with x + d in [lo, hi).
+                let xa = x0.max(lo - d);
+                let xb = x1.min(hi - d);
                 if xb <= xa {
                     continue;
                 }
-                let ls = &lrow[xa as usize..xb as usize];
-                let rs = &rrow[(xa + d) as usize..(xb + d) as usize];
-                sum[r * nk + k] += ssd(ls, rs) as f64;
+                let piece = |a: i64, b: i64| {
+                    let (ls, rs) = (
+                        &lrow[a as usize..b as usize],
+                        &rrow[(a + d) as usize..(b + d) as usize],
+                    );
+                    // A run's end beside a seam is a few pixels: inline, not a kernel call.
+                    if ls.len() < SHORT_PIECE {
+                        ls.iter()
+                            .zip(rs)
+                            .map(|(p, q)| (p - q) * (p - q))
+                            .sum::<f32>() as f64
+                    } else {
+                        ssd(ls, rs) as f64
+                    }
+                };
+                sum[r * nk + k] += if middle {
+                    // [xa, xb) holds [ia, ib) (valid at every shift).
+                    out[k] as f64
+                        + if ia > xa { piece(xa, ia) } else { 0.0 }
+                        + if xb > ib { piece(ib, xb) } else { 0.0 }
+                } else {
+                    piece(xa, xb)
+                };
                 cnt[r * nk + k] += (xb - xa) as u32;
             }
         }
     }
 }
+
+/// Pieces shorter than this are summed inline ([`rows_costs`]), pixels.
+const SHORT_PIECE: usize = 16;
+
+/// Shortest run middle worth a multi-shift pass of its own ([`rows_costs`]), pixels.
+const MULTI_MIN_MIDDLE: i64 = 8;
 
 /// Most shifts of one run evaluated together ([`rows_costs`]): the level-0 window (7) and the
 /// confidence spans (6).
@@ -281,6 +399,7 @@ macro_rules! rows_costs_for {
             active: &[bool],
             sum: &mut [f64],
             cnt: &mut [u32],
+            cnt_img: &mut [u32],
         ) {
             // SAFETY: called only where the CPU has these features (the caller checks).
             rows_costs(
@@ -292,6 +411,7 @@ macro_rules! rows_costs_for {
                 active,
                 sum,
                 cnt,
+                cnt_img,
                 |a, b| unsafe { $kernel(a, b) },
                 $multi,
             )
@@ -477,25 +597,25 @@ fn offset_costs(
             && std::arch::is_x86_feature_detected!("fma");
         (avx2 && std::arch::is_x86_feature_detected!("avx512f"), avx2)
     };
-    let parts: Vec<(Vec<f64>, Vec<u32>)> = (0..h.div_ceil(rows_per))
+    let seamed = lv.min_share > 0.0;
+    type Part = (Vec<f64>, Vec<u32>, Vec<u32>);
+    let parts: Vec<Part> = (0..h.div_ceil(rows_per))
         .into_par_iter()
         .map(|c| {
             let mut sum = vec![0.0f64; nr * nk];
             let mut cnt = vec![0u32; nr * nk];
+            let mut img = vec![0u32; if seamed { nr * nk } else { 0 }];
             let ys = c * rows_per..((c + 1) * rows_per).min(h);
+            let (s, n, i) = (&mut sum, &mut cnt, &mut img);
             #[cfg(target_arch = "x86_64")]
             if avx512 {
                 // SAFETY: the CPU supports AVX-512F, AVX2 and FMA (checked above).
-                unsafe {
-                    rows_costs_avx512(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt)
-                };
-                return (sum, cnt);
+                unsafe { rows_costs_avx512(lv, ys, centres, offsets, lim, active, s, n, i) };
+                return (sum, cnt, img);
             } else if avx2 {
                 // SAFETY: the CPU supports AVX2 and FMA (checked above).
-                unsafe {
-                    rows_costs_avx2(lv, ys, centres, offsets, lim, active, &mut sum, &mut cnt)
-                };
-                return (sum, cnt);
+                unsafe { rows_costs_avx2(lv, ys, centres, offsets, lim, active, s, n, i) };
+                return (sum, cnt, img);
             }
             rows_costs(
                 lv,
@@ -504,21 +624,27 @@ fn offset_costs(
                 offsets,
                 lim,
                 active,
-                &mut sum,
-                &mut cnt,
+                s,
+                n,
+                i,
                 ssd_lanes,
                 |a, row, st, out| multi_each(a, row, st, out, ssd_lanes),
             );
-            (sum, cnt)
+            (sum, cnt, img)
         })
         .collect();
     let mut it = parts.into_iter();
-    let (mut sum, mut cnt) = it
-        .next()
-        .unwrap_or_else(|| (vec![0.0; nr * nk], vec![0; nr * nk]));
-    for (s, c) in it {
+    let (mut sum, mut cnt, mut img) = it.next().unwrap_or_else(|| {
+        let n_img = if seamed { nr * nk } else { 0 };
+        (vec![0.0; nr * nk], vec![0; nr * nk], vec![0; n_img])
+    });
+    for (s, c, i) in it {
         sum.iter_mut().zip(s).for_each(|(a, b)| *a += b);
         cnt.iter_mut().zip(c).for_each(|(a, b)| *a += b);
+        img.iter_mut().zip(i).for_each(|(a, b)| *a += b);
+    }
+    if seamed {
+        drop_thin_support(&mut cnt, &img, lv.min_share);
     }
     (sum, cnt)
 }
@@ -646,14 +772,16 @@ impl DisparityEstimator for Pyramid {
         "pyramid"
     }
 
-    fn estimate(
+    fn estimate_with(
         &self,
         left: &GreyImage,
         right: &GreyImage,
         regions: &Segmentation,
+        seams: Option<&FocusSeams>,
         p: &DisparityParams,
     ) -> Result<Vec<RegionDisparity>> {
         check_inputs(left, right, regions, p)?;
+        check_seams(left, seams)?;
         let (w, h) = left.size();
         let m = p.max_disparity_px as i64;
         let nr = regions.n_labels;
@@ -667,6 +795,11 @@ impl DisparityEstimator for Pyramid {
         {
             kmax += 1;
         }
+        // Seams only where the focus map has any (else the plain estimate, bit for bit).
+        let row_seams = seams
+            .map(|s| (RowSeams::of(s.focus_d, s.step_d), s.min_share))
+            .filter(|(r, _)| !r.is_empty());
+        let at = |b: usize| row_seams.as_ref().map(|(r, _)| (r, h, b));
         // Level k's labels: the full-resolution label at each block's centre.
         let mut levels = vec![Level::new(
             w,
@@ -675,28 +808,24 @@ impl DisparityEstimator for Pyramid {
             Cow::Borrowed(&right.data[..]),
             &regions.labels,
             nr,
+            at(1),
         )];
         for k in 1..=kmax {
             let prev = &levels[k - 1];
             let (w2, h2) = (prev.w / 2, prev.h / 2);
             let b = 1usize << k;
-            let mut labels = vec![0u32; w2 * h2];
-            labels
-                .par_chunks_mut(w2.max(1))
-                .enumerate()
-                .for_each(|(y, row)| {
-                    let ys = (y * b + b / 2).min(h - 1);
-                    let src = &regions.labels[ys * w..(ys + 1) * w];
-                    for (x, o) in row.iter_mut().enumerate() {
-                        *o = src[(x * b + b / 2).min(w - 1)];
-                    }
-                });
+            let labels = centre_samples(&regions.labels, (w, h), (w2, h2), b);
             let (l2, r2) = rayon::join(
                 || half(&prev.l, prev.w, prev.h),
                 || half(&prev.r, prev.w, prev.h),
             );
-            let lv = Level::new(w2, h2, Cow::Owned(l2), Cow::Owned(r2), &labels, nr);
+            let lv = Level::new(w2, h2, Cow::Owned(l2), Cow::Owned(r2), &labels, nr, at(b));
             levels.push(lv);
+        }
+        if let Some((_, share)) = row_seams {
+            for lv in &mut levels {
+                lv.min_share = share;
+            }
         }
         let mut d_sub = vec![0.0f64; nr];
         let all = vec![true; nr];

@@ -74,6 +74,11 @@ pub struct PdafArgs {
     /// all in focus; see README, PDAF, edge probe.
     #[arg(long, default_value_t = 0)]
     pub edge_probe_after: usize,
+    /// Focus seams: a focus step above this between row neighbours keeps the disparity cost
+    /// from comparing pixels across it, dioptres (0: off; default: the loop's, 0.15). See
+    /// README, PDAF, focus seams.
+    #[arg(long, allow_hyphen_values = true)]
+    pub seam_step_d: Option<f64>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
     #[arg(long, allow_hyphen_values = true)]
     pub start_focus_d: Option<f64>,
@@ -189,6 +194,10 @@ pub fn run(a: PdafArgs) -> Result<()> {
         params.tolerance_d = t;
     }
     params.edge_probe_after = a.edge_probe_after;
+    // Validated with the other parameters when the loop is made, before any capture.
+    if let Some(v) = a.seam_step_d {
+        params.seam_step_d = v;
+    }
     if a.frames > 0 && a.scene.is_none() {
         bail!("--frames: expected --scene (a simulated scene to move), got a replay");
     }
@@ -214,6 +223,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "estimator": params.estimator,
         "segments": params.regions.n_segments,
         "edge_probe_after": params.edge_probe_after,
+        "seam_step_d": params.seam_step_d,
         "max_captures": params.max_captures,
         "tolerance_d": params.tolerance_d,
         "start_focus_d": params.start_focus_d,
