@@ -66,6 +66,15 @@
 //! one capture showing every region at a large focus step at its most different neighbour's
 //! focus, and keeps whichever focus made the region sharper.
 //!
+//! A third mechanism is the focus map's own steps: the shift model holds only under one
+//! focus, so a region far from its depth, next to a sharp neighbour under another focus, read
+//! the neighbour across the step as a confident disparity. The focus seams
+//! ([`PdafParams::seam_step_d`], [`disparity::FocusSeams`], on by default) compare a pixel
+//! only with partners between the same steps of its row: step edge from 2 / 0 / 4 D 0.561 /
+//! 0.578 / 0.807 -> 0.283 / 0.467 / 0.792 D after 4 captures, and the loop keeps converging
+//! with more captures. From 4 D the far-side regions next to the edge stay at the near side's
+//! focus: no step separates them from it, and blurred flat they read 0.
+//!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
 //! neighbours), saturated (more than `saturated_fraction` of the region's pixels at or above
@@ -1027,10 +1036,6 @@ impl PdafLoop {
         })
     }
 
-    /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r = f[r]`
-    /// the region's mean focus ([`regions::means_per_region`]) and `F` the map's
-    /// ([`PdafLoop::update`], merging). Under a uniform map every `F_r = F` and the disparities
-    /// are unchanged (they compare depths themselves then).
     /// The focus seams of the map the current capture was taken under (`None` when off).
     fn seams(&self) -> Option<disparity::FocusSeams<'_>> {
         (self.params.seam_step_d > 0.0).then_some(disparity::FocusSeams {
@@ -1040,6 +1045,10 @@ impl PdafLoop {
         })
     }
 
+    /// Disparities referred to the focus map's mean, `d_r + g(F_r) (F_r - F)` with `F_r = f[r]`
+    /// the region's mean focus ([`regions::means_per_region`]) and `F` the map's
+    /// ([`PdafLoop::update`], merging). Under a uniform map every `F_r = F` and the disparities
+    /// are unchanged (they compare depths themselves then).
     fn refer_to_mean_focus(&self, f: &[f64], est: &[RegionDisparity]) -> Vec<RegionDisparity> {
         let total: usize = est.iter().map(|e| e.n_px).sum();
         let mean = f

@@ -88,7 +88,7 @@ impl<'a> Level<'a> {
         let parts: Vec<Block> = labels[..w * h]
             .par_chunks((w * block_rows).max(1))
             .enumerate()
-            .map(|(b, blk)| {
+            .map(|(bi, blk)| {
                 let mut runs = Vec::with_capacity(blk.len() / 16 + 1);
                 let mut bounds = Vec::with_capacity(blk.len() / 16 + 1);
                 let mut starts = Vec::with_capacity(block_rows);
@@ -96,7 +96,7 @@ impl<'a> Level<'a> {
                 let mut cuts: Vec<u32> = Vec::new();
                 for (i, labs) in blk.chunks(w.max(1)).enumerate() {
                     starts.push(runs.len());
-                    let y = b * block_rows + i;
+                    let y = bi * block_rows + i;
                     if let Some((all, h0, b)) = seams {
                         cuts.clear();
                         let ys = (y * b + b / 2).min(h0 - 1);
@@ -158,7 +158,7 @@ impl<'a> Level<'a> {
 }
 
 /// The `w x h` image `src` sampled at the centre of each `b x b` block, `w2 x h2` blocks
-/// (a level's labels and focus).
+/// (a level's labels).
 fn centre_samples<T: Copy + Default + Send + Sync>(
     src: &[T],
     (w, h): (usize, usize),
