@@ -1092,11 +1092,9 @@ impl PdafLoop {
         }
         let f = par.factor;
         // The focus map at the reduced resolution, for its seams.
-        let focus_small = self
-            .seams()
-            .map(|_| regions::downsample_mean(&self.focus_d, f));
-        let seams = self
-            .seams()
+        let full_seams = self.seams();
+        let focus_small = full_seams.map(|_| regions::downsample_mean(&self.focus_d, f));
+        let seams = full_seams
             .zip(focus_small.as_ref())
             .map(|(s, fs)| disparity::FocusSeams { focus_d: fs, ..s });
         let par = self.parents.as_mut().expect("parents set above");

@@ -174,13 +174,10 @@ impl RowSeams {
 
 /// Zeroes every (region, shift) count below `min_share` of the count the image borders alone
 /// leave (`img`, same layout), so that shift reads as not evaluated.
-pub(crate) fn drop_thin_support<C>(cnt: &mut [C], img: &[C], min_share: f64)
-where
-    C: Copy + Default + Into<f64>,
-{
+pub(crate) fn drop_thin_support(cnt: &mut [u32], img: &[u32], min_share: f64) {
     for (c, &i) in cnt.iter_mut().zip(img) {
-        if (*c).into() < min_share * i.into() {
-            *c = C::default();
+        if (*c as f64) < min_share * i as f64 {
+            *c = 0;
         }
     }
 }

@@ -331,19 +331,10 @@ fn rows_costs(
                     continue;
                 }
                 let piece = |a: i64, b: i64| {
-                    let (ls, rs) = (
+                    ssd(
                         &lrow[a as usize..b as usize],
                         &rrow[(a + d) as usize..(b + d) as usize],
-                    );
-                    // A run's end beside a seam is a few pixels: inline, not a kernel call.
-                    if ls.len() < SHORT_PIECE {
-                        ls.iter()
-                            .zip(rs)
-                            .map(|(p, q)| (p - q) * (p - q))
-                            .sum::<f32>() as f64
-                    } else {
-                        ssd(ls, rs) as f64
-                    }
+                    ) as f64
                 };
                 sum[r * nk + k] += if middle {
                     // [xa, xb) holds [ia, ib) (valid at every shift).
@@ -358,9 +349,6 @@ fn rows_costs(
         }
     }
 }
-
-/// Pieces shorter than this are summed inline ([`rows_costs`]), pixels.
-const SHORT_PIECE: usize = 16;
 
 /// Shortest run middle worth a multi-shift pass of its own ([`rows_costs`]), pixels.
 const MULTI_MIN_MIDDLE: i64 = 8;
