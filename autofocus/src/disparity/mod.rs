@@ -362,7 +362,11 @@ mod tests {
     }
 
     /// Integer-shifted pair: right(x + d) = left(x), edges replicated.
-    fn shifted_pair(tex: &GreyImage, seg: &Segmentation, d: &[i64]) -> (GreyImage, GreyImage) {
+    pub(crate) fn shifted_pair(
+        tex: &GreyImage,
+        seg: &Segmentation,
+        d: &[i64],
+    ) -> (GreyImage, GreyImage) {
         let (w, h) = tex.size();
         let left = tex.clone();
         let right = GreyImage::from_fn(w, h, |x, y| {
@@ -414,7 +418,7 @@ mod tests {
 
     #[test]
     fn multi_shift_ssd_is_bit_identical_to_one_shift_at_a_time() {
-        // The AVX-512 kernel that loads a run once for 6, 7 or 8 shifts (and the per-shift
+        // The AVX-512 kernel that loads a run once for 3, 6, 7 or 8 shifts (and the per-shift
         // fallback for other counts) against the single-shift kernel, on every run length up
         // to 200 and shifts spread over a 40-px row margin, fixed seed.
         #[cfg(target_arch = "x86_64")]
@@ -429,7 +433,7 @@ mod tests {
             let row: Vec<f32> = (0..260).map(|_| (next() % 4096) as f32 / 4096.0).collect();
             let a: Vec<f32> = (0..200).map(|_| (next() % 4096) as f32 / 4096.0).collect();
             for n in 0..=200 {
-                for nk in [1usize, 5, 6, 7, 8] {
+                for nk in [1usize, 3, 5, 6, 7, 8] {
                     let starts: Vec<usize> = (0..nk).map(|_| (next() % 61) as usize).collect();
                     let mut out = vec![f32::NAN; nk];
                     // SAFETY: AVX-512F checked; every start + n <= 60 + 200 = row.len().

@@ -9,7 +9,9 @@
 //! * Each finer level: a window of `+-3` px around `round(2 d)` of the coarser sub-pixel
 //!   estimate. A region whose minimum lies on its window's edge (and not on the search limit)
 //!   is searched again around it, up to 4 times, so the result is the same local minimum the
-//!   exhaustive search would find whenever the coarse levels put the window in its basin.
+//!   exhaustive search would find whenever the coarse levels put the window in its basin. The
+//!   window slides: it keeps the `hw + 1` shifts it shares with the old one and evaluates only
+//!   the `hw` beyond the old edge (tested against a fresh window at the final centres).
 //! * Level 0 ends with the shared parabola and confidence (`finish` in the parent module),
 //!   so on the same data the two estimators agree to rounding when the coarse levels find the
 //!   global basin (tested).
@@ -483,6 +485,7 @@ pub(crate) unsafe fn ssd_multi_avx512(a: &[f32], row: &[f32], starts: &[usize], 
     // SAFETY: the CPU supports AVX-512F and the runs lie inside `row` (the caller's contract).
     unsafe {
         match starts.len() {
+            3 => fixed::<3>(a, row, starts, out),
             6 => fixed::<6>(a, row, starts, out),
             7 => fixed::<7>(a, row, starts, out),
             8 => fixed::<8>(a, row, starts, out),
@@ -719,6 +722,7 @@ impl SearchLevel<'_> {
         let (nr, hw, lim) = (self.nr, self.hw, self.lim);
         let (mut sum, mut cnt) = window_costs(self.lv, nr, &centres, hw, lim, active);
         let nk = (2 * hw + 1) as usize;
+        let new_offsets: Vec<i64> = (1..=hw).collect();
         let mut best: Vec<Option<i64>> = vec![None; nr];
         for round in 0..5 {
             let costs = self.costs(&sum, &cnt);
@@ -737,17 +741,45 @@ impl SearchLevel<'_> {
             if !again.iter().any(|&a| a) {
                 break;
             }
-            // Re-centre the regions on their window edge and recompute them only.
+            // Re-centre the regions on their window edge. The new window keeps `hw + 1` shifts
+            // of the old one (slid along); only the `hw` beyond the old edge are evaluated,
+            // from a base just outside them: `base + 1 ..= base + hw`.
+            let mut base = vec![0i64; nr];
+            let mut up = vec![false; nr];
             for r in 0..nr {
                 if again[r] {
-                    centres[r] = centres[r] - hw + best[r].expect("again implies a minimum");
+                    let kb = best[r].expect("again implies a minimum");
+                    up[r] = kb > 0;
+                    centres[r] += kb - hw;
+                    base[r] = if up[r] {
+                        centres[r]
+                    } else {
+                        centres[r] - hw - 1
+                    };
                 }
             }
-            let (s2, c2) = window_costs(self.lv, nr, &centres, hw, lim, &again);
+            let (s2, c2) = offset_costs(self.lv, nr, &base, &new_offsets, lim, &again);
+            let h = hw as usize;
             for r in 0..nr {
                 if again[r] {
-                    sum[r * nk..(r + 1) * nk].copy_from_slice(&s2[r * nk..(r + 1) * nk]);
-                    cnt[r * nk..(r + 1) * nk].copy_from_slice(&c2[r * nk..(r + 1) * nk]);
+                    let (s, c) = (
+                        &mut sum[r * nk..(r + 1) * nk],
+                        &mut cnt[r * nk..(r + 1) * nk],
+                    );
+                    let (ns, nc) = (&s2[r * h..(r + 1) * h], &c2[r * h..(r + 1) * h]);
+                    if up[r] {
+                        // Old slots hw..nk are the new 0..=hw; the new shifts fill hw+1..nk.
+                        s.copy_within(h.., 0);
+                        c.copy_within(h.., 0);
+                        s[h + 1..].copy_from_slice(ns);
+                        c[h + 1..].copy_from_slice(nc);
+                    } else {
+                        // Old slots 0..=hw are the new hw..nk; the new shifts fill 0..hw.
+                        s.copy_within(..=h, h);
+                        c.copy_within(..=h, h);
+                        s[..h].copy_from_slice(ns);
+                        c[..h].copy_from_slice(nc);
+                    }
                 }
             }
         }
@@ -941,5 +973,68 @@ impl DisparityEstimator for Pyramid {
             }
         }
         Ok(result)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{grid, shifted_pair};
+    use super::*;
+
+    #[test]
+    fn a_slid_window_holds_the_costs_a_fresh_window_computes() {
+        // Re-centring slides the window and evaluates only the shifts beyond its old edge.
+        // Regions shifted by up to +-14 px, searched from 0 with +-3 windows (so most slide up
+        // to 4 times, either way): the costs the search ends with against one fresh pass at
+        // its final centres, with and without seams, and the walk reaching each true shift (a
+        // texture of 80-px period along x: one basin 40 px wide).
+        let (w, h) = (192, 64);
+        let tex = GreyImage::from_fn(w, h, |x, y| {
+            0.5 + 0.3 * (std::f32::consts::TAU * x as f32 / 80.0 + y as f32 / 7.0).cos()
+        });
+        // Full-width bands (no neighbour along a row to pull a band's minimum).
+        let seg = grid(w, h, w, 8);
+        let shifts: Vec<i64> = vec![14, -13, 9, -8, 0, 11, -14, 6];
+        let (l, r) = shifted_pair(&tex, &seg, &shifts);
+        let focus: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 100 { 1.0 } else { 2.0 })
+            .collect();
+        let row_seams = RowSeams::of(&GreyImage::from_vec(w, h, focus).unwrap(), 0.15);
+        for seamed in [false, true] {
+            let mut lv = Level::new(
+                w,
+                h,
+                Cow::Borrowed(&l.data[..]),
+                Cow::Borrowed(&r.data[..]),
+                &seg.labels,
+                seg.n_labels,
+                seamed.then_some((&row_seams, h, 1)),
+            );
+            lv.min_share = if seamed { 0.25 } else { 0.0 };
+            let nr = seg.n_labels;
+            let n_k = lv.n_px.clone();
+            let sp = SearchLevel {
+                lv: &lv,
+                nr,
+                hw: 3,
+                lim: 20,
+                sigma: 0.0,
+                n_k: &n_k,
+                prior: 0.0,
+            };
+            let (centres, best, sum, cnt) = sp.search(vec![0; nr], &vec![true; nr]);
+            let (fs, fc) = window_costs(&lv, nr, &centres, 3, 20, &vec![true; nr]);
+            assert_eq!(cnt, fc, "seams {seamed}: counts");
+            for (i, (a, b)) in sum.iter().zip(&fs).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-5 * b.abs().max(1e-3),
+                    "seams {seamed} slot {i}"
+                );
+            }
+            for r in 0..nr {
+                let d = centres[r] - 3 + best[r].expect("a minimum");
+                assert_eq!(d, shifts[r], "seams {seamed}: region {r}");
+            }
+        }
     }
 }
