@@ -130,9 +130,11 @@ fn main() {
         let old = lp.focus_d.clone();
         let s = lp.step(&mut cam).unwrap();
         last = Some(s.clone());
+        // (Region ids are per segmentation: the coarse first one has fewer.)
         if let Some(id) = std::env::var("REGION")
             .ok()
             .and_then(|v| v.parse::<usize>().ok())
+            .filter(|&id| id < s.regions.n_labels)
         {
             // One region under the focus this step measured with: bounding box and raw estimate.
             let seg = &s.regions;

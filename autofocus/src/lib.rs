@@ -17,7 +17,8 @@
 //!   disparity, focus update through the calibrated disparity gain, SLM pattern) with
 //!   [`pdaf::run`] on one scene, [`pdaf::track`] over frames of a moving one (optionally leading
 //!   the focus by a motion prediction), and [`pdaf::PdafLoop::update`] as the real-time step;
-//!   [`replay_dual_pixel`] plays back recorded pairs.
+//!   [`replay_dual_pixel`] plays back recorded pairs, and [`sequence`] reads a moving scene as
+//!   a folder of frames.
 //! * [`scenes`] (synthetic test scenes) and [`metrics`] (PSNR, SSIM, RMSE).
 //!
 //! Conventions: SI units (metres, dioptres), `(x, y) = (col, row)`, images row-major `f32`.
@@ -81,6 +82,7 @@ pub mod regions;
 pub mod replay;
 pub mod replay_dual_pixel;
 pub mod scenes;
+pub mod sequence;
 pub mod simulator;
 pub mod superpixel;
 

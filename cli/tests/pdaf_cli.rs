@@ -361,3 +361,99 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
     assert!(e.contains("--frames") && e.contains("--scene"), "{e}");
     assert!(!r.exists());
 }
+
+fn sequence_sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/sequence_moving_square")
+}
+
+#[test]
+fn pdaf_follows_the_shipped_moving_sequence_frame_by_frame() {
+    let t = tempfile::tempdir().unwrap();
+    let seq = sequence_sample();
+    let out = t.path().join("out");
+    let stdout = run_ok(&[
+        "autofocus",
+        "pdaf",
+        "--sequence",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--max-captures",
+        "4",
+        "--start-focus-d",
+        "2.0",
+    ]);
+    assert!(stdout.contains("focus_rmse_D"), "{stdout}");
+    let meta = check_outputs(&out, (256, 192));
+    assert_eq!(meta["source"]["frames"], 6);
+    assert_eq!(meta["tracking"]["frames"], 5);
+    let rows = meta["frames"].as_array().unwrap();
+    assert_eq!(rows.len(), 5);
+    let err: Vec<f64> = rows
+        .iter()
+        .map(|r| r["focus_rmse_d"].as_f64().unwrap())
+        .collect();
+    assert!(err.iter().all(|e| e.is_finite()), "{err:?}");
+    // The focus follows the square: the last frame's focus error is below the error the run's
+    // own map (converged on frame 0) has against the last frame's depth.
+    let depth: ndarray::Array2<f32> = ndarray_npy::read_npy(out.join("depth.npy")).unwrap();
+    let last = svaf_autofocus::simulator::Scene::load(&seq.join("005")).unwrap();
+    let still = (depth
+        .iter()
+        .zip(&last.depth_d.data)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum::<f64>()
+        / depth.len() as f64)
+        .sqrt();
+    assert!(
+        err[4] < still,
+        "frame 5: {} vs standing still {still}",
+        err[4]
+    );
+
+    // A frame without its depth, then a frame of another size: errors naming the frame's file
+    // before any capture, nothing written.
+    let bad = t.path().join("seq");
+    for e in std::fs::read_dir(&seq).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_dir() {
+            let d = bad.join(e.file_name());
+            std::fs::create_dir_all(&d).unwrap();
+            for f in ["texture.png", "diopter.png"] {
+                std::fs::copy(e.path().join(f), d.join(f)).unwrap();
+            }
+        }
+    }
+    std::fs::remove_file(bad.join("003").join("diopter.png")).unwrap();
+    let o2 = t.path().join("out2");
+    let args = [
+        "autofocus",
+        "pdaf",
+        "--sequence",
+        bad.to_str().unwrap(),
+        "--out",
+        o2.to_str().unwrap(),
+    ];
+    let e = run_err(&args);
+    assert!(e.contains("003") && e.contains("diopter.png"), "{e}");
+    assert!(e.contains("opening scene sequence"), "{e}");
+    std::fs::copy(
+        bad.join("002").join("diopter.png"),
+        bad.join("003").join("diopter.png"),
+    )
+    .unwrap();
+    image::GrayImage::new(10, 10)
+        .save(bad.join("002").join("texture.png"))
+        .unwrap();
+    let e = run_err(&args);
+    assert!(
+        e.contains("002") && e.contains("256x192") && e.contains("10x10"),
+        "{e}"
+    );
+    assert_clean(t.path(), &["out", "seq"]);
+    // A sequence does not move again: `--frames` with it is refused by the parser.
+    let o = bin().args(args).args(["--frames", "3"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--frames"));
+    assert!(!o2.exists());
+}

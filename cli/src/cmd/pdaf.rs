@@ -22,6 +22,9 @@
 //! it for `N` frames, one capture each; `depth.json` gets `frames` (focus RMSE per frame
 //! against that frame's depth, also away from depth edges, the estimate's RMSE, the RMS
 //! update, the `lagging` flag) and a `tracking` summary. The depth maps stay the run's.
+//! `--sequence DIR` is the same for a moving scene given as frames (any motion, each frame a
+//! scene folder; `svaf_autofocus::sequence`, format in `measurements/README.md`): the loop runs
+//! on the first frame and follows the others. The whole folder is checked before any capture.
 //!
 //! Failure: every error (bad folder, manifest, calibration, a focal-stack replay that has no
 //! dual-pixel views) is printed with its cause chain and the exit code is non-zero; outputs go
@@ -38,6 +41,7 @@ use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafOutput, PdafParams, Status, Step};
 use svaf_autofocus::replay_dual_pixel::DualPixelReplay;
+use svaf_autofocus::sequence::SceneSequence;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
 use svaf_autofocus::{metrics, scenes, Camera, GreyImage};
 use svaf_calib::calibration::Calibration;
@@ -49,8 +53,18 @@ use svaf_model::slm::{PhaseLut, RampAxis};
 #[derive(Debug, Args)]
 pub struct PdafArgs {
     /// Scene folder (texture.png + diopter.png) to simulate with a dual-pixel sensor.
-    #[arg(long, conflicts_with = "replay", required_unless_present = "replay")]
+    #[arg(
+        long,
+        conflicts_with_all = ["replay", "sequence"],
+        required_unless_present_any = ["replay", "sequence"]
+    )]
     pub scene: Option<PathBuf>,
+    /// Moving-scene folder: one sub-folder per frame (texture.png + diopter.png each, taken in
+    /// name order; `svaf_autofocus::sequence`). The loop runs on the first frame, then follows
+    /// the others one capture each, as `--frames` does (the per-frame focus error is printed
+    /// and written to `depth.json`).
+    #[arg(long, conflicts_with_all = ["replay", "frames", "shift_px_per_frame", "approach_d_per_frame"])]
+    pub sequence: Option<PathBuf>,
     /// Dual-pixel replay folder (manifest.json of schema "svaf-replay-dual-pixel" + views).
     #[arg(long)]
     pub replay: Option<PathBuf>,
@@ -201,6 +215,14 @@ pub fn run(a: PdafArgs) -> Result<()> {
     if a.frames > 0 && a.scene.is_none() {
         bail!("--frames: expected --scene (a simulated scene to move), got a replay");
     }
+    // Checked whole (every frame's files and size) before the first capture.
+    let sequence = match &a.sequence {
+        Some(d) => Some(
+            SceneSequence::open(d)
+                .with_context(|| format!("opening scene sequence {}", d.display()))?,
+        ),
+        None => None,
+    };
     // Validated with the other parameters when the loop is made, before any capture.
     params.motion_prediction_gain = a.motion_prediction_gain;
     if !a.approach_d_per_frame.is_finite() {
@@ -231,8 +253,17 @@ pub fn run(a: PdafArgs) -> Result<()> {
     });
     let mut frames = None;
     let slm_size;
-    let (out, range, truth) = if let Some(dir) = &a.scene {
-        let scene = Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?;
+    let simulated = match (&a.scene, &sequence) {
+        (Some(dir), _) => {
+            Some(Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?)
+        }
+        (None, Some(seq)) => Some(
+            seq.load(0)
+                .with_context(|| format!("loading frame 0 of sequence {}", seq.dir.display()))?,
+        ),
+        (None, None) => None,
+    };
+    let (out, range, truth) = if let Some(scene) = simulated {
         let config = SimConfig {
             seed: a.seed,
             noise: if a.noiseless {
@@ -249,14 +280,39 @@ pub fn run(a: PdafArgs) -> Result<()> {
         let gen = prepare(&a, &cal, &cam)?;
         slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
         let out = pdaf::run(&mut cam, gain, &params, gen)?;
-        if let Some(scene) = &moving {
-            let rows = follow(&a, scene, &cal, config, gain, &params, &out, &mut cam)?;
+        let range_d = cam.working_range_d();
+        let frames_of: Option<(usize, Box<FrameSource>)> = match (&moving, &sequence) {
+            (Some(scene), _) => Some((
+                a.frames,
+                Box::new(move |t| {
+                    Ok(scenes::moved(
+                        scene,
+                        t,
+                        a.shift_px_per_frame,
+                        a.approach_d_per_frame,
+                        range_d,
+                    ))
+                }),
+            )),
+            (None, Some(seq)) => Some((
+                seq.len() - 1,
+                Box::new(move |t| {
+                    seq.load(t).with_context(|| {
+                        format!("loading frame {t} of sequence {}", seq.dir.display())
+                    })
+                }),
+            )),
+            (None, None) => None,
+        };
+        if let Some((n, source)) = frames_of {
+            let rows = follow(n, &*source, &cal, config, gain, &params, &out, &mut cam)?;
             let errs: Vec<f64> = rows
                 .iter()
                 .filter_map(|r| r["focus_rmse_d"].as_f64())
                 .collect();
             summary["tracking"] = serde_json::json!({
-                "frames": a.frames,
+                "frames": n,
+                "sequence": a.sequence,
                 "shift_px_per_frame": a.shift_px_per_frame,
                 "approach_d_per_frame": a.approach_d_per_frame,
                 "motion_prediction_gain": a.motion_prediction_gain,
@@ -265,8 +321,12 @@ pub fn run(a: PdafArgs) -> Result<()> {
             });
             frames = Some(rows);
         }
-        summary["source"] = serde_json::json!({"scene": dir, "seed": a.seed,
-            "noise": !a.noiseless});
+        summary["source"] = match (&a.scene, &sequence) {
+            (Some(dir), _) => serde_json::json!({"scene": dir, "seed": a.seed,
+                "noise": !a.noiseless}),
+            (None, seq) => serde_json::json!({"sequence": seq.as_ref().map(|s| &s.dir),
+                "frames": seq.as_ref().map(|s| s.len()), "seed": a.seed, "noise": !a.noiseless}),
+        };
         (out, cam.working_range_d(), Some(truth))
     } else {
         let dir = a.replay.as_ref().context("expected --scene or --replay")?;
@@ -336,13 +396,16 @@ pub fn run(a: PdafArgs) -> Result<()> {
     Ok(())
 }
 
-/// `--frames`: a loop started from the run's focus map captures frame 0 once (its regions),
-/// then [`pdaf::track`] follows frames `1..=frames` (detector noise seeded `seed + t`). One
-/// JSON row per frame.
+/// Frame `t` of a moving scene (`--frames` or `--sequence`).
+type FrameSource<'a> = dyn Fn(usize) -> Result<Scene> + 'a;
+
+/// `--frames` / `--sequence`: a loop started from the run's focus map captures frame 0 once
+/// (its regions), then [`pdaf::track`] follows frames `1..=n` of `frame` (detector noise
+/// seeded `seed + t`). One JSON row per frame.
 #[allow(clippy::too_many_arguments)]
 fn follow(
-    a: &PdafArgs,
-    scene: &Scene,
+    n: usize,
+    frame: &FrameSource,
     cal: &Calibration,
     config: SimConfig,
     gain: DisparityGain,
@@ -358,14 +421,14 @@ fn follow(
     // Each frame's camera is made when `track` asks for it (a sequence of the robot would not
     // fit in memory at once); the first error ends the sequence and is returned.
     let mut failed = None;
-    let cams = (1..=a.frames).map_while(|t| {
-        let s = scenes::moved(
-            scene,
-            t,
-            a.shift_px_per_frame,
-            a.approach_d_per_frame,
-            range,
-        );
+    let cams = (1..=n).map_while(|t| {
+        let s = match frame(t) {
+            Ok(s) => s,
+            Err(e) => {
+                failed = Some(e);
+                return None;
+            }
+        };
         let truth = s.depth_d.clone();
         let c = SimConfig {
             seed: config.seed.wrapping_add(t as u64),
