@@ -12,6 +12,13 @@
 //!   exhaustive search would find whenever the coarse levels put the window in its basin. The
 //!   window slides: it keeps the `hw + 1` shifts it shares with the old one and evaluates only
 //!   the `hw` beyond the old edge (tested against a fresh window at the final centres).
+//! * Level 0 also walks from zero (the focus the loop just set), the second hypothesis for
+//!   fine texture whose coarse minimum sat in a wrong basin; the lower penalised cost wins. A
+//!   walk whose next shift lies in the main search's final window has joined that basin and
+//!   stops without a result of its own (those shifts are not evaluated twice; measured: 7 %
+//!   of the level-0 pixel-shifts on the benchmark's tracking frame; in `pdaf_study` every
+//!   final or mean RMSE moved by at most 0.01 D but the step edge's from 2 D, 0.283 -> 0.175 D
+//!   after 4 captures).
 //! * Level 0 ends with the shared parabola and confidence (`finish` in the parent module),
 //!   so on the same data the two estimators agree to rounding when the coarse levels find the
 //!   global basin (tested).
@@ -718,7 +725,12 @@ impl SearchLevel<'_> {
 
     /// Windows of `+-hw` around `centres`, re-centred up to 4 times on a window edge.
     /// Only the `active` regions are searched (the others get no minimum).
-    fn search(&self, mut centres: Vec<i64>, active: &[bool]) -> Searched {
+    ///
+    /// `join`: the centres of a finished search (the main one, for the second hypothesis). A
+    /// region whose walk would step next into that search's final window has walked into its
+    /// basin: it stops with no minimum (the finished search's result stands, and those shifts
+    /// are not evaluated twice).
+    fn search(&self, mut centres: Vec<i64>, active: &[bool], join: Option<&[i64]>) -> Searched {
         let (nr, hw, lim) = (self.nr, self.hw, self.lim);
         let (mut sum, mut cnt) = window_costs(self.lv, nr, &centres, hw, lim, active);
         let nk = (2 * hw + 1) as usize;
@@ -734,7 +746,13 @@ impl SearchLevel<'_> {
                     let d = centres[r] - hw + kb;
                     let on_edge = kb == 0 || kb == nk as i64 - 1;
                     if on_edge && d.abs() < lim && round < 4 {
-                        again[r] = true;
+                        // The next shift of the walk inside the finished search's window.
+                        let next = d + if kb > 0 { 1 } else { -1 };
+                        if join.is_some_and(|j| (next - j[r]).abs() <= hw) {
+                            best[r] = None;
+                        } else {
+                            again[r] = true;
+                        }
                     }
                 }
             }
@@ -877,12 +895,13 @@ impl DisparityEstimator for Pyramid {
             // A region whose coarse estimate already starts at 0 would search the zero basin
             // below a second time, to the same result: skipped.
             let from_zero: Vec<bool> = centres.iter().map(|&c| c != 0).collect();
-            let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres, &all);
+            let (mut centres, mut best, mut sum, mut cnt) = sp.search(centres, &all, None);
             if k == 0 && kmax > 0 {
                 // Second hypothesis: the basin around zero (the focus the loop just set). A
                 // region of fine texture is nearly flat at the coarse levels, whose minimum can
                 // then sit in a wrong basin; the lower penalised cost of the two wins.
-                let (c0, b0, s0, n0) = sp.search(vec![0; nr], &from_zero);
+                // A walk from zero that reaches the main window joins its basin and stops.
+                let (c0, b0, s0, n0) = sp.search(vec![0; nr], &from_zero, Some(&centres));
                 for r in 0..nr {
                     let val = |c: &[i64], b: &[Option<i64>], s: &[f64], n: &[u32]| {
                         let costs = sp.costs(s, n);
@@ -982,19 +1001,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_slid_window_holds_the_costs_a_fresh_window_computes() {
+    fn a_slid_window_holds_the_costs_a_fresh_window_computes_and_a_walk_joins_a_finished_one() {
         // Re-centring slides the window and evaluates only the shifts beyond its old edge.
         // Regions shifted by up to +-14 px, searched from 0 with +-3 windows (so most slide up
         // to 4 times, either way): the costs the search ends with against one fresh pass at
         // its final centres, with and without seams, and the walk reaching each true shift (a
         // texture of 80-px period along x: one basin 40 px wide).
-        let (w, h) = (192, 64);
+        let (w, h) = (192, 80);
         let tex = GreyImage::from_fn(w, h, |x, y| {
             0.5 + 0.3 * (std::f32::consts::TAU * x as f32 / 80.0 + y as f32 / 7.0).cos()
         });
         // Full-width bands (no neighbour along a row to pull a band's minimum).
         let seg = grid(w, h, w, 8);
-        let shifts: Vec<i64> = vec![14, -13, 9, -8, 0, 11, -14, 6];
+        let shifts: Vec<i64> = vec![14, -13, 9, -8, 0, 11, -14, 6, 2, -3];
         let (l, r) = shifted_pair(&tex, &seg, &shifts);
         let focus: Vec<f32> = (0..w * h)
             .map(|i| if i % w < 100 { 1.0 } else { 2.0 })
@@ -1022,7 +1041,8 @@ mod tests {
                 n_k: &n_k,
                 prior: 0.0,
             };
-            let (centres, best, sum, cnt) = sp.search(vec![0; nr], &vec![true; nr]);
+            let all = vec![true; nr];
+            let (centres, best, sum, cnt) = sp.search(vec![0; nr], &all, None);
             let (fs, fc) = window_costs(&lv, nr, &centres, 3, 20, &vec![true; nr]);
             assert_eq!(cnt, fc, "seams {seamed}: counts");
             for (i, (a, b)) in sum.iter().zip(&fs).enumerate() {
@@ -1034,6 +1054,19 @@ mod tests {
             for r in 0..nr {
                 let d = centres[r] - 3 + best[r].expect("a minimum");
                 assert_eq!(d, shifts[r], "seams {seamed}: region {r}");
+            }
+            // The second hypothesis's walk from zero joins the finished search once its next
+            // shift lies in that search's window: no minimum of its own. A finished search
+            // sitting at the true shifts: every band whose minimum lies on the first window's edge
+            // or beyond (|s| >= 3) is joined, the others find the shift themselves.
+            let truth: Vec<i64> = shifts.clone();
+            let (c0, b0, _, _) = sp.search(vec![0; nr], &all, Some(&truth));
+            for r in 0..nr {
+                if shifts[r].abs() >= 3 {
+                    assert_eq!(b0[r], None, "seams {seamed}: band {r} joined");
+                } else {
+                    assert_eq!(c0[r] - 3 + b0[r].expect("a minimum"), shifts[r]);
+                }
             }
         }
     }
