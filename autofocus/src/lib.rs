@@ -16,7 +16,8 @@
 //!   merged by brightness and disparity; [`pdaf`] runs the single-shot loop (capture, regions,
 //!   disparity, focus update through the calibrated disparity gain, SLM pattern) with
 //!   [`pdaf::run`] on one scene, [`pdaf::track`] over frames of a moving one (optionally leading
-//!   the focus by a motion prediction), and [`pdaf::PdafLoop::update`] as the real-time step;
+//!   the focus by a motion prediction; [`pdaf::track_with_latency`] with the pipeline's
+//!   delay), and [`pdaf::PdafLoop::update`] as the real-time step;
 //!   [`replay_dual_pixel`] plays back recorded pairs, and [`sequence`] reads a moving scene as
 //!   a folder of frames.
 //! * [`scenes`] (synthetic test scenes) and [`metrics`] (PSNR, SSIM, RMSE).

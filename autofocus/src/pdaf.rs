@@ -87,7 +87,9 @@
 //! faster than the loop follows. With `motion_prediction_gain` above 0, tracking leads the
 //! focus by the predicted change where a pixel's estimate changed the same way twice (motion
 //! in depth; a sideways edge changes a pixel once), which removes the one-frame lag on a
-//! plane moving steadily in depth (README, PDAF).
+//! plane moving steadily in depth (README, PDAF). [`track_with_latency`] shows each estimate
+//! some frames later (a real pipeline's delay) and measures every frame's disparity from the
+//! map it was shown; a prediction gain equal to the delay leads the focus by it.
 
 use crate::camera::{Camera, Capture};
 use crate::disparity::{self, DisparityEstimator, DisparityParams, RegionDisparity};
@@ -1966,11 +1968,36 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,
 ) -> Result<Vec<FrameReport>> {
+    track_with_latency(lp, frames, 1)
+}
+
+/// [`track`] with a pipeline `latency_frames` long: the focus map estimated from frame `t` is
+/// shown from frame `t + latency_frames` on (1: the next frame, as [`track`]; a camera whose
+/// SLM pattern is written while the next frame is exposed has 2). Until then the frame is
+/// captured under an older map, and the loop measures its disparity from that map (the
+/// capture's realised focus), so the estimate stays right and only the focus shown lags.
+/// Each frame's `focus_rmse_d` is that of the map shown. To lead by the delay, set
+/// [`PdafParams::motion_prediction_gain`] to `latency_frames` (at most 2).
+///
+/// # Errors
+/// `latency_frames` of 0 ([`AfError::OutOfRange`]), and those of [`track`].
+pub fn track_with_latency<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
+    lp: &mut PdafLoop,
+    frames: I,
+    latency_frames: usize,
+) -> Result<Vec<FrameReport>> {
+    if latency_frames == 0 {
+        return Err(out_of_range(
+            "latency_frames",
+            "at least 1 frame (the estimate of a frame is shown at the next frame at the earliest)",
+            0,
+        ));
+    }
     let mut out: Vec<FrameReport> = Vec::new();
     // Every update a new frame: motion prediction applies, from this call's frames only, and
     // no edge probe.
     lp.set_tracking(true);
-    let frames_out = track_frames(lp, frames, &mut out);
+    let frames_out = track_frames(lp, frames, latency_frames, &mut out);
     lp.set_tracking(false);
     frames_out?;
     Ok(out)
@@ -1979,8 +2006,13 @@ pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
 fn track_frames<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,
+    latency_frames: usize,
     out: &mut Vec<FrameReport>,
 ) -> Result<()> {
+    // The maps requested but not shown yet, oldest first: the loop's map at the start stays on
+    // for the first `latency_frames - 1` frames.
+    let mut pending: std::collections::VecDeque<GreyImage> =
+        std::iter::repeat_n(lp.focus_d.clone(), latency_frames - 1).collect();
     for (i, (mut cam, truth)) in frames.into_iter().enumerate() {
         // The scene changed (first frame, or the last update was large): segment anew.
         if out
@@ -1989,12 +2021,38 @@ fn track_frames<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
         {
             lp.resegment_next();
         }
-        let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&lp.focus_d, t));
+        // The map this frame is shown: with a latency, one requested frames ago.
+        let shown = if latency_frames > 1 {
+            pending.push_back(lp.focus_d.clone());
+            pending.pop_front()
+        } else {
+            None
+        };
+        let shown_map = shown.as_ref().unwrap_or(&lp.focus_d);
+        let focus_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(shown_map, t));
         let focus_rmse_away_d = truth.as_ref().map(|t| {
             let mask = crate::metrics::away_from_depth_edges(t, 0.3, 16);
-            crate::metrics::rmse_masked(&lp.focus_d, t, Some(&mask))
+            crate::metrics::rmse_masked(shown_map, t, Some(&mask))
         });
-        let s = lp.step(&mut cam)?;
+        let s = match shown {
+            None => lp.step(&mut cam)?,
+            Some(map) => {
+                if cam.size() != map.size() {
+                    return Err(AfError::SizeMismatch {
+                        what: format!("camera of frame {i} vs PDAF focus map"),
+                        expected: format!("{:?}", map.size()),
+                        got: format!("{:?}", cam.size()),
+                    });
+                }
+                let mut cap = cam.capture(&map)?;
+                // Unless the camera realised another focus still, the disparity is measured
+                // from the map shown.
+                cap.realised_focus_d.get_or_insert(map);
+                let mut s = lp.update_owned(cap)?;
+                s.captures = cam.captures();
+                s
+            }
+        };
         let estimate_rmse_d = truth.as_ref().map(|t| crate::metrics::rmse(&s.depth_d, t));
         let over = !(s.rms_update_d <= lp.params.lag_tolerance_d);
         let lagging = over

@@ -660,3 +660,56 @@ fn an_owned_update_is_the_borrowed_update_without_the_copy() {
         assert_eq!(a.focus_d, b.focus_d, "capture {k}");
     }
 }
+
+/// Per frame of `track_with_latency` over frames 1..=n of `at` after 3 captures of frame 0:
+/// the focus shown and the estimate, RMSE against the frame's depth.
+fn latency_errors(
+    at: &dyn Fn(usize) -> Scene,
+    n: usize,
+    prediction: f64,
+    latency: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut lp = settled_loop(at(0), prediction);
+    let frames = (1..=n).map(|t| {
+        let s = at(t);
+        let truth = s.depth_d.clone();
+        (dual_camera(s, true), Some(truth))
+    });
+    let rep = pdaf::track_with_latency(&mut lp, frames, latency).unwrap();
+    rep.iter()
+        .map(|r| (r.focus_rmse_d.unwrap(), r.estimate_rmse_d.unwrap()))
+        .unzip()
+}
+
+#[test]
+fn a_pipeline_latency_delays_the_focus_and_a_prediction_of_that_length_leads_it() {
+    // The plane approaching at 0.2 D/frame. With the estimate of frame t shown at frame t + 2
+    // the focus is two steps behind (about 0.4 D) where `track` is one (0.2 D); the estimates
+    // themselves stay right (each is measured from the map the frame was shown), and a
+    // prediction gain of 2 leads the focus by the delay once the change has repeated (measured
+    // from frame 5 on: latency 1 0.20 D, latency 2 0.40 D, with the prediction 0.07 D, the
+    // estimates' noise doubled by the gain).
+    // Latency 1 is `track`, bit for bit.
+    let plane = approaching_plane;
+    let (one, _) = latency_errors(&plane, 6, 0.0, 1);
+    assert_eq!(one, track_errors(&plane, 6, 0.0));
+    let (two, est) = latency_errors(&plane, 6, 0.0, 2);
+    assert!(
+        two[2..].iter().all(|&e| e > 0.3),
+        "latency 2: {two:?} (1: {one:?})"
+    );
+    assert!(
+        est[2..].iter().all(|&e| e < 0.06),
+        "estimates under latency 2: {est:?}"
+    );
+    let (led, _) = latency_errors(&plane, 6, 2.0, 2);
+    assert!(
+        led[4..].iter().all(|&e| e < 0.1),
+        "latency 2, prediction 2: {led:?} (without {two:?})"
+    );
+    // No latency is refused, naming the field.
+    let mut lp = settled_loop(plane(0), 0.0);
+    let frames = std::iter::once((dual_camera(plane(1), true), None));
+    let e = pdaf::track_with_latency(&mut lp, frames, 0).unwrap_err();
+    assert!(e.to_string().contains("latency_frames"), "{e}");
+}

@@ -290,16 +290,22 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
     let sd = t.path().join("scene");
     write_scene(&sd, &s.texture, &s.depth_d);
     let sd = sd.to_str().unwrap();
-    let run = |gain: &str| -> Vec<f64> {
-        let out = t.path().join(format!("out{gain}"));
+    let run_late = |gain: &str, latency: &str| -> Vec<f64> {
+        let out = t.path().join(format!("out{gain}-{latency}"));
         let o = out.to_str().unwrap();
         let mut args = scene_args(sd, o, "48", "3");
         args.extend(["--frames", "5", "--approach-d-per-frame", "0.2"]);
-        args.extend(["--motion-prediction-gain", gain]);
+        args.extend([
+            "--motion-prediction-gain",
+            gain,
+            "--latency-frames",
+            latency,
+        ]);
         let stdout = run_ok(&args);
         assert!(stdout.contains("focus_rmse_D"), "{stdout}");
         let meta = check_outputs(&out, (192, 128));
         assert_eq!(meta["tracking"]["frames"], 5);
+        assert_eq!(meta["tracking"]["latency_frames"].to_string(), latency);
         let rows = meta["frames"].as_array().unwrap();
         assert_eq!(rows.len(), 5);
         rows.iter()
@@ -310,12 +316,18 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
             })
             .collect()
     };
+    let run = |gain: &str| run_late(gain, "1");
     let (lag, pred) = (run("0"), run("1"));
     assert!(lag[2..].iter().all(|&e| e > 0.15), "without: {lag:?}");
     assert!(
         pred[3..].iter().all(|&e| e < 0.08),
         "with: {pred:?} (without {lag:?})"
     );
+    // The estimate shown two frames later: two steps behind.
+    let late = run_late("0", "2");
+    for (a, b) in late[2..].iter().zip(&lag[2..]) {
+        assert!(*a > b + 0.1, "latency 2: {late:?} against 1: {lag:?}");
+    }
 
     // A gain out of range: an error naming the field, before any capture, nothing written.
     let bad = t.path().join("bad");
@@ -332,6 +344,21 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
         "3",
     ]);
     assert!(e.contains("motion_prediction_gain"), "{e}");
+    assert!(!bad.exists());
+    // No latency is refused before any capture.
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--scene",
+        sd,
+        "--out",
+        bad.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--latency-frames",
+        "0",
+    ]);
+    assert!(e.contains("--latency-frames"), "{e}");
     assert!(!bad.exists());
     // A negative seam step is refused before any capture, naming the field.
     let e = run_err(&[

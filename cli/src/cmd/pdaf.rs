@@ -22,6 +22,7 @@
 //! it for `N` frames, one capture each; `depth.json` gets `frames` (focus RMSE per frame
 //! against that frame's depth, also away from depth edges, the estimate's RMSE, the RMS
 //! update, the `lagging` flag) and a `tracking` summary. The depth maps stay the run's.
+//! `--latency-frames L` shows each frame's estimate `L` frames later (default 1).
 //! `--sequence DIR` is the same for a moving scene given as frames (any motion, each frame a
 //! scene folder; `svaf_autofocus::sequence`, format in `measurements/README.md`): the loop runs
 //! on the first frame and follows the others. The whole folder is checked before any capture.
@@ -136,6 +137,11 @@ pub struct PdafArgs {
     /// Frames: motion prediction gain in [0, 2] (0: off); see README, PDAF, dynamic scenes.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub motion_prediction_gain: f64,
+    /// Frames: the focus map estimated from a frame is shown this many frames later (1: the
+    /// next frame; 2: a pattern written while the next frame is exposed). A prediction gain
+    /// equal to it leads the focus by the delay (`svaf_autofocus::pdaf::track_with_latency`).
+    #[arg(long, default_value_t = 1)]
+    pub latency_frames: usize,
 }
 
 /// The SLM pattern generator for a camera of `size` over `range_d` (see the module docs).
@@ -214,6 +220,9 @@ pub fn run(a: PdafArgs) -> Result<()> {
     }
     if a.frames > 0 && a.scene.is_none() {
         bail!("--frames: expected --scene (a simulated scene to move), got a replay");
+    }
+    if a.latency_frames == 0 {
+        bail!("--latency-frames: expected at least 1 frame, got 0");
     }
     // Checked whole (every frame's files and size) before the first capture.
     let sequence = match &a.sequence {
@@ -305,7 +314,17 @@ pub fn run(a: PdafArgs) -> Result<()> {
             (None, None) => None,
         };
         if let Some((n, source)) = frames_of {
-            let rows = follow(n, &*source, &cal, config, gain, &params, &out, &mut cam)?;
+            let rows = follow(
+                n,
+                a.latency_frames,
+                &*source,
+                &cal,
+                config,
+                gain,
+                &params,
+                &out,
+                &mut cam,
+            )?;
             let errs: Vec<f64> = rows
                 .iter()
                 .filter_map(|r| r["focus_rmse_d"].as_f64())
@@ -316,6 +335,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
                 "shift_px_per_frame": a.shift_px_per_frame,
                 "approach_d_per_frame": a.approach_d_per_frame,
                 "motion_prediction_gain": a.motion_prediction_gain,
+                "latency_frames": a.latency_frames,
                 "mean_focus_rmse_d": errs.iter().sum::<f64>() / errs.len().max(1) as f64,
                 "lagging_frames": rows.iter().filter(|r| r["lagging"] == true).count(),
             });
@@ -400,11 +420,13 @@ pub fn run(a: PdafArgs) -> Result<()> {
 type FrameSource<'a> = dyn Fn(usize) -> Result<Scene> + 'a;
 
 /// `--frames` / `--sequence`: a loop started from the run's focus map captures frame 0 once
-/// (its regions), then [`pdaf::track`] follows frames `1..=n` of `frame` (detector noise
-/// seeded `seed + t`). One JSON row per frame.
+/// (its regions), then [`pdaf::track_with_latency`] follows frames `1..=n` of `frame`
+/// (detector noise seeded `seed + t`), each estimate shown `latency_frames` later. One JSON
+/// row per frame.
 #[allow(clippy::too_many_arguments)]
 fn follow(
     n: usize,
+    latency_frames: usize,
     frame: &FrameSource,
     cal: &Calibration,
     config: SimConfig,
@@ -443,7 +465,8 @@ fn follow(
             }
         }
     });
-    let reports = pdaf::track(&mut lp, cams).context("tracking the moving scene")?;
+    let reports = pdaf::track_with_latency(&mut lp, cams, latency_frames)
+        .context("tracking the moving scene")?;
     if let Some(e) = failed {
         return Err(e);
     }
