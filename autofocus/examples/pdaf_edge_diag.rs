@@ -3,7 +3,8 @@
 //! Prints, per capture, the mean estimate and confidence in 8-px column bins. `MATCH=1`: one
 //! more capture under the final map, and every region's box, focus span (lowest..highest
 //! pixel), needed correction, reading, confidence and match ratio; `SURF_CONST=1`: a constant
-//! focus per region instead of the planar surface; `CONTRAST=1`: every region's contrast (mean squared Laplacian,
+//! focus per region instead of the quadrant-sloped plane (`SURF_PLANAR=1`: the neighbours'
+//! plane); `CONTRAST=1`: every region's contrast (mean squared Laplacian,
 //! noiseless) when it alone moves to its true depth (or 1 D off, when already there), over
 //! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
 //! the edge probe after update `k`. `ESTIMATOR=brute-force`, `SEAM_STEP` (0: no focus seams),
@@ -57,6 +58,9 @@ fn main() {
     p.seam_min_share = env("SEAM_SHARE").unwrap_or(p.seam_min_share);
     if std::env::var("SURF_CONST").is_ok() {
         p.surface = svaf_autofocus::pdaf::FocalSurface::Constant;
+    }
+    if std::env::var("SURF_PLANAR").is_ok() {
+        p.surface = svaf_autofocus::pdaf::FocalSurface::Planar;
     }
     // Edge probe ([`PdafParams::edge_probe_after`]): `EDGE_PROBE=k`, `EDGE_GAIN`, `EDGE_STEP`.
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());

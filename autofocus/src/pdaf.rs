@@ -38,8 +38,9 @@
 //!    of the confident regions. (A region left far from its neighbours' focus sees the
 //!    focus-map step at its border, identical in both views, as a zero-disparity feature with
 //!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
-//! 4. Focal surface ([`FocalSurface`]): constant per region, or (default) a plane through the
-//!    region's new focus with the slope of its confident neighbours.
+//! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
+//!    focus with the slope of its confident neighbours, or (default) with the slope measured
+//!    on its own quadrants (one more estimate; the neighbours' slope while tracking).
 //! 5. Nothing measurable at all (no confident region, no confident whole image: the start is
 //!    too far from focus, or there is no texture): the next capture probes a uniform focus at
 //!    the centre of the range, then at the quarter points ([`Step::probed`], flagged beyond the
@@ -250,7 +251,7 @@ pub struct PdafParams {
     /// throughout left most of the near side unconfident (under 0.2) after the first capture.
     pub coarse_first: bool,
     /// Focal surface within a region: one focus, or a plane through the region's focus whose
-    /// slope comes from its neighbours (see [`FocalSurface`]).
+    /// slope comes from its neighbours or from its quadrants (see [`FocalSurface`]).
     pub surface: FocalSurface,
     /// Planar surface: neighbours farther than this from the fitted plane are left out (another
     /// surface, across a depth edge), dioptres.
@@ -323,13 +324,30 @@ pub struct PdafParams {
 /// than `surface_tolerance_d` dropped one at a time, slope 0 with fewer than two neighbours
 /// left or a degenerate geometry), clamped to the span of the values used: the region's mean
 /// focus is unchanged, so its next disparity still measures its mean defocus.
+///
+/// `Quadrants` measures each region's slope from its own data instead: the region is cut into
+/// four quadrants at its centroid, each quadrant's disparity is estimated alone (one more
+/// estimate over the image), and the plane is the least-squares fit through the quadrants'
+/// new focus (`F_q + d_q / g`, at their centroids; at least three confident quadrants, else the
+/// neighbours' plane), through the region's own new focus at its centroid, clamped to twice
+/// the quadrants' span (their centroids lie about half-way to the region's border). A
+/// neighbour's plane cannot tell a slope from a depth edge a region away; the quadrants see
+/// the region's own focus error: a region tilted towards a neighbour across an edge reads the
+/// tilt back as a disparity difference between its halves. While tracking (and on the coarse
+/// first segmentation) the extra estimate is skipped and the neighbours' plane is used, so
+/// the real-time step costs the same. Measured (`examples/pdaf_study.rs`, session 12): the
+/// tilted plane after 4 captures 0.035 / 0.037 / 0.036 -> 0.015 / 0.021 / 0.020 D from 2 / 0 /
+/// 4 D, the 18-case step-edge sweep's mean 0.330 -> 0.248 D (4 captures) and 0.288 -> 0.175 D
+/// (8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocalSurface {
     /// One focus per region.
     Constant,
-    /// A plane per region (the default).
-    #[default]
+    /// A plane per region, its slope from the neighbours' focus.
     Planar,
+    /// A plane per region, its slope measured on its quadrants (the default).
+    #[default]
+    Quadrants,
 }
 
 impl Default for PdafParams {
@@ -351,7 +369,7 @@ impl Default for PdafParams {
             lag_tolerance_d: 0.1,
             resegment: false,
             coarse_first: true,
-            surface: FocalSurface::Planar,
+            surface: FocalSurface::Quadrants,
             surface_tolerance_d: 0.1,
             coarse_fallback: true,
             edge_probe_after: 0,
@@ -740,11 +758,24 @@ impl PdafLoop {
         } else {
             self.regions.clone()
         };
+        // Quadrant estimates for the measured slope (`FocalSurface::Quadrants`), on kept regions.
+        let mut quadrants: Option<(Quadrants, Vec<RegionDisparity>)> = None;
         let (seg, geo, est, n_super, t1, t2) = if let Some((seg, n_super, geo)) = kept {
             let t1 = Instant::now();
             let est =
                 self.estimator
                     .estimate_with(left, right, &seg, self.seams().as_ref(), &dp)?;
+            if p.surface == FocalSurface::Quadrants && !self.tracking {
+                let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d);
+                let e = self.estimator.estimate_with(
+                    left,
+                    right,
+                    &q.seg,
+                    self.seams().as_ref(),
+                    &dp,
+                )?;
+                quadrants = Some((q, e));
+            }
             (seg, geo, est, n_super, t1, Instant::now())
         } else {
             let first = self.segmentations == 0;
@@ -844,7 +875,15 @@ impl PdafLoop {
                 .regions
                 .as_ref()
                 .is_some_and(|(kept, _, _)| Arc::ptr_eq(kept, &seg));
-        let mut out = self.apply(&seg, &geo, &est, fallback.as_ref(), &mut global, &cap.image)?;
+        let mut out = self.apply(
+            &seg,
+            &geo,
+            &est,
+            fallback.as_ref(),
+            &mut global,
+            &cap.image,
+            quadrants.as_ref(),
+        )?;
         let mut probed = false;
         if out.3 == 0.0 {
             // Nothing measurable: probe the next untried uniform focus (the centre of the
@@ -1141,6 +1180,7 @@ impl PdafLoop {
         fallback: Option<&Fallback>,
         global: &mut dyn FnMut() -> Result<Option<RegionDisparity>>,
         image: &GreyImage,
+        quadrants: Option<&(Quadrants, Vec<RegionDisparity>)>,
     ) -> Result<(Vec<f32>, Vec<u8>, f64, f64)> {
         let p = &self.params;
         let n = seg.n_labels;
@@ -1298,9 +1338,9 @@ impl PdafLoop {
             }
         }
         let (cx, cy) = (&geo.cx, &geo.cy);
-        let planes = match p.surface {
+        let mut planes = match p.surface {
             FocalSurface::Constant => vec![Plane::flat(); n],
-            FocalSurface::Planar => plane_fits(
+            FocalSurface::Planar | FocalSurface::Quadrants => plane_fits(
                 &geo.adj,
                 cx,
                 cy,
@@ -1310,6 +1350,29 @@ impl PdafLoop {
                 p.surface_tolerance_d,
             ),
         };
+        if let Some((q, qe)) = quadrants.filter(|(q, _)| q.focus.len() == 4 * n) {
+            for r in (0..n).filter(|&r| conf[r] >= p.confidence_threshold) {
+                // Each confident quadrant's new focus, relative to the region's centroid and
+                // new focus.
+                let pts: Vec<(f64, f64, f64)> = (4 * r..4 * r + 4)
+                    .filter(|&k| qe[k].confidence >= p.confidence_threshold)
+                    .filter_map(|k| {
+                        let g = self.gain.px_per_d_at_focus(q.focus[k]);
+                        (g > 0.0).then(|| {
+                            let d = (qe[k].disparity_px / g).clamp(-p.max_step_d, p.max_step_d);
+                            (q.cx[k] - cx[r], q.cy[k] - cy[r], q.focus[k] + d - newf[r])
+                        })
+                    })
+                    .collect();
+                if let Some(pl) = quadrant_plane(&pts) {
+                    planes[r] = Plane {
+                        lo: newf[r] + pl.lo,
+                        hi: newf[r] + pl.hi,
+                        ..pl
+                    };
+                }
+            }
+        }
         // Per region: the focus is the plane (clamped to its span and the range) where the
         // region moved, else it keeps its focus (a region nobody could fill); the RMS update
         // counts the confident and the globally moved regions. Each region's surface is
@@ -1408,6 +1471,103 @@ impl PdafLoop {
             nconf as f64 / seg.labels.len().max(1) as f64,
         ))
     }
+}
+
+/// The quadrants of a segmentation's regions ([`FocalSurface::Quadrants`]): region `r`'s
+/// pixels split at its centroid into labels `4 r + (x >= cx) + 2 (y >= cy)`, with each
+/// quadrant's centroid and mean focus (under the map the capture was taken with).
+struct Quadrants {
+    seg: Segmentation,
+    cx: Vec<f64>,
+    cy: Vec<f64>,
+    focus: Vec<f64>,
+}
+
+impl Quadrants {
+    /// `cx`, `cy`: the regions' centroids (pixels).
+    fn of(seg: &Segmentation, cx: &[f64], cy: &[f64], focus: &GreyImage) -> Self {
+        let (w, n) = (seg.width, seg.n_labels);
+        let mut labels = vec![0u32; seg.labels.len()];
+        // Per block of rows: sums of x, y, focus and the count per quadrant.
+        let sums = labels
+            .par_chunks_mut(w * ROW_BLOCK)
+            .zip(seg.labels.par_chunks(w * ROW_BLOCK))
+            .zip(focus.data.par_chunks(w * ROW_BLOCK))
+            .enumerate()
+            .map(|(b, ((out, labs), fd))| {
+                let mut acc = vec![[0.0f64; 4]; 4 * n];
+                for (i, ((o, &l), &f)) in out.iter_mut().zip(labs).zip(fd).enumerate() {
+                    let (x, y) = ((i % w) as f64, (b * ROW_BLOCK + i / w) as f64);
+                    let l = l as usize;
+                    let k = 4 * l + (x >= cx[l]) as usize + 2 * (y >= cy[l]) as usize;
+                    *o = k as u32;
+                    let a = &mut acc[k];
+                    a[0] += x;
+                    a[1] += y;
+                    a[2] += f as f64;
+                    a[3] += 1.0;
+                }
+                acc
+            })
+            .reduce(
+                || vec![[0.0f64; 4]; 4 * n],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(&b) {
+                        for i in 0..4 {
+                            x[i] += y[i];
+                        }
+                    }
+                    a
+                },
+            );
+        let mean = |i: usize| -> Vec<f64> { sums.iter().map(|a| a[i] / a[3].max(1.0)).collect() };
+        Self {
+            seg: Segmentation {
+                width: w,
+                height: seg.height,
+                labels,
+                n_labels: 4 * n,
+            },
+            cx: mean(0),
+            cy: mean(1),
+            focus: mean(2),
+        }
+    }
+}
+
+/// The plane through the origin (a region's centroid at its new focus) fitted by least squares
+/// to `(dx, dy, dv)` points (its quadrants' centroids and new focus relative to it): `None`
+/// with fewer than three points, a degenerate geometry or a slope above
+/// [`MAX_SLOPE_D_PER_PX`]. The span is twice the points' (relative to the origin).
+fn quadrant_plane(pts: &[(f64, f64, f64)]) -> Option<Plane> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for &(dx, dy, dv) in pts {
+        a11 += dx * dx;
+        a12 += dx * dy;
+        a22 += dy * dy;
+        b1 += dx * dv;
+        b2 += dy * dv;
+    }
+    let det = a11 * a22 - a12 * a12;
+    if !(det > 1e-3 * (a11 + a22).powi(2)) {
+        return None;
+    }
+    let (gx, gy) = ((a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det);
+    if gx.hypot(gy) > MAX_SLOPE_D_PER_PX {
+        return None;
+    }
+    let (lo, hi) = pts.iter().fold((0.0f64, 0.0f64), |(lo, hi), &(_, _, dv)| {
+        (lo.min(dv), hi.max(dv))
+    });
+    Some(Plane {
+        gx,
+        gy,
+        lo: 2.0 * lo,
+        hi: 2.0 * hi,
+    })
 }
 
 /// Coarse parent regions ([`PdafParams::coarse_fallback`]).
@@ -2286,6 +2446,63 @@ mod tests {
             assert_eq!(mn, v.iter().copied().fold(f32::MAX, f32::min));
             assert_eq!(mx, v.iter().copied().fold(f32::MIN, f32::max));
         }
+    }
+
+    #[test]
+    fn quadrants_match_a_per_pixel_loop_and_their_plane_is_exact_on_a_plane() {
+        // The parallel quadrant pass against one sequential loop (labels, centroids, mean
+        // focus) on SLIC labels over several row blocks, fixed seed.
+        let (w, h) = (150usize, 110usize);
+        let seg = slic_labels(w, h, 40, 3);
+        let (cx, cy, _) = pixel_centroids(&seg);
+        let focus = GreyImage::from_fn(w, h, |x, y| ((x * 7 + y * 13) % 29) as f32 * 0.1);
+        let q = Quadrants::of(&seg, &cx, &cy, &focus);
+        let n = seg.n_labels;
+        let mut acc = vec![[0.0f64; 4]; 4 * n];
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let l = l as usize;
+            let mut k = 4 * l;
+            if x >= cx[l] {
+                k += 1;
+            }
+            if y >= cy[l] {
+                k += 2;
+            }
+            assert_eq!(q.seg.labels[i] as usize, k, "pixel {i}");
+            for (a, v) in acc[k].iter_mut().zip([x, y, focus.data[i] as f64, 1.0]) {
+                *a += v;
+            }
+        }
+        assert_eq!(q.seg.n_labels, 4 * n);
+        for (k, a) in acc.iter().enumerate() {
+            let c = a[3].max(1.0);
+            for (got, want) in [
+                (q.cx[k], a[0] / c),
+                (q.cy[k], a[1] / c),
+                (q.focus[k], a[2] / c),
+            ] {
+                assert!(
+                    (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+                    "quadrant {k}"
+                );
+            }
+        }
+        // Points on a plane through the origin give back its slope, and the span is twice the
+        // points'; fewer than three points, or three on a line, give none.
+        let (gx, gy) = (0.004, -0.002);
+        let on = |dx: f64, dy: f64| (dx, dy, gx * dx + gy * dy);
+        let pts = [on(-9.0, -7.0), on(8.0, -6.5), on(-10.0, 7.5), on(9.5, 8.0)];
+        let pl = quadrant_plane(&pts).expect("a plane");
+        assert!((pl.gx - gx).abs() < 1e-12 && (pl.gy - gy).abs() < 1e-12);
+        let vs = pts.map(|p| p.2);
+        let (lo, hi) = (
+            vs.iter().copied().fold(0.0, f64::min),
+            vs.iter().copied().fold(0.0, f64::max),
+        );
+        assert!((pl.lo - 2.0 * lo).abs() < 1e-12 && (pl.hi - 2.0 * hi).abs() < 1e-12);
+        assert!(quadrant_plane(&pts[..2]).is_none());
+        assert!(quadrant_plane(&[on(1.0, 1.0), on(2.0, 2.0), on(-3.0, -3.0)]).is_none());
     }
 
     #[test]

@@ -287,7 +287,7 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
             gain(),
             &PdafParams {
                 surface: pdaf::FocalSurface::Constant,
-                ..p
+                ..p.clone()
             },
             None,
         )
@@ -295,7 +295,20 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
         let rmse_flat = metrics::rmse(&flat.depth_d, &truth);
         assert!(
             rmse_flat > 1.2 * rmse,
-            "constant {rmse_flat} vs planar {rmse}"
+            "constant {rmse_flat} vs quadrants {rmse}"
+        );
+        // The slope measured on each region's quadrants (the default) against the slope of
+        // its neighbours' focus (measured 0.021 / 0.020 against 0.037 / 0.036 D).
+        let mut cam = dual_camera(scenes::tilted_plane(256, 192, 1.0, 3.0, 4), true);
+        let p_nb = PdafParams {
+            surface: pdaf::FocalSurface::Planar,
+            ..p.clone()
+        };
+        let nb = pdaf::run(&mut cam, gain(), &p_nb, None).unwrap();
+        let rmse_nb = metrics::rmse(&nb.depth_d, &truth);
+        assert!(
+            rmse < 0.8 * rmse_nb,
+            "start {start}: quadrants {rmse} vs neighbours' plane {rmse_nb}"
         );
     }
 }
@@ -577,10 +590,15 @@ fn focus_seams_take_a_step_edge_nearer_its_depths() {
     // A 0.8 | 3.1 D step edge from 2 D, 4 captures. Without seams, far-half regions shown
     // far from their depth compare their blur with the sharp neighbour across the focus step
     // and read a confident near-zero disparity, so they stay (measured 0.561 D); with the
-    // seams cutting the cost's support they keep moving (0.283 D).
+    // seams cutting the cost's support they keep moving (0.175 D since session 12). The
+    // neighbours' plane as the focal surface, as when the seams were measured (with the
+    // default quadrant slopes: 0.418 against 0.657 D).
     let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
     let run = |seam_step_d: f64| {
-        let out = run_step_edge(2.0, |p| p.seam_step_d = seam_step_d);
+        let out = run_step_edge(2.0, |p| {
+            p.seam_step_d = seam_step_d;
+            p.surface = pdaf::FocalSurface::Planar;
+        });
         assert_eq!(out.captures, 4);
         metrics::rmse(&out.depth_d, &truth)
     };
