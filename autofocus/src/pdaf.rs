@@ -326,8 +326,9 @@ pub struct PdafParams {
 /// focus is unchanged, so its next disparity still measures its mean defocus.
 ///
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
-/// four quadrants at its centroid, each quadrant's disparity is estimated alone (one more
-/// estimate over the image), and the plane is the least-squares fit through the quadrants'
+/// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
+/// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
+/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants), and the plane is the least-squares fit through the quadrants'
 /// new focus (`F_q + d_q / g`, at their centroids; at least three confident quadrants, else the
 /// neighbours' plane), through the region's own new focus at its centroid, clamped to twice
 /// the quadrants' span (their centroids lie about half-way to the region's border). A
@@ -337,8 +338,9 @@ pub struct PdafParams {
 /// first segmentation) the extra estimate is skipped and the neighbours' plane is used, so
 /// the real-time step costs the same. Measured (`examples/pdaf_study.rs`, session 12): the
 /// tilted plane after 4 captures 0.035 / 0.037 / 0.036 -> 0.015 / 0.021 / 0.020 D from 2 / 0 /
-/// 4 D, the 18-case step-edge sweep's mean 0.330 -> 0.248 D (4 captures) and 0.288 -> 0.175 D
-/// (8).
+/// 4 D, the 18-case step-edge sweep's mean 0.330 -> 0.256 D (4 captures) and 0.288 -> 0.170 D
+/// (8), the 1.0 | 1.5 D step within 0.05 D from every start; worse: the 0.8 | 3.1 D step
+/// from 2 D, 0.175 -> 0.418 D.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocalSurface {
     /// One focus per region.
@@ -767,11 +769,16 @@ impl PdafLoop {
                     .estimate_with(left, right, &seg, self.seams().as_ref(), &dp)?;
             if p.surface == FocalSurface::Quadrants && !self.tracking {
                 let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d);
-                let e = self.estimator.estimate_with(
+                // Each quadrant's disparity lies near its region's: searched there alone.
+                let near: Vec<f64> = (0..q.seg.n_labels)
+                    .map(|k| est[k / 4].disparity_px)
+                    .collect();
+                let e = self.estimator.estimate_near(
                     left,
                     right,
                     &q.seg,
                     self.seams().as_ref(),
+                    &near,
                     &dp,
                 )?;
                 quadrants = Some((q, e));

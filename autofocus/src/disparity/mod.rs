@@ -182,6 +182,25 @@ pub(crate) fn drop_thin_support(cnt: &mut [u32], img: &[u32], min_share: f64) {
     }
 }
 
+/// `near_px` must hold one value per region, finite.
+pub(crate) fn check_near(regions: &Segmentation, near_px: &[f64]) -> Result<()> {
+    if near_px.len() != regions.n_labels {
+        return Err(crate::AfError::SizeMismatch {
+            what: "disparity hints (near_px) vs regions".into(),
+            expected: format!("{} values", regions.n_labels),
+            got: format!("{} values", near_px.len()),
+        });
+    }
+    if let Some(d) = near_px.iter().find(|d| !d.is_finite()) {
+        return Err(crate::error::out_of_range(
+            "near_px",
+            "finite disparities",
+            d,
+        ));
+    }
+    Ok(())
+}
+
 /// A disparity estimator: per-region horizontal disparity and confidence.
 pub trait DisparityEstimator: Send + Sync {
     /// Short name (`brute-force`, `pyramid`).
@@ -202,6 +221,25 @@ pub trait DisparityEstimator: Send + Sync {
         seams: Option<&FocusSeams>,
         p: &DisparityParams,
     ) -> Result<Vec<RegionDisparity>>;
+
+    /// [`DisparityEstimator::estimate_with`] when each region's disparity is known to lie near
+    /// `near_px[r]` (px; a coarser region's estimate): a fast estimator may search only around
+    /// it (a local minimum near it, not the global one). The default is the full estimate.
+    ///
+    /// Errors: those of [`DisparityEstimator::estimate_with`], and
+    /// [`crate::AfError::SizeMismatch`] when `near_px` is not one value per region.
+    fn estimate_near(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        seams: Option<&FocusSeams>,
+        near_px: &[f64],
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>> {
+        check_near(regions, near_px)?;
+        self.estimate_with(left, right, regions, seams, p)
+    }
 
     /// [`DisparityEstimator::estimate_with`] without seams (every partner inside the image).
     fn estimate(
@@ -478,6 +516,54 @@ mod tests {
             );
             assert!(a.confidence > 0.9 && (a.confidence - b.confidence).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn a_search_near_a_hint_agrees_with_the_exhaustive_one() {
+        // `estimate_near` from hints up to 2.4 px off the true shift (the pyramid searches
+        // level 0 around them alone) against the exhaustive search, which ignores the hints;
+        // also through focus seams. Hints of the wrong count are refused.
+        let (w, h) = (160, 96);
+        let tex = scenes::texture(w, h, 3);
+        let seg = grid(w, h, 40, 48);
+        let shifts: Vec<i64> = (0..seg.n_labels as i64)
+            .map(|i| (i * 7 % 23) - 11)
+            .collect();
+        let (l, r) = shifted_pair(&tex, &seg, &shifts);
+        let p = DisparityParams {
+            max_disparity_px: 16,
+            noise_sigma: Some(0.0),
+            ..Default::default()
+        };
+        let near: Vec<f64> = shifts
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| s as f64 + [-2.4, 1.3, 0.0, 2.2][i % 4])
+            .collect();
+        let focus = banded_focus(w, h, &[70, 110], &[1.0, 1.6, 2.2]);
+        let seams = FocusSeams {
+            focus_d: &focus,
+            step_d: 0.15,
+            min_share: 0.25,
+        };
+        for sm in [None, Some(&seams)] {
+            let bf = BruteForce
+                .estimate_near(&l, &r, &seg, sm, &near, &p)
+                .unwrap();
+            let py = Pyramid.estimate_near(&l, &r, &seg, sm, &near, &p).unwrap();
+            for (i, (a, b)) in bf.iter().zip(&py).enumerate() {
+                assert!(
+                    (a.disparity_px - b.disparity_px).abs() < 1e-6
+                        && (a.confidence - b.confidence).abs() < 1e-6,
+                    "seams {}: region {i}: brute force {a:?} vs near {b:?}",
+                    sm.is_some()
+                );
+            }
+        }
+        let e = Pyramid
+            .estimate_near(&l, &r, &seg, None, &near[1..], &p)
+            .unwrap_err();
+        assert!(e.to_string().contains("near_px"), "{e}");
     }
 
     #[test]

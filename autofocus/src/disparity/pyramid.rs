@@ -37,7 +37,8 @@
 //! confidence, as for any block matcher); a textureless region gets the prior's 0 and a low
 //! confidence.
 
-use super::{check_inputs, check_seams, drop_thin_support, finish, noise_sigma, prior, RowSeams};
+use super::{check_inputs, check_near, check_seams, drop_thin_support, finish, noise_sigma};
+use super::{prior, RowSeams};
 use super::{DisparityEstimator, DisparityParams, FocusSeams, RegionDisparity};
 use crate::error::Result;
 use crate::image::GreyImage;
@@ -953,46 +954,112 @@ impl DisparityEstimator for Pyramid {
                     };
                 }
             } else {
-                let fin: Vec<i64> = (0..nr)
-                    .map(|r| best[r].map_or(0, |kb| centres[r] - hw + kb))
-                    .collect();
-                let (ss, sc) = offset_costs(lv, nr, &fin, &super::SPAN_OFFSETS, lim, &all);
-                let no = super::SPAN_OFFSETS.len();
-                result = (0..nr)
-                    .map(|r| match best[r] {
-                        None => finish(0, [None; 3], |_| None, sigma, m, n_k[r], p),
-                        Some(kb) => {
-                            let raw = |d: i64| -> Option<f64> {
-                                let k = d - (centres[r] - hw);
-                                if (0..nk as i64).contains(&k) {
-                                    let i = r * nk + k as usize;
-                                    return (cnt[i] > 0).then(|| sum[i] / cnt[i] as f64);
-                                }
-                                let o =
-                                    super::SPAN_OFFSETS.iter().position(|&o| o == d - fin[r])?;
-                                let i = r * no + o;
-                                (sc[i] > 0).then(|| ss[i] / sc[i] as f64)
-                            };
-                            finish(
-                                fin[r],
-                                [
-                                    costs.at(r, centres[r], kb - 1, n_k[r]),
-                                    costs.at(r, centres[r], kb, n_k[r]),
-                                    costs.at(r, centres[r], kb + 1, n_k[r]),
-                                ],
-                                raw,
-                                sigma,
-                                m,
-                                n_k[r],
-                                p,
-                            )
-                        }
-                    })
-                    .collect();
+                result = finish_level0(&sp, &centres, &best, &sum, &cnt, p);
             }
         }
         Ok(result)
     }
+
+    fn estimate_near(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        seams: Option<&FocusSeams>,
+        near_px: &[f64],
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>> {
+        check_inputs(left, right, regions, p)?;
+        check_seams(left, seams)?;
+        check_near(regions, near_px)?;
+        let (w, h) = left.size();
+        let m = p.max_disparity_px as i64;
+        let nr = regions.n_labels;
+        let row_seams = seams
+            .map(|s| (RowSeams::of(s.focus_d, s.step_d), s.min_share))
+            .filter(|(r, _)| !r.is_empty());
+        let mut lv = Level::new(
+            w,
+            h,
+            Cow::Borrowed(&left.data[..]),
+            Cow::Borrowed(&right.data[..]),
+            &regions.labels,
+            nr,
+            row_seams.as_ref().map(|(r, _)| (r, h, 1)),
+        );
+        if let Some((_, share)) = row_seams {
+            lv.min_share = share;
+        }
+        let n_k = lv.n_px.clone();
+        let sp = SearchLevel {
+            lv: &lv,
+            nr,
+            hw: 3,
+            lim: m,
+            sigma: noise_sigma(left, p),
+            n_k: &n_k,
+            prior: p.prior,
+        };
+        let centres: Vec<i64> = near_px
+            .iter()
+            .map(|&d| (d.round() as i64).clamp(-m, m))
+            .collect();
+        let (centres, best, sum, cnt) = sp.search(centres, &vec![true; nr], None);
+        Ok(finish_level0(&sp, &centres, &best, &sum, &cnt, p))
+    }
+}
+
+/// Level 0's result per region (`finish` in the parent module): the parabola through the
+/// penalised costs around the window minimum `best` of the search `sp`, and the confidence
+/// from the raw costs there and at the spans [`super::SPAN_OFFSETS`] around it (one more cost
+/// pass). A region without a minimum gets the prior's 0 and no confidence.
+fn finish_level0(
+    sp: &SearchLevel,
+    centres: &[i64],
+    best: &[Option<i64>],
+    sum: &[f64],
+    cnt: &[u32],
+    p: &DisparityParams,
+) -> Vec<RegionDisparity> {
+    let (nr, hw, lim, sigma, n_k) = (sp.nr, sp.hw, sp.lim, sp.sigma, sp.n_k);
+    let nk = (2 * hw + 1) as usize;
+    let costs = sp.costs(sum, cnt);
+    let fin: Vec<i64> = (0..nr)
+        .map(|r| best[r].map_or(0, |kb| centres[r] - hw + kb))
+        .collect();
+    let all = vec![true; nr];
+    let (ss, sc) = offset_costs(sp.lv, nr, &fin, &super::SPAN_OFFSETS, lim, &all);
+    let no = super::SPAN_OFFSETS.len();
+    (0..nr)
+        .map(|r| match best[r] {
+            None => finish(0, [None; 3], |_| None, sigma, lim, n_k[r], p),
+            Some(kb) => {
+                let raw = |d: i64| -> Option<f64> {
+                    let k = d - (centres[r] - hw);
+                    if (0..nk as i64).contains(&k) {
+                        let i = r * nk + k as usize;
+                        return (cnt[i] > 0).then(|| sum[i] / cnt[i] as f64);
+                    }
+                    let o = super::SPAN_OFFSETS.iter().position(|&o| o == d - fin[r])?;
+                    let i = r * no + o;
+                    (sc[i] > 0).then(|| ss[i] / sc[i] as f64)
+                };
+                finish(
+                    fin[r],
+                    [
+                        costs.at(r, centres[r], kb - 1, n_k[r]),
+                        costs.at(r, centres[r], kb, n_k[r]),
+                        costs.at(r, centres[r], kb + 1, n_k[r]),
+                    ],
+                    raw,
+                    sigma,
+                    lim,
+                    n_k[r],
+                    p,
+                )
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

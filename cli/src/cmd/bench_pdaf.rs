@@ -14,8 +14,12 @@
 //! * `pdaf update (first frame)`: a fresh loop each run (construction not timed), so the step
 //!   segments and merges; with each stage's median ms and share ([`StageTimes`]) and the 33 ms
 //!   real-time target (the prototype's 30 frames/s camera);
-//! * `pdaf update (tracking)`: the same loop again and again, regions kept from its first
-//!   frame (what each frame costs while following a scene);
+//! * `pdaf update (static scene, quadrant slopes)`: one loop again and again with its regions
+//!   kept, not tracking, so each update also estimates the regions' quadrants for their slopes
+//!   ([`svaf_autofocus::pdaf::FocalSurface::Quadrants`]; the cost of a static scene's capture);
+//! * `pdaf update (tracking)`: that loop in tracking mode ([`PdafLoop::set_tracking`], as
+//!   [`svaf_autofocus::pdaf::track`] runs it: the neighbours' slopes, no extra estimate), what
+//!   each frame costs while following a scene;
 //! * `pdaf update (tracking, motion prediction on)`: the tracking row with
 //!   `motion_prediction_gain = 1` in tracking mode ([`PdafLoop::set_tracking`]), and its ratio
 //!   to the tracking row;
@@ -213,9 +217,22 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         extra,
     ));
 
-    // Tracking: one loop, regions kept.
+    // A static scene: one loop again and again, regions kept from its second frame, not
+    // tracking: each update also estimates the regions' quadrants (`FocalSurface::Quadrants`).
     let mut lp = new_loop()?;
     lp.update(&cap)?;
+    let (stat, _) = timed(runs, || time_first(&mut lp, &cap))?;
+    let (text, extra) = describe(&stat, &size);
+    rows.push((
+        "pdaf update (static scene, quadrant slopes)".into(),
+        text,
+        stat.wall_ms,
+        extra,
+    ));
+
+    // Tracking: the same loop in tracking mode (`PdafLoop::set_tracking`, as `pdaf::track`
+    // runs it): regions kept, the neighbours' slopes, no extra estimate.
+    lp.set_tracking(true);
     let (track, _) = timed(runs, || time_first(&mut lp, &cap))?;
     let (text, extra) = describe(&track, &size);
     rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
