@@ -328,10 +328,11 @@ pub struct PdafParams {
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
 /// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
-/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants), and the plane is the least-squares fit through the quadrants'
-/// new focus (`F_q + d_q / g`, at their centroids; at least three confident quadrants, else the
-/// neighbours' plane), through the region's own new focus at its centroid, clamped to twice
-/// the quadrants' span (their centroids lie about half-way to the region's border). A
+/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants), and the plane is the
+/// least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their centroids; at
+/// least three confident quadrants, else the neighbours' plane), through the region's own new
+/// focus at its centroid, clamped to twice the quadrants' span (their centroids lie about
+/// half-way to the region's border). A
 /// neighbour's plane cannot tell a slope from a depth edge a region away; the quadrants see
 /// the region's own focus error: a region tilted towards a neighbour across an edge reads the
 /// tilt back as a disparity difference between its halves. While tracking (and on the coarse

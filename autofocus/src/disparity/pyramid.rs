@@ -19,6 +19,10 @@
 //!   of the level-0 pixel-shifts on the benchmark's tracking frame; in `pdaf_study` every
 //!   final or mean RMSE moved by at most 0.01 D but the step edge's from 2 D, 0.283 -> 0.175 D
 //!   after 4 captures).
+//! * [`DisparityEstimator::estimate_near`] runs level 0 alone, its window walk started at
+//!   each region's hint (no coarse levels, no second hypothesis): the quadrants of
+//!   [`crate::pdaf::FocalSurface::Quadrants`], whose disparity is near their region's.
+//!   Tested against the exhaustive search from hints up to 2.4 px off.
 //! * Level 0 ends with the shared parabola and confidence (`finish` in the parent module),
 //!   so on the same data the two estimators agree to rounding when the coarse levels find the
 //!   global basin (tested).

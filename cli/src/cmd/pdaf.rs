@@ -64,7 +64,10 @@ pub struct PdafArgs {
     /// name order; `svaf_autofocus::sequence`). The loop runs on the first frame, then follows
     /// the others one capture each, as `--frames` does (the per-frame focus error is printed
     /// and written to `depth.json`).
-    #[arg(long, conflicts_with_all = ["replay", "frames", "shift_px_per_frame", "approach_d_per_frame"])]
+    #[arg(
+        long,
+        conflicts_with_all = ["replay", "frames", "shift_px_per_frame", "approach_d_per_frame"]
+    )]
     pub sequence: Option<PathBuf>,
     /// Dual-pixel replay folder (manifest.json of schema "svaf-replay-dual-pixel" + views).
     #[arg(long)]
