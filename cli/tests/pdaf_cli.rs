@@ -197,6 +197,7 @@ fn pdaf_on_a_simulated_scene_reports_the_error_against_its_depth() {
     let meta = check_outputs(&out, (w, h));
     assert_eq!(meta["source"]["seed"], 3);
     assert_eq!(meta["start_focus_d"], 2.0);
+    assert_eq!(meta["surface"], "quadrants");
     assert!(meta["captures"].as_u64().unwrap() <= 2);
     // The estimate is closer to the truth than the start (uniform 2 D), measured the same way.
     let start_rmse = (s
@@ -209,6 +210,17 @@ fn pdaf_on_a_simulated_scene_reports_the_error_against_its_depth() {
         .sqrt();
     let rmse = meta["accuracy"]["depth_rmse_d"].as_f64().unwrap();
     assert!(rmse < start_rmse, "{rmse} vs start {start_rmse}");
+    // The surface is chosen on the command line and recorded; a constant focus per region
+    // leaves the slant inside each region (the library's planar-versus-constant test).
+    let out_c = t.path().join("out_c");
+    let mut args_c = args.clone();
+    args_c[5] = out_c.to_str().unwrap();
+    args_c.extend(["--surface", "constant"]);
+    run_ok(&args_c);
+    let meta_c = check_outputs(&out_c, (w, h));
+    assert_eq!(meta_c["surface"], "constant");
+    let rmse_c = meta_c["accuracy"]["depth_rmse_d"].as_f64().unwrap();
+    assert!(rmse_c > rmse, "constant {rmse_c} vs quadrants {rmse}");
     // A start focus outside the working range is refused before any output.
     let out2 = t.path().join("out2");
     let mut bad = args.to_vec();

@@ -40,7 +40,9 @@ use nalgebra::Matrix3;
 use std::path::PathBuf;
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
-use svaf_autofocus::pdaf::{self, flags, DisparityGain, PdafOutput, PdafParams, Status, Step};
+use svaf_autofocus::pdaf::{
+    self, flags, DisparityGain, FocalSurface, PdafOutput, PdafParams, Status, Step,
+};
 use svaf_autofocus::replay_dual_pixel::DualPixelReplay;
 use svaf_autofocus::sequence::SceneSequence;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig};
@@ -87,6 +89,12 @@ pub struct PdafArgs {
     /// SLIC superpixels of the first capture (default: the loop's).
     #[arg(long)]
     pub segments: Option<usize>,
+    /// Focal surface inside a region: `quadrants` (a plane whose slope is measured on the
+    /// region's quadrants; one more estimate per capture, skipped while tracking), `planar`
+    /// (the slope of the neighbours' focus) or `constant` (one focus per region). See README,
+    /// PDAF, session 12.
+    #[arg(long, default_value = "quadrants", value_parser = ["quadrants", "planar", "constant"])]
+    pub surface: String,
     /// Make the capture after this many updates a contrast probe of the regions at depth
     /// edges (0: never, the default). Sharper depth edges for one capture that is not itself
     /// all in focus; see README, PDAF, edge probe.
@@ -217,6 +225,11 @@ pub fn run(a: PdafArgs) -> Result<()> {
         params.tolerance_d = t;
     }
     params.edge_probe_after = a.edge_probe_after;
+    params.surface = match a.surface.as_str() {
+        "planar" => FocalSurface::Planar,
+        "constant" => FocalSurface::Constant,
+        _ => FocalSurface::Quadrants,
+    };
     // Validated with the other parameters when the loop is made, before any capture.
     if let Some(v) = a.seam_step_d {
         params.seam_step_d = v;
@@ -257,6 +270,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "estimator": params.estimator,
         "segments": params.regions.n_segments,
         "edge_probe_after": params.edge_probe_after,
+        "surface": a.surface,
         "seam_step_d": params.seam_step_d,
         "max_captures": params.max_captures,
         "tolerance_d": params.tolerance_d,
