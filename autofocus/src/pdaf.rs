@@ -1543,14 +1543,10 @@ impl Quadrants {
     }
 }
 
-/// The plane through the origin (a region's centroid at its new focus) fitted by least squares
-/// to `(dx, dy, dv)` points (its quadrants' centroids and new focus relative to it): `None`
-/// with fewer than three points, a degenerate geometry or a slope above
-/// [`MAX_SLOPE_D_PER_PX`]. The span is twice the points' (relative to the origin).
-fn quadrant_plane(pts: &[(f64, f64, f64)]) -> Option<Plane> {
-    if pts.len() < 3 {
-        return None;
-    }
+/// Least-squares slope `(gx, gy)` of `dv = gx dx + gy dy` (a plane through the origin) over
+/// `(dx, dy, dv)` points; `None` for a degenerate geometry (points on a line through the
+/// origin, or too few).
+fn slope_through_origin(pts: &[(f64, f64, f64)]) -> Option<(f64, f64)> {
     let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for &(dx, dy, dv) in pts {
         a11 += dx * dx;
@@ -1563,7 +1559,18 @@ fn quadrant_plane(pts: &[(f64, f64, f64)]) -> Option<Plane> {
     if !(det > 1e-3 * (a11 + a22).powi(2)) {
         return None;
     }
-    let (gx, gy) = ((a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det);
+    Some(((a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det))
+}
+
+/// The plane through the origin (a region's centroid at its new focus) fitted by least squares
+/// to `(dx, dy, dv)` points (its quadrants' centroids and new focus relative to it): `None`
+/// with fewer than three points, a degenerate geometry or a slope above
+/// [`MAX_SLOPE_D_PER_PX`]. The span is twice the points' (relative to the origin).
+fn quadrant_plane(pts: &[(f64, f64, f64)]) -> Option<Plane> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let (gx, gy) = slope_through_origin(pts)?;
     if gx.hypot(gy) > MAX_SLOPE_D_PER_PX {
         return None;
     }
@@ -1920,20 +1927,9 @@ fn plane_fits(
                 if nb.len() < 2 {
                     return Plane::flat();
                 }
-                let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
-                for &(dx, dy, dv) in &nb {
-                    a11 += dx * dx;
-                    a12 += dx * dy;
-                    a22 += dy * dy;
-                    b1 += dx * dv;
-                    b2 += dy * dv;
-                }
-                let det = a11 * a22 - a12 * a12;
-                if !(det > 1e-3 * (a11 + a22).powi(2)) {
+                let Some((gx, gy)) = slope_through_origin(&nb) else {
                     return Plane::flat();
-                }
-                let gx = (a22 * b1 - a12 * b2) / det;
-                let gy = (a11 * b2 - a12 * b1) / det;
+                };
                 let (worst, err) = nb
                     .iter()
                     .enumerate()

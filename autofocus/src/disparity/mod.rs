@@ -486,8 +486,15 @@ mod tests {
         }
     }
 
-    #[test]
-    fn brute_force_and_pyramid_agree_on_integer_shifts() {
+    /// 160x96 texture in 40x48 blocks shifted by `(i * 7 % 23) - 11` px, noiseless, +-16 px:
+    /// views, regions, shifts, settings.
+    fn integer_shift_case() -> (
+        GreyImage,
+        GreyImage,
+        Segmentation,
+        Vec<i64>,
+        DisparityParams,
+    ) {
         let (w, h) = (160, 96);
         let tex = scenes::texture(w, h, 3);
         let seg = grid(w, h, 40, 48);
@@ -500,6 +507,12 @@ mod tests {
             noise_sigma: Some(0.0),
             ..Default::default()
         };
+        (l, r, seg, shifts, p)
+    }
+
+    #[test]
+    fn brute_force_and_pyramid_agree_on_integer_shifts() {
+        let (l, r, seg, shifts, p) = integer_shift_case();
         let bf = BruteForce.estimate(&l, &r, &seg, &p).unwrap();
         let py = Pyramid.estimate(&l, &r, &seg, &p).unwrap();
         for (i, (&s, (a, b))) in shifts.iter().zip(bf.iter().zip(&py)).enumerate() {
@@ -523,23 +536,13 @@ mod tests {
         // `estimate_near` from hints up to 2.4 px off the true shift (the pyramid searches
         // level 0 around them alone) against the exhaustive search, which ignores the hints;
         // also through focus seams. Hints of the wrong count are refused.
-        let (w, h) = (160, 96);
-        let tex = scenes::texture(w, h, 3);
-        let seg = grid(w, h, 40, 48);
-        let shifts: Vec<i64> = (0..seg.n_labels as i64)
-            .map(|i| (i * 7 % 23) - 11)
-            .collect();
-        let (l, r) = shifted_pair(&tex, &seg, &shifts);
-        let p = DisparityParams {
-            max_disparity_px: 16,
-            noise_sigma: Some(0.0),
-            ..Default::default()
-        };
+        let (l, r, seg, shifts, p) = integer_shift_case();
         let near: Vec<f64> = shifts
             .iter()
             .enumerate()
             .map(|(i, &s)| s as f64 + [-2.4, 1.3, 0.0, 2.2][i % 4])
             .collect();
+        let (w, h) = l.size();
         let focus = banded_focus(w, h, &[70, 110], &[1.0, 1.6, 2.2]);
         let seams = FocusSeams {
             focus_d: &focus,

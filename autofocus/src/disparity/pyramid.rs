@@ -76,10 +76,11 @@ struct Level<'a> {
 }
 
 impl<'a> Level<'a> {
-    /// `seams`: the full-resolution seams, its height and this level's block size `b`, when
-    /// seams cut the support. A level pixel lies in the full-resolution span that holds its
-    /// block's centre sample (the one its label comes from), so a level seam sits at the
-    /// first level pixel whose centre is at or past a full-resolution seam of the centre row.
+    /// `seams`: the full-resolution seams with their support floor ([`Level::min_share`]), the
+    /// full-resolution height and this level's block size `b`, when seams cut the support. A
+    /// level pixel lies in the full-resolution span that holds its block's centre sample (the
+    /// one its label comes from), so a level seam sits at the first level pixel whose centre
+    /// is at or past a full-resolution seam of the centre row.
     fn new(
         w: usize,
         h: usize,
@@ -87,7 +88,7 @@ impl<'a> Level<'a> {
         r: Cow<'a, [f32]>,
         labels: &[u32],
         nr: usize,
-        seams: Option<(&RowSeams, usize, usize)>,
+        seams: Option<(&RowSeams, f64, usize, usize)>,
     ) -> Self {
         // Rows in parallel blocks, concatenated in row order (the same runs as one pass).
         let block_rows = 64usize;
@@ -111,7 +112,7 @@ impl<'a> Level<'a> {
                 for (i, labs) in blk.chunks(w.max(1)).enumerate() {
                     starts.push(runs.len());
                     let y = bi * block_rows + i;
-                    if let Some((all, h0, b)) = seams {
+                    if let Some((all, _, h0, b)) = seams {
                         cuts.clear();
                         let ys = (y * b + b / 2).min(h0 - 1);
                         for &c in all.row(ys) {
@@ -166,7 +167,7 @@ impl<'a> Level<'a> {
             bounds,
             row_start,
             n_px,
-            min_share: 0.0,
+            min_share: seams.map_or(0.0, |s| s.1),
         }
     }
 }
@@ -838,11 +839,8 @@ impl DisparityEstimator for Pyramid {
         {
             kmax += 1;
         }
-        // Seams only where the focus map has any (else the plain estimate, bit for bit).
-        let row_seams = seams
-            .map(|s| (RowSeams::of(s.focus_d, s.step_d), s.min_share))
-            .filter(|(r, _)| !r.is_empty());
-        let at = |b: usize| row_seams.as_ref().map(|(r, _)| (r, h, b));
+        let row_seams = row_seams_of(seams);
+        let at = |b: usize| row_seams.as_ref().map(|(r, share)| (r, *share, h, b));
         // Level k's labels: the full-resolution label at each block's centre.
         let mut levels = vec![Level::new(
             w,
@@ -864,11 +862,6 @@ impl DisparityEstimator for Pyramid {
             );
             let lv = Level::new(w2, h2, Cow::Owned(l2), Cow::Owned(r2), &labels, nr, at(b));
             levels.push(lv);
-        }
-        if let Some((_, share)) = row_seams {
-            for lv in &mut levels {
-                lv.min_share = share;
-            }
         }
         let mut d_sub = vec![0.0f64; nr];
         let all = vec![true; nr];
@@ -979,21 +972,16 @@ impl DisparityEstimator for Pyramid {
         let (w, h) = left.size();
         let m = p.max_disparity_px as i64;
         let nr = regions.n_labels;
-        let row_seams = seams
-            .map(|s| (RowSeams::of(s.focus_d, s.step_d), s.min_share))
-            .filter(|(r, _)| !r.is_empty());
-        let mut lv = Level::new(
+        let row_seams = row_seams_of(seams);
+        let lv = Level::new(
             w,
             h,
             Cow::Borrowed(&left.data[..]),
             Cow::Borrowed(&right.data[..]),
             &regions.labels,
             nr,
-            row_seams.as_ref().map(|(r, _)| (r, h, 1)),
+            row_seams.as_ref().map(|(r, share)| (r, *share, h, 1)),
         );
-        if let Some((_, share)) = row_seams {
-            lv.min_share = share;
-        }
         let n_k = lv.n_px.clone();
         let sp = SearchLevel {
             lv: &lv,
@@ -1011,6 +999,14 @@ impl DisparityEstimator for Pyramid {
         let (centres, best, sum, cnt) = sp.search(centres, &vec![true; nr], None);
         Ok(finish_level0(&sp, &centres, &best, &sum, &cnt, p))
     }
+}
+
+/// The seams of `seams`' focus map and its support floor, only where the map has any (else
+/// the plain estimate, bit for bit).
+fn row_seams_of(seams: Option<&FocusSeams>) -> Option<(RowSeams, f64)> {
+    seams
+        .map(|s| (RowSeams::of(s.focus_d, s.step_d), s.min_share))
+        .filter(|(r, _)| !r.is_empty())
 }
 
 /// Level 0's result per region (`finish` in the parent module): the parabola through the
@@ -1091,16 +1087,15 @@ mod tests {
             .collect();
         let row_seams = RowSeams::of(&GreyImage::from_vec(w, h, focus).unwrap(), 0.15);
         for seamed in [false, true] {
-            let mut lv = Level::new(
+            let lv = Level::new(
                 w,
                 h,
                 Cow::Borrowed(&l.data[..]),
                 Cow::Borrowed(&r.data[..]),
                 &seg.labels,
                 seg.n_labels,
-                seamed.then_some((&row_seams, h, 1)),
+                seamed.then_some((&row_seams, 0.25, h, 1)),
             );
-            lv.min_share = if seamed { 0.25 } else { 0.0 };
             let nr = seg.n_labels;
             let n_k = lv.n_px.clone();
             let sp = SearchLevel {
