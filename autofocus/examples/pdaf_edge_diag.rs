@@ -9,6 +9,7 @@
 //! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
 //! the edge probe after update `k`. `ESTIMATOR=brute-force`, `SEAM_STEP` (0: no focus seams),
 //! `SEAM_SHARE`: the estimator and the focus-seam settings ([`PdafParams::seam_step_d`]).
+//! `RESEG_AT=k,..`: segment capture `k` (from 1) anew ([`PdafLoop::resegment_next`]).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::NoiseModel;
@@ -80,7 +81,18 @@ fn main() {
         p.clone(),
     )
     .unwrap();
-    let history: Vec<_> = (0..caps).map(|_| lp.step(&mut cam).unwrap()).collect();
+    // `RESEG_AT=k,..`: segment capture k (1-based) anew.
+    let reseg: Vec<usize> = std::env::var("RESEG_AT")
+        .map(|v| v.split(',').filter_map(|k| k.parse().ok()).collect())
+        .unwrap_or_default();
+    let history: Vec<_> = (0..caps)
+        .map(|c| {
+            if reseg.contains(&(c + 1)) {
+                lp.resegment_next();
+            }
+            lp.step(&mut cam).unwrap()
+        })
+        .collect();
     let (w, h) = truth.size();
     if let Some(seg) = lp.last_regions() {
         // Regions along the middle row: label, x extent, and the share of its pixels left of

@@ -2,9 +2,11 @@
 //!
 //! `cargo run --release -p svaf-autofocus --example pdaf_profile [-- robot_dir [repeats]]`.
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
-//! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the disparity estimate on the loop's regions, the
-//! whole-image estimate, a first-frame [`PdafLoop::update`] (a fresh loop), one segmenting anew
-//! (a moving scene, [`PdafLoop::resegment_next`]) and one while tracking. With
+//! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the
+//! disparity estimate on the loop's regions, on their quadrants near the regions' disparity
+//! (`FocalSurface::Quadrants`), the whole-image estimate, a first-frame [`PdafLoop::update`]
+//! (a fresh loop), one segmenting anew (a moving scene, [`PdafLoop::resegment_next`]) and one
+//! while tracking. With
 //! `LOOP=track` or `LOOP=moving` it runs the benchmark's own frame in a loop instead
 //! (`bench_loop`; `repeats` updates, for a profiler).
 
@@ -76,6 +78,19 @@ fn main() {
             est.estimate(&l, &r, &seg, &dp).unwrap();
         })
     );
+    // The regions' quadrants (split at each region's centroid), as `FocalSurface::Quadrants`
+    // measures slopes: searched near their region's disparity.
+    let quads = quadrants(&seg);
+    let near: Vec<f64> = {
+        let e = est.estimate(&l, &r, &seg, &dp).unwrap();
+        (0..quads.n_labels).map(|q| e[q / 4].disparity_px).collect()
+    };
+    println!(
+        "estimate (quadrants near their regions') {:8.2} ms",
+        min_ms(n, || {
+            est.estimate_near(&l, &r, &quads, None, &near, &dp).unwrap();
+        })
+    );
     println!(
         "estimate (whole image)  {:8.2} ms",
         min_ms(n, || {
@@ -123,6 +138,33 @@ fn camera(scene: Scene) -> (DualPixelCamera<GeometricKernel>, Calibration) {
     )
     .expect("camera");
     (cam, calib)
+}
+
+/// Each region of `seg` cut at its centroid into labels `4 r + (x >= cx) + 2 (y >= cy)`.
+fn quadrants(seg: &Segmentation) -> Segmentation {
+    let (w, n) = (seg.width, seg.n_labels);
+    let mut acc = vec![[0.0f64; 3]; n];
+    for (i, &l) in seg.labels.iter().enumerate() {
+        let a = &mut acc[l as usize];
+        a[0] += (i % w) as f64;
+        a[1] += (i / w) as f64;
+        a[2] += 1.0;
+    }
+    let labels = seg
+        .labels
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| {
+            let a = acc[l as usize];
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            4 * l + (x * a[2] >= a[0]) as u32 + 2 * (y * a[2] >= a[1]) as u32
+        })
+        .collect();
+    Segmentation {
+        labels,
+        n_labels: 4 * n,
+        ..seg.clone()
+    }
 }
 
 /// Reflect index `i` into `0..n`.

@@ -10,7 +10,8 @@
 //! wrong way; `PROBE=1`: under the final map, what those regions read noiselessly (pyramid and
 //! brute force) and with noise; `REGION=k`: region `k`'s box and raw estimates each capture
 //! (`CURVE=1`: and its cost by shift, with the pixels left inside the image); `EDGE_PROBE=k`
-//! (with `EDGE_GAIN`, `EDGE_STEP`): the edge probe after update `k`.
+//! (with `EDGE_GAIN`, `EDGE_STEP`): the edge probe after update `k`. `RESEG_AT=k,..`: segment
+//! capture `k` (from 1) anew ([`PdafLoop::resegment_next`]).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
 use svaf_autofocus::simulator::{NoiseModel, Scene};
@@ -126,7 +127,13 @@ fn main() {
     let show_regions = std::env::var("REGIONS").is_ok();
     let mut quiet = DualPixelCamera::prototype(probe_scene.clone(), None, 0).unwrap();
     let mut last = None;
-    for _ in 0..caps {
+    let reseg: Vec<usize> = std::env::var("RESEG_AT")
+        .map(|v| v.split(',').filter_map(|k| k.parse().ok()).collect())
+        .unwrap_or_default();
+    for c in 0..caps {
+        if reseg.contains(&(c + 1)) {
+            lp.resegment_next();
+        }
         let old = lp.focus_d.clone();
         let s = lp.step(&mut cam).unwrap();
         last = Some(s.clone());
