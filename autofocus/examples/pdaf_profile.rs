@@ -183,7 +183,7 @@ fn fold(i: usize, n: usize) -> usize {
 /// `n` times, with the regions kept or dropped before every update
 /// ([`PdafLoop::resegment_next`]); prints the median and minimum wall ms and each stage's
 /// median. For a profiler (`perf record -g --call-graph dwarf`), which found session 8's
-/// single-threaded per-pixel passes (README, PDAF real time).
+/// single-threaded per-pixel passes (`autofocus/PDAF_NOTES.md`, real time).
 fn bench_loop(robot: &Scene, moving: bool, n: usize) {
     let (w, h) = (1224, 1024);
     let mirror = |img: &GreyImage| {

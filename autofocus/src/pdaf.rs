@@ -262,9 +262,9 @@ pub struct PdafParams {
     /// one is confident (flag [`flags::COARSE`]); only the rest are filled from neighbours.
     /// Measured on a 0.8 | 3.1 D step edge from 4 D: without it the far half, 1.9 D out of
     /// focus after the first step, is unconfident at full count and is filled from the near
-    /// half's 3.1 D, where it stays (README, PDAF). The parents are kept until
-    /// [`PdafLoop::reset_regions`] or a probe, so in [`track`] they are the first frame's: they
-    /// pool texture by place, not by object, in a moving scene.
+    /// half's 3.1 D, where it stays (`autofocus/PDAF_NOTES.md`, session 5). The parents are
+    /// kept until [`PdafLoop::reset_regions`] or a probe, so in [`track`] they are the first
+    /// frame's: they pool texture by place, not by object, in a moving scene.
     pub coarse_fallback: bool,
     /// Edge probe (off by default): after this many updates (0: never) the next capture is a
     /// contrast probe instead of a PDAF step. Every region bordering one focused at least
@@ -275,9 +275,10 @@ pub struct PdafParams {
     /// region takes its usual PDAF step from the probe capture. Why: at a depth edge PDAF
     /// alone cannot tell a region in focus from a badly defocused near object, whose blurred
     /// alpha lets the background through: the background's texture, sharp at that focus,
-    /// reads a disparity near 0 too (README, PDAF). The probe capture's own image is not all
-    /// in focus (the probed regions are shown at a trial focus). The schedule counts the
-    /// loop's updates since it was made, so it probes once. [`track`] never probes.
+    /// reads a disparity near 0 too (`autofocus/PDAF_NOTES.md`, session 7). The probe
+    /// capture's own image is not all in focus (the probed regions are shown at a trial
+    /// focus). The schedule counts the loop's updates since it was made, so it probes once.
+    /// [`track`] never probes.
     /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows), with
     /// the focus seams ([`PdafParams::seam_step_d`]): step edge from 2 / 0 / 4 D 0.283 / 0.467 /
     /// 0.792 -> 0.373 / 0.523 / 0.473 D, robot from 2 / 0 D 0.709 / 0.698 -> 0.650 / 0.679 D;
@@ -302,12 +303,12 @@ pub struct PdafParams {
     /// with partners under the same focus ([`disparity::FocusSeams`]), dioptres. Why: the shift
     /// model `right(x + d) ~ left(x)` holds only under one focus, and a region far from its
     /// depth, blurred wider than itself, otherwise reads its sharp neighbour across the seam as
-    /// a confident disparity it did not measure (README, PDAF, focus seams). Measured after 4
-    /// captures (`pdaf_study`): step edge from 2 / 0 / 4 D 0.561 / 0.578 / 0.807 -> 0.283 /
-    /// 0.467 / 0.792 D, robot from 2 / 0 D 0.731 / 0.772 -> 0.709 / 0.698 D, the tilted plane
-    /// under 2000 e- 0.045 -> 0.052 D, planes unchanged; tracking's estimate stage costs about
-    /// 4 ms more. The coarse fallback uses the seams of the focus map at its resolution; the
-    /// whole-image fallback estimate is taken without seams.
+    /// a confident disparity it did not measure (`autofocus/PDAF_NOTES.md`, session 11).
+    /// Measured after 4 captures (`pdaf_study`): step edge from 2 / 0 / 4 D 0.561 / 0.578 /
+    /// 0.807 -> 0.283 / 0.467 / 0.792 D, robot from 2 / 0 D 0.731 / 0.772 -> 0.709 / 0.698 D,
+    /// the tilted plane under 2000 e- 0.045 -> 0.052 D, planes unchanged; tracking's estimate
+    /// stage costs about 4 ms more. The coarse fallback uses the seams of the focus map at its
+    /// resolution; the whole-image fallback estimate is taken without seams.
     pub seam_step_d: f64,
     /// Focus seams: a shift whose pixels with a partner between the same seams are fewer than
     /// this share of those with a partner inside the image is not evaluated, in [0, 1].

@@ -92,17 +92,17 @@ pub struct PdafArgs {
     /// Focal surface inside a region: `quadrants` (a plane whose slope is measured on the
     /// region's quadrants; one more estimate per capture, skipped while tracking), `planar`
     /// (the slope of the neighbours' focus) or `constant` (one focus per region). See README,
-    /// PDAF, session 12.
+    /// PDAF, how the loop works.
     #[arg(long, default_value = "quadrants", value_parser = ["quadrants", "planar", "constant"])]
     pub surface: String,
     /// Make the capture after this many updates a contrast probe of the regions at depth
     /// edges (0: never, the default). Sharper depth edges for one capture that is not itself
-    /// all in focus; see README, PDAF, edge probe.
+    /// all in focus; see `autofocus/PDAF_NOTES.md`, session 7.
     #[arg(long, default_value_t = 0)]
     pub edge_probe_after: usize,
     /// Focus seams: a focus step above this between row neighbours keeps the disparity cost
     /// from comparing pixels across it, dioptres (0: off; default: the loop's, 0.15). See
-    /// README, PDAF, focus seams.
+    /// `autofocus/PDAF_NOTES.md`, session 11.
     #[arg(long, allow_hyphen_values = true)]
     pub seam_step_d: Option<f64>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
