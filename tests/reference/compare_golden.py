@@ -4,15 +4,21 @@
 Usage: compare_golden.py COMMITTED REGENERATED
 
 Exit 0 when the two files are byte-identical. Otherwise print, per differing field, the number of
-differing entries and the largest absolute and relative difference, and exit 1. If the environment
-sets GOLDEN_RTOL (e.g. 1e-13), a file whose structure, strings and integers are identical and whose
-floats all agree to that relative tolerance is accepted (exit 0 with a warning): an escape hatch for
-a host whose CPU rounds the last bits differently. It is not set by default.
+differing entries and the largest absolute and relative difference. A file whose structure, strings
+and integers are identical and whose floats all agree to GOLDEN_RTOL (relative to each array's
+largest entry, or to the value for a scalar; default 1e-13, a few hundred times the double
+rounding) is accepted with a warning: XLA's code for another host CPU sums in another order and
+differs in the last bits (measured: at most 1.2e-15 of an array's largest entry, on an AMD EPYC
+host against the Intel host that wrote the file). Anything else exits 1. GOLDEN_RTOL=0 demands
+byte identity.
 """
 
 import json
 import os
 import sys
+
+# Largest accepted difference, relative to each array's largest entry (see the module doc).
+DEFAULT_RTOL = 1e-13
 
 
 def walk(a, b, path, out):
@@ -85,9 +91,13 @@ def main(argv):
         print("  %s: %s" % (path, what))
     if len(out) > 60:
         print("  ... and %d more" % (len(out) - 60))
-    rtol = os.environ.get("GOLDEN_RTOL")
-    if rtol is not None and out and all(r is not None and r <= float(rtol) for _, _, r in out):
-        print("WARNING: accepted under GOLDEN_RTOL=%s (floats differ only at rounding level)" % rtol)
+    rtol = float(os.environ.get("GOLDEN_RTOL", DEFAULT_RTOL))
+    worst = max((r for _, _, r in out if r is not None), default=0.0)
+    if out and all(r is not None and r <= rtol for _, _, r in out):
+        print(
+            "WARNING: accepted: the floats differ only at rounding level (largest %.3e <= GOLDEN_RTOL %.0e)"
+            % (worst, rtol)
+        )
         return 0
     print("Regenerate with tests/reference/check.sh --update if the script change is intended.")
     return 1
