@@ -28,4 +28,5 @@ if [ "${1:-}" = "--update" ]; then
     echo "check.sh: updated $here/golden.json"
     exit 0
 fi
+"$venv/bin/python" "$here/compare_golden.py" --self-test "$here/golden.json"
 "$venv/bin/python" "$here/compare_golden.py" "$here/golden.json" "$tmp/golden.json"

@@ -2,6 +2,7 @@
 """Compare a regenerated golden file with the committed one; print a diff summary.
 
 Usage: compare_golden.py COMMITTED REGENERATED
+       compare_golden.py --self-test GOLDEN   (the comparison's own check; check.sh runs it)
 
 Exit 0 when the two files are byte-identical. Otherwise print, per differing field, the number of
 differing entries and the largest absolute and relative difference. A file whose structure, strings
@@ -103,5 +104,71 @@ def main(argv):
     return 1
 
 
+def self_test(golden):
+    """The comparison's own check, on copies of `golden`: identical and rounding-level copies are
+    accepted, a 1e-10 change of a loss, a changed string and (with GOLDEN_RTOL=0) a rounding-level
+    change are refused. Returns 0 when every case gives its expected exit code."""
+    import contextlib
+    import copy
+    import io
+    import tempfile
+
+    with open(golden) as f:
+        base = json.load(f)
+
+    def first_array(case):
+        return case["outputs"]["psf"]
+
+    def rounding(g):
+        # The largest entry, moved by 1e-15 of itself (a few units in the last place).
+        arr = first_array(g["cases"][0])
+        i = max(range(len(arr)), key=lambda k: abs(arr[k]))
+        arr[i] += 1e-15 * abs(arr[i])
+
+    def loss(g):
+        g["cases"][0]["outputs"]["wls"]["loss"] *= 1.0 + 1e-10
+
+    def string(g):
+        g["cases"][0]["name"] += "_changed"
+
+    cases = [
+        ("identical", lambda g: None, None, 0),
+        ("rounding-level array entry", rounding, None, 0),
+        ("loss changed by 1e-10", loss, None, 1),
+        ("string changed", string, None, 1),
+        ("rounding-level entry, GOLDEN_RTOL=0", rounding, "0", 1),
+    ]
+    failed = 0
+    saved = os.environ.get("GOLDEN_RTOL")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, change, rtol, want in cases:
+            g = copy.deepcopy(base)
+            change(g)
+            path = os.path.join(tmp, "golden.json")
+            with open(path, "w") as f:
+                if name == "identical":
+                    with open(golden) as src:
+                        f.write(src.read())
+                else:
+                    json.dump(g, f, sort_keys=True, indent=1)
+            if rtol is None:
+                os.environ.pop("GOLDEN_RTOL", None)
+            else:
+                os.environ["GOLDEN_RTOL"] = rtol
+            with contextlib.redirect_stdout(io.StringIO()):
+                got = main(["compare_golden.py", golden, path])
+            if got != want:
+                print("compare_golden self-test: %s: exit %d, expected %d" % (name, got, want))
+                failed += 1
+    if saved is None:
+        os.environ.pop("GOLDEN_RTOL", None)
+    else:
+        os.environ["GOLDEN_RTOL"] = saved
+    print("compare_golden self-test: %d of %d cases as expected" % (len(cases) - failed, len(cases)))
+    return 1 if failed else 0
+
+
 if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--self-test":
+        sys.exit(self_test(sys.argv[2]))
     sys.exit(main(sys.argv))
