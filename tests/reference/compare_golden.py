@@ -66,8 +66,9 @@ def walk(a, b, path, out):
         out.append((path, "%r vs %r" % (a, b), None))
 
 
-def main(argv):
-    committed, regenerated = argv[1], argv[2]
+def compare(committed, regenerated, rtol):
+    """Exit code of the comparison of two golden files, accepting rounding-level float
+    differences up to `rtol` (0: byte identity only); prints the diff summary."""
     with open(committed, "rb") as f:
         ca = f.read()
     with open(regenerated, "rb") as f:
@@ -92,7 +93,6 @@ def main(argv):
         print("  %s: %s" % (path, what))
     if len(out) > 60:
         print("  ... and %d more" % (len(out) - 60))
-    rtol = float(os.environ.get("GOLDEN_RTOL", DEFAULT_RTOL))
     worst = max((r for _, _, r in out if r is not None), default=0.0)
     if out and all(r is not None and r <= rtol for _, _, r in out):
         print(
@@ -116,12 +116,9 @@ def self_test(golden):
     with open(golden) as f:
         base = json.load(f)
 
-    def first_array(case):
-        return case["outputs"]["psf"]
-
     def rounding(g):
-        # The largest entry, moved by 1e-15 of itself (a few units in the last place).
-        arr = first_array(g["cases"][0])
+        # The PSF's largest entry, moved by 1e-15 of itself (a few units in the last place).
+        arr = g["cases"][0]["outputs"]["psf"]
         i = max(range(len(arr)), key=lambda k: abs(arr[k]))
         arr[i] += 1e-15 * abs(arr[i])
 
@@ -131,39 +128,31 @@ def self_test(golden):
     def string(g):
         g["cases"][0]["name"] += "_changed"
 
+    # (name, change to a copy or None for the file's own bytes, tolerance, expected exit code)
     cases = [
-        ("identical", lambda g: None, None, 0),
-        ("rounding-level array entry", rounding, None, 0),
-        ("loss changed by 1e-10", loss, None, 1),
-        ("string changed", string, None, 1),
-        ("rounding-level entry, GOLDEN_RTOL=0", rounding, "0", 1),
+        ("identical", None, DEFAULT_RTOL, 0),
+        ("rounding-level array entry", rounding, DEFAULT_RTOL, 0),
+        ("loss changed by 1e-10", loss, DEFAULT_RTOL, 1),
+        ("string changed", string, DEFAULT_RTOL, 1),
+        ("rounding-level entry, GOLDEN_RTOL=0", rounding, 0.0, 1),
     ]
     failed = 0
-    saved = os.environ.get("GOLDEN_RTOL")
     with tempfile.TemporaryDirectory() as tmp:
         for name, change, rtol, want in cases:
-            g = copy.deepcopy(base)
-            change(g)
             path = os.path.join(tmp, "golden.json")
             with open(path, "w") as f:
-                if name == "identical":
+                if change is None:
                     with open(golden) as src:
                         f.write(src.read())
                 else:
+                    g = copy.deepcopy(base)
+                    change(g)
                     json.dump(g, f, sort_keys=True, indent=1)
-            if rtol is None:
-                os.environ.pop("GOLDEN_RTOL", None)
-            else:
-                os.environ["GOLDEN_RTOL"] = rtol
             with contextlib.redirect_stdout(io.StringIO()):
-                got = main(["compare_golden.py", golden, path])
+                got = compare(golden, path, rtol)
             if got != want:
                 print("compare_golden self-test: %s: exit %d, expected %d" % (name, got, want))
                 failed += 1
-    if saved is None:
-        os.environ.pop("GOLDEN_RTOL", None)
-    else:
-        os.environ["GOLDEN_RTOL"] = saved
     print("compare_golden self-test: %d of %d cases as expected" % (len(cases) - failed, len(cases)))
     return 1 if failed else 0
 
@@ -171,4 +160,4 @@ def self_test(golden):
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--self-test":
         sys.exit(self_test(sys.argv[2]))
-    sys.exit(main(sys.argv))
+    sys.exit(compare(sys.argv[1], sys.argv[2], float(os.environ.get("GOLDEN_RTOL", DEFAULT_RTOL))))
