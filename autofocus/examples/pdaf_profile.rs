@@ -6,8 +6,9 @@
 //! disparity estimate on the loop's regions, on their quadrants near the regions' disparity
 //! (`FocalSurface::Quadrants`), the whole-image estimate, a first-frame [`PdafLoop::update`]
 //! (a fresh loop), one segmenting anew (a moving scene, [`PdafLoop::resegment_next`]) and one
-//! while tracking. With
-//! `LOOP=track` or `LOOP=moving` it runs the benchmark's own frame in a loop instead
+//! of a static scene on kept regions, with the quadrant slopes (`QUADRANT_ROW_STEP=k`: [`PdafParams::quadrant_row_step`]). With
+//! `LOOP=track`, `LOOP=static` or `LOOP=moving` it runs the benchmark's own frame (tracking,
+//! a static scene with the quadrant slopes, segmented anew) in a loop instead
 //! (`bench_loop`; `repeats` updates, for a profiler).
 
 use std::time::Instant;
@@ -44,14 +45,21 @@ fn main() {
     let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(15);
     let scene = Scene::load(std::path::Path::new(&dir)).expect("robot scene");
     if let Ok(mode) = std::env::var("LOOP") {
-        bench_loop(&scene, mode == "moving", n);
+        bench_loop(&scene, &mode, n);
         return;
     }
     let (w, h) = scene.texture.size();
     let (mut cam, calib) = camera(scene);
     let cap = cam.capture(&GreyImage::filled(w, h, 2.0)).unwrap();
     let gain = DisparityGain::from_calibration(&calib).unwrap();
-    let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, PdafParams::default()).unwrap();
+    let params = PdafParams {
+        quadrant_row_step: std::env::var("QUADRANT_ROW_STEP")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(PdafParams::default().quadrant_row_step),
+        ..PdafParams::default()
+    };
+    let mut lp = PdafLoop::new((w, h), cam.working_range_d(), gain, params).unwrap();
     lp.update(&cap).unwrap();
     lp.update(&cap).unwrap();
     let seg = lp.regions().expect("kept regions").clone();
@@ -118,7 +126,7 @@ fn main() {
     print_stage_minima(&moving);
     let mut stages = Vec::new();
     println!(
-        "update (tracking)       {:8.2} ms",
+        "update (static scene)   {:8.2} ms",
         min_ms(n, || {
             stages.push(lp.update(&cap).unwrap().times);
         })
@@ -178,13 +186,15 @@ fn fold(i: usize, n: usize) -> usize {
     }
 }
 
-/// `LOOP=track|moving`: the benchmark's frame (`svaf-calib bench --filter pdaf`: the robot
-/// mirrored to 1224x1024, a uniform 2 D, the prototype pattern generator attached) updated
-/// `n` times, with the regions kept or dropped before every update
-/// ([`PdafLoop::resegment_next`]); prints the median and minimum wall ms and each stage's
+/// `LOOP=track|static|moving`: the benchmark's frame (`svaf-calib bench --filter pdaf`: the
+/// robot mirrored to 1224x1024, a uniform 2 D, the prototype pattern generator attached)
+/// updated `n` times: tracking ([`PdafLoop::set_tracking`]: the neighbours' slopes), a static
+/// scene (the quadrant slopes), or with the regions dropped before every update
+/// ([`PdafLoop::resegment_next`]). Prints the median and minimum wall ms and each stage's
 /// median. For a profiler (`perf record -g --call-graph dwarf`), which found session 8's
 /// single-threaded per-pixel passes (`autofocus/PDAF_NOTES.md`, real time).
-fn bench_loop(robot: &Scene, moving: bool, n: usize) {
+fn bench_loop(robot: &Scene, mode: &str, n: usize) {
+    let moving = mode == "moving";
     let (w, h) = (1224, 1024);
     let mirror = |img: &GreyImage| {
         GreyImage::from_fn(w, h, |x, y| {
@@ -200,6 +210,8 @@ fn bench_loop(robot: &Scene, moving: bool, n: usize) {
         .expect("loop")
         .with_pattern(gen);
     lp.update(&cap).expect("first frame");
+    // The bench's tracking rows: no quadrant estimate (what `pdaf::track` runs per frame).
+    lp.set_tracking(mode == "track");
     let (mut wall, mut st) = (Vec::new(), Vec::new());
     for _ in 0..n.max(1) {
         if moving {
@@ -219,7 +231,7 @@ fn bench_loop(robot: &Scene, moving: bool, n: usize) {
     println!(
         "{} x{}: wall median {:.2} ms (min {min:.2}); stage medians: regions {:.2}, estimate \
          {:.2}, merge {:.2}, update {:.2}, pattern {:.2} ms",
-        if moving { "moving" } else { "tracking" },
+        mode,
         wall.len(),
         median(wall.clone()),
         m(|t| t.regions_ms),

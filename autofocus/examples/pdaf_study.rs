@@ -1,6 +1,8 @@
 //! PDAF accuracy per scene and capture, dynamic scenes and failure modes (release build):
 //! `cargo run --release -p svaf-autofocus --example pdaf_study [-- robot_dir]`.
-//! `PDAF_SEAM_STEP=0` turns the focus seams off (`PdafParams::seam_step_d`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
+//! `PDAF_SEAM_STEP=0` turns the focus seams off (`PdafParams::seam_step_d`),
+//! `PDAF_QUADRANT_ROW_STEP=1` reads the quadrant slopes on every row
+//! (`PdafParams::quadrant_row_step`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
 //!
 //! Prints Markdown tables (the committed copy is `measurements/studies/pdaf_study.md`):
 //! 1. static scenes from several starts: depth RMSE per capture over all pixels and away from
@@ -56,6 +58,12 @@ fn params(n_segments: usize) -> PdafParams {
         .and_then(|v| v.parse().ok())
     {
         p.seam_step_d = v;
+    }
+    if let Some(v) = std::env::var("PDAF_QUADRANT_ROW_STEP")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        p.quadrant_row_step = v;
     }
     p
 }

@@ -3,6 +3,8 @@
 //! Values are linear intensities (0 = black, 1 = full scale) unless a function says otherwise.
 
 use crate::error::{AfError, Result};
+use rayon::prelude::*;
+use std::borrow::Cow;
 use std::path::Path;
 
 /// Row-major single-channel `f32` image. `(x, y) = (col, row)`; pixel (x, y) is `data[y * width + x]`.
@@ -39,6 +41,24 @@ impl GreyImage {
             height,
             data,
         }
+    }
+
+    /// Rows `0, step, 2 step, ..` (`height.div_ceil(step)` rows): borrowed for `step <= 1`,
+    /// else copied (rows in parallel).
+    pub fn every_nth_row(&self, step: usize) -> Cow<'_, GreyImage> {
+        if step <= 1 {
+            return Cow::Borrowed(self);
+        }
+        let (w, h) = (self.width, self.height.div_ceil(step));
+        let mut data = vec![0.0f32; w * h];
+        data.par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(j, row)| row.copy_from_slice(&self.data[j * step * w..][..w]));
+        Cow::Owned(Self {
+            width: w,
+            height: h,
+            data,
+        })
     }
 
     /// Wrap a buffer; errors if its length is not `width * height`.
@@ -221,4 +241,25 @@ pub(crate) fn min_max_lanes(v: &[f32]) -> (f32, f32) {
         mn.iter().fold(f32::MAX, |a, &b| a.min(b)),
         mx.iter().fold(f32::MIN, |a, &b| a.max(b)),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_nth_row_keeps_rows_zero_step_two_step() {
+        // Against the pixel formula, for even and odd heights; step 1 is the image itself.
+        let img = GreyImage::from_fn(5, 7, |x, y| (10 * y + x) as f32);
+        assert!(matches!(img.every_nth_row(1), Cow::Borrowed(_)));
+        for step in [2usize, 3, 7, 9] {
+            let s = img.every_nth_row(step);
+            assert_eq!((s.width, s.height), (5, 7usize.div_ceil(step)));
+            for j in 0..s.height {
+                for x in 0..5 {
+                    assert_eq!(s.data[j * 5 + x], (10 * j * step + x) as f32, "step {step}");
+                }
+            }
+        }
+    }
 }

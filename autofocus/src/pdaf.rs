@@ -40,7 +40,8 @@
 //!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
 //! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
 //!    focus with the slope of its confident neighbours, or (default) with the slope measured
-//!    on its own quadrants (one more estimate; the neighbours' slope while tracking).
+//!    on its own quadrants (one more estimate, on every second row; the neighbours' slope
+//!    while tracking).
 //! 5. Nothing measurable at all (no confident region, no confident whole image: the start is
 //!    too far from focus, or there is no texture): the next capture probes a uniform focus at
 //!    the centre of the range, then at the quarter points ([`Step::probed`], flagged beyond the
@@ -313,6 +314,18 @@ pub struct PdafParams {
     /// Focus seams: a shift whose pixels with a partner between the same seams are fewer than
     /// this share of those with a partner inside the image is not evaluated, in [0, 1].
     pub seam_min_share: f64,
+    /// Quadrant slopes ([`FocalSurface::Quadrants`]): their estimate reads every this many
+    /// rows of the views (1: all), `>= 1`. The disparity is horizontal, so skipping rows keeps
+    /// each row's shift resolution and costs only noise (about `sqrt(step)` in a quadrant's
+    /// disparity); the plane needs four readings per region, not every row of them. Measured
+    /// with 2 against 1 (session 14, `autofocus/PDAF_NOTES.md`): the quadrant part of a
+    /// still scene's step 9.5 -> 6.2 ms (`pdaf_profile` minima; 1.5 ms of it from cutting the
+    /// quadrants along label runs, which gives the same labels and sums), every `pdaf_study`
+    /// RMSE within 0.001 D except the step edge from 2 D 0.514 -> 0.508 and the robot from
+    /// 0 D 0.682 -> 0.670 D, the 18-case step sweep 0.263 -> 0.262 D (0.170 -> 0.165 after 8
+    /// captures), the shipped replay 0.753 -> 0.762 D; the 2000 e- tilted plane stays at
+    /// 0.045 D but 12 % of it is flagged oscillating (4 %), so its status reads `Oscillating`.
+    pub quadrant_row_step: usize,
 }
 
 /// How the focus varies inside a region ([`PdafParams::surface`]).
@@ -329,7 +342,9 @@ pub struct PdafParams {
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
 /// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
-/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants), and the plane is the
+/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants; on every second row,
+/// [`PdafParams::quadrant_row_step`], about 6 ms with the cut and the row copies), and the
+/// plane is the
 /// least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their centroids; at
 /// least three confident quadrants, else the neighbours' plane), through the region's own new
 /// focus at its centroid, clamped to twice the quadrants' span (their centroids lie about
@@ -382,6 +397,7 @@ impl Default for PdafParams {
             motion_prediction_gain: 0.0,
             seam_step_d: 0.15,
             seam_min_share: 0.25,
+            quadrant_row_step: 2,
         }
     }
 }
@@ -593,6 +609,9 @@ impl PdafLoop {
                 params.seam_min_share,
             ));
         }
+        if params.quadrant_row_step == 0 {
+            return Err(out_of_range("quadrant_row_step", ">= 1 (1: every row)", 0));
+        }
         if !(params.edge_probe_gain >= 1.0 && params.edge_probe_gain.is_finite()) {
             return Err(out_of_range(
                 "edge_probe_gain",
@@ -770,16 +789,23 @@ impl PdafLoop {
                 self.estimator
                     .estimate_with(left, right, &seg, self.seams().as_ref(), &dp)?;
             if p.surface == FocalSurface::Quadrants && !self.tracking {
-                let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d);
-                // Each quadrant's disparity lies near its region's: searched there alone.
+                let step = p.quadrant_row_step;
+                let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d, step);
+                // Each quadrant's disparity lies near its region's: searched there alone, on
+                // every `step`-th row.
                 let near: Vec<f64> = (0..q.seg.n_labels)
                     .map(|k| est[k / 4].disparity_px)
                     .collect();
+                let (l, r, f) = (
+                    left.every_nth_row(step),
+                    right.every_nth_row(step),
+                    self.focus_d.every_nth_row(step),
+                );
                 let e = self.estimator.estimate_near(
-                    left,
-                    right,
+                    &l,
+                    &r,
                     &q.seg,
-                    self.seams().as_ref(),
+                    self.seams_on(&f).as_ref(),
                     &near,
                     &dp,
                 )?;
@@ -1088,8 +1114,13 @@ impl PdafLoop {
 
     /// The focus seams of the map the current capture was taken under (`None` when off).
     fn seams(&self) -> Option<disparity::FocusSeams<'_>> {
+        self.seams_on(&self.focus_d)
+    }
+
+    /// [`PdafLoop::seams`] of another focus map (the loop's on fewer rows).
+    fn seams_on<'a>(&self, focus_d: &'a GreyImage) -> Option<disparity::FocusSeams<'a>> {
         (self.params.seam_step_d > 0.0).then_some(disparity::FocusSeams {
-            focus_d: &self.focus_d,
+            focus_d,
             step_d: self.params.seam_step_d as f32,
             min_share: self.params.seam_min_share,
         })
@@ -1482,9 +1513,11 @@ impl PdafLoop {
     }
 }
 
-/// The quadrants of a segmentation's regions ([`FocalSurface::Quadrants`]): region `r`'s
-/// pixels split at its centroid into labels `4 r + (x >= cx) + 2 (y >= cy)`, with each
-/// quadrant's centroid and mean focus (under the map the capture was taken with).
+/// The quadrants of a segmentation's regions ([`FocalSurface::Quadrants`]) on every
+/// `row_step`-th row (rows `0, s, 2 s, ..` of the image: row `j` of the labels is image row
+/// `j s`): region `r`'s pixels split at its centroid into labels
+/// `4 r + (x >= cx) + 2 (y >= cy)`, with each quadrant's centroid (image pixels, over the rows
+/// kept) and mean focus (under the map the capture was taken with).
 struct Quadrants {
     seg: Segmentation,
     cx: Vec<f64>,
@@ -1493,28 +1526,39 @@ struct Quadrants {
 }
 
 impl Quadrants {
-    /// `cx`, `cy`: the regions' centroids (pixels).
-    fn of(seg: &Segmentation, cx: &[f64], cy: &[f64], focus: &GreyImage) -> Self {
-        let (w, n) = (seg.width, seg.n_labels);
-        let mut labels = vec![0u32; seg.labels.len()];
-        // Per block of rows: sums of x, y, focus and the count per quadrant.
+    /// `cx`, `cy`: the regions' centroids (pixels); `row_step >= 1`.
+    fn of(seg: &Segmentation, cx: &[f64], cy: &[f64], focus: &GreyImage, row_step: usize) -> Self {
+        let (w, n, s) = (seg.width, seg.n_labels, row_step.max(1));
+        let hs = seg.height.div_ceil(s);
+        let mut labels = vec![0u32; w * hs];
+        // Per block of rows: sums of x, y, focus and the count per quadrant, along label runs
+        // cut at the centroid's column (x in closed form, exact integers).
         let sums = labels
             .par_chunks_mut(w * ROW_BLOCK)
-            .zip(seg.labels.par_chunks(w * ROW_BLOCK))
-            .zip(focus.data.par_chunks(w * ROW_BLOCK))
             .enumerate()
-            .map(|(b, ((out, labs), fd))| {
+            .map(|(b, out)| {
                 let mut acc = vec![[0.0f64; 4]; 4 * n];
-                for (i, ((o, &l), &f)) in out.iter_mut().zip(labs).zip(fd).enumerate() {
-                    let (x, y) = ((i % w) as f64, (b * ROW_BLOCK + i / w) as f64);
-                    let l = l as usize;
-                    let k = 4 * l + (x >= cx[l]) as usize + 2 * (y >= cy[l]) as usize;
-                    *o = k as u32;
-                    let a = &mut acc[k];
-                    a[0] += x;
-                    a[1] += y;
-                    a[2] += f as f64;
-                    a[3] += 1.0;
+                for (j, o) in out.chunks_mut(w).enumerate() {
+                    let y = (b * ROW_BLOCK + j) * s;
+                    let row = y * w..(y + 1) * w;
+                    let fd = &focus.data[row.clone()];
+                    for_runs(&seg.labels[row], |l, x0, x1| {
+                        let below = 4 * l + 2 * (y as f64 >= cy[l]) as usize;
+                        let xs = (cx[l].ceil().max(0.0) as usize).clamp(x0, x1);
+                        for (k, a, e) in [(below, x0, xs), (below + 1, xs, x1)] {
+                            if a < e {
+                                o[a..e].fill(k as u32);
+                                let q = &mut acc[k];
+                                q[0] += ((a + e - 1) * (e - a) / 2) as f64;
+                                q[1] += (y * (e - a)) as f64;
+                                // In pixel order: the same sum as a per-pixel pass.
+                                for &f in &fd[a..e] {
+                                    q[2] += f as f64;
+                                }
+                                q[3] += (e - a) as f64;
+                            }
+                        }
+                    });
                 }
                 acc
             })
@@ -1533,7 +1577,7 @@ impl Quadrants {
         Self {
             seg: Segmentation {
                 width: w,
-                height: seg.height,
+                height: hs,
                 labels,
                 n_labels: 4 * n,
             },
@@ -2461,36 +2505,45 @@ mod tests {
         let seg = slic_labels(w, h, 40, 3);
         let (cx, cy, _) = pixel_centroids(&seg);
         let focus = GreyImage::from_fn(w, h, |x, y| ((x * 7 + y * 13) % 29) as f32 * 0.1);
-        let q = Quadrants::of(&seg, &cx, &cy, &focus);
         let n = seg.n_labels;
-        let mut acc = vec![[0.0f64; 4]; 4 * n];
-        for (i, &l) in seg.labels.iter().enumerate() {
-            let (x, y) = ((i % w) as f64, (i / w) as f64);
-            let l = l as usize;
-            let mut k = 4 * l;
-            if x >= cx[l] {
-                k += 1;
+        // Every row, every second (110 rows: even) and every third (odd: 37 rows, the last
+        // image row 108).
+        for step in [1usize, 2, 3] {
+            let q = Quadrants::of(&seg, &cx, &cy, &focus, step);
+            assert_eq!((q.seg.width, q.seg.height), (w, h.div_ceil(step)));
+            let mut acc = vec![[0.0f64; 4]; 4 * n];
+            for (i, &l) in seg.labels.iter().enumerate() {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                if (i / w) % step != 0 {
+                    continue;
+                }
+                let l = l as usize;
+                let mut k = 4 * l;
+                if x >= cx[l] {
+                    k += 1;
+                }
+                if y >= cy[l] {
+                    k += 2;
+                }
+                let j = (i / w / step) * w + i % w;
+                assert_eq!(q.seg.labels[j] as usize, k, "step {step}, pixel {i}");
+                for (a, v) in acc[k].iter_mut().zip([x, y, focus.data[i] as f64, 1.0]) {
+                    *a += v;
+                }
             }
-            if y >= cy[l] {
-                k += 2;
-            }
-            assert_eq!(q.seg.labels[i] as usize, k, "pixel {i}");
-            for (a, v) in acc[k].iter_mut().zip([x, y, focus.data[i] as f64, 1.0]) {
-                *a += v;
-            }
-        }
-        assert_eq!(q.seg.n_labels, 4 * n);
-        for (k, a) in acc.iter().enumerate() {
-            let c = a[3].max(1.0);
-            for (got, want) in [
-                (q.cx[k], a[0] / c),
-                (q.cy[k], a[1] / c),
-                (q.focus[k], a[2] / c),
-            ] {
-                assert!(
-                    (got - want).abs() <= 1e-9 * want.abs().max(1.0),
-                    "quadrant {k}"
-                );
+            assert_eq!(q.seg.n_labels, 4 * n);
+            for (k, a) in acc.iter().enumerate() {
+                let c = a[3].max(1.0);
+                for (got, want) in [
+                    (q.cx[k], a[0] / c),
+                    (q.cy[k], a[1] / c),
+                    (q.focus[k], a[2] / c),
+                ] {
+                    assert!(
+                        (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+                        "step {step}, quadrant {k}"
+                    );
+                }
             }
         }
         // Points on a plane through the origin give back its slope, and the span is twice the

@@ -310,7 +310,34 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
             rmse < 0.8 * rmse_nb,
             "start {start}: quadrants {rmse} vs neighbours' plane {rmse_nb}"
         );
+        // The quadrants read on every second row (the default) against every row (measured
+        // 0.021 / 0.021 against 0.021 / 0.020 D).
+        assert_eq!(p.quadrant_row_step, 2);
+        let mut cam = dual_camera(scenes::tilted_plane(256, 192, 1.0, 3.0, 4), true);
+        let p_all = PdafParams {
+            quadrant_row_step: 1,
+            ..p.clone()
+        };
+        let all = pdaf::run(&mut cam, gain(), &p_all, None).unwrap();
+        let rmse_all = metrics::rmse(&all.depth_d, &truth);
+        assert!(
+            (rmse - rmse_all).abs() < 0.005,
+            "start {start}: every second row {rmse} vs every row {rmse_all}"
+        );
     }
+}
+
+#[test]
+fn a_quadrant_row_step_of_zero_is_an_error_naming_the_field() {
+    let p = PdafParams {
+        quadrant_row_step: 0,
+        ..Default::default()
+    };
+    let err = pdaf::PdafLoop::new((64, 48), (0.0, 4.0), gain(), p)
+        .err()
+        .expect("an error")
+        .to_string();
+    assert!(err.contains("quadrant_row_step"), "{err}");
 }
 
 #[test]

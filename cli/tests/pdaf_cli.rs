@@ -385,6 +385,19 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
     ]);
     assert!(e.contains("seam_step_d") && e.contains(">= 0"), "{e}");
     assert!(!bad.exists());
+    // So is a quadrant row step of 0.
+    let e = run_err(&[
+        "autofocus",
+        "pdaf",
+        "--replay",
+        sample().to_str().unwrap(),
+        "--out",
+        bad.to_str().unwrap(),
+        "--quadrant-row-step",
+        "0",
+    ]);
+    assert!(e.contains("quadrant_row_step") && e.contains(">= 1"), "{e}");
+    assert!(!bad.exists());
     // Frames need a simulated scene (a replay cannot move).
     let r = t.path().join("r");
     let e = run_err(&[

@@ -105,6 +105,10 @@ pub struct PdafArgs {
     /// `autofocus/PDAF_NOTES.md`, session 11.
     #[arg(long, allow_hyphen_values = true)]
     pub seam_step_d: Option<f64>,
+    /// `--surface quadrants`: read the quadrants' disparity on every this many rows (1: all;
+    /// default: the loop's, 2). See `autofocus/PDAF_NOTES.md`, session 14.
+    #[arg(long)]
+    pub quadrant_row_step: Option<usize>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
     #[arg(long, allow_hyphen_values = true)]
     pub start_focus_d: Option<f64>,
@@ -234,6 +238,9 @@ pub fn run(a: PdafArgs) -> Result<()> {
     if let Some(v) = a.seam_step_d {
         params.seam_step_d = v;
     }
+    if let Some(v) = a.quadrant_row_step {
+        params.quadrant_row_step = v;
+    }
     if a.frames > 0 && a.scene.is_none() {
         bail!("--frames: expected --scene (a simulated scene to move), got a replay");
     }
@@ -272,6 +279,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "edge_probe_after": params.edge_probe_after,
         "surface": a.surface,
         "seam_step_d": params.seam_step_d,
+        "quadrant_row_step": params.quadrant_row_step,
         "max_captures": params.max_captures,
         "tolerance_d": params.tolerance_d,
         "start_focus_d": params.start_focus_d,
