@@ -31,7 +31,8 @@
 //! * the peers, on the same views in the same run, by `autofocus/benches/pdaf_peers.py`: the
 //!   prototype's box-filter disparity in numpy/OpenCV (the one-step gradient form, and the
 //!   block-matching search over the loop's disparity range and over +-16 px) and OpenCV's DIS
-//!   optical flow (presets fast and medium), each with the ratio svaf / peer. The Python is
+//!   optical flow (presets fast and medium), each with the ratios svaf / peer of the first
+//!   frame, the static scene, tracking and the frame segmented anew. The Python is
 //!   `$SVAF_CV2_PYTHON`, else the first of `.venv-cv2/bin/python`, `/tmp/cvenv/bin/python`,
 //!   `python3` that imports cv2 and numpy; without one the row says the peer is unavailable.
 
@@ -318,15 +319,20 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
                     format!("pdaf peer: {k}"),
                     format!(
                         "{w}x{h}, cv2 {ver}, {threads} threads; svaf / peer: first frame {:.2}, \
-                         tracking {:.2}",
+                         static scene {:.2}, tracking {:.2}, segmented anew {:.2}",
                         first.wall_ms / ms,
-                        track.wall_ms / ms
+                        stat.wall_ms / ms,
+                        track.wall_ms / ms,
+                        moving.wall_ms / ms
                     ),
                     ms,
                     format!(
-                        ", \"ratio_first_over_peer\": {:.4}, \"ratio_tracking_over_peer\": {:.4}",
+                        ", \"ratio_first_over_peer\": {:.4}, \"ratio_static_over_peer\": {:.4}, \
+                         \"ratio_tracking_over_peer\": {:.4}, \"ratio_moving_over_peer\": {:.4}",
                         first.wall_ms / ms,
-                        track.wall_ms / ms
+                        stat.wall_ms / ms,
+                        track.wall_ms / ms,
+                        moving.wall_ms / ms
                     ),
                 ));
             }
