@@ -4,12 +4,13 @@
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
 //! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the
 //! disparity estimate on the loop's regions, on their quadrants near the regions' disparity
-//! (`FocalSurface::Quadrants`), the whole-image estimate, a first-frame [`PdafLoop::update`]
-//! (a fresh loop), one segmenting anew (a moving scene, [`PdafLoop::resegment_next`]) and one
-//! of a static scene on kept regions, with the quadrant slopes (`QUADRANT_ROW_STEP=k`: [`PdafParams::quadrant_row_step`]). With
-//! `LOOP=track`, `LOOP=static` or `LOOP=moving` it runs the benchmark's own frame (tracking,
-//! a static scene with the quadrant slopes, segmented anew) in a loop instead
-//! (`bench_loop`; `repeats` updates, for a profiler).
+//! (`FocalSurface::Quadrants`, every row), the whole-image estimate, a first-frame
+//! [`PdafLoop::update`] (a fresh loop), one segmenting anew (a moving scene,
+//! [`PdafLoop::resegment_next`]) and one of a static scene on kept regions, with the quadrant
+//! slopes (`QUADRANT_ROW_STEP=k` sets [`PdafParams::quadrant_row_step`]). With `LOOP=track`,
+//! `LOOP=static` or `LOOP=moving` it runs the benchmark's own frame (tracking, a static scene
+//! with the quadrant slopes, segmented anew) in a loop instead (`bench_loop`; `repeats`
+//! updates, for a profiler).
 
 use std::time::Instant;
 use svaf_autofocus::disparity::{self, DisparityParams};
@@ -94,7 +95,7 @@ fn main() {
         (0..quads.n_labels).map(|q| e[q / 4].disparity_px).collect()
     };
     println!(
-        "estimate (quadrants near their regions') {:8.2} ms",
+        "estimate (quadrants near their regions', every row) {:8.2} ms",
         min_ms(n, || {
             est.estimate_near(&l, &r, &quads, None, &near, &dp).unwrap();
         })

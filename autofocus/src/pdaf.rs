@@ -324,7 +324,8 @@ pub struct PdafParams {
     /// RMSE within 0.001 D except the step edge from 2 D 0.514 -> 0.508 and the robot from
     /// 0 D 0.682 -> 0.670 D, the 18-case step sweep 0.263 -> 0.262 D (0.170 -> 0.165 after 8
     /// captures), the shipped replay 0.753 -> 0.762 D; the 2000 e- tilted plane stays at
-    /// 0.045 D but 12 % of it is flagged oscillating (4 %), so its status reads `Oscillating`.
+    /// 0.045 D but 12 % of it is flagged oscillating (4 % on every row), so its status reads
+    /// `Oscillating`.
     pub quadrant_row_step: usize,
 }
 
