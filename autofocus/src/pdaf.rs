@@ -319,8 +319,9 @@ pub struct PdafParams {
     /// each row's shift resolution and costs only noise (about `sqrt(step)` in a quadrant's
     /// disparity); the plane needs four readings per region, not every row of them. Measured
     /// with 2 against 1 (session 14, `autofocus/PDAF_NOTES.md`): the quadrant part of a
-    /// still scene's step 9.5 -> 6.2 ms (`pdaf_profile` minima; 1.5 ms of it from cutting the
-    /// quadrants along label runs, which gives the same labels and sums), every `pdaf_study`
+    /// still scene's step 9.5 -> 6.2 ms with the rows copied, about 5 ms read in place
+    /// (`pdaf_profile` minima; 1.5 ms of it from cutting the quadrants along label runs,
+    /// which gives the same labels and sums), every `pdaf_study`
     /// RMSE within 0.001 D except the step edge from 2 D 0.514 -> 0.508 and the robot from
     /// 0 D 0.682 -> 0.670 D, the 18-case step sweep 0.263 -> 0.262 D (0.170 -> 0.165 after 8
     /// captures), the shipped replay 0.753 -> 0.762 D; the 2000 e- tilted plane stays at
@@ -344,7 +345,8 @@ pub struct PdafParams {
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
 /// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
 /// 1224x1024 pair, against 22 ms for a full estimate of the quadrants; on every second row,
-/// [`PdafParams::quadrant_row_step`], about 6 ms with the cut and the row copies), and the
+/// [`PdafParams::quadrant_row_step`] and
+/// [`disparity::DisparityEstimator::estimate_near_rows`], about 5 ms with the cut), and the
 /// plane is the
 /// least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their centroids; at
 /// least three confident quadrants, else the neighbours' plane), through the region's own new
@@ -797,17 +799,13 @@ impl PdafLoop {
                 let near: Vec<f64> = (0..q.seg.n_labels)
                     .map(|k| est[k / 4].disparity_px)
                     .collect();
-                let (l, r, f) = (
-                    left.every_nth_row(step),
-                    right.every_nth_row(step),
-                    self.focus_d.every_nth_row(step),
-                );
-                let e = self.estimator.estimate_near(
-                    &l,
-                    &r,
+                let e = self.estimator.estimate_near_rows(
+                    left,
+                    right,
                     &q.seg,
-                    self.seams_on(&f).as_ref(),
+                    self.seams().as_ref(),
                     &near,
+                    step,
                     &dp,
                 )?;
                 quadrants = Some((q, e));
@@ -1115,13 +1113,8 @@ impl PdafLoop {
 
     /// The focus seams of the map the current capture was taken under (`None` when off).
     fn seams(&self) -> Option<disparity::FocusSeams<'_>> {
-        self.seams_on(&self.focus_d)
-    }
-
-    /// [`PdafLoop::seams`] of another focus map (the loop's on fewer rows).
-    fn seams_on<'a>(&self, focus_d: &'a GreyImage) -> Option<disparity::FocusSeams<'a>> {
         (self.params.seam_step_d > 0.0).then_some(disparity::FocusSeams {
-            focus_d,
+            focus_d: &self.focus_d,
             step_d: self.params.seam_step_d as f32,
             min_share: self.params.seam_min_share,
         })

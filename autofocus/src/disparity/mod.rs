@@ -132,14 +132,22 @@ pub(crate) struct RowSeams {
 impl RowSeams {
     /// The seams of `focus` (rows in parallel blocks).
     pub(crate) fn of(focus: &GreyImage, step: f32) -> Self {
+        Self::of_rows(focus, step, 1)
+    }
+
+    /// The seams of `focus`'s rows `0, row_step, 2 row_step, ..` (row `j` here is image row
+    /// `j row_step`; `row_step >= 1`).
+    pub(crate) fn of_rows(focus: &GreyImage, step: f32, row_step: usize) -> Self {
         use rayon::prelude::*;
         let (w, h) = focus.size();
+        let rs = row_step.max(1);
         let block = 64usize;
-        let parts: Vec<(Vec<u32>, Vec<usize>)> = focus.data[..w * h]
-            .par_chunks((w * block).max(1))
+        let rows: Vec<usize> = (0..h.div_ceil(rs)).collect();
+        let parts: Vec<(Vec<u32>, Vec<usize>)> = rows
+            .par_chunks(block)
             .map(|blk| {
                 let (mut cuts, mut start) = (Vec::new(), Vec::with_capacity(block));
-                for row in blk.chunks(w.max(1)) {
+                for row in blk.iter().map(|&j| &focus.data[j * rs * w..][..w]) {
                     start.push(cuts.len());
                     for (x, pair) in row.windows(2).enumerate() {
                         if (pair[1] - pair[0]).abs() > step {
@@ -241,6 +249,41 @@ pub trait DisparityEstimator: Send + Sync {
         self.estimate_with(left, right, regions, seams, p)
     }
 
+    /// [`DisparityEstimator::estimate_near`] on every `row_step`-th row of the views and of the
+    /// seams' focus map (rows `0, s, 2 s, ..`, `s = row_step >= 1`): `regions` labels those
+    /// rows only, `height.div_ceil(row_step)` rows of the views' width (row `j` is view row
+    /// `j s`). The noise is the one given, else estimated from the whole left view. The
+    /// default copies the rows ([`GreyImage::every_nth_row`]); an estimator may read them in
+    /// place (the same result).
+    ///
+    /// Errors: those of [`DisparityEstimator::estimate_near`], with `regions` checked against
+    /// the rows kept.
+    #[allow(clippy::too_many_arguments)]
+    fn estimate_near_rows(
+        &self,
+        left: &GreyImage,
+        right: &GreyImage,
+        regions: &Segmentation,
+        seams: Option<&FocusSeams>,
+        near_px: &[f64],
+        row_step: usize,
+        p: &DisparityParams,
+    ) -> Result<Vec<RegionDisparity>> {
+        check_rows(left, right, regions, row_step, p)?;
+        check_seams(left, seams)?;
+        let s = row_step.max(1);
+        let p = DisparityParams {
+            noise_sigma: Some(noise_sigma(left, p)),
+            ..*p
+        };
+        let (l, r) = (left.every_nth_row(s), right.every_nth_row(s));
+        let focus = seams.map(|sm| sm.focus_d.every_nth_row(s));
+        let seams = seams
+            .zip(focus.as_deref())
+            .map(|(sm, f)| FocusSeams { focus_d: f, ..*sm });
+        self.estimate_near(&l, &r, regions, seams.as_ref(), near_px, &p)
+    }
+
     /// [`DisparityEstimator::estimate_with`] without seams (every partner inside the image).
     fn estimate(
         &self,
@@ -280,6 +323,33 @@ pub(crate) fn check_inputs(
         return Err(crate::AfError::SizeMismatch {
             what: "region labels vs dual-pixel views".into(),
             expected: format!("{}x{}", left.width, left.height),
+            got: format!("{}x{}", regions.width, regions.height),
+        });
+    }
+    if p.max_disparity_px == 0 {
+        return Err(out_of_range("max_disparity_px", ">= 1", 0));
+    }
+    Ok(())
+}
+
+/// [`check_inputs`] for labels on every `row_step`-th row of the views
+/// ([`DisparityEstimator::estimate_near_rows`]).
+pub(crate) fn check_rows(
+    left: &GreyImage,
+    right: &GreyImage,
+    regions: &Segmentation,
+    row_step: usize,
+    p: &DisparityParams,
+) -> Result<()> {
+    left.check_same_size(right, "right view vs left view")?;
+    let s = row_step.max(1);
+    let hs = left.height.div_ceil(s);
+    if (regions.width, regions.height) != (left.width, hs)
+        || regions.labels.len() != left.width * hs
+    {
+        return Err(crate::AfError::SizeMismatch {
+            what: format!("region labels vs the dual-pixel views' rows kept (every {s})"),
+            expected: format!("{}x{hs}", left.width),
             got: format!("{}x{}", regions.width, regions.height),
         });
     }
