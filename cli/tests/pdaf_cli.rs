@@ -372,32 +372,25 @@ fn pdaf_follows_an_approaching_plane_and_reports_each_frame() {
     ]);
     assert!(e.contains("--latency-frames"), "{e}");
     assert!(!bad.exists());
-    // A negative seam step is refused before any capture, naming the field.
-    let e = run_err(&[
-        "autofocus",
-        "pdaf",
-        "--replay",
-        sample().to_str().unwrap(),
-        "--out",
-        bad.to_str().unwrap(),
-        "--seam-step-d",
-        "-0.1",
-    ]);
-    assert!(e.contains("seam_step_d") && e.contains(">= 0"), "{e}");
-    assert!(!bad.exists());
-    // So is a quadrant row step of 0.
-    let e = run_err(&[
-        "autofocus",
-        "pdaf",
-        "--replay",
-        sample().to_str().unwrap(),
-        "--out",
-        bad.to_str().unwrap(),
-        "--quadrant-row-step",
-        "0",
-    ]);
-    assert!(e.contains("quadrant_row_step") && e.contains(">= 1"), "{e}");
-    assert!(!bad.exists());
+    // A negative seam step and a quadrant row step of 0 are refused before any capture,
+    // naming the field.
+    for (flag, value, field, expected) in [
+        ("--seam-step-d", "-0.1", "seam_step_d", ">= 0"),
+        ("--quadrant-row-step", "0", "quadrant_row_step", ">= 1"),
+    ] {
+        let e = run_err(&[
+            "autofocus",
+            "pdaf",
+            "--replay",
+            sample().to_str().unwrap(),
+            "--out",
+            bad.to_str().unwrap(),
+            flag,
+            value,
+        ]);
+        assert!(e.contains(field) && e.contains(expected), "{flag}: {e}");
+        assert!(!bad.exists());
+    }
     // Frames need a simulated scene (a replay cannot move).
     let r = t.path().join("r");
     let e = run_err(&[
