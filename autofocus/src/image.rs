@@ -44,21 +44,81 @@ impl GreyImage {
     }
 
     /// Rows `0, step, 2 step, ..` (`height.div_ceil(step)` rows): borrowed for `step <= 1`,
-    /// else copied (rows in parallel).
+    /// else copied ([`GreyImage::every_nth_row_into`]).
     pub fn every_nth_row(&self, step: usize) -> Cow<'_, GreyImage> {
         if step <= 1 {
             return Cow::Borrowed(self);
         }
-        let (w, h) = (self.width, self.height.div_ceil(step));
-        let mut data = vec![0.0f32; w * h];
-        data.par_chunks_mut(w.max(1))
+        let mut out = GreyImage::filled(0, 0, 0.0);
+        self.every_nth_row_into(step, &mut out);
+        Cow::Owned(out)
+    }
+
+    /// [`GreyImage::every_nth_row`] into `out` (resized; its buffer reused), for any
+    /// `step >= 1` (rows in parallel).
+    pub fn every_nth_row_into(&self, step: usize, out: &mut GreyImage) {
+        let (w, s) = (self.width, step.max(1));
+        out.resize_for(w, self.height.div_ceil(s));
+        out.data
+            .par_chunks_mut(w.max(1))
             .enumerate()
-            .for_each(|(j, row)| row.copy_from_slice(&self.data[j * step * w..][..w]));
-        Cow::Owned(Self {
-            width: w,
-            height: h,
-            data,
-        })
+            .for_each(|(j, row)| row.copy_from_slice(&self.data[j * s * w..][..w]));
+    }
+
+    /// Means of `step` consecutive rows: row `j` is the mean of rows `j step ..
+    /// min((j + 1) step, height)` (`height.div_ceil(step)` rows; the last one averages what is
+    /// left). Borrowed for `step <= 1`, else computed ([`GreyImage::row_means_into`]). Unlike
+    /// [`GreyImage::every_nth_row`] it keeps every row's photons: independent pixel noise falls
+    /// by `sqrt(step)`.
+    pub fn row_means(&self, step: usize) -> Cow<'_, GreyImage> {
+        if step <= 1 {
+            return Cow::Borrowed(self);
+        }
+        let mut out = GreyImage::filled(0, 0, 0.0);
+        self.row_means_into(step, &mut out);
+        Cow::Owned(out)
+    }
+
+    /// [`GreyImage::row_means`] into `out` (resized; its buffer reused, which a real-time
+    /// loop wants: a fresh 2.5 MB buffer per frame costs its page faults), for any
+    /// `step >= 1` (rows in parallel).
+    pub fn row_means_into(&self, step: usize, out: &mut GreyImage) {
+        let (w, h, s) = (self.width, self.height, step.max(1));
+        out.resize_for(w, h.div_ceil(s));
+        out.data
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(j, row)| {
+                let rows = j * s..((j + 1) * s).min(h);
+                let src = |y: usize| &self.data[y * w..][..w];
+                match rows.len() {
+                    1 => row.copy_from_slice(src(rows.start)),
+                    2 => {
+                        // One pass for the default step.
+                        let (a, b) = (src(rows.start), src(rows.start + 1));
+                        for ((o, &x), &y) in row.iter_mut().zip(a).zip(b) {
+                            *o = 0.5 * (x + y);
+                        }
+                    }
+                    n => {
+                        row.copy_from_slice(src(rows.start));
+                        for y in rows.start + 1..rows.end {
+                            for (o, &v) in row.iter_mut().zip(src(y)) {
+                                *o += v;
+                            }
+                        }
+                        let scale = 1.0 / n as f32;
+                        row.iter_mut().for_each(|o| *o *= scale);
+                    }
+                }
+            });
+    }
+
+    /// `w x h`, the buffer reused (contents unspecified until written).
+    fn resize_for(&mut self, w: usize, h: usize) {
+        self.width = w;
+        self.height = h;
+        self.data.resize(w * h, 0.0);
     }
 
     /// Wrap a buffer; errors if its length is not `width * height`.
@@ -246,6 +306,26 @@ pub(crate) fn min_max_lanes(v: &[f32]) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn row_means_average_each_block_of_rows_and_the_last_partial_one() {
+        // Against the formula in f64, for even and odd heights; step 1 is the image itself.
+        let img = GreyImage::from_fn(5, 7, |x, y| ((10 * y + x) as f32).sqrt());
+        assert!(matches!(img.row_means(1), Cow::Borrowed(_)));
+        for step in [2usize, 3, 7, 9] {
+            let m = img.row_means(step);
+            assert_eq!((m.width, m.height), (5, 7usize.div_ceil(step)));
+            for j in 0..m.height {
+                let rows: Vec<usize> = (j * step..((j + 1) * step).min(7)).collect();
+                for x in 0..5 {
+                    let want =
+                        rows.iter().map(|&y| img.get(x, y) as f64).sum::<f64>() / rows.len() as f64;
+                    let got = m.data[j * 5 + x] as f64;
+                    assert!((got - want).abs() < 1e-6, "step {step} row {j} col {x}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn every_nth_row_keeps_rows_zero_step_two_step() {

@@ -40,8 +40,8 @@
 //!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
 //! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
 //!    focus with the slope of its confident neighbours, or (default) with the slope measured
-//!    on its own quadrants (one more estimate, on every second row; the neighbours' slope
-//!    while tracking).
+//!    on its own quadrants (one more estimate, on the means of row pairs; the neighbours'
+//!    slope while tracking).
 //! 5. Nothing measurable at all (no confident region, no confident whole image: the start is
 //!    too far from focus, or there is no texture): the next capture probes a uniform focus at
 //!    the centre of the range, then at the quarter points ([`Step::probed`], flagged beyond the
@@ -314,19 +314,18 @@ pub struct PdafParams {
     /// Focus seams: a shift whose pixels with a partner between the same seams are fewer than
     /// this share of those with a partner inside the image is not evaluated, in [0, 1].
     pub seam_min_share: f64,
-    /// Quadrant slopes ([`FocalSurface::Quadrants`]): their estimate reads every this many
-    /// rows of the views (1: all), `>= 1`. The disparity is horizontal, so skipping rows keeps
-    /// each row's shift resolution and costs only noise (about `sqrt(step)` in a quadrant's
-    /// disparity); the plane needs four readings per region, not every row of them. Measured
-    /// with 2 against 1 (session 14, `autofocus/PDAF_NOTES.md`): the quadrant part of a
-    /// still scene's step 9.5 -> 6.2 ms with the rows copied, about 5 ms read in place
-    /// (`pdaf_profile` minima; 1.5 ms of it from cutting the quadrants along label runs,
-    /// which gives the same labels and sums), every `pdaf_study`
-    /// RMSE within 0.001 D except the step edge from 2 D 0.514 -> 0.508 and the robot from
-    /// 0 D 0.682 -> 0.670 D, the 18-case step sweep 0.263 -> 0.262 D (0.170 -> 0.165 after 8
-    /// captures), the shipped replay 0.753 -> 0.762 D; the 2000 e- tilted plane stays at
-    /// 0.045 D but 12 % of it is flagged oscillating (4 % on every row), so its status reads
-    /// `Oscillating`.
+    /// Quadrant slopes ([`FocalSurface::Quadrants`]): their estimate reads the views' means
+    /// of this many consecutive rows ([`GreyImage::row_means`]; 1: every row as it is),
+    /// `>= 1`. The disparity is horizontal, so averaging rows keeps each row's shift
+    /// resolution; on views blurred over a row pair (a lens's) it also keeps every row's
+    /// photons, and the plane needs four readings per region, not every row of them.
+    /// Measured (sessions 14 and 15, `autofocus/PDAF_NOTES.md`): the quadrant part of a still
+    /// scene's step about 9.5 ms on every row, about 6.8 ms on row-pair means on the bench's
+    /// frame (the cut 1.45, the means 0.8, their estimate 4.5 ms; `pdaf_profile` minima).
+    /// Against every row, every `pdaf_study` RMSE within 0.003 D (the 2000 e- tilted plane
+    /// 0.043 against 0.045 D). Session 14 read every second row instead: about 1 ms cheaper,
+    /// but with half the photons the 2000 e- plane's oscillating share went from 4 to 12 %
+    /// (status `Oscillating`), which the means restore (4 %).
     pub quadrant_row_step: usize,
 }
 
@@ -344,10 +343,8 @@ pub struct PdafParams {
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
 /// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
-/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants; on every second row,
-/// [`PdafParams::quadrant_row_step`] and
-/// [`disparity::DisparityEstimator::estimate_near_rows`], about 5 ms with the cut), and the
-/// plane is the
+/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants; on the means of row
+/// pairs, [`PdafParams::quadrant_row_step`], about 7 ms with the cut), and the plane is the
 /// least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their centroids; at
 /// least three confident quadrants, else the neighbours' plane), through the region's own new
 /// focus at its centroid, clamped to twice the quadrants' span (their centroids lie about
@@ -533,6 +530,9 @@ pub struct PdafLoop {
     /// The last frame's estimate and its change from the one before (motion prediction).
     last_estimate: Option<Vec<f32>>,
     last_velocity: Option<Vec<f32>>,
+    /// Scratch for the quadrant estimate ([`PdafParams::quadrant_row_step`]): the views' row
+    /// means and the focus map's rows they are labelled by, reused from frame to frame.
+    quadrant_views: [GreyImage; 3],
 }
 
 /// A pending edge probe ([`PdafParams::edge_probe_after`]).
@@ -659,6 +659,7 @@ impl PdafLoop {
             tracking: false,
             last_estimate: None,
             last_velocity: None,
+            quadrant_views: std::array::from_fn(|_| GreyImage::filled(0, 0, 0.0)),
         })
     }
 
@@ -795,19 +796,36 @@ impl PdafLoop {
                 let step = p.quadrant_row_step;
                 let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d, step);
                 // Each quadrant's disparity lies near its region's: searched there alone, on
-                // every `step`-th row.
+                // the means of `step` rows (their noise over `sqrt(step)`).
                 let near: Vec<f64> = (0..q.seg.n_labels)
                     .map(|k| est[k / 4].disparity_px)
                     .collect();
-                let e = self.estimator.estimate_near_rows(
-                    left,
-                    right,
-                    &q.seg,
-                    self.seams().as_ref(),
-                    &near,
-                    step,
-                    &dp,
-                )?;
+                let e = if step == 1 {
+                    self.estimator.estimate_near(
+                        left,
+                        right,
+                        &q.seg,
+                        self.seams().as_ref(),
+                        &near,
+                        &dp,
+                    )?
+                } else {
+                    let [lq, rq, fq] = &mut self.quadrant_views;
+                    left.row_means_into(step, lq);
+                    right.row_means_into(step, rq);
+                    self.focus_d.every_nth_row_into(step, fq);
+                    let seams = (p.seam_step_d > 0.0).then_some(disparity::FocusSeams {
+                        focus_d: fq,
+                        step_d: p.seam_step_d as f32,
+                        min_share: p.seam_min_share,
+                    });
+                    let dq = DisparityParams {
+                        noise_sigma: Some(sigma / (step as f64).sqrt()),
+                        ..dp
+                    };
+                    self.estimator
+                        .estimate_near(lq, rq, &q.seg, seams.as_ref(), &near, &dq)?
+                };
                 quadrants = Some((q, e));
             }
             (seg, geo, est, n_super, t1, Instant::now())
@@ -1507,11 +1525,12 @@ impl PdafLoop {
     }
 }
 
-/// The quadrants of a segmentation's regions ([`FocalSurface::Quadrants`]) on every
-/// `row_step`-th row (rows `0, s, 2 s, ..` of the image: row `j` of the labels is image row
-/// `j s`): region `r`'s pixels split at its centroid into labels
-/// `4 r + (x >= cx) + 2 (y >= cy)`, with each quadrant's centroid (image pixels, over the rows
-/// kept) and mean focus (under the map the capture was taken with).
+/// The quadrants of a segmentation's regions ([`FocalSurface::Quadrants`]) on blocks of
+/// `row_step` rows (the rows the estimate averages, [`GreyImage::row_means`]): row `j` of the
+/// labels stands for image rows `j s .. min((j + 1) s, height)`, labelled by the first of them
+/// and placed at their mean `y`. Region `r`'s pixels split at its centroid into labels
+/// `4 r + (x >= cx) + 2 (y >= cy)`, with each quadrant's centroid (image pixels) and mean
+/// focus over the block's rows (under the map the capture was taken with).
 struct Quadrants {
     seg: Segmentation,
     cx: Vec<f64>,
@@ -1533,22 +1552,31 @@ impl Quadrants {
             .map(|(b, out)| {
                 let mut acc = vec![[0.0f64; 4]; 4 * n];
                 for (j, o) in out.chunks_mut(w).enumerate() {
-                    let y = (b * ROW_BLOCK + j) * s;
-                    let row = y * w..(y + 1) * w;
-                    let fd = &focus.data[row.clone()];
-                    for_runs(&seg.labels[row], |l, x0, x1| {
-                        let below = 4 * l + 2 * (y as f64 >= cy[l]) as usize;
+                    let y0 = (b * ROW_BLOCK + j) * s;
+                    let rows = y0..(y0 + s).min(seg.height);
+                    // The block's mean row, and 1 / its rows for the mean focus.
+                    let (yc, inv) = (
+                        (rows.start + rows.end - 1) as f64 / 2.0,
+                        1.0 / rows.len() as f64,
+                    );
+                    for_runs(&seg.labels[y0 * w..][..w], |l, x0, x1| {
+                        let below = 4 * l + 2 * (yc >= cy[l]) as usize;
                         let xs = (cx[l].ceil().max(0.0) as usize).clamp(x0, x1);
                         for (k, a, e) in [(below, x0, xs), (below + 1, xs, x1)] {
                             if a < e {
                                 o[a..e].fill(k as u32);
                                 let q = &mut acc[k];
                                 q[0] += ((a + e - 1) * (e - a) / 2) as f64;
-                                q[1] += (y * (e - a)) as f64;
-                                // In pixel order: the same sum as a per-pixel pass.
-                                for &f in &fd[a..e] {
-                                    q[2] += f as f64;
+                                q[1] += yc * (e - a) as f64;
+                                // Row by row, in pixel order (per-pixel pass order for
+                                // one row).
+                                let mut f = 0.0f64;
+                                for y in rows.clone() {
+                                    for &v in &focus.data[y * w + a..y * w + e] {
+                                        f += v as f64;
+                                    }
                                 }
+                                q[2] += f * inv;
                                 q[3] += (e - a) as f64;
                             }
                         }
@@ -2500,29 +2528,39 @@ mod tests {
         let (cx, cy, _) = pixel_centroids(&seg);
         let focus = GreyImage::from_fn(w, h, |x, y| ((x * 7 + y * 13) % 29) as f32 * 0.1);
         let n = seg.n_labels;
-        // Every row, every second (110 rows: even) and every third (odd: 37 rows, the last
-        // image row 108).
+        // Every row, blocks of two (110 rows: even) and of three (odd: 37 blocks, the last
+        // one image rows 108-109 alone).
         for step in [1usize, 2, 3] {
             let q = Quadrants::of(&seg, &cx, &cy, &focus, step);
             assert_eq!((q.seg.width, q.seg.height), (w, h.div_ceil(step)));
             let mut acc = vec![[0.0f64; 4]; 4 * n];
-            for (i, &l) in seg.labels.iter().enumerate() {
-                let (x, y) = ((i % w) as f64, (i / w) as f64);
-                if (i / w) % step != 0 {
-                    continue;
-                }
-                let l = l as usize;
-                let mut k = 4 * l;
-                if x >= cx[l] {
-                    k += 1;
-                }
-                if y >= cy[l] {
-                    k += 2;
-                }
-                let j = (i / w / step) * w + i % w;
-                assert_eq!(q.seg.labels[j] as usize, k, "step {step}, pixel {i}");
-                for (a, v) in acc[k].iter_mut().zip([x, y, focus.data[i] as f64, 1.0]) {
-                    *a += v;
+            for j in 0..h.div_ceil(step) {
+                // The block's rows, its mean row, and per column its mean focus.
+                let rows: Vec<usize> = (j * step..((j + 1) * step).min(h)).collect();
+                let y = rows.iter().sum::<usize>() as f64 / rows.len() as f64;
+                for xi in 0..w {
+                    let x = xi as f64;
+                    let l = seg.labels[j * step * w + xi] as usize;
+                    let f = rows
+                        .iter()
+                        .map(|&r| focus.data[r * w + xi] as f64)
+                        .sum::<f64>()
+                        / rows.len() as f64;
+                    let mut k = 4 * l;
+                    if x >= cx[l] {
+                        k += 1;
+                    }
+                    if y >= cy[l] {
+                        k += 2;
+                    }
+                    assert_eq!(
+                        q.seg.labels[j * w + xi] as usize,
+                        k,
+                        "step {step}, block {j}, column {xi}"
+                    );
+                    for (a, v) in acc[k].iter_mut().zip([x, y, f, 1.0]) {
+                        *a += v;
+                    }
                 }
             }
             assert_eq!(q.seg.n_labels, 4 * n);

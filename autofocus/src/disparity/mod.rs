@@ -132,22 +132,14 @@ pub(crate) struct RowSeams {
 impl RowSeams {
     /// The seams of `focus` (rows in parallel blocks).
     pub(crate) fn of(focus: &GreyImage, step: f32) -> Self {
-        Self::of_rows(focus, step, 1)
-    }
-
-    /// The seams of `focus`'s rows `0, row_step, 2 row_step, ..` (row `j` here is image row
-    /// `j row_step`; `row_step >= 1`).
-    pub(crate) fn of_rows(focus: &GreyImage, step: f32, row_step: usize) -> Self {
         use rayon::prelude::*;
         let (w, h) = focus.size();
-        let rs = row_step.max(1);
         let block = 64usize;
-        let rows: Vec<usize> = (0..h.div_ceil(rs)).collect();
-        let parts: Vec<(Vec<u32>, Vec<usize>)> = rows
-            .par_chunks(block)
+        let parts: Vec<(Vec<u32>, Vec<usize>)> = focus.data[..w * h]
+            .par_chunks((w * block).max(1))
             .map(|blk| {
                 let (mut cuts, mut start) = (Vec::new(), Vec::with_capacity(block));
-                for row in blk.iter().map(|&j| &focus.data[j * rs * w..][..w]) {
+                for row in blk.chunks(w.max(1)) {
                     start.push(cuts.len());
                     for (x, pair) in row.windows(2).enumerate() {
                         if (pair[1] - pair[0]).abs() > step {
@@ -249,41 +241,6 @@ pub trait DisparityEstimator: Send + Sync {
         self.estimate_with(left, right, regions, seams, p)
     }
 
-    /// [`DisparityEstimator::estimate_near`] on every `row_step`-th row of the views and of the
-    /// seams' focus map (rows `0, s, 2 s, ..`, `s = row_step >= 1`): `regions` labels those
-    /// rows only, `height.div_ceil(row_step)` rows of the views' width (row `j` is view row
-    /// `j s`). The noise is the one given, else estimated from the whole left view. The
-    /// default copies the rows ([`GreyImage::every_nth_row`]); an estimator may read them in
-    /// place (the same result).
-    ///
-    /// Errors: those of [`DisparityEstimator::estimate_near`], with `regions` checked against
-    /// the rows kept.
-    #[allow(clippy::too_many_arguments)]
-    fn estimate_near_rows(
-        &self,
-        left: &GreyImage,
-        right: &GreyImage,
-        regions: &Segmentation,
-        seams: Option<&FocusSeams>,
-        near_px: &[f64],
-        row_step: usize,
-        p: &DisparityParams,
-    ) -> Result<Vec<RegionDisparity>> {
-        check_rows(left, right, regions, row_step, p)?;
-        check_seams(left, seams)?;
-        let s = row_step.max(1);
-        let p = DisparityParams {
-            noise_sigma: Some(noise_sigma(left, p)),
-            ..*p
-        };
-        let (l, r) = (left.every_nth_row(s), right.every_nth_row(s));
-        let focus = seams.map(|sm| sm.focus_d.every_nth_row(s));
-        let seams = seams
-            .zip(focus.as_deref())
-            .map(|(sm, f)| FocusSeams { focus_d: f, ..*sm });
-        self.estimate_near(&l, &r, regions, seams.as_ref(), near_px, &p)
-    }
-
     /// [`DisparityEstimator::estimate_with`] without seams (every partner inside the image).
     fn estimate(
         &self,
@@ -323,33 +280,6 @@ pub(crate) fn check_inputs(
         return Err(crate::AfError::SizeMismatch {
             what: "region labels vs dual-pixel views".into(),
             expected: format!("{}x{}", left.width, left.height),
-            got: format!("{}x{}", regions.width, regions.height),
-        });
-    }
-    if p.max_disparity_px == 0 {
-        return Err(out_of_range("max_disparity_px", ">= 1", 0));
-    }
-    Ok(())
-}
-
-/// [`check_inputs`] for labels on every `row_step`-th row of the views
-/// ([`DisparityEstimator::estimate_near_rows`]).
-pub(crate) fn check_rows(
-    left: &GreyImage,
-    right: &GreyImage,
-    regions: &Segmentation,
-    row_step: usize,
-    p: &DisparityParams,
-) -> Result<()> {
-    left.check_same_size(right, "right view vs left view")?;
-    let s = row_step.max(1);
-    let hs = left.height.div_ceil(s);
-    if (regions.width, regions.height) != (left.width, hs)
-        || regions.labels.len() != left.width * hs
-    {
-        return Err(crate::AfError::SizeMismatch {
-            what: format!("region labels vs the dual-pixel views' rows kept (every {s})"),
-            expected: format!("{}x{hs}", left.width),
             got: format!("{}x{}", regions.width, regions.height),
         });
     }
@@ -637,6 +567,89 @@ mod tests {
             .estimate_near(&l, &r, &seg, None, &near[1..], &p)
             .unwrap_err();
         assert!(e.to_string().contains("near_px"), "{e}");
+    }
+
+    #[test]
+    fn row_means_keep_the_noise_of_every_row_and_every_second_row_does_not() {
+        // The quadrant estimate's reading of fewer rows (`PdafParams::quadrant_row_step`):
+        // on a noisy shifted pair (fixed seed) of a texture seen through a lens (a 5-tap
+        // binomial blur, about 1 px), the error over 48 regions with the views' means of two
+        // rows (noise over sqrt 2) stays near every row's and well below every second row's
+        // (half the photons; measured 0.29, 0.33 and 0.41 px). On pixel-scale texture,
+        // uncorrelated from row to row, the means lose as much as skipping: averaging halves
+        // its gradient energy too.
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let (w, h) = (256usize, 192usize);
+        let sharp = scenes::texture(w, h, 3);
+        let taps = [1.0f32, 4.0, 6.0, 4.0, 1.0].map(|t| t / 16.0);
+        let at = |x: i64, y: i64| {
+            sharp.get(
+                x.clamp(0, w as i64 - 1) as usize,
+                y.clamp(0, h as i64 - 1) as usize,
+            )
+        };
+        let tex = GreyImage::from_fn(w, h, |x, y| {
+            let mut v = 0.0;
+            for (i, ti) in taps.iter().enumerate() {
+                for (j, tj) in taps.iter().enumerate() {
+                    v += ti * tj * at(x as i64 + i as i64 - 2, y as i64 + j as i64 - 2);
+                }
+            }
+            v
+        });
+        let seg = grid(w, h, 32, 32);
+        let shifts: Vec<i64> = (0..seg.n_labels as i64).map(|k| k % 7 - 3).collect();
+        let (l0, r0) = shifted_pair(&tex, &seg, &shifts);
+        let sigma = 0.03;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let nd = Normal::new(0.0, sigma).unwrap();
+        let near: Vec<f64> = shifts.iter().map(|&d| d as f64 + 0.4).collect();
+        // The regions on the kept rows (rows 2 j: also the means' labels).
+        let rows2 = Segmentation {
+            width: w,
+            height: h / 2,
+            labels: (0..w * h / 2)
+                .map(|i| seg.labels[(i / w) * 2 * w + i % w])
+                .collect(),
+            n_labels: seg.n_labels,
+        };
+        // Squared errors summed over the regions.
+        let sq = |l: &GreyImage, r: &GreyImage, sg: &Segmentation, noise: f64| -> f64 {
+            let p = DisparityParams {
+                noise_sigma: Some(noise),
+                max_disparity_px: 16,
+                ..Default::default()
+            };
+            let e = Pyramid.estimate_near(l, r, sg, None, &near, &p).unwrap();
+            e.iter()
+                .zip(&shifts)
+                .map(|(e, &s)| (e.disparity_px - s as f64).powi(2))
+                .sum()
+        };
+        // Six noise draws, pooled (288 region estimates per reading).
+        let (mut all, mut means, mut skip) = (0.0, 0.0, 0.0);
+        let draws = 6;
+        for _ in 0..draws {
+            let mut noisy = |img: &GreyImage| {
+                GreyImage::from_fn(w, h, |x, y| img.get(x, y) + nd.sample(&mut rng) as f32)
+            };
+            let (l, r) = (noisy(&l0), noisy(&r0));
+            all += sq(&l, &r, &seg, sigma);
+            means += sq(
+                &l.row_means(2),
+                &r.row_means(2),
+                &rows2,
+                sigma / 2f64.sqrt(),
+            );
+            skip += sq(&l.every_nth_row(2), &r.every_nth_row(2), &rows2, sigma);
+        }
+        let n = (draws * seg.n_labels) as f64;
+        let (all, means, skip) = ((all / n).sqrt(), (means / n).sqrt(), (skip / n).sqrt());
+        assert!(
+            means < 1.1 * all && means < 0.85 * skip,
+            "RMSE px: every row {all:.4}, row means {means:.4}, every second row {skip:.4}"
+        );
     }
 
     #[test]

@@ -41,9 +41,7 @@
 //! confidence, as for any block matcher); a textureless region gets the prior's 0 and a low
 //! confidence.
 
-use super::{
-    check_inputs, check_near, check_rows, check_seams, drop_thin_support, finish, noise_sigma,
-};
+use super::{check_inputs, check_near, check_seams, drop_thin_support, finish, noise_sigma};
 use super::{prior, RowSeams};
 use super::{DisparityEstimator, DisparityParams, FocusSeams, RegionDisparity};
 use crate::error::Result;
@@ -61,11 +59,8 @@ pub struct Pyramid;
 struct Level<'a> {
     w: usize,
     h: usize,
-    /// Views; row `y` is `l[y * pitch..][..w]` (`pitch = w` unless a row step reads every
-    /// `pitch / w`-th row of full views).
     l: Cow<'a, [f32]>,
     r: Cow<'a, [f32]>,
-    pitch: usize,
     /// Runs `(x0, x1, label)` in row order; row `y`'s are `runs[row_start[y]..row_start[y + 1]]`.
     /// With focus seams a run is also cut at every seam.
     runs: Vec<(u32, u32, u32)>,
@@ -168,7 +163,6 @@ impl<'a> Level<'a> {
             h,
             l,
             r,
-            pitch: w,
             runs,
             bounds,
             row_start,
@@ -290,8 +284,8 @@ fn rows_costs(
     }
     let mut out = [0.0f32; MULTI_MAX];
     for y in ys {
-        let lrow = &lv.l[y * lv.pitch..][..w];
-        let rrow = &lv.r[y * lv.pitch..][..w];
+        let lrow = &lv.l[y * w..(y + 1) * w];
+        let rrow = &lv.r[y * w..(y + 1) * w];
         let span = lv.row_start[y]..lv.row_start[y + 1];
         for (&(x0, x1, lab), &(lo, hi)) in lv.runs[span.clone()].iter().zip(&lv.bounds[span]) {
             let r = lab as usize;
@@ -973,58 +967,21 @@ impl DisparityEstimator for Pyramid {
         p: &DisparityParams,
     ) -> Result<Vec<RegionDisparity>> {
         check_inputs(left, right, regions, p)?;
-        self.near_on_rows(left, right, regions, seams, near_px, 1, p)
-    }
-
-    /// Reads the views in place, `row_step` rows apart (no copies).
-    fn estimate_near_rows(
-        &self,
-        left: &GreyImage,
-        right: &GreyImage,
-        regions: &Segmentation,
-        seams: Option<&FocusSeams>,
-        near_px: &[f64],
-        row_step: usize,
-        p: &DisparityParams,
-    ) -> Result<Vec<RegionDisparity>> {
-        check_rows(left, right, regions, row_step, p)?;
-        self.near_on_rows(left, right, regions, seams, near_px, row_step, p)
-    }
-}
-
-impl Pyramid {
-    /// [`DisparityEstimator::estimate_near_rows`] after the size checks: level 0 alone on
-    /// every `row_step`-th row, searched around `near_px`.
-    #[allow(clippy::too_many_arguments)]
-    fn near_on_rows(
-        &self,
-        left: &GreyImage,
-        right: &GreyImage,
-        regions: &Segmentation,
-        seams: Option<&FocusSeams>,
-        near_px: &[f64],
-        row_step: usize,
-        p: &DisparityParams,
-    ) -> Result<Vec<RegionDisparity>> {
         check_seams(left, seams)?;
         check_near(regions, near_px)?;
-        let (w, s) = (left.width, row_step.max(1));
-        let hs = regions.height;
+        let (w, h) = left.size();
         let m = p.max_disparity_px as i64;
         let nr = regions.n_labels;
-        let row_seams = seams
-            .map(|sm| (RowSeams::of_rows(sm.focus_d, sm.step_d, s), sm.min_share))
-            .filter(|(r, _)| !r.is_empty());
-        let mut lv = Level::new(
+        let row_seams = row_seams_of(seams);
+        let lv = Level::new(
             w,
-            hs,
+            h,
             Cow::Borrowed(&left.data[..]),
             Cow::Borrowed(&right.data[..]),
             &regions.labels,
             nr,
-            row_seams.as_ref().map(|(r, share)| (r, *share, hs, 1)),
+            row_seams.as_ref().map(|(r, share)| (r, *share, h, 1)),
         );
-        lv.pitch = w * s;
         let n_k = lv.n_px.clone();
         let sp = SearchLevel {
             lv: &lv,
@@ -1109,75 +1066,6 @@ fn finish_level0(
 mod tests {
     use super::super::tests::{grid, shifted_pair};
     use super::*;
-
-    #[test]
-    fn reading_every_nth_row_in_place_is_the_estimate_on_copied_rows() {
-        // The level read in place with a row pitch (no copies) against the trait's default
-        // (the rows copied), bit for bit, with and without seams, for steps 1, 2 and 3 (an odd
-        // height: the last row kept is 72 of 75), and the labels' size check.
-        let (w, h) = (160usize, 75usize);
-        let tex = GreyImage::from_fn(w, h, |x, y| {
-            0.5 + 0.3 * (x as f32 * 0.37).sin() * (y as f32 * 0.23 + 1.0).cos()
-        });
-        let full = grid(w, h, 40, 25);
-        let shifts: Vec<i64> = (0..full.n_labels as i64).map(|k| k % 5 - 2).collect();
-        let (l, r) = shifted_pair(&tex, &full, &shifts);
-        let focus = GreyImage::from_fn(w, h, |x, y| if x < 70 + y / 5 { 1.0 } else { 2.0 });
-        let p = DisparityParams {
-            noise_sigma: Some(0.01),
-            max_disparity_px: 16,
-            ..DisparityParams::default()
-        };
-        let near: Vec<f64> = shifts.iter().map(|&d| d as f64 + 0.4).collect();
-        fn seams_of(f: &GreyImage) -> FocusSeams<'_> {
-            FocusSeams {
-                focus_d: f,
-                step_d: 0.15,
-                min_share: 0.25,
-            }
-        }
-        for step in [1usize, 2, 3] {
-            let hs = h.div_ceil(step);
-            let seg = Segmentation {
-                width: w,
-                height: hs,
-                labels: (0..w * hs)
-                    .map(|i| full.labels[(i / w) * step * w + i % w])
-                    .collect(),
-                n_labels: full.n_labels,
-            };
-            let fr = focus.every_nth_row(step);
-            for seamed in [false, true] {
-                let got = Pyramid
-                    .estimate_near_rows(
-                        &l,
-                        &r,
-                        &seg,
-                        seamed.then(|| seams_of(&focus)).as_ref(),
-                        &near,
-                        step,
-                        &p,
-                    )
-                    .unwrap();
-                let want = Pyramid
-                    .estimate_near(
-                        &l.every_nth_row(step),
-                        &r.every_nth_row(step),
-                        &seg,
-                        seamed.then(|| seams_of(&fr)).as_ref(),
-                        &near,
-                        &p,
-                    )
-                    .unwrap();
-                assert_eq!(got, want, "step {step}, seams {seamed}");
-                assert!(got.iter().all(|e| e.confidence > 0.5), "step {step}");
-            }
-        }
-        let e = Pyramid
-            .estimate_near_rows(&l, &r, &full, None, &near, 2, &p)
-            .unwrap_err();
-        assert!(e.to_string().contains("every 2"), "{e}");
-    }
 
     #[test]
     fn a_slid_window_holds_the_costs_a_fresh_window_computes_and_a_walk_joins_a_finished_one() {

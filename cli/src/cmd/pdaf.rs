@@ -105,8 +105,9 @@ pub struct PdafArgs {
     /// `autofocus/PDAF_NOTES.md`, session 11.
     #[arg(long, allow_hyphen_values = true)]
     pub seam_step_d: Option<f64>,
-    /// `--surface quadrants`: read the quadrants' disparity on every this many rows (1: all;
-    /// default: the loop's, 2). See `autofocus/PDAF_NOTES.md`, session 14.
+    /// `--surface quadrants`: read the quadrants' disparity on the means of this many
+    /// consecutive rows (1: every row as it is; default: the loop's, 2). See
+    /// `autofocus/PDAF_NOTES.md`, sessions 14 and 15.
     #[arg(long)]
     pub quadrant_row_step: Option<usize>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
