@@ -46,12 +46,7 @@ impl GreyImage {
     /// Rows `0, step, 2 step, ..` (`height.div_ceil(step)` rows): borrowed for `step <= 1`,
     /// else copied ([`GreyImage::every_nth_row_into`]).
     pub fn every_nth_row(&self, step: usize) -> Cow<'_, GreyImage> {
-        if step <= 1 {
-            return Cow::Borrowed(self);
-        }
-        let mut out = GreyImage::filled(0, 0, 0.0);
-        self.every_nth_row_into(step, &mut out);
-        Cow::Owned(out)
+        self.rows_view(step, Self::every_nth_row_into)
     }
 
     /// [`GreyImage::every_nth_row`] into `out` (resized; its buffer reused), for any
@@ -71,11 +66,16 @@ impl GreyImage {
     /// [`GreyImage::every_nth_row`] it keeps every row's photons: independent pixel noise falls
     /// by `sqrt(step)`.
     pub fn row_means(&self, step: usize) -> Cow<'_, GreyImage> {
+        self.rows_view(step, Self::row_means_into)
+    }
+
+    /// The image itself for `step <= 1`, else `into(self, step, out)` into a new image.
+    fn rows_view(&self, step: usize, into: fn(&Self, usize, &mut Self)) -> Cow<'_, GreyImage> {
         if step <= 1 {
             return Cow::Borrowed(self);
         }
         let mut out = GreyImage::filled(0, 0, 0.0);
-        self.row_means_into(step, &mut out);
+        into(self, step, &mut out);
         Cow::Owned(out)
     }
 

@@ -319,9 +319,9 @@ pub struct PdafParams {
     /// `>= 1`. The disparity is horizontal, so averaging rows keeps each row's shift
     /// resolution; on views blurred over a row pair (a lens's) it also keeps every row's
     /// photons, and the plane needs four readings per region, not every row of them.
-    /// Measured (sessions 14 and 15, `autofocus/PDAF_NOTES.md`): the quadrant part of a still
-    /// scene's step about 9.5 ms on every row, about 6.8 ms on row-pair means on the bench's
-    /// frame (the cut 1.45, the means 0.8, their estimate 4.5 ms; `pdaf_profile` minima).
+    /// Measured (sessions 14 and 15, `autofocus/PDAF_NOTES.md`; `pdaf_profile` minima on its
+    /// 1024x1024 pair): the quadrants' estimate 4.7 ms on every row, 3.0 ms on the means plus
+    /// 0.2 ms to form them.
     /// Against every row, every `pdaf_study` RMSE within 0.003 D (the 2000 e- tilted plane
     /// 0.043 against 0.045 D). Session 14 read every second row instead: about 1 ms cheaper,
     /// but with half the photons the 2000 e- plane's oscillating share went from 4 to 12 %
