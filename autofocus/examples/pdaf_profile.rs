@@ -4,8 +4,8 @@
 //! Renders the robot pair at a uniform 2 D (1024x1024 here, not mirrored to 1224 like the
 //! bench) and prints the minimum ms (over `repeats`; robust to the machine's load) of the
 //! disparity estimate on the loop's regions, on their quadrants near the regions' disparity
-//! (`FocalSurface::Quadrants`, every row, then the views' row-pair means and the estimate on
-//! them, the default), the whole-image estimate, a first-frame
+//! (`FocalSurface::Quadrants`, every row, then the views' means of 2 and of 4 rows and the
+//! estimate on them; 4 is the default), the whole-image estimate, a first-frame
 //! [`PdafLoop::update`] (a fresh loop), one segmenting anew (a moving scene,
 //! [`PdafLoop::resegment_next`]) and one of a static scene on kept regions, with the quadrant
 //! slopes (`QUADRANT_ROW_STEP=k` sets [`PdafParams::quadrant_row_step`]). With `LOOP=track`,
@@ -101,35 +101,38 @@ fn main() {
             est.estimate_near(&l, &r, &quads, None, &near, &dp).unwrap();
         })
     );
-    // The default (`PdafParams::quadrant_row_step` 2): the views' row-pair means, into reused
-    // buffers as the loop does, and the estimate on them (labels of the pairs' first rows).
-    let quads2 = Segmentation {
-        width: w,
-        height: h.div_ceil(2),
-        labels: (0..w * h.div_ceil(2))
-            .map(|i| quads.labels[(i / w) * 2 * w + i % w])
-            .collect(),
-        n_labels: quads.n_labels,
-    };
-    let (mut l2, mut r2) = (GreyImage::filled(0, 0, 0.0), GreyImage::filled(0, 0, 0.0));
-    let dp2 = DisparityParams {
-        noise_sigma: dp.noise_sigma.map(|s| s / 2f64.sqrt()),
-        ..dp
-    };
-    println!(
-        "row-pair means of the views {:8.2} ms",
-        min_ms(n, || {
-            l.row_means_into(2, &mut l2);
-            r.row_means_into(2, &mut r2);
-        })
-    );
-    println!(
-        "estimate (quadrants near their regions', row-pair means) {:8.2} ms",
-        min_ms(n, || {
-            est.estimate_near(&l2, &r2, &quads2, None, &near, &dp2)
-                .unwrap();
-        })
-    );
+    // The views' means of `s` rows, into reused buffers as the loop does, and the estimate on
+    // them (labels of each block's first row): the default `PdafParams::quadrant_row_step`
+    // (4) and session 15's 2.
+    let (mut ls, mut rs) = (GreyImage::filled(0, 0, 0.0), GreyImage::filled(0, 0, 0.0));
+    for s in [2usize, 4] {
+        let quads_s = Segmentation {
+            width: w,
+            height: h.div_ceil(s),
+            labels: (0..w * h.div_ceil(s))
+                .map(|i| quads.labels[(i / w) * s * w + i % w])
+                .collect(),
+            n_labels: quads.n_labels,
+        };
+        let dps = DisparityParams {
+            noise_sigma: dp.noise_sigma.map(|v| v / (s as f64).sqrt()),
+            ..dp
+        };
+        println!(
+            "means of {s} rows of the views {:8.2} ms",
+            min_ms(n, || {
+                l.row_means_into(s, &mut ls);
+                r.row_means_into(s, &mut rs);
+            })
+        );
+        println!(
+            "estimate (quadrants near their regions', means of {s} rows) {:8.2} ms",
+            min_ms(n, || {
+                est.estimate_near(&ls, &rs, &quads_s, None, &near, &dps)
+                    .unwrap();
+            })
+        );
+    }
     println!(
         "estimate (whole image)  {:8.2} ms",
         min_ms(n, || {

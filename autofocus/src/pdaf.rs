@@ -40,8 +40,8 @@
 //!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
 //! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
 //!    focus with the slope of its confident neighbours, or (default) with the slope measured
-//!    on its own quadrants (one more estimate, on the means of row pairs; the neighbours'
-//!    slope while tracking).
+//!    on its own quadrants (one more estimate, on the means of blocks of 4 rows; the
+//!    neighbours' slope while tracking).
 //! 5. Nothing measurable at all (no confident region, no confident whole image: the start is
 //!    too far from focus, or there is no texture): the next capture probes a uniform focus at
 //!    the centre of the range, then at the quarter points ([`Step::probed`], flagged beyond the
@@ -317,15 +317,16 @@ pub struct PdafParams {
     /// Quadrant slopes ([`FocalSurface::Quadrants`]): their estimate reads the views' means
     /// of this many consecutive rows ([`GreyImage::row_means`]; 1: every row as it is),
     /// `>= 1`. The disparity is horizontal, so averaging rows keeps each row's shift
-    /// resolution; on views blurred over a row pair (a lens's) it also keeps every row's
-    /// photons, and the plane needs four readings per region, not every row of them.
-    /// Measured (sessions 14 and 15, `autofocus/PDAF_NOTES.md`; `pdaf_profile` minima on its
-    /// 1024x1024 pair): the quadrants' estimate 4.7 ms on every row, 3.0 ms on the means plus
-    /// 0.2 ms to form them.
-    /// Against every row, every `pdaf_study` RMSE within 0.003 D (the 2000 e- tilted plane
-    /// 0.043 against 0.045 D). Session 14 read every second row instead: about 1 ms cheaper,
-    /// but with half the photons the 2000 e- plane's oscillating share went from 4 to 12 %
-    /// (status `Oscillating`), which the means restore (4 %).
+    /// resolution; on views blurred over a few rows (a lens's) it also keeps every row's
+    /// photons, and the plane needs four readings per region (quadrants about 20 rows tall
+    /// on the robot), not every row of them.
+    /// Measured (`autofocus/PDAF_NOTES.md`, sessions 14-16): against every row, every
+    /// `pdaf_study` RMSE within 0.003 D on means of 2 rows (session 15's default); on means of
+    /// 4 rows (the default since session 16) the same or better (the 0.8 | 3.1 D step from 2 D
+    /// 0.516 -> 0.468 D, with the SLM off by 4 px 0.557 -> 0.467 D; noise cases unchanged).
+    /// `pdaf_profile` prints the estimate's minima on 1024x1024 for every row and for means
+    /// of 2 and 4 rows. Session 14 read every second row instead: with half the photons the
+    /// 2000 e- plane's oscillating share went from 4 to 12 % (status `Oscillating`).
     pub quadrant_row_step: usize,
 }
 
@@ -343,15 +344,16 @@ pub struct PdafParams {
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
 /// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
-/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants; on the means of row
-/// pairs, [`PdafParams::quadrant_row_step`], about 7 ms with the cut), and the plane is the
-/// least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their centroids; at
-/// least three confident quadrants, else the neighbours' plane), through the region's own new
-/// focus at its centroid, clamped to twice the quadrants' span (their centroids lie about
-/// half-way to the region's border). A
-/// neighbour's plane cannot tell a slope from a depth edge a region away; the quadrants see
-/// the region's own focus error: a region tilted towards a neighbour across an edge reads the
-/// tilt back as a disparity difference between its halves. While tracking (and on the coarse
+/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants, in session 12; on the
+/// means of 4 rows, [`PdafParams::quadrant_row_step`], 2.7 ms on `pdaf_profile`'s 1024x1024
+/// pair against 5.6 ms on every row, the cut made once per kept segmentation), and the plane
+/// is the least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their
+/// centroids; at least three confident quadrants, else the neighbours' plane), through the
+/// region's own new focus at its centroid, clamped to twice the quadrants' span (their
+/// centroids lie about half-way to the region's border). A neighbour's plane cannot tell a
+/// slope from a depth edge a region away; the quadrants see the region's own focus error: a
+/// region tilted towards a neighbour across an edge reads the tilt back as a disparity
+/// difference between its halves. While tracking (and on the coarse
 /// first segmentation) the extra estimate is skipped and the neighbours' plane is used, so
 /// the real-time step costs the same. Measured (`examples/pdaf_study.rs`, session 12): the
 /// tilted plane after 4 captures 0.035 / 0.037 / 0.036 -> 0.015 / 0.021 / 0.020 D from 2 / 0 /
@@ -397,7 +399,7 @@ impl Default for PdafParams {
             motion_prediction_gain: 0.0,
             seam_step_d: 0.15,
             seam_min_share: 0.25,
-            quadrant_row_step: 2,
+            quadrant_row_step: 4,
         }
     }
 }
@@ -533,6 +535,8 @@ pub struct PdafLoop {
     /// Scratch for the quadrant estimate ([`PdafParams::quadrant_row_step`]): the views' row
     /// means and the focus map's rows they are labelled by, reused from frame to frame.
     quadrant_views: [GreyImage; 3],
+    /// The quadrant cut of the kept regions (keyed by them; [`QuadrantCut`]).
+    quadrant_cut: Option<(Arc<Segmentation>, Arc<QuadrantCut>)>,
 }
 
 /// A pending edge probe ([`PdafParams::edge_probe_after`]).
@@ -660,6 +664,7 @@ impl PdafLoop {
             last_estimate: None,
             last_velocity: None,
             quadrant_views: std::array::from_fn(|_| GreyImage::filled(0, 0, 0.0)),
+            quadrant_cut: None,
         })
     }
 
@@ -794,17 +799,30 @@ impl PdafLoop {
                     .estimate_with(left, right, &seg, self.seams().as_ref(), &dp)?;
             if p.surface == FocalSurface::Quadrants && !self.tracking {
                 let step = p.quadrant_row_step;
-                let q = Quadrants::of(&seg, &geo.cx, &geo.cy, &self.focus_d, step);
+                // The cut is the kept regions' (the cache holds their `Arc`, so its address
+                // cannot be reused by other regions).
+                let cut = match &self.quadrant_cut {
+                    Some((s, c)) if Arc::ptr_eq(s, &seg) && c.row_step == step => c.clone(),
+                    _ => {
+                        let c = Arc::new(QuadrantCut::of(&seg, &geo.cx, &geo.cy, step));
+                        self.quadrant_cut = Some((seg.clone(), c.clone()));
+                        c
+                    }
+                };
+                let q = Quadrants {
+                    focus: cut.focus_means(&self.focus_d),
+                    cut,
+                };
                 // Each quadrant's disparity lies near its region's: searched there alone, on
                 // the means of `step` rows (their noise over `sqrt(step)`).
-                let near: Vec<f64> = (0..q.seg.n_labels)
+                let near: Vec<f64> = (0..q.cut.seg.n_labels)
                     .map(|k| est[k / 4].disparity_px)
                     .collect();
                 let e = if step == 1 {
                     self.estimator.estimate_near(
                         left,
                         right,
-                        &q.seg,
+                        &q.cut.seg,
                         self.seams().as_ref(),
                         &near,
                         &dp,
@@ -824,7 +842,7 @@ impl PdafLoop {
                         ..dp
                     };
                     self.estimator
-                        .estimate_near(lq, rq, &q.seg, seams.as_ref(), &near, &dq)?
+                        .estimate_near(lq, rq, &q.cut.seg, seams.as_ref(), &near, &dq)?
                 };
                 quadrants = Some((q, e));
             }
@@ -1412,7 +1430,11 @@ impl PdafLoop {
                         let g = self.gain.px_per_d_at_focus(q.focus[k]);
                         (g > 0.0).then(|| {
                             let d = (qe[k].disparity_px / g).clamp(-p.max_step_d, p.max_step_d);
-                            (q.cx[k] - cx[r], q.cy[k] - cy[r], q.focus[k] + d - newf[r])
+                            (
+                                q.cut.cx[k] - cx[r],
+                                q.cut.cy[k] - cy[r],
+                                q.focus[k] + d - newf[r],
+                            )
                         })
                     })
                     .collect();
@@ -1529,73 +1551,100 @@ impl PdafLoop {
 /// `row_step` rows (the rows the estimate averages, [`GreyImage::row_means`]): row `j` of the
 /// labels stands for image rows `j s .. min((j + 1) s, height)`, labelled by the first of them
 /// and placed at their mean `y`. Region `r`'s pixels split at its centroid into labels
-/// `4 r + (x >= cx) + 2 (y >= cy)`, with each quadrant's centroid (image pixels) and mean
-/// focus over the block's rows (under the map the capture was taken with).
-struct Quadrants {
+/// `4 r + (x >= cx) + 2 (y >= cy)`, with each quadrant's centroid (image pixels). All of it
+/// depends on the segmentation alone, so the loop cuts a kept segmentation once and reuses the
+/// cut, with its label runs, for every capture's mean focus ([`QuadrantCut::focus_means`]).
+struct QuadrantCut {
     seg: Segmentation,
     cx: Vec<f64>,
     cy: Vec<f64>,
+    /// Rows per block, `>= 1`.
+    row_step: usize,
+    /// The image's height (the last block may be shorter).
+    image_height: usize,
+    /// Label runs `(label, x0, x1)` of every label row in order; row `j`'s are
+    /// `runs[row_start[j]..row_start[j + 1]]`.
+    runs: Vec<(u32, u32, u32)>,
+    row_start: Vec<usize>,
+    /// Pixels per quadrant (label pixels: one per block column).
+    count: Vec<f64>,
+}
+
+/// A capture's quadrants: the cut and each quadrant's mean focus over its blocks' rows
+/// (under the map the capture was taken with).
+struct Quadrants {
+    cut: Arc<QuadrantCut>,
     focus: Vec<f64>,
 }
 
 impl Quadrants {
     /// `cx`, `cy`: the regions' centroids (pixels); `row_step >= 1`.
+    #[cfg(test)]
     fn of(seg: &Segmentation, cx: &[f64], cy: &[f64], focus: &GreyImage, row_step: usize) -> Self {
+        let cut = Arc::new(QuadrantCut::of(seg, cx, cy, row_step));
+        Self {
+            focus: cut.focus_means(focus),
+            cut,
+        }
+    }
+}
+
+impl QuadrantCut {
+    /// `cx`, `cy`: the regions' centroids (pixels); `row_step >= 1`.
+    fn of(seg: &Segmentation, cx: &[f64], cy: &[f64], row_step: usize) -> Self {
         let (w, n, s) = (seg.width, seg.n_labels, row_step.max(1));
         let hs = seg.height.div_ceil(s);
         let mut labels = vec![0u32; w * hs];
-        // Per block of rows: sums of x, y, focus and the count per quadrant, along label runs
-        // cut at the centroid's column (x in closed form, exact integers).
-        let sums = labels
+        // Per block of rows: sums of x and y and the count per quadrant, and the runs, along
+        // the label runs cut at the centroid's column (x in closed form, exact integers).
+        let (sums, runs): (Vec<_>, Vec<_>) = labels
             .par_chunks_mut(w * ROW_BLOCK)
             .enumerate()
             .map(|(b, out)| {
-                let mut acc = vec![[0.0f64; 4]; 4 * n];
+                let mut acc = vec![[0.0f64; 3]; 4 * n];
+                let mut runs: Vec<Vec<(u32, u32, u32)>> = Vec::with_capacity(ROW_BLOCK);
                 for (j, o) in out.chunks_mut(w).enumerate() {
                     let y0 = (b * ROW_BLOCK + j) * s;
-                    let rows = y0..(y0 + s).min(seg.height);
-                    // The block's mean row, and 1 / its rows for the mean focus.
-                    let (yc, inv) = (
-                        (rows.start + rows.end - 1) as f64 / 2.0,
-                        1.0 / rows.len() as f64,
-                    );
+                    // The block's mean row.
+                    let yc = (2 * y0 + (s.min(seg.height - y0)) - 1) as f64 / 2.0;
+                    let mut row = Vec::new();
                     for_runs(&seg.labels[y0 * w..][..w], |l, x0, x1| {
                         let below = 4 * l + 2 * (yc >= cy[l]) as usize;
                         let xs = (cx[l].ceil().max(0.0) as usize).clamp(x0, x1);
                         for (k, a, e) in [(below, x0, xs), (below + 1, xs, x1)] {
                             if a < e {
                                 o[a..e].fill(k as u32);
+                                row.push((k as u32, a as u32, e as u32));
                                 let q = &mut acc[k];
                                 q[0] += ((a + e - 1) * (e - a) / 2) as f64;
                                 q[1] += yc * (e - a) as f64;
-                                // Row by row, in pixel order (per-pixel pass order for
-                                // one row).
-                                let mut f = 0.0f64;
-                                for y in rows.clone() {
-                                    for &v in &focus.data[y * w + a..y * w + e] {
-                                        f += v as f64;
-                                    }
-                                }
-                                q[2] += f * inv;
-                                q[3] += (e - a) as f64;
+                                q[2] += (e - a) as f64;
                             }
                         }
                     });
+                    runs.push(row);
                 }
-                acc
+                (acc, runs)
             })
-            .reduce(
-                || vec![[0.0f64; 4]; 4 * n],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(&b) {
-                        for i in 0..4 {
-                            x[i] += y[i];
-                        }
-                    }
-                    a
-                },
-            );
-        let mean = |i: usize| -> Vec<f64> { sums.iter().map(|a| a[i] / a[3].max(1.0)).collect() };
+            .unzip();
+        let mut total = vec![[0.0f64; 3]; 4 * n];
+        for acc in &sums {
+            for (x, y) in total.iter_mut().zip(acc) {
+                for i in 0..3 {
+                    x[i] += y[i];
+                }
+            }
+        }
+        let mut row_start = vec![0];
+        let runs: Vec<(u32, u32, u32)> = runs
+            .into_iter()
+            .flatten()
+            .flat_map(|row| {
+                row_start.push(row_start.last().unwrap() + row.len());
+                row
+            })
+            .collect();
+        let mean = |i: usize| -> Vec<f64> { total.iter().map(|a| a[i] / a[2].max(1.0)).collect() };
         Self {
             seg: Segmentation {
                 width: w,
@@ -1605,8 +1654,51 @@ impl Quadrants {
             },
             cx: mean(0),
             cy: mean(1),
-            focus: mean(2),
+            row_step: s,
+            image_height: seg.height,
+            runs,
+            row_start,
+            count: total.iter().map(|a| a[2]).collect(),
         }
+    }
+
+    /// Each quadrant's mean focus over its blocks' rows of `focus` (the image's size): per
+    /// block, the column means of its rows (one vectorised pass), summed along the cut's runs.
+    fn focus_means(&self, focus: &GreyImage) -> Vec<f64> {
+        let (w, s, h) = (self.seg.width, self.row_step, self.image_height);
+        let nb = self.seg.height.div_ceil(ROW_BLOCK);
+        let sums = (0..nb)
+            .into_par_iter()
+            .map(|b| {
+                let mut acc = vec![0.0f64; self.seg.n_labels];
+                let mut col = vec![0.0f64; w];
+                for j in b * ROW_BLOCK..((b + 1) * ROW_BLOCK).min(self.seg.height) {
+                    let rows = j * s..((j + 1) * s).min(h);
+                    let inv = 1.0 / rows.len() as f64;
+                    col.fill(0.0);
+                    for y in rows {
+                        for (c, &v) in col.iter_mut().zip(&focus.data[y * w..][..w]) {
+                            *c += v as f64;
+                        }
+                    }
+                    col.iter_mut().for_each(|c| *c *= inv);
+                    for &(k, a, e) in &self.runs[self.row_start[j]..self.row_start[j + 1]] {
+                        acc[k as usize] += col[a as usize..e as usize].iter().sum::<f64>();
+                    }
+                }
+                acc
+            })
+            .reduce(
+                || vec![0.0f64; self.seg.n_labels],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
+        sums.iter()
+            .zip(&self.count)
+            .map(|(f, c)| f / c.max(1.0))
+            .collect()
     }
 }
 
@@ -2532,7 +2624,7 @@ mod tests {
         // one image rows 108-109 alone).
         for step in [1usize, 2, 3] {
             let q = Quadrants::of(&seg, &cx, &cy, &focus, step);
-            assert_eq!((q.seg.width, q.seg.height), (w, h.div_ceil(step)));
+            assert_eq!((q.cut.seg.width, q.cut.seg.height), (w, h.div_ceil(step)));
             let mut acc = vec![[0.0f64; 4]; 4 * n];
             for j in 0..h.div_ceil(step) {
                 // The block's rows, its mean row, and per column its mean focus.
@@ -2554,7 +2646,7 @@ mod tests {
                         k += 2;
                     }
                     assert_eq!(
-                        q.seg.labels[j * w + xi] as usize,
+                        q.cut.seg.labels[j * w + xi] as usize,
                         k,
                         "step {step}, block {j}, column {xi}"
                     );
@@ -2563,12 +2655,12 @@ mod tests {
                     }
                 }
             }
-            assert_eq!(q.seg.n_labels, 4 * n);
+            assert_eq!(q.cut.seg.n_labels, 4 * n);
             for (k, a) in acc.iter().enumerate() {
                 let c = a[3].max(1.0);
                 for (got, want) in [
-                    (q.cx[k], a[0] / c),
-                    (q.cy[k], a[1] / c),
+                    (q.cut.cx[k], a[0] / c),
+                    (q.cut.cy[k], a[1] / c),
                     (q.focus[k], a[2] / c),
                 ] {
                     assert!(
@@ -2593,6 +2685,62 @@ mod tests {
         assert!((pl.lo - 2.0 * lo).abs() < 1e-12 && (pl.hi - 2.0 * hi).abs() < 1e-12);
         assert!(quadrant_plane(&pts[..2]).is_none());
         assert!(quadrant_plane(&[on(1.0, 1.0), on(2.0, 2.0), on(-3.0, -3.0)]).is_none());
+    }
+
+    #[test]
+    fn a_kept_quadrant_cut_gives_the_steps_a_fresh_cut_gives() {
+        // Two loops on the same captures of a step edge; `b` forgets its quadrant cut before
+        // every update. The regions are dropped before the fifth capture, so `a`'s cut must
+        // follow the new ones (a stale cut would label the wrong regions' quadrants).
+        use crate::dual_pixel::DualPixelCamera;
+        use crate::geometric_kernel::GeometricKernel;
+        let optics = svaf_model::OpticsConfig::prototype();
+        let calib = svaf_calib::calibration::Calibration::nominal(optics, 2.0);
+        let mut cam = DualPixelCamera::new(
+            crate::scenes::step_edge(128, 96, 0.8, 3.1, 5),
+            GeometricKernel::new(optics),
+            &calib,
+            crate::simulator::SimConfig::default(),
+        )
+        .unwrap();
+        let p = PdafParams {
+            regions: RegionParams {
+                n_segments: 40,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let gain = DisparityGain::from_calibration(&calib).unwrap();
+        let (size, range) = (cam.size(), cam.working_range_d());
+        let mut a = PdafLoop::new(size, range, gain, p.clone()).unwrap();
+        let mut b = PdafLoop::new(size, range, gain, p).unwrap();
+        let (mut made, mut kept) = (0, 0);
+        for k in 0..8 {
+            if k == 4 {
+                a.reset_regions();
+                b.reset_regions();
+            }
+            let cap = cam.capture(&a.focus_d).unwrap();
+            let before = a.quadrant_cut.as_ref().map(|c| c.1.clone());
+            b.quadrant_cut = None;
+            let (sa, sb) = (a.update(&cap).unwrap(), b.update(&cap).unwrap());
+            assert_eq!(sa.depth_d, sb.depth_d, "capture {k}");
+            assert_eq!(a.focus_d, b.focus_d, "capture {k}");
+            let Some(c) = &a.quadrant_cut else { continue };
+            if before.is_some_and(|old| Arc::ptr_eq(&old, &c.1)) {
+                kept += 1;
+            } else {
+                made += 1;
+                let kept = &a.regions.as_ref().expect("kept regions").0;
+                assert!(
+                    Arc::ptr_eq(&c.0, kept),
+                    "capture {k}: the cut of other regions"
+                );
+            }
+        }
+        // Captures 0 and 4 segment coarsely, 1 and 5 finely (no quadrants); 2 and 6 cut the
+        // regions kept, 3 and 7 reuse the cut, and 4 and 5 leave it as it was.
+        assert_eq!((made, kept), (2, 4));
     }
 
     #[test]

@@ -310,9 +310,9 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
             rmse < 0.8 * rmse_nb,
             "start {start}: quadrants {rmse} vs neighbours' plane {rmse_nb}"
         );
-        // The quadrants read on the means of row pairs (the default) against every row
-        // (measured 0.020 / 0.020 against 0.021 / 0.020 D).
-        assert_eq!(p.quadrant_row_step, 2);
+        // The quadrants read on the means of 4 rows (the default) against every row
+        // (measured 0.020 / 0.019 against 0.021 / 0.020 D).
+        assert_eq!(p.quadrant_row_step, 4);
         let mut cam = dual_camera(scenes::tilted_plane(256, 192, 1.0, 3.0, 4), true);
         let p_all = PdafParams {
             quadrant_row_step: 1,
@@ -322,7 +322,7 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
         let rmse_all = metrics::rmse(&all.depth_d, &truth);
         assert!(
             (rmse - rmse_all).abs() < 0.005,
-            "start {start}: row-pair means {rmse} vs every row {rmse_all}"
+            "start {start}: means of 4 rows {rmse} vs every row {rmse_all}"
         );
     }
 }

@@ -106,8 +106,8 @@ pub struct PdafArgs {
     #[arg(long, allow_hyphen_values = true)]
     pub seam_step_d: Option<f64>,
     /// `--surface quadrants`: read the quadrants' disparity on the means of this many
-    /// consecutive rows (1: every row as it is; default: the loop's, 2). See
-    /// `autofocus/PDAF_NOTES.md`, sessions 14 and 15.
+    /// consecutive rows (1: every row as it is; default: the loop's, 4). See
+    /// `autofocus/PDAF_NOTES.md`, sessions 14-16.
     #[arg(long)]
     pub quadrant_row_step: Option<usize>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
