@@ -1605,8 +1605,8 @@ impl QuadrantCut {
                 let mut runs: Vec<Vec<(u32, u32, u32)>> = Vec::with_capacity(ROW_BLOCK);
                 for (j, o) in out.chunks_mut(w).enumerate() {
                     let y0 = (b * ROW_BLOCK + j) * s;
-                    // The block's mean row.
-                    let yc = (2 * y0 + (s.min(seg.height - y0)) - 1) as f64 / 2.0;
+                    // The block's mean row (of rows `y0..(y0 + s).min(height)`).
+                    let yc = (y0 + (y0 + s).min(seg.height) - 1) as f64 / 2.0;
                     let mut row = Vec::new();
                     for_runs(&seg.labels[y0 * w..][..w], |l, x0, x1| {
                         let below = 4 * l + 2 * (yc >= cy[l]) as usize;
@@ -2731,9 +2731,9 @@ mod tests {
                 kept += 1;
             } else {
                 made += 1;
-                let kept = &a.regions.as_ref().expect("kept regions").0;
+                let regions = &a.regions.as_ref().expect("kept regions").0;
                 assert!(
-                    Arc::ptr_eq(&c.0, kept),
+                    Arc::ptr_eq(&c.0, regions),
                     "capture {k}: the cut of other regions"
                 );
             }
