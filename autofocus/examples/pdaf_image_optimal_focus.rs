@@ -27,6 +27,8 @@
 //! unconfident, the rest) with their shares of the squared error, and the `k` regions that add
 //! most to the error against `F*`, each with its mean focus after every update.
 //! `EDGE_PROBE=k` turns the edge probe on after update `k` ([`PdafParams::edge_probe_after`]).
+//! `DILATE=r1,r2,..`: the PSNR of the truth and of the loop's map each dilated toward the near
+//! side (a grey maximum over the `(2r + 1)^2` square).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::kernel::PupilPart;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
@@ -52,6 +54,25 @@ fn box_mean(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
         }
     }
     out
+}
+
+/// Grey dilation (the nearest focus, the largest dioptre) over the `(2r + 1)^2` window.
+fn max_filter(img: &GreyImage, r: usize) -> GreyImage {
+    let (w, h) = img.size();
+    let mut rows = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
+            rows[y * w + x] = img.data[y * w + a..=y * w + b]
+                .iter()
+                .copied()
+                .fold(f32::MIN, f32::max);
+        }
+    }
+    GreyImage::from_fn(w, h, |x, y| {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
+        (a..=b).map(|yy| rows[yy * w + x]).fold(f32::MIN, f32::max)
+    })
 }
 
 fn psnr_masked(a: &GreyImage, b: &GreyImage, m: &[bool]) -> f64 {
@@ -322,6 +343,23 @@ fn main() {
                 })
                 .collect();
             println!("    its mean focus after each update: {}", hist.join(" "));
+        }
+    }
+    if let Ok(v) = std::env::var("DILATE") {
+        // Each map dilated towards the near side by r px: its PSNR against the reference.
+        for r in v.split(',').filter_map(|r| r.parse::<usize>().ok()) {
+            let t = quiet
+                .render(&max_filter(&truth, r), PupilPart::Full)
+                .unwrap();
+            let l = quiet
+                .render(&max_filter(&loop_map, r), PupilPart::Full)
+                .unwrap();
+            let all = vec![true; w * h];
+            println!(
+                "dilated by {r} px: truth {:.2} dB, loop {:.2} dB",
+                psnr_masked(&t, &reference, &all),
+                psnr_masked(&l, &reference, &all)
+            );
         }
     }
     let n = w * h;
