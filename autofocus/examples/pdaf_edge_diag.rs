@@ -9,6 +9,7 @@
 //! its contrast under the final map. `EDGE_PROBE=k` (with `EDGE_GAIN`, `EDGE_STEP`) turns on
 //! the edge probe after update `k`. `ESTIMATOR=brute-force`, `SEAM_STEP` (0: no focus seams),
 //! `SEAM_SHARE`: the estimator and the focus-seam settings ([`PdafParams::seam_step_d`]).
+//! `FILL_GUARD=d`: [`PdafParams::edge_fill_guard_d`] (0: off).
 //! `RESEG_AT=k,..`: segment capture `k` (from 1) anew ([`PdafLoop::resegment_next`]).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::pdaf::{DisparityGain, PdafLoop, PdafParams};
@@ -73,6 +74,9 @@ fn main() {
     }
     if let Some(d) = env("EDGE_STEP") {
         p.edge_probe_step_d = d;
+    }
+    if let Some(d) = env("FILL_GUARD") {
+        p.edge_fill_guard_d = d;
     }
     let mut lp = PdafLoop::new(
         cam.size(),

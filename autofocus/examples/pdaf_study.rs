@@ -2,7 +2,8 @@
 //! `cargo run --release -p svaf-autofocus --example pdaf_study [-- robot_dir]`.
 //! `PDAF_SEAM_STEP=0` turns the focus seams off (`PdafParams::seam_step_d`),
 //! `PDAF_QUADRANT_ROW_STEP=1` reads the quadrant slopes on every row
-//! (`PdafParams::quadrant_row_step`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
+//! (`PdafParams::quadrant_row_step`), `PDAF_FILL_GUARD=0` turns the fill guard off
+//! (`PdafParams::edge_fill_guard_d`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
 //!
 //! Prints Markdown tables (the committed copy is `measurements/studies/pdaf_study.md`):
 //! 1. static scenes from several starts: depth RMSE per capture over all pixels and away from
@@ -64,6 +65,12 @@ fn params(n_segments: usize) -> PdafParams {
         .and_then(|v| v.parse().ok())
     {
         p.quadrant_row_step = v;
+    }
+    if let Some(v) = std::env::var("PDAF_FILL_GUARD")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        p.edge_fill_guard_d = v;
     }
     p
 }

@@ -215,6 +215,10 @@ pub mod flags {
     /// Moved to a neighbour's focus by the edge probe ([`super::PdafParams::edge_probe_after`]):
     /// the region was sharper there.
     pub const EDGE_PROBE: u8 = 32;
+    /// Unconfident, under a uniform focus, and kept its own step because the fill from its
+    /// confident neighbours would have moved it the other way
+    /// ([`super::PdafParams::edge_fill_guard_d`]).
+    pub const OWN_STEP: u8 = 64;
 }
 
 /// Loop settings.
@@ -290,6 +294,19 @@ pub struct PdafParams {
     pub edge_probe_step_d: f64,
     /// Edge probe: contrast ratio that moves a region.
     pub edge_probe_gain: f64,
+    /// Fill guard under a uniform focus (the first capture, and each after a probe), dioptres
+    /// (0: off). An unconfident region is normally filled from its confident neighbours. It
+    /// keeps its own step instead (flag [`flags::OWN_STEP`]) when that step is at least this
+    /// large and the fill would move it the other way. Under one focus the two disagree in
+    /// sign only when the fill comes from across a depth edge: on the 0.8 | 3.1 D step from
+    /// 2 D, a near region 1.1 D out of focus reads +1.0 to +1.2 D at confidence 0.16-0.29,
+    /// while its far neighbours, confident, move by -1.1 to -1.3 D. Measured after 4 captures
+    /// (`pdaf_study`): that step from 2 D 0.468 -> 0.143 D, the 1.5 | 3.5 D step from 2 D
+    /// 0.390 -> 0.100 D; planes, slants and the robot unchanged. Not applied under a focus
+    /// map, where an unconfident reading next to a depth edge is the halo's (PDAF_NOTES,
+    /// "Depth edges"), nor when the signs agree (then the region's own, noisy, magnitude
+    /// would replace the neighbours': a 3.2 D plane from 2 D went 0.005 -> 0.035 D).
+    pub edge_fill_guard_d: f64,
     /// Motion prediction in [`track`] (0: off, the default): each frame's focus is its
     /// estimate plus this fraction of the change since the last frame's estimate, at pixels
     /// whose estimate moved by at least `lag_tolerance_d` (smaller changes are noise or
@@ -396,6 +413,7 @@ impl Default for PdafParams {
             edge_probe_after: 0,
             edge_probe_step_d: 0.5,
             edge_probe_gain: 2.0,
+            edge_fill_guard_d: 1.0,
             motion_prediction_gain: 0.0,
             seam_step_d: 0.15,
             seam_min_share: 0.25,
@@ -618,6 +636,13 @@ impl PdafLoop {
         }
         if params.quadrant_row_step == 0 {
             return Err(out_of_range("quadrant_row_step", ">= 1 (1: every row)", 0));
+        }
+        if !(params.edge_fill_guard_d >= 0.0 && params.edge_fill_guard_d.is_finite()) {
+            return Err(out_of_range(
+                "edge_fill_guard_d",
+                "a finite step >= 0 dioptres (0: off)",
+                params.edge_fill_guard_d,
+            ));
         }
         if !(params.edge_probe_gain >= 1.0 && params.edge_probe_gain.is_finite()) {
             return Err(out_of_range(
@@ -1293,7 +1318,8 @@ impl PdafLoop {
                     x
                 },
             );
-        if fmax - fmin < 1e-6 {
+        let uniform = fmax - fmin < 1e-6;
+        if uniform {
             self.tried.push(fmin as f64);
         }
         let cnt = &geo.n_px;
@@ -1374,6 +1400,22 @@ impl PdafLoop {
         // Coarse-fallback regions keep their parent's step; they neither fill nor tilt others
         // (their estimate spans more than themselves).
         let mut moved_globally: Vec<bool> = (0..n).map(|r| fl[r] & flags::COARSE != 0).collect();
+        // Under a uniform focus, an unconfident region whose own step and fill disagree in sign
+        // is filled from across a depth edge: it keeps its own step, as a coarse-fallback
+        // region keeps its parent's ([`PdafParams::edge_fill_guard_d`]).
+        if uniform && p.edge_fill_guard_d > 0.0 {
+            for r in 0..n {
+                let own = newf[r] - cur[r];
+                if conf[r] < p.confidence_threshold
+                    && fl[r] & flags::COARSE == 0
+                    && own.abs() >= p.edge_fill_guard_d
+                    && own * (filled[r] - cur[r]) < 0.0
+                {
+                    moved_globally[r] = true;
+                    fl[r] |= flags::OWN_STEP;
+                }
+            }
+        }
         for r in 0..n {
             if moved_globally[r] {
                 filled[r] = newf[r];

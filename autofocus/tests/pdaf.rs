@@ -637,6 +637,73 @@ fn focus_seams_take_a_step_edge_nearer_its_depths() {
 }
 
 #[test]
+fn the_fill_guard_keeps_a_near_half_from_being_filled_across_the_depth_edge() {
+    // The 0.8 | 3.1 D step edge from 2 D. On the first capture, under one focus, near-half
+    // regions 1.1 D out of focus read +1.0 to +1.2 D without confidence, while their
+    // confident far neighbours move by -1.1 to -1.3 D. Filled from those, they went to the far
+    // depth and came back slowly (measured 0.468 D after 4 captures); keeping their own step
+    // gives 0.143 D. Only the first step, the one under a uniform focus, may flag it.
+    let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
+    let run = |guard_d: f64| {
+        let out = run_step_edge(2.0, |p| p.edge_fill_guard_d = guard_d);
+        assert_eq!(out.captures, 4);
+        let first = out.history[0].flag_fraction(flags::OWN_STEP);
+        let later = out.history[1..]
+            .iter()
+            .map(|s| s.flag_fraction(flags::OWN_STEP))
+            .fold(0.0, f64::max);
+        (metrics::rmse(&out.depth_d, &truth), first, later)
+    };
+    let (with, flagged, later) = run(PdafParams::default().edge_fill_guard_d);
+    let (without, unflagged, _) = run(0.0);
+    assert!(flagged > 0.0 && unflagged == 0.0, "flagged share {flagged}");
+    assert_eq!(later, 0.0, "flagged under a focus map");
+    assert!(
+        with < 0.5 * without,
+        "with the guard {with} D, without {without} D"
+    );
+}
+
+#[test]
+fn the_fill_guard_leaves_a_plane_alone() {
+    // A plane at 3.2 D from 2 D: unconfident regions read the plane's direction, as their
+    // confident neighbours do, so the fill stands (letting such a region keep its own, noisier
+    // step when the signs agree was measured at 0.035 against 0.005 D). Guard on and off give
+    // the same focus map.
+    let run = |guard_d: f64| {
+        let mut cam = dual_camera(scenes::tilted_plane(192, 128, 3.2, 3.2, 6), true);
+        let p = PdafParams {
+            start_focus_d: Some(2.0),
+            tolerance_d: 0.0,
+            edge_fill_guard_d: guard_d,
+            regions: RegionParams {
+                n_segments: 48,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        pdaf::run(&mut cam, gain(), &p, None).unwrap()
+    };
+    let (with, without) = (run(1.0), run(0.0));
+    assert!(with.history[0].flag_fraction(flags::LOW_TEXTURE) > 0.0);
+    assert_eq!(with.history[0].flag_fraction(flags::OWN_STEP), 0.0);
+    assert_eq!(with.depth_d.data, without.depth_d.data);
+}
+
+#[test]
+fn a_negative_fill_guard_is_an_error_naming_the_field() {
+    let p = PdafParams {
+        edge_fill_guard_d: -1.0,
+        ..Default::default()
+    };
+    let err = pdaf::PdafLoop::new((64, 48), (0.0, 4.0), gain(), p)
+        .err()
+        .expect("an error")
+        .to_string();
+    assert!(err.contains("edge_fill_guard_d"), "{err}");
+}
+
+#[test]
 fn the_edge_probe_moves_regions_stuck_at_the_wrong_side_of_a_depth_edge() {
     // A 0.8 | 3.1 D step edge from 4 D: after 3 updates, regions of the far half next to the
     // edge sit near the near half's focus and read a disparity near 0 (the blurred near side

@@ -110,6 +110,12 @@ pub struct PdafArgs {
     /// `autofocus/PDAF_NOTES.md`, sessions 14-16.
     #[arg(long)]
     pub quadrant_row_step: Option<usize>,
+    /// Fill guard under a uniform focus, dioptres (0: off; default: the loop's, 1.0): an
+    /// unconfident region whose own step is at least this keeps it when the fill from its
+    /// confident neighbours would move it the other way. See `autofocus/PDAF_NOTES.md`,
+    /// session 17.
+    #[arg(long, allow_hyphen_values = true)]
+    pub edge_fill_guard_d: Option<f64>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
     #[arg(long, allow_hyphen_values = true)]
     pub start_focus_d: Option<f64>,
@@ -242,6 +248,9 @@ pub fn run(a: PdafArgs) -> Result<()> {
     if let Some(v) = a.quadrant_row_step {
         params.quadrant_row_step = v;
     }
+    if let Some(v) = a.edge_fill_guard_d {
+        params.edge_fill_guard_d = v;
+    }
     if a.frames > 0 && a.scene.is_none() {
         bail!("--frames: expected --scene (a simulated scene to move), got a replay");
     }
@@ -281,6 +290,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "surface": a.surface,
         "seam_step_d": params.seam_step_d,
         "quadrant_row_step": params.quadrant_row_step,
+        "edge_fill_guard_d": params.edge_fill_guard_d,
         "max_captures": params.max_captures,
         "tolerance_d": params.tolerance_d,
         "start_focus_d": params.start_focus_d,
