@@ -26,7 +26,8 @@
 //! `LIST=k`: the loop's last regions by class (confident and more than 1 D from the truth,
 //! unconfident, the rest) with their shares of the squared error, and the `k` regions that add
 //! most to the error against `F*`, each with its mean focus after every update.
-//! `EDGE_PROBE=k` turns the edge probe on after update `k` ([`PdafParams::edge_probe_after`]).
+//! `EDGE_PROBE=k` turns the edge probe on after update `k` ([`PdafParams::edge_probe_after`]);
+//! `FILL_GUARD=d` sets [`PdafParams::edge_fill_guard_d`] (0: off).
 //! `DILATE=r1,r2,..`: the PSNR of the truth and of the loop's map each dilated toward the near
 //! side (a grey maximum over the `(2r + 1)^2` square).
 use svaf_autofocus::dual_pixel::DualPixelCamera;
@@ -212,6 +213,12 @@ fn main() {
         ..PdafParams::default()
     };
     p.regions.n_segments = n_segments;
+    if let Some(d) = std::env::var("FILL_GUARD")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        p.edge_fill_guard_d = d;
+    }
     if let Some(k) = std::env::var("EDGE_PROBE")
         .ok()
         .and_then(|v| v.parse().ok())

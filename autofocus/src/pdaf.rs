@@ -37,7 +37,10 @@
 //!    the image is unconfident and the image as one region is confident, else take the median
 //!    of the confident regions. (A region left far from its neighbours' focus sees the
 //!    focus-map step at its border, identical in both views, as a zero-disparity feature with
-//!    high confidence, and stays stuck: measured on a tilted plane from 0 D.)
+//!    high confidence, and stays stuck: measured on a tilted plane from 0 D.) Under a uniform
+//!    focus, an unconfident region whose own step (at least `edge_fill_guard_d`) and fill point
+//!    opposite ways is being filled from across a depth edge and keeps its own step
+//!    ([`PdafParams::edge_fill_guard_d`], flag [`flags::OWN_STEP`]).
 //! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
 //!    focus with the slope of its confident neighbours, or (default) with the slope measured
 //!    on its own quadrants (one more estimate, on the means of blocks of 4 rows; the
@@ -75,7 +78,9 @@
 //! only with partners between the same steps of its row: step edge from 2 / 0 / 4 D 0.561 /
 //! 0.578 / 0.807 -> 0.283 / 0.467 / 0.792 D after 4 captures, and the loop keeps converging
 //! with more captures. From 4 D the far-side regions next to the edge stay at the near side's
-//! focus: no step separates them from it, and blurred flat they read 0.
+//! focus: no step separates them from it, and blurred flat they read 0. From 2 D, the fill
+//! guard (step 3) keeps the first capture from sending the near half's unconfident regions to
+//! the far side's focus: 0.468 -> 0.143 D (session 17).
 //!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
