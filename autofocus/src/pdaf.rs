@@ -38,9 +38,9 @@
 //!    of the confident regions. (A region left far from its neighbours' focus sees the
 //!    focus-map step at its border, identical in both views, as a zero-disparity feature with
 //!    high confidence, and stays stuck: measured on a tilted plane from 0 D.) Under a uniform
-//!    focus, an unconfident region whose own step (at least `edge_fill_guard_d`) and fill point
-//!    opposite ways is being filled from across a depth edge and keeps its own step
-//!    ([`PdafParams::edge_fill_guard_d`], flag [`flags::OWN_STEP`]).
+//!    focus, an unconfident region whose own step is at least `edge_fill_guard_d` and lies at
+//!    least that far from its fill is being filled from across a depth edge, and keeps its
+//!    own step ([`PdafParams::edge_fill_guard_d`], flag [`flags::OWN_STEP`]).
 //! 4. Focal surface ([`FocalSurface`]): constant per region, a plane through the region's new
 //!    focus with the slope of its confident neighbours, or (default) with the slope measured
 //!    on its own quadrants (one more estimate, on the means of blocks of 4 rows; the
@@ -78,9 +78,9 @@
 //! only with partners between the same steps of its row: step edge from 2 / 0 / 4 D 0.561 /
 //! 0.578 / 0.807 -> 0.283 / 0.467 / 0.792 D after 4 captures, and the loop keeps converging
 //! with more captures. From 4 D the far-side regions next to the edge stay at the near side's
-//! focus: no step separates them from it, and blurred flat they read 0. From 2 D, the fill
-//! guard (step 3) keeps the first capture from sending the near half's unconfident regions to
-//! the far side's focus: 0.468 -> 0.143 D (session 17).
+//! focus: no step separates them from it, and blurred flat they read 0. The fill guard
+//! (step 3) keeps the first capture from filling one side's unconfident regions from the
+//! other side: 0.468 / 0.367 / 0.792 -> 0.143 / 0.209 / 0.453 D (session 17).
 //!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
@@ -221,7 +221,7 @@ pub mod flags {
     /// the region was sharper there.
     pub const EDGE_PROBE: u8 = 32;
     /// Unconfident, under a uniform focus, and kept its own step because the fill from its
-    /// confident neighbours would have moved it the other way
+    /// confident neighbours would have moved it at least as far away from that step
     /// ([`super::PdafParams::edge_fill_guard_d`]).
     pub const OWN_STEP: u8 = 64;
 }
@@ -302,15 +302,16 @@ pub struct PdafParams {
     /// Fill guard under a uniform focus (the first capture, and each after a probe), dioptres
     /// (0: off). An unconfident region is normally filled from its confident neighbours. It
     /// keeps its own step instead (flag [`flags::OWN_STEP`]) when that step is at least this
-    /// large and the fill would move it the other way. Under one focus the two disagree in
-    /// sign only when the fill comes from across a depth edge: on the 0.8 | 3.1 D step from
-    /// 2 D, a near region 1.1 D out of focus reads +1.0 to +1.2 D at confidence 0.16-0.29,
-    /// while its far neighbours, confident, move by -1.1 to -1.3 D. Measured after 4 captures
-    /// (`pdaf_study`): that step from 2 D 0.468 -> 0.143 D, the 1.5 | 3.5 D step from 2 D
-    /// 0.390 -> 0.100 D; planes, slants and the robot unchanged. Not applied under a focus
-    /// map, where an unconfident reading next to a depth edge is the halo's (PDAF_NOTES,
-    /// "Depth edges"), nor when the signs agree (then the region's own, noisy, magnitude
-    /// would replace the neighbours': a 3.2 D plane from 2 D went 0.005 -> 0.035 D).
+    /// large and differs from the fill by at least as much. Under one focus, so large a
+    /// disagreement means the fill comes from across a depth edge. On the 0.8 | 3.1 D step
+    /// from 2 D, a near region 1.1 D out of focus reads +1.0 to +1.2 D at confidence
+    /// 0.16-0.29, while its far neighbours, confident, move by -1.1 to -1.3 D. Measured
+    /// after 4 captures (`pdaf_study`): that step from 2 / 0 / 4 D 0.468 / 0.367 / 0.792 ->
+    /// 0.143 / 0.209 / 0.453 D; planes, slants and the robot from 2 D unchanged, the robot
+    /// from 0 D 0.679 -> 0.686 D (and 25.86 -> 25.97 dB). Not applied under a focus map,
+    /// where an unconfident reading next to a depth edge is the halo's (PDAF_NOTES, "Depth
+    /// edges"), nor to smaller disagreements (then the region's own, noisy, magnitude would
+    /// replace the neighbours': a 3.2 D plane from 2 D went 0.005 -> 0.035 D).
     pub edge_fill_guard_d: f64,
     /// Motion prediction in [`track`] (0: off, the default): each frame's focus is its
     /// estimate plus this fraction of the change since the last frame's estimate, at pixels
@@ -1405,16 +1406,17 @@ impl PdafLoop {
         // Coarse-fallback regions keep their parent's step; they neither fill nor tilt others
         // (their estimate spans more than themselves).
         let mut moved_globally: Vec<bool> = (0..n).map(|r| fl[r] & flags::COARSE != 0).collect();
-        // Under a uniform focus, an unconfident region whose own step and fill disagree in sign
-        // is filled from across a depth edge: it keeps its own step, as a coarse-fallback
-        // region keeps its parent's ([`PdafParams::edge_fill_guard_d`]).
+        // Under a uniform focus, an unconfident region whose own step and fill are far apart
+        // (opposite signs, or one far beyond the other) is filled from across a depth edge: it
+        // keeps its own step, as a coarse-fallback region keeps its parent's
+        // ([`PdafParams::edge_fill_guard_d`]).
         if uniform && p.edge_fill_guard_d > 0.0 {
             for r in 0..n {
                 let own = newf[r] - cur[r];
                 if conf[r] < p.confidence_threshold
                     && fl[r] & flags::COARSE == 0
                     && own.abs() >= p.edge_fill_guard_d
-                    && own * (filled[r] - cur[r]) < 0.0
+                    && (newf[r] - filled[r]).abs() >= p.edge_fill_guard_d
                 {
                     moved_globally[r] = true;
                     fl[r] |= flags::OWN_STEP;

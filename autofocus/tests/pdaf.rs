@@ -240,8 +240,13 @@ fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
     // focus, unconfident at the full superpixel count, and without the fallback it is filled
     // from the near half (3.1 D) and stays there. With it, the far half's coarse parents
     // measure its defocus and it comes back. Compared away from the edge's halo (x < 64).
+    // The fill guard is off: since session 17 it alone also keeps the far half from the near
+    // half's fill, on the first step (0.002 D off without the fallback).
     let run = |coarse_fallback: bool| {
-        let out = run_step_edge(4.0, |p| p.coarse_fallback = coarse_fallback);
+        let out = run_step_edge(4.0, |p| {
+            p.coarse_fallback = coarse_fallback;
+            p.edge_fill_guard_d = 0.0;
+        });
         let far: Vec<f64> = (0..192)
             .flat_map(|y| (0..64).map(move |x| (x, y)))
             .map(|(x, y)| out.depth_d.get(x, y) as f64)
@@ -642,10 +647,11 @@ fn the_fill_guard_keeps_a_near_half_from_being_filled_across_the_depth_edge() {
     // regions 1.1 D out of focus read +1.0 to +1.2 D without confidence, while their
     // confident far neighbours move by -1.1 to -1.3 D. Filled from those, they went to the far
     // depth and came back slowly (measured 0.468 D after 4 captures); keeping their own step
-    // gives 0.143 D. Only the first step, the one under a uniform focus, may flag it.
+    // gives 0.143 D. From 4 D both sides move the same way but by sizes at least 1 D apart
+    // (0.792 against 0.453 D). Only the first step, the one under a uniform focus, may flag it.
     let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
-    let run = |guard_d: f64| {
-        let out = run_step_edge(2.0, |p| p.edge_fill_guard_d = guard_d);
+    let run = |start_d: f64, guard_d: f64| {
+        let out = run_step_edge(start_d, |p| p.edge_fill_guard_d = guard_d);
         assert_eq!(out.captures, 4);
         let first = out.history[0].flag_fraction(flags::OWN_STEP);
         let later = out.history[1..]
@@ -654,14 +660,20 @@ fn the_fill_guard_keeps_a_near_half_from_being_filled_across_the_depth_edge() {
             .fold(0.0, f64::max);
         (metrics::rmse(&out.depth_d, &truth), first, later)
     };
-    let (with, flagged, later) = run(PdafParams::default().edge_fill_guard_d);
-    let (without, unflagged, _) = run(0.0);
-    assert!(flagged > 0.0 && unflagged == 0.0, "flagged share {flagged}");
-    assert_eq!(later, 0.0, "flagged under a focus map");
-    assert!(
-        with < 0.5 * without,
-        "with the guard {with} D, without {without} D"
-    );
+    let guard = PdafParams::default().edge_fill_guard_d;
+    for (start_d, ratio) in [(2.0, 0.5), (4.0, 0.75)] {
+        let (with, flagged, later) = run(start_d, guard);
+        let (without, unflagged, _) = run(start_d, 0.0);
+        assert!(
+            flagged > 0.0 && unflagged == 0.0,
+            "from {start_d} D: flagged {flagged}"
+        );
+        assert_eq!(later, 0.0, "from {start_d} D: flagged under a focus map");
+        assert!(
+            with < ratio * without,
+            "from {start_d} D: with the guard {with} D, without {without} D"
+        );
+    }
 }
 
 #[test]
