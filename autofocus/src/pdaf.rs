@@ -221,8 +221,7 @@ pub mod flags {
     /// the region was sharper there.
     pub const EDGE_PROBE: u8 = 32;
     /// Unconfident, under a uniform focus, and kept its own step because the fill from its
-    /// confident neighbours would have moved it at least as far away from that step
-    /// ([`super::PdafParams::edge_fill_guard_d`]).
+    /// confident neighbours lay too far from it ([`super::PdafParams::edge_fill_guard_d`]).
     pub const OWN_STEP: u8 = 64;
 }
 

@@ -112,7 +112,7 @@ pub struct PdafArgs {
     pub quadrant_row_step: Option<usize>,
     /// Fill guard under a uniform focus, dioptres (0: off; default: the loop's, 1.0): an
     /// unconfident region whose own step is at least this keeps it when the fill from its
-    /// confident neighbours would move it the other way. See `autofocus/PDAF_NOTES.md`,
+    /// confident neighbours lies at least this far from it. See `autofocus/PDAF_NOTES.md`,
     /// session 17.
     #[arg(long, allow_hyphen_values = true)]
     pub edge_fill_guard_d: Option<f64>,
