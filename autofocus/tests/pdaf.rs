@@ -333,16 +333,36 @@ fn tilted_plane_converges_from_both_ends_of_the_range() {
 }
 
 #[test]
-fn a_quadrant_row_step_of_zero_is_an_error_naming_the_field() {
-    let p = PdafParams {
-        quadrant_row_step: 0,
-        ..Default::default()
-    };
-    let err = pdaf::PdafLoop::new((64, 48), (0.0, 4.0), gain(), p)
-        .err()
-        .expect("an error")
-        .to_string();
-    assert!(err.contains("quadrant_row_step"), "{err}");
+fn invalid_loop_parameters_are_errors_naming_the_field() {
+    let cases = [
+        (
+            "quadrant_row_step",
+            PdafParams {
+                quadrant_row_step: 0,
+                ..Default::default()
+            },
+        ),
+        (
+            "edge_fill_guard_d",
+            PdafParams {
+                edge_fill_guard_d: -1.0,
+                ..Default::default()
+            },
+        ),
+        (
+            "edge_fill_guard_d",
+            PdafParams {
+                edge_fill_guard_d: f64::NAN,
+                ..Default::default()
+            },
+        ),
+    ];
+    for (field, p) in cases {
+        let err = pdaf::PdafLoop::new((64, 48), (0.0, 4.0), gain(), p)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(field), "{field}: {err}");
+    }
 }
 
 #[test]
@@ -700,19 +720,6 @@ fn the_fill_guard_leaves_a_plane_alone() {
     assert!(with.history[0].flag_fraction(flags::LOW_TEXTURE) > 0.0);
     assert_eq!(with.history[0].flag_fraction(flags::OWN_STEP), 0.0);
     assert_eq!(with.depth_d.data, without.depth_d.data);
-}
-
-#[test]
-fn a_negative_fill_guard_is_an_error_naming_the_field() {
-    let p = PdafParams {
-        edge_fill_guard_d: -1.0,
-        ..Default::default()
-    };
-    let err = pdaf::PdafLoop::new((64, 48), (0.0, 4.0), gain(), p)
-        .err()
-        .expect("an error")
-        .to_string();
-    assert!(err.contains("edge_fill_guard_d"), "{err}");
 }
 
 #[test]
