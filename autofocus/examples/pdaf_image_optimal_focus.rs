@@ -76,30 +76,23 @@ fn max_filter(img: &GreyImage, r: usize) -> GreyImage {
     })
 }
 
+/// PSNR (peak 1) over the mask.
 fn psnr_masked(a: &GreyImage, b: &GreyImage, m: &[bool]) -> f64 {
-    let (mut s, mut n) = (0.0f64, 0usize);
-    for ((x, y), &k) in a.data.iter().zip(&b.data).zip(m) {
-        if k {
-            s += ((x - y) as f64).powi(2);
-            n += 1;
-        }
-    }
-    -10.0 * (s / n.max(1) as f64).log10()
+    -20.0 * metrics::rmse_masked(a, b, Some(m)).log10()
 }
 
 /// RMS and mean of `a - b` over the mask.
 fn diff(a: &GreyImage, b: &GreyImage, m: &[bool]) -> (f64, f64) {
-    let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0usize);
-    for ((x, y), &k) in a.data.iter().zip(&b.data).zip(m) {
-        if k {
-            let d = (x - y) as f64;
-            s += d;
-            s2 += d * d;
-            n += 1;
-        }
-    }
-    let n = n.max(1) as f64;
-    ((s2 / n).sqrt(), s / n)
+    let (s, n) = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .zip(m)
+        .filter(|(_, &k)| k)
+        .fold((0.0f64, 0usize), |(s, n), ((x, y), _)| {
+            (s + (x - y) as f64, n + 1)
+        });
+    (metrics::rmse_masked(a, b, Some(m)), s / n.max(1) as f64)
 }
 
 fn main() {
@@ -176,6 +169,7 @@ fn main() {
             .zip(&reference.data)
             .map(|(a, b)| ((a - b) as f64).powi(2))
             .collect();
+        // Clipped at the image border (not `cdaf::box_blur`'s replicated one), as measured.
         for (i, e) in box_mean(&sq, w, h, r).into_iter().enumerate() {
             if e < best[i].0 {
                 best[i] = (e, k);
