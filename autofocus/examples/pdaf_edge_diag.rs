@@ -127,6 +127,15 @@ fn main() {
             }
         }
     }
+    if let Some(seg) = lp.last_regions() {
+        // The floor of the final regions: each at its own true surface.
+        let (c, pl) = metrics::region_oracle_sq(seg, &truth);
+        println!(
+            "  floor of the final regions: constant {:.3} D, plane {:.3} D",
+            metrics::rms_of_sq(&c, None),
+            metrics::rms_of_sq(&pl, None)
+        );
+    }
     if std::env::var("MATCH").is_ok() {
         // One more capture under the final map: each region's estimate and match ratio, against
         // the correction it needs.

@@ -12,60 +12,7 @@
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::regions::{self, RegionParams};
 use svaf_autofocus::simulator::{Scene, SimConfig};
-use svaf_autofocus::superpixel::Segmentation;
 use svaf_autofocus::{metrics, Camera, GreyImage};
-
-/// Per-region oracle errors (constant, planar), squared, per pixel.
-fn oracle_sq(seg: &Segmentation, truth: &GreyImage) -> (Vec<f64>, Vec<f64>) {
-    let w = seg.width;
-    // Per region, centred coordinates: sums of 1, x, y, xx, xy, yy, d, xd, yd.
-    let mut s = vec![[0.0f64; 9]; seg.n_labels];
-    let (cx, cy) = (0.5 * w as f64, 0.5 * seg.height as f64);
-    for (i, &l) in seg.labels.iter().enumerate() {
-        let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
-        let d = truth.data[i] as f64;
-        let a = &mut s[l as usize];
-        for (k, v) in [1.0, x, y, x * x, x * y, y * y, d, x * d, y * d]
-            .iter()
-            .enumerate()
-        {
-            a[k] += v;
-        }
-    }
-    let planes: Vec<[f64; 3]> = s
-        .iter()
-        .map(|a| {
-            let m = nalgebra::Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
-            let b = nalgebra::Vector3::new(a[6], a[7], a[8]);
-            match m.lu().solve(&b) {
-                Some(p) if a[0] >= 3.0 => [p[0], p[1], p[2]],
-                _ => [a[6] / a[0].max(1.0), 0.0, 0.0],
-            }
-        })
-        .collect();
-    let mut constant = Vec::with_capacity(seg.labels.len());
-    let mut planar = Vec::with_capacity(seg.labels.len());
-    for (i, &l) in seg.labels.iter().enumerate() {
-        let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
-        let d = truth.data[i] as f64;
-        let a = &s[l as usize];
-        let p = &planes[l as usize];
-        constant.push((d - a[6] / a[0]).powi(2));
-        planar.push((d - (p[0] + p[1] * x + p[2] * y)).powi(2));
-    }
-    (constant, planar)
-}
-
-fn rms(sq: &[f64], mask: Option<&[bool]>) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for (i, &e) in sq.iter().enumerate() {
-        if mask.is_none_or(|m| m[i]) {
-            s += e;
-            n += 1;
-        }
-    }
-    (s / n.max(1) as f64).sqrt()
-}
 
 fn main() {
     let dir = std::env::args()
@@ -97,7 +44,7 @@ fn main() {
         .collect();
     println!(
         "simulator layers ({ds} D): rendered depth vs true depth {:.3} D RMS",
-        rms(&layer_sq, None)
+        metrics::rms_of_sq(&layer_sq, None)
     );
     let mut cam = DualPixelCamera::prototype(robot.clone(), None, 0).unwrap();
     let sharp = cam.capture(&truth).unwrap().image;
@@ -114,14 +61,14 @@ fn main() {
                 ..RegionParams::default()
             };
             let seg = regions::superpixels(img, &rp);
-            let (c, p) = oracle_sq(&seg, &truth);
+            let (c, p) = metrics::region_oracle_sq(&seg, &truth);
             println!(
                 "{name:>16} {:>10} |     {:.3}  {:.3}     |   {:.3}  {:.3}",
                 seg.n_labels,
-                rms(&c, None),
-                rms(&c, Some(&away16)),
-                rms(&p, None),
-                rms(&p, Some(&away16))
+                metrics::rms_of_sq(&c, None),
+                metrics::rms_of_sq(&c, Some(&away16)),
+                metrics::rms_of_sq(&p, None),
+                metrics::rms_of_sq(&p, Some(&away16))
             );
         }
     }

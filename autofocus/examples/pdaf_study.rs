@@ -3,16 +3,17 @@
 //! `PDAF_SEAM_STEP=0` turns the focus seams off (`PdafParams::seam_step_d`),
 //! `PDAF_QUADRANT_ROW_STEP=1` reads the quadrant slopes on every row
 //! (`PdafParams::quadrant_row_step`), `PDAF_FILL_GUARD=0` turns the fill guard off
-//! (`PdafParams::edge_fill_guard_d`), `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one section.
+//! (`PdafParams::edge_fill_guard_d`), `PDAF_ONLY=static|segments|dynamic|failure|robot|probe` runs one section.
 //!
 //! Prints Markdown tables (the committed copy is `measurements/studies/pdaf_study.md`):
 //! 1. static scenes from several starts: depth RMSE per capture over all pixels and away from
 //!    depth edges (more than 16 px from a jump of 0.3 D), confident share, status;
-//! 2. dynamic scenes, one capture per frame, each frame's estimate setting the next frame's
+//! 2. the step edge against the superpixel count, with the floor of the loop's regions;
+//! 3. dynamic scenes, one capture per frame, each frame's estimate setting the next frame's
 //!    focus: an approaching plane and a moving square, the focus error per frame;
-//! 3. failure modes: detector noise, no texture, saturation, a mis-registered SLM.
+//! 4. failure modes: detector noise, no texture, saturation, a mis-registered SLM.
 //!
-//! Environment: `PDAF_ONLY=static|dynamic|failure|robot|probe` runs one part, `PDAF_SEG` sets the
+//! Environment: `PDAF_ONLY=static|segments|dynamic|failure|robot|probe` runs one part, `PDAF_SEG` sets the
 //! superpixel count of the small scenes (default 48), `PDAF_NONORM` turns the simulator's
 //! coverage normalisation off.
 
@@ -170,6 +171,72 @@ fn static_scenes(nseg: usize) {
     println!();
     for (name, floor) in floors {
         println!("oracle noise floor {name}: a capture at the true depth, PSNR {floor:.2} dB");
+    }
+}
+
+/// The step edge against the superpixel count: after 4 captures, the depth RMSE, the floor of
+/// the loop's final regions (each at its own true surface, [`metrics::region_oracle_sq`]) and
+/// the share of pixels in regions that straddle the edge. The two halves have different
+/// textures of the same statistics, so SLIC finds no colour edge there: its regions meet the
+/// depth edge only where its grid puts a boundary (48 superpixels on 256x192: a 32-px grid,
+/// one boundary at x = 128, the edge). First, what an edge misplaced by a few pixels costs
+/// over all pixels even with both sides exact.
+fn segments_sweep() {
+    println!("\n## Step edge 256x192 (0.8 / 3.1 D) against the superpixel count (4 captures)\n");
+    let scene = scenes::step_edge(256, 192, 0.8, 3.1, 5);
+    let truth = scene.depth_d.clone();
+    let (w, h) = truth.size();
+    // What a misplaced edge costs on its own: the truth with its edge moved right by `b` px.
+    let moved: Vec<String> = [1usize, 2, 4, 8, 16]
+        .iter()
+        .map(|&b| {
+            let m = GreyImage::from_fn(w, h, |x, y| truth.get(x.saturating_sub(b), y));
+            format!("{b} px {:.3} D", metrics::rmse(&m, &truth))
+        })
+        .collect();
+    println!(
+        "The true depth with its edge moved sideways, against itself: {}.\n",
+        moved.join(", ")
+    );
+    println!("| superpixels | grid (px) | start (D) | depth RMSE (D) | away from edges | floor of its regions: constant / plane (D) | pixels in straddling regions | status |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    for n in [24usize, 32, 48, 64, 96, 192] {
+        for start in [2.0, 0.0, 4.0] {
+            let mut cam = camera(scene.clone(), Some(NoiseModel::default()), 1);
+            let p = PdafParams {
+                start_focus_d: Some(start),
+                ..params(n)
+            };
+            let mut lp =
+                PdafLoop::new(cam.size(), cam.working_range_d(), gain(), p.clone()).expect("loop");
+            let mut last = None;
+            for _ in 0..p.max_captures {
+                last = Some(lp.step(&mut cam).expect("step"));
+            }
+            let s = last.expect("a capture");
+            let (all, away, _) = errors(&s.depth_d, &truth);
+            let seg = lp.last_regions().expect("regions");
+            let (c, pl) = metrics::region_oracle_sq(seg, &truth);
+            // A region straddles the edge when it holds pixels on both of its sides.
+            let mut sides = vec![[0usize; 2]; seg.n_labels];
+            for (i, &l) in seg.labels.iter().enumerate() {
+                sides[l as usize][(i % w >= w / 2) as usize] += 1;
+            }
+            let straddling: usize = seg
+                .labels
+                .iter()
+                .filter(|&&l| sides[l as usize].iter().all(|&k| k > 0))
+                .count();
+            println!(
+                "| {n} | {:.0} | {start:.1} | {all:.3} | {away:.3} | {:.3} / {:.3} | {:.1} % | {} regions, {:.0} % confident |",
+                ((w * h) as f64 / n as f64).sqrt(),
+                metrics::rms_of_sq(&c, None),
+                metrics::rms_of_sq(&pl, None),
+                100.0 * straddling as f64 / (w * h) as f64,
+                seg.n_labels,
+                100.0 * s.confident_fraction,
+            );
+        }
     }
 }
 
@@ -414,6 +481,9 @@ fn main() {
     println!("pixels more than 16 px from a depth jump above 0.3 D.");
     if want("static") {
         static_scenes(nseg);
+    }
+    if want("segments") {
+        segments_sweep();
     }
     if want("dynamic") {
         dynamic(nseg, 0.0);

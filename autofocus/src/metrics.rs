@@ -3,8 +3,13 @@
 //! SSIM uses an 11x11 Gaussian window (sigma 1.5, truncated, normalised, replicated borders),
 //! `C1 = (0.01 L)^2`, `C2 = (0.03 L)^2` with data range `L`; the fast path is separable, and
 //! [`ssim_naive`] evaluates every window directly.
+//!
+//! [`region_oracle_sq`] is the floor of a region-wise focus map: every region at its own true
+//! surface, which no per-region estimate can beat (its twin in the tests is a per-region SVD
+//! least-squares fit).
 
 use crate::image::GreyImage;
+use crate::superpixel::Segmentation;
 
 /// Root-mean-square difference.
 pub fn rmse(a: &GreyImage, b: &GreyImage) -> f64 {
@@ -188,6 +193,164 @@ pub fn away_from_depth_edges(depth: &GreyImage, jump_d: f32, margin_px: usize) -
             (y0..=y1).all(|yy| edge_row[yy * w + x] > margin_px)
         })
         .collect()
+}
+
+/// The oracle region-wise focus maps of `seg` against the per-pixel `truth` (dioptres):
+/// every region at its mean true depth (`constant`) and at the least-squares plane through
+/// its true depths, `z = a + b x + c y` in pixel coordinates `(x, y) = (col, row)`
+/// (`planar`; a region of fewer than 3 pixels, or whose pixels lie on a line, takes its
+/// mean). Returns the squared error of each pixel under each, in `seg.labels` order, so that
+/// callers can take the RMS over any mask. No estimator whose focus map is one such surface
+/// per region can beat these on `seg`.
+///
+/// # Panics
+/// If `truth` and `seg` differ in size.
+pub fn region_oracle_sq(seg: &Segmentation, truth: &GreyImage) -> (Vec<f64>, Vec<f64>) {
+    assert_eq!(
+        (seg.width, seg.height),
+        truth.size(),
+        "segmentation vs truth size"
+    );
+    let w = seg.width;
+    // Per region, coordinates centred on the image: sums of 1, x, y, xx, xy, yy, d, xd, yd.
+    let mut s = vec![[0.0f64; 9]; seg.n_labels];
+    let (cx, cy) = (0.5 * w as f64, 0.5 * seg.height as f64);
+    for (i, &l) in seg.labels.iter().enumerate() {
+        let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
+        let d = truth.data[i] as f64;
+        let a = &mut s[l as usize];
+        for (k, v) in [1.0, x, y, x * x, x * y, y * y, d, x * d, y * d]
+            .iter()
+            .enumerate()
+        {
+            a[k] += v;
+        }
+    }
+    let planes: Vec<[f64; 3]> = s
+        .iter()
+        .map(|a| {
+            let m = nalgebra::Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
+            let b = nalgebra::Vector3::new(a[6], a[7], a[8]);
+            // A region on a line has a singular (or all but singular) normal matrix.
+            let det = m.determinant();
+            match m.lu().solve(&b) {
+                Some(p) if a[0] >= 3.0 && det.abs() > 1e-9 * a[0].powi(3) => [p[0], p[1], p[2]],
+                _ => [a[6] / a[0].max(1.0), 0.0, 0.0],
+            }
+        })
+        .collect();
+    let mut constant = Vec::with_capacity(seg.labels.len());
+    let mut planar = Vec::with_capacity(seg.labels.len());
+    for (i, &l) in seg.labels.iter().enumerate() {
+        let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
+        let d = truth.data[i] as f64;
+        let a = &s[l as usize];
+        let p = &planes[l as usize];
+        constant.push((d - a[6] / a[0]).powi(2));
+        planar.push((d - (p[0] + p[1] * x + p[2] * y)).powi(2));
+    }
+    (constant, planar)
+}
+
+/// Root of the mean of `sq` over the pixels where `mask` is true (all when `None`).
+pub fn rms_of_sq(sq: &[f64], mask: Option<&[bool]>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for (i, &e) in sq.iter().enumerate() {
+        if mask.is_none_or(|m| m[i]) {
+            s += e;
+            n += 1;
+        }
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+#[cfg(test)]
+mod oracle_tests {
+    use super::*;
+
+    /// Per region, the least-squares plane by SVD of its design matrix `[1 x y]` (the naive
+    /// twin of the normal equations).
+    fn naive_planar_sq(seg: &Segmentation, truth: &GreyImage) -> Vec<f64> {
+        let w = seg.width;
+        let mut out = vec![0.0; seg.labels.len()];
+        for l in 0..seg.n_labels as u32 {
+            let idx: Vec<usize> = (0..seg.labels.len())
+                .filter(|&i| seg.labels[i] == l)
+                .collect();
+            let a = nalgebra::DMatrix::from_fn(idx.len(), 3, |r, c| match c {
+                0 => 1.0,
+                1 => (idx[r] % w) as f64,
+                _ => (idx[r] / w) as f64,
+            });
+            let b = nalgebra::DVector::from_fn(idx.len(), |r, _| truth.data[idx[r]] as f64);
+            let p = a
+                .clone()
+                .svd(true, true)
+                .solve(&b, 1e-12)
+                .expect("svd solve");
+            let fit = &a * p;
+            for (r, &i) in idx.iter().enumerate() {
+                out[i] = (b[r] - fit[r]).powi(2);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_region_oracle_matches_a_per_region_svd_fit_and_is_exact_on_planes() {
+        // Regions: three vertical bands and a square, over a depth with a step, a slant and a
+        // seeded texture of depth noise.
+        let (w, h) = (37, 23);
+        let labels: Vec<u32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if (8..16).contains(&x) && (5..12).contains(&y) {
+                    3
+                } else {
+                    (x * 3 / w) as u32
+                }
+            })
+            .collect();
+        let seg = Segmentation {
+            width: w,
+            height: h,
+            labels,
+            n_labels: 4,
+        };
+        let noise = crate::scenes::texture(w, h, 7);
+        let truth = GreyImage::from_fn(w, h, |x, y| {
+            let step = if x > 20 { 1.5 } else { 0.5 };
+            step + 0.03 * x as f32 - 0.02 * y as f32 + 0.3 * noise.get(x, y)
+        });
+        let (constant, planar) = region_oracle_sq(&seg, &truth);
+        let naive = naive_planar_sq(&seg, &truth);
+        for (i, (&a, &b)) in planar.iter().zip(&naive).enumerate() {
+            assert!((a - b).abs() < 1e-9, "pixel {i}: {a} vs {b}");
+        }
+        // The constant floor is each region's variance, never below the planar one.
+        let means = crate::regions::mean_per_region(&seg, &truth);
+        for (i, &l) in seg.labels.iter().enumerate() {
+            let want = (truth.data[i] as f64 - means[l as usize]).powi(2);
+            assert!((constant[i] - want).abs() < 1e-9, "pixel {i}");
+        }
+        assert!(rms_of_sq(&planar, None) < rms_of_sq(&constant, None));
+        // A plane per region is its own floor.
+        let plane = GreyImage::from_fn(w, h, |x, y| 1.0 + 0.05 * x as f32 + 0.01 * y as f32);
+        let (c, p) = region_oracle_sq(&seg, &plane);
+        assert!(rms_of_sq(&p, None) < 1e-6);
+        assert!(rms_of_sq(&c, None) > 0.1);
+        // A mask picks its pixels.
+        let mask: Vec<bool> = (0..w * h).map(|i| i % w > 20).collect();
+        let want = (constant
+            .iter()
+            .zip(&mask)
+            .filter(|(_, &m)| m)
+            .map(|(e, _)| e)
+            .sum::<f64>()
+            / mask.iter().filter(|&&m| m).count() as f64)
+            .sqrt();
+        assert!((rms_of_sq(&constant, Some(&mask)) - want).abs() < 1e-12);
+    }
 }
 
 #[cfg(test)]
