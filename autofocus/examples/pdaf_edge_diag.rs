@@ -1,6 +1,9 @@
 //! Column profile of the PDAF depth estimate across a step edge (diagnostic):
 //! `cargo run --release -p svaf-autofocus --example pdaf_edge_diag -- [start_d] [captures] [segments]`.
-//! Prints, per capture, the mean estimate and confidence in 8-px column bins. `MATCH=1`: one
+//! Prints, per capture, the mean estimate and confidence in 8-px column bins, then the final
+//! regions along the middle row and their floor (each region at its true mean or plane,
+//! [`svaf_autofocus::metrics::region_oracle_sq`]). `segments` defaults to 48, whose 32-px
+//! SLIC grid puts a boundary on the edge at x = 128 (see the study's superpixel section). `MATCH=1`: one
 //! more capture under the final map, and every region's box, focus span (lowest..highest
 //! pixel), needed correction, reading, confidence and match ratio; `SURF_CONST=1`: a constant
 //! focus per region instead of the quadrant-sloped plane (`SURF_PLANAR=1`: the neighbours'
