@@ -350,6 +350,17 @@ mod oracle_tests {
             / mask.iter().filter(|&&m| m).count() as f64)
             .sqrt();
         assert!((rms_of_sq(&constant, Some(&mask)) - want).abs() < 1e-12);
+        // A region on a line (one column) has no plane through it: it takes its mean.
+        let column = Segmentation {
+            width: w,
+            height: h,
+            labels: (0..w * h).map(|i| (i % w == 30) as u32).collect(),
+            n_labels: 2,
+        };
+        let (c, p) = region_oracle_sq(&column, &truth);
+        let on_line: Vec<bool> = (0..w * h).map(|i| i % w == 30).collect();
+        assert!(rms_of_sq(&c, Some(&on_line)) > 0.01);
+        assert_eq!(rms_of_sq(&p, Some(&on_line)), rms_of_sq(&c, Some(&on_line)));
     }
 }
 
