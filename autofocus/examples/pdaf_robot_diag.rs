@@ -252,25 +252,15 @@ fn main() {
             }
         }
         // The floor of a constant focus per region: each region at its mean true depth.
-        let seg = &s.regions;
-        let means = svaf_autofocus::regions::mean_per_region(seg, &truth);
-        let sq: Vec<f64> = seg
-            .labels
-            .iter()
-            .zip(&truth.data)
-            .map(|(&l, &d)| (d as f64 - means[l as usize]).powi(2))
-            .collect();
-        let floor = (sq.iter().sum::<f64>() / (w * h) as f64).sqrt();
-        println!("  floor of these regions (each at its mean true depth): rmse {floor:.3}");
+        let (sq, _) = metrics::region_oracle_sq(&s.regions, &truth);
+        println!(
+            "  floor of these regions (each at its mean true depth): rmse {:.3}",
+            metrics::rms_of_sq(&sq, None)
+        );
         for (name, m) in &masks {
-            let (sq, n) = sq
-                .iter()
-                .zip(m)
-                .filter(|(_, &k)| k)
-                .fold((0.0f64, 0usize), |(s, n), (&e, _)| (s + e, n + 1));
             println!(
                 "    floor {name:>12}: rmse {:.3}",
-                (sq / n.max(1) as f64).sqrt()
+                metrics::rms_of_sq(&sq, Some(m))
             );
         }
         // Far from edges (beyond 64 px), by the region's confidence this capture.
