@@ -143,7 +143,7 @@ fn pdaf_on_the_shipped_replay_writes_outputs_pattern_and_respects_force() {
     assert_eq!(meta["estimator"], "brute-force");
     assert!(
         !out.join("pattern.png").exists(),
-        "--force replaces the folder"
+        "--force removes the old run's pattern, which this run did not write"
     );
 }
 

@@ -142,8 +142,89 @@ fn fit_of_the_sample_writes_calib_json_and_refuses_to_overwrite() {
         "{gain} +- {sigma}"
     );
     assert!(cal["parameters"]["zernike"]["5"]["value"].is_number());
+    assert_eq!(cal["fit"]["quality"], "ok");
     assert!(d.join("residuals.png").exists());
     let again = run(false);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
+}
+
+#[test]
+fn a_fit_that_fails_its_checks_exits_non_zero_and_later_commands_refuse_it() {
+    let d = std::env::temp_dir().join(format!("svaf-fitcli-poor-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    let fit = |accept: bool, out: &Path| {
+        let mut c = bin();
+        c.arg("fit").arg(sample()).arg("--out").arg(out);
+        c.args(["--pupil-n", "96", "--zernike", "5-11", "--max-iters", "1"]);
+        if accept {
+            c.arg("--accept-poor-fit");
+        }
+        c.output().unwrap()
+    };
+    let out = fit(false, &d.join("fit"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        !out.status.success(),
+        "a fit cut off at 1 iteration must fail: {stdout}"
+    );
+    assert!(
+        err.contains("quality checks") && err.contains("not_converged"),
+        "{err}"
+    );
+    assert!(
+        stdout.contains("--max-iters"),
+        "the hint names what to try: {stdout}"
+    );
+    let calib = d.join("fit/calib.json");
+    let cal: serde_json::Value = serde_json::from_slice(&std::fs::read(&calib).unwrap()).unwrap();
+    assert_eq!(cal["fit"]["quality"], "not_converged");
+    assert_eq!(cal["fit"]["quality_checks"]["converged"], false);
+    let lut = |accept: bool, out: &str| {
+        let mut c = bin();
+        c.arg("lut")
+            .arg("--calib")
+            .arg(&calib)
+            .arg("--out-dir")
+            .arg(d.join(out));
+        if accept {
+            c.arg("--accept-poor-fit");
+        }
+        c.output().unwrap()
+    };
+    std::fs::create_dir_all(d.join("lut")).unwrap();
+    let refused = lut(false, "lut");
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("calib.json")
+            && err.contains("fit.quality")
+            && err.contains("--accept-poor-fit"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_dir(d.join("lut")).unwrap().count(),
+        0,
+        "nothing written when refused"
+    );
+    let accepted = lut(true, "lut");
+    assert!(
+        accepted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&accepted.stderr)
+    );
+    assert!(fit(true, &d.join("fit2")).status.success());
+    let bad = bin()
+        .arg("fit")
+        .arg(sample())
+        .arg("--out")
+        .arg(d.join("fit3"))
+        .args(["--max-chi2-dof", "0.5"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--max-chi2-dof"));
+    assert!(!d.join("fit3").exists());
+    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -1,4 +1,4 @@
-//! The level-2 model against the independent JAX reference in `tests/reference/` (issue 2).
+//! The level-2 model against the independent JAX reference in `tests/reference/`.
 //!
 //! `tests/reference/jax_reference.py` implements the same documented equations in vectorised JAX
 //! (float64, `jnp.fft.fft2` on the zero-padded pupil, dense pixel-integration matrices, Zernikes
@@ -50,7 +50,7 @@ fn strings(v: &Value) -> Vec<String> {
 }
 
 /// Typical parameter steps, the same "comparable effect" steps as the finite-difference test in
-/// `pupil_model.rs`: c0 * 1e-6, 1e-6 D, 1e-5 D/cpx, 1e-6 rad, 1e-10 m, 1e-6 waves, 1e-5 px,
+/// `psf_models.rs`: c0 * 1e-6, 1e-6 D, 1e-5 D/cpx, 1e-6 rad, 1e-10 m, 1e-6 waves, 1e-5 px,
 /// amplitude * 1e-6, 1e-4 counts.
 fn steps(sys: &[f64], fp: &[f64]) -> Vec<f64> {
     let mut v = vec![sys[0] * 1e-6, 1e-6, 1e-5, 1e-6, 1e-10];

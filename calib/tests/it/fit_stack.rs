@@ -310,7 +310,11 @@ struct Simulated {
 
 impl Simulated {
     fn new(seed: u64, tag: &str) -> Self {
-        let text = TRUTH.replace("SEED", &seed.to_string());
+        Self::from_truth(TRUTH, seed, tag)
+    }
+
+    fn from_truth(truth: &str, seed: u64, tag: &str) -> Self {
+        let text = truth.replace("SEED", &seed.to_string());
         let dir = std::env::temp_dir().join(format!("svaf-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let tpath = dir.with_extension("toml");
@@ -472,4 +476,66 @@ fn variable_projection_solves_amplitude_and_background_exactly() {
             );
         }
     }
+}
+
+#[test]
+fn the_verdict_flags_an_objective_off_its_nominal_focal_length() {
+    // Rendered with the true objective 4 % longer than the manifest's nominal 40 mm (the
+    // object-space defocus scale 8 % off), the model cannot fit: the verdict must say so. The
+    // same stack at the nominal objective must pass, and a fit cut off at one iteration must
+    // say it did not converge.
+    use svaf_calib::fit::quality::FitQuality;
+    let off = TRUTH.replace(
+        "cp1_radius_m = 0.00605",
+        "cp1_radius_m = 0.00605\nobjective_focal_mm = 41.6",
+    );
+    let opts = small_opts(vec![5, 6, 7, 8]);
+    let nominal = Simulated::new(31, "verdict-nominal");
+    let r = fit_stack(
+        prepare(&nominal.dir, &opts).unwrap(),
+        &opts,
+        Arc::new(|_, _| {}),
+    )
+    .unwrap();
+    assert_eq!(r.quality.quality, FitQuality::Ok, "{:?}", r.quality);
+    assert_eq!(r.calibration.quality(), Some("ok"));
+    assert!(r.calibration.check_quality().is_ok());
+    let cut = FitOptions {
+        max_iters: 1,
+        ..opts.clone()
+    };
+    let r1 = fit_stack(
+        prepare(&nominal.dir, &cut).unwrap(),
+        &cut,
+        Arc::new(|_, _| {}),
+    )
+    .unwrap();
+    assert!(!r1.converged);
+    assert!(
+        r1.quality
+            .failures
+            .iter()
+            .any(|f| f.check == FitQuality::NotConverged),
+        "{:?}",
+        r1.quality
+    );
+    assert!(r1.calibration.check_quality().is_err());
+    let bent = Simulated::from_truth(&off, 31, "verdict-objective");
+    let r = fit_stack(
+        prepare(&bent.dir, &opts).unwrap(),
+        &opts,
+        Arc::new(|_, _| {}),
+    )
+    .unwrap();
+    assert_eq!(
+        r.quality.quality,
+        FitQuality::ModelInadequate,
+        "{:?}",
+        r.quality
+    );
+    assert!(r.chi2_dof > opts.quality_limits.max_chi2_dof);
+    assert!((r.quality.sigma_inflation - r.chi2_dof.sqrt()).abs() < 1e-12);
+    let e = r.calibration.check_quality().unwrap_err();
+    assert_eq!(e.quality, "model_inadequate");
+    assert!(e.details.contains("chi2/dof"), "{}", e.details);
 }

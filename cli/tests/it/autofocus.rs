@@ -95,9 +95,25 @@ fn cdaf_on_a_scene_writes_all_outputs_and_respects_force() {
     // No overwrite without --force; with it, fine. No staging folders left behind.
     let e = run_err(&args);
     assert!(e.contains("--force"), "{e}");
+    // --force replaces the command's own files only: an unrelated file in --out survives.
+    std::fs::write(out.join("notes.txt"), b"mine").unwrap();
     let mut forced = args.to_vec();
     forced.push("--force");
     run_ok(&forced);
+    assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
+    assert!(out.join("depth.png").is_file());
+    assert_ne!(std::fs::read(out.join("depth.json")).unwrap().len(), 0);
+    // An --out that is, or contains, an input is refused before any work, and the input stays.
+    for bad_out in [sd.to_string(), t.path().to_str().unwrap().to_string()] {
+        let mut a = args.to_vec();
+        a[5] = &bad_out;
+        a.push("--force");
+        let e = run_err(&a);
+        assert!(e.contains("input") && e.contains("scene"), "{e}");
+        assert!(Path::new(sd).join("texture.png").is_file());
+        assert!(Path::new(sd).join("diopter.png").is_file());
+    }
+    assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
     let leftovers: Vec<_> = std::fs::read_dir(t.path())
         .unwrap()
         .filter_map(|e| e.ok())

@@ -67,7 +67,7 @@ fn simulate_and_fit_a_dot_grid_end_to_end() {
             .arg(data.join("truth.toml"))
             .args([
                 "--zernike",
-                "5-8",
+                "5-11",
                 "--grid-crop",
                 "32",
                 "--grid-pupil-n",
@@ -103,6 +103,12 @@ fn simulate_and_fit_a_dot_grid_end_to_end() {
     assert!(ft["field_curvature_d_per_px2"]["value"].is_f64());
     assert_eq!(ft["sensor_size_px"], serde_json::json!([144, 144]));
     assert_eq!(cal["fit"]["kind"], "dot_grid");
+    // The truth holds Noll 11: with 5-11 the model is adequate (5-8 gives chi2/dof near 4).
+    assert_eq!(
+        cal["fit"]["quality"], "ok",
+        "{}",
+        cal["fit"]["quality_checks"]
+    );
     assert!(cal["fit"]["cramer_rao_sigma"].is_array());
     assert!(res.join("residuals.png").exists());
     // A second run refuses to overwrite without --force.

@@ -45,7 +45,7 @@ render_fft_factor = 8
 
 /// The simulated stack in a temporary folder (removed by the caller).
 fn simulated(tag: &str) -> (std::path::PathBuf, std::path::PathBuf) {
-    let dir = std::env::temp_dir().join(format!("svaf-{tag}-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("svaf-shortcut-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let tpath = dir.with_extension("toml");
     std::fs::write(&tpath, TRUTH).unwrap();

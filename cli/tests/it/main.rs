@@ -1,0 +1,9 @@
+//! The crate's integration tests, one test executable: one module per topic.
+
+mod autofocus;
+mod evaluate;
+mod fit_commands;
+mod fit_dotgrid_cli;
+mod model_commands;
+mod pdaf_cli;
+mod slm_cli;
