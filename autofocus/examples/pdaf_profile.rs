@@ -226,7 +226,7 @@ fn fold(i: usize, n: usize) -> usize {
 /// scene (the quadrant slopes), or with the regions dropped before every update
 /// ([`PdafLoop::resegment_next`]). Prints the median and minimum wall ms and each stage's
 /// median. For a profiler (`perf record -g --call-graph dwarf`), which found session 8's
-/// single-threaded per-pixel passes (`autofocus/PDAF_NOTES.md`, real time).
+/// single-threaded per-pixel passes (`docs/notes/pdaf-real-time.md`).
 fn bench_loop(robot: &Scene, mode: &str, n: usize) {
     let moving = mode == "moving";
     let (w, h) = (1224, 1024);

@@ -1,4 +1,5 @@
-//! Spatially-varying contrast-detection autofocus (CDAF), as published (optics.md s. 7).
+//! Spatially-varying contrast-detection autofocus (CDAF), as published
+//! (`docs/physics.md#autofocus-as-published`).
 //!
 //! # The search
 //! Over the camera's working range `[lo, hi]` (width `W`), every superpixel keeps a current
@@ -8,10 +9,9 @@
 //!    pixels with different current foci takes their most common focus (the paper's rule),
 //!    except that a group of its pixels sharing another focus and making up at least
 //!    [`CdafParams::keep_minority_frac`] of it keeps that focus as a superpixel of its own
-//!    ([`split_by_state`]). The paper's rule alone overwrote correctly searched pixels whenever
-//!    the new boundaries cut across the old ones, and the halving steps cannot undo that
-//!    (measured on the robot, seeds 7-9: 0.85-0.89 D with the paper's rule, 0.80-0.83 D with
-//!    the split at 0.25; synthetic scenes unchanged; `measurements/studies/cdaf_study.md`).
+//!    ([`split_by_state`]). The paper's rule alone overwrites correctly searched pixels
+//!    whenever the new boundaries cut across the old ones, and the halving steps cannot undo
+//!    that (the robot with both rules: `docs/notes/cdaf-robot.md`).
 //! 2. Capture at `c - delta`, `c`, `c + delta` per superpixel (clamped to the range), all
 //!    superpixels at once through one spatially-varying focus map per capture: the paper's
 //!    `W/4, W/2, 3W/4` of each superpixel's current interval.
@@ -39,12 +39,14 @@
 //! a blurred capture). Superpixels below [`CdafParams::confidence_threshold`] take
 //! the median depth of their confident neighbours (repeated outwards), keeping their low
 //! confidence (the search state itself is not filled: feeding the filled depth back into the
-//! search was tried and made the tilted-plane result worse). The measure is assumed unimodal in focus: a periodic texture whose contrast
-//! reverses under defocus can lock onto a side lobe (tested in `tests`, documented in the
-//! README). If nothing is confident the raw search result is returned.
+//! search makes the tilted-plane result worse, `docs/notes/cdaf-robot.md`). The measure is
+//! assumed unimodal in focus: a periodic texture whose contrast reverses under defocus can lock
+//! onto a side lobe (tested in `tests`, documented in `docs/cdaf.md`, "Accuracy"). If nothing
+//! is confident the raw search result is returned.
 //!
 //! # What the physics cannot give
-//! With the focus taken at the destination pixel (optics.md s. 1), a pixel's value depends only
+//! With the focus taken at the destination pixel (`docs/physics.md#the-optical-layout`), a
+//! pixel's value depends only
 //! on its own focus, so a spatially varying capture is pixel-wise the uniform capture at that
 //! focus (up to the simulator's focus bins). Two effects bound the search, whatever its schedule:
 //! * Near a depth edge (within the blur reach of the other depth, [`edge_reach_mask`]) the
@@ -869,7 +871,8 @@ mod tests {
         assert!(c_flat < 0.6 * c_tex, "flat {c_flat} vs textured {c_tex}");
         // Depth in flat areas stays near the scene's range (no wild values). Flat regions take
         // their neighbours' depths, and a textured neighbour beside an occluding edge can itself
-        // be off by up to ~0.5 D: with the destination focus (optics.md s. 1) the nearer
+        // be off by up to ~0.5 D: with the destination focus (docs/physics.md#the-optical-layout)
+        // the nearer
         // object's defocused light bleeds over it and shifts its contrast peak.
         for (i, &d) in out.depth_d.data.iter().enumerate() {
             if flat[i] {

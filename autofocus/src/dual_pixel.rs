@@ -7,10 +7,9 @@
 //! at 1. All of this lives in [`SimulatedCamera`] (`SimConfig::dual_pixel`); this type only
 //! fixes that setting, so PDAF code cannot be handed a camera without views by mistake.
 //!
-//! History: the simulator once blurred a view's layer alpha with the half kernel as it was
-//! (sum 0.5), which left occluders half transparent and, with coverage normalisation, each view
-//! at full brightness. This camera was written around that bug; the simulator is fixed the
-//! same way now, and a test there covers it.
+//! Why unit sum for the alpha: blurred by the half kernel as it is (sum 0.5), occluders would
+//! be half transparent and, with coverage normalisation, each view at full brightness; a test
+//! in [`crate::simulator`] covers it (`docs/notes/simulator-destination-focus.md`).
 
 use crate::camera::{Camera, Capture};
 use crate::error::Result;

@@ -1,6 +1,7 @@
 //! Geometric (ray-optics) blur kernel of the Split-Lohmann camera.
 //!
-//! A defocused point images as the effective aperture, scaled by its defocus (optics.md s. 4-5):
+//! A defocused point images as the effective aperture, scaled by its defocus
+//! (`docs/physics.md#aperture-and-throughput`, `docs/physics.md#model-levels`):
 //!
 //! * Aperture in P2: the stop disk of radius R2 at the origin intersected with CP1's image, a disk
 //!   of radius R1 shifted by `s = lambda f0 nu` (nu in cycles per metre on the SLM). The
@@ -10,7 +11,7 @@
 //!   `g = f0 (f_obj / f0)^2 / pitch` pixels per (dioptre metre) and `D = depth - focus` (signed);
 //!   the blur radius for the full stop is `f0 (f_obj/f0)^2 |D| R2 / pitch` pixels.
 //! * Tilt: the image moves by `f0 * 3 s^2 / (sqrt(2) C0)` metres along +y (rows), whatever the
-//!   sign of the ramp (optics.md s. 2, diagonal ramp).
+//!   sign of the ramp (`docs/physics.md#the-cubic-plates-and-the-ramp`, diagonal ramp).
 //!
 //! The kernel is uniform over the mapped shape, supersampled (`ns x ns` points per pixel, `ns`
 //! chosen so the shape spans at least ~8 samples, at most 64), each sample splatted bilinearly
@@ -163,9 +164,10 @@ impl BlurKernel for GeometricKernel {
         // Each pupil sample is splatted bilinearly onto the four nearest pixel centres (a
         // scene pixel is a unit box, integrated over a unit-box sensor pixel: their
         // convolution, a tent, weights the sample). At vanishing blur this is the bilinear
-        // delta of the branch above, so the kernel is continuous in the defocus (the plain
-        // pixel integral rounded a sub-pixel tilt to the nearest pixel: 37 dB against the
-        // in-focus render for a 0.001 D error, `kernels_are_continuous_at_the_delta_threshold`).
+        // delta of the branch above, so the kernel is continuous in the defocus (rounding a
+        // sub-pixel tilt to the nearest pixel would make it jump at the threshold;
+        // `kernels_are_continuous_at_the_delta_threshold`,
+        // `docs/notes/simulator-destination-focus.md`).
         // Samples lie on one grid `(m + 1/2) / ns` px; a pixel whose whole tent support
         // `[dx - 1, dx + 1]^2` lies inside the (convex) shape takes the full weight.
         let full = (ns * ns) as f64 * w_sample;
@@ -285,7 +287,8 @@ mod tests {
 
     #[test]
     fn lens_area_matches_overlap_formula() {
-        // optics.md s. 4: equal radii, overlap fraction (2/pi)(acos(q) - q sqrt(1-q^2)), q = d/2R.
+        // docs/physics.md#aperture-and-throughput: equal radii, overlap fraction
+        // (2/pi)(acos(q) - q sqrt(1-q^2)), q = d/2R.
         let r = 1.0;
         for &d in &[0.0, 0.3, 1.0, 1.7] {
             let q: f64 = d / (2.0 * r);

@@ -10,7 +10,7 @@
 //! sensor pixel `(x + dx, y + dy)`, `(x, y) = (col, row)`. Offsets may be asymmetric (the tilt
 //! moves the kernel sideways), so a kernel carries its own origin.
 
-/// Which part of the pupil a view sees (optics.md s. 5, dual pixel).
+/// Which part of the pupil a view sees (`docs/physics.md#dual-pixel-views`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum PupilPart {
     /// The whole aperture (a normal capture).

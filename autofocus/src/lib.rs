@@ -1,6 +1,7 @@
 //! # svaf-autofocus: simulated camera and spatially-varying autofocus
 //!
-//! The Split-Lohmann camera can focus every pixel at its own depth (optics.md). This crate holds
+//! The Split-Lohmann camera can focus every pixel at its own depth (`docs/physics.md`). This
+//! crate holds
 //! what the autofocus loops need around that:
 //!
 //! * [`camera`]: the [`Camera`] trait (focus map in, capture out, captures counted);

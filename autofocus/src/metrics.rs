@@ -154,7 +154,8 @@ mod tests {
 /// Pixels farther than `margin_px` (Chebyshev distance) from a depth edge, where neighbouring
 /// depths (4-connected) differ by more than `jump_d` dioptres: the mask over which a
 /// per-region depth estimate can be expected to hold. Near an edge a defocused near object's
-/// light spreads over its neighbour (optics.md s. 1), so depth there is ambiguous.
+/// light spreads over its neighbour (`docs/physics.md#the-optical-layout`), so depth there is
+/// ambiguous.
 pub fn away_from_depth_edges(depth: &GreyImage, jump_d: f32, margin_px: usize) -> Vec<bool> {
     let (w, h) = depth.size();
     // Distance to the nearest edge pixel along rows, then the max over a column window.

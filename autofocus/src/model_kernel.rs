@@ -1,5 +1,6 @@
 //! The optical model's PSFs as simulator kernels: level 1 (geometric rays), level 2 (pupil /
-//! Fraunhofer) and level 3 (relay chain) behind [`BlurKernel`] (issue 7, s. 6).
+//! Fraunhofer) and level 3 (relay chain) behind [`BlurKernel`] (`svaf-calib evaluate` section
+//! 6, `docs/evaluation.md`; the levels: `docs/physics.md`, "Model levels").
 //!
 //! # Mapping
 //! The simulator asks for a kernel by signed defocus `D - F` (dioptres) and ramp `nu`. The

@@ -1,4 +1,5 @@
-//! Modulation transfer of all-in-focus images on a sine bar target (issue 7, s. 5).
+//! Modulation transfer of all-in-focus images on a sine bar target (`svaf-calib evaluate`
+//! section 5, `docs/evaluation.md`).
 //!
 //! # Target
 //! [`bar_target`] lays out vertical sine gratings `0.5 + 0.4 sin(2 pi f x)` (modulation 0.8) in

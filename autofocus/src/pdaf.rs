@@ -1,4 +1,5 @@
-//! Spatially-varying phase-detection autofocus (PDAF) and its real-time loop (optics.md s. 5, 7).
+//! Spatially-varying phase-detection autofocus (PDAF) and its real-time loop
+//! (`docs/physics.md#dual-pixel-views`, `docs/physics.md#autofocus-as-published`).
 //!
 //! # Disparity to defocus: the gain from the model
 //! A point at depth `D` under focus `F` is blurred by the aperture scaled by `D - F`: pupil
@@ -57,12 +58,13 @@
 //! capture (taken at the previous estimate).
 //!
 //! # Depth edges (measured, the open problem)
-//! With the focus taken at the destination pixel (optics.md s. 1; [`crate::simulator`]), a
+//! With the focus taken at the destination pixel (`docs/physics.md#the-optical-layout`;
+//! [`crate::simulator`]), a
 //! defocused near object's light spreads over the background beside it, with its own
 //! disparity. A region within that band sees two shifts, and the estimator often picks the
-//! foreground's: on a 0.8 | 3.1 D step edge the 32-px band on the far side of the edge stays
-//! 1-2 D off, which alone is ~0.5 D of whole-image RMSE. `examples/pdaf_study.rs` reports the
-//! RMSE over all pixels and away from depth edges.
+//! foreground's, so on a 0.8 | 3.1 D step edge the band on the far side of the edge settles
+//! between the two depths (`docs/notes/pdaf-depth-edges.md`, "the halo").
+//! `examples/pdaf_study.rs` reports the RMSE over all pixels and away from depth edges.
 //!
 //! The converse also happens: a near region focused far too far is blurred past its own width,
 //! its blurred alpha lets the background through, and that background, sharp at this focus,
@@ -72,15 +74,14 @@
 //! focus, and keeps whichever focus made the region sharper.
 //!
 //! A third mechanism is the focus map's own steps: the shift model holds only under one
-//! focus, so a region far from its depth, next to a sharp neighbour under another focus, read
+//! focus, so a region far from its depth, next to a sharp neighbour under another focus, reads
 //! the neighbour across the step as a confident disparity. The focus seams
 //! ([`PdafParams::seam_step_d`], [`disparity::FocusSeams`], on by default) compare a pixel
-//! only with partners between the same steps of its row: step edge from 2 / 0 / 4 D 0.561 /
-//! 0.578 / 0.807 -> 0.283 / 0.467 / 0.792 D after 4 captures, and the loop keeps converging
-//! with more captures. From 4 D the far-side regions next to the edge stay at the near side's
-//! focus: no step separates them from it, and blurred flat they read 0. The fill guard
-//! (step 3) keeps the first capture from filling one side's unconfident regions from the
-//! other side: 0.468 / 0.367 / 0.792 -> 0.143 / 0.209 / 0.453 D (session 17).
+//! only with partners between the same steps of its row (`docs/notes/pdaf-focus-seams.md`).
+//! From 4 D the far-side regions next to the edge stay at the near side's focus: no step
+//! separates them from it, and blurred flat they read 0. The fill guard (step 3) keeps the
+//! first capture from filling one side's unconfident regions from the other side
+//! (`docs/notes/pdaf-fill-guard.md`). Current figures: `docs/pdaf.md`, "Depth edges".
 //!
 //! # Flags (never a silent divergence)
 //! Per pixel bits ([`flags`]): low texture (confidence below threshold: focus filled from
@@ -94,9 +95,10 @@
 //! faster than the loop follows. With `motion_prediction_gain` above 0, tracking leads the
 //! focus by the predicted change where a pixel's estimate changed the same way twice (motion
 //! in depth; a sideways edge changes a pixel once), which removes the one-frame lag on a
-//! plane moving steadily in depth (README, PDAF). [`track_with_latency`] shows each estimate
-//! some frames later (a real pipeline's delay) and measures every frame's disparity from the
-//! map it was shown; a prediction gain equal to the delay leads the focus by it.
+//! plane moving steadily in depth (`docs/pdaf.md`, "Moving scenes"). [`track_with_latency`]
+//! shows each estimate some frames later (a real pipeline's delay) and measures every frame's
+//! disparity from the map it was shown; a prediction gain equal to the delay leads the focus
+//! by it.
 
 use crate::camera::{Camera, Capture};
 use crate::disparity::{self, DisparityEstimator, DisparityParams, RegionDisparity};
@@ -257,7 +259,8 @@ pub struct PdafParams {
     /// `n_segments / 4` superpixels, whose larger support keeps blurred texture measurable;
     /// the second, sharper capture is segmented at full count and those regions are kept
     /// (with `resegment` off). Measured on a 0.8 | 3.1 D step edge from 2 D: 48 regions
-    /// throughout left most of the near side unconfident (under 0.2) after the first capture.
+    /// throughout left most of the near side unconfident (under 0.2) after the first capture
+    /// (`docs/notes/pdaf-regions.md`).
     pub coarse_first: bool,
     /// Focal surface within a region: one focus, or a plane through the region's focus whose
     /// slope comes from its neighbours or from its quadrants (see [`FocalSurface`]).
@@ -271,7 +274,7 @@ pub struct PdafParams {
     /// one is confident (flag [`flags::COARSE`]); only the rest are filled from neighbours.
     /// Measured on a 0.8 | 3.1 D step edge from 4 D: without it the far half, 1.9 D out of
     /// focus after the first step, is unconfident at full count and is filled from the near
-    /// half's 3.1 D, where it stays (`autofocus/PDAF_NOTES.md`, session 5). The parents are
+    /// half's 3.1 D, where it stays (`docs/notes/pdaf-regions.md`). The parents are
     /// kept until [`PdafLoop::reset_regions`] or a probe, so in [`track`] they are the first
     /// frame's: they pool texture by place, not by object, in a moving scene.
     pub coarse_fallback: bool,
@@ -284,15 +287,12 @@ pub struct PdafParams {
     /// region takes its usual PDAF step from the probe capture. Why: at a depth edge PDAF
     /// alone cannot tell a region in focus from a badly defocused near object, whose blurred
     /// alpha lets the background through: the background's texture, sharp at that focus,
-    /// reads a disparity near 0 too (`autofocus/PDAF_NOTES.md`, session 7). The probe
+    /// reads a disparity near 0 too (`docs/notes/pdaf-edge-probe.md`). The probe
     /// capture's own image is not all in focus (the probed regions are shown at a trial
     /// focus). The schedule counts the loop's updates since it was made, so it probes once.
-    /// [`track`] never probes.
-    /// Measured after 4 captures, probing after the 3rd (`pdaf_study`, edge-probe rows), with
-    /// the focus seams ([`PdafParams::seam_step_d`]): step edge from 2 / 0 / 4 D 0.283 / 0.467 /
-    /// 0.792 -> 0.373 / 0.523 / 0.473 D, robot from 2 / 0 D 0.709 / 0.698 -> 0.650 / 0.679 D;
-    /// without seams 0.561 / 0.578 / 0.807 -> 0.454 / 0.477 / 0.540 D and 0.731 / 0.772 ->
-    /// 0.640 / 0.699 D; planes and the tilted plane unchanged.
+    /// [`track`] never probes. `pdaf_study`'s edge-probe rows measure it (probing after the
+    /// 3rd update); the figures with and without it are in `docs/pdaf.md`, "The edge probe",
+    /// and `docs/notes/pdaf-edge-probe.md`.
     pub edge_probe_after: usize,
     /// Edge probe: smallest focus difference to a neighbour, dioptres.
     pub edge_probe_step_d: f64,
@@ -304,13 +304,11 @@ pub struct PdafParams {
     /// large and differs from the fill by at least as much. Under one focus, so large a
     /// disagreement means the fill comes from across a depth edge. On the 0.8 | 3.1 D step
     /// from 2 D, a near region 1.1 D out of focus reads +1.0 to +1.2 D at confidence
-    /// 0.16-0.29, while its far neighbours, confident, move by -1.1 to -1.3 D. Measured
-    /// after 4 captures (`pdaf_study`): that step from 2 / 0 / 4 D 0.468 / 0.367 / 0.792 ->
-    /// 0.143 / 0.209 / 0.453 D; planes, slants and the robot from 2 D unchanged, the robot
-    /// from 0 D 0.679 -> 0.686 D (and 25.86 -> 25.97 dB). Not applied under a focus map,
-    /// where an unconfident reading next to a depth edge is the halo's (PDAF_NOTES, "Depth
-    /// edges"), nor to smaller disagreements (then the region's own, noisy, magnitude would
-    /// replace the neighbours': a 3.2 D plane from 2 D went 0.005 -> 0.035 D).
+    /// 0.16-0.29, while its far neighbours, confident, move by -1.1 to -1.3 D. Not applied
+    /// under a focus map, where an unconfident reading next to a depth edge is the halo's
+    /// (`docs/notes/pdaf-depth-edges.md`), nor to smaller disagreements (then the region's
+    /// own, noisy, magnitude would replace the neighbours' on planes). `PDAF_FILL_GUARD=0`
+    /// turns it off in `pdaf_study`; the measurements are in `docs/notes/pdaf-fill-guard.md`.
     pub edge_fill_guard_d: f64,
     /// Motion prediction in [`track`] (0: off, the default): each frame's focus is its
     /// estimate plus this fraction of the change since the last frame's estimate, at pixels
@@ -326,12 +324,10 @@ pub struct PdafParams {
     /// with partners under the same focus ([`disparity::FocusSeams`]), dioptres. Why: the shift
     /// model `right(x + d) ~ left(x)` holds only under one focus, and a region far from its
     /// depth, blurred wider than itself, otherwise reads its sharp neighbour across the seam as
-    /// a confident disparity it did not measure (`autofocus/PDAF_NOTES.md`, session 11).
-    /// Measured after 4 captures (`pdaf_study`): step edge from 2 / 0 / 4 D 0.561 / 0.578 /
-    /// 0.807 -> 0.283 / 0.467 / 0.792 D, robot from 2 / 0 D 0.731 / 0.772 -> 0.709 / 0.698 D,
-    /// the tilted plane under 2000 e- 0.045 -> 0.052 D, planes unchanged; tracking's estimate
-    /// stage costs about 4 ms more. The coarse fallback uses the seams of the focus map at its
-    /// resolution; the whole-image fallback estimate is taken without seams.
+    /// a confident disparity it did not measure. `PDAF_SEAM_STEP=0` turns them off in
+    /// `pdaf_study`; what they gain and cost is in `docs/notes/pdaf-focus-seams.md`. The
+    /// coarse fallback uses the seams of the focus map at its resolution; the whole-image
+    /// fallback estimate is taken without seams.
     pub seam_step_d: f64,
     /// Focus seams: a shift whose pixels with a partner between the same seams are fewer than
     /// this share of those with a partner inside the image is not evaluated, in [0, 1].
@@ -341,14 +337,10 @@ pub struct PdafParams {
     /// `>= 1`. The disparity is horizontal, so averaging rows keeps each row's shift
     /// resolution; on views blurred over a few rows (a lens's) it also keeps every row's
     /// photons, and the plane needs four readings per region (quadrants about 20 rows tall
-    /// on the robot), not every row of them.
-    /// Measured (`autofocus/PDAF_NOTES.md`, sessions 14-16): against every row, every
-    /// `pdaf_study` RMSE within 0.003 D on means of 2 rows (session 15's default); on means of
-    /// 4 rows (the default since session 16) the same or better (the 0.8 | 3.1 D step from 2 D
-    /// 0.516 -> 0.468 D, with the SLM off by 4 px 0.557 -> 0.467 D; noise cases unchanged).
+    /// on the robot), not every row of them. Skipping rows instead would drop photons, which
+    /// the noise cases pay for. `PDAF_QUADRANT_ROW_STEP` sets it in `pdaf_study`, and
     /// `pdaf_profile` prints the estimate's minima on 1024x1024 for every row and for means
-    /// of 2 and 4 rows. Session 14 read every second row instead: with half the photons the
-    /// 2000 e- plane's oscillating share went from 4 to 12 % (status `Oscillating`).
+    /// of 2 and 4 rows; the comparison of row steps is in `docs/notes/pdaf-focal-surface.md`.
     pub quadrant_row_step: usize,
 }
 
@@ -365,10 +357,10 @@ pub struct PdafParams {
 ///
 /// `Quadrants` measures each region's slope from its own data instead: the region is cut into
 /// four quadrants at its centroid, each quadrant's disparity is estimated alone, near its
-/// region's ([`disparity::DisparityEstimator::estimate_near`]: 10-12 ms on the bench's
-/// 1224x1024 pair, against 22 ms for a full estimate of the quadrants, in session 12; on the
-/// means of 4 rows, [`PdafParams::quadrant_row_step`], 2.7 ms on `pdaf_profile`'s 1024x1024
-/// pair against 5.6 ms on every row, the cut made once per kept segmentation), and the plane
+/// region's ([`disparity::DisparityEstimator::estimate_near`], about half the cost of a full
+/// coarse-to-fine estimate; on the means of 4 rows, [`PdafParams::quadrant_row_step`], 2.7 ms
+/// on `pdaf_profile`'s 1024x1024 pair against 5.6 ms on every row, `docs/benchmarks.md`; the
+/// cut made once per kept segmentation), and the plane
 /// is the least-squares fit through the quadrants' new focus (`F_q + d_q / g`, at their
 /// centroids; at least three confident quadrants, else the neighbours' plane), through the
 /// region's own new focus at its centroid, clamped to twice the quadrants' span (their
@@ -377,11 +369,9 @@ pub struct PdafParams {
 /// region tilted towards a neighbour across an edge reads the tilt back as a disparity
 /// difference between its halves. While tracking (and on the coarse
 /// first segmentation) the extra estimate is skipped and the neighbours' plane is used, so
-/// the real-time step costs the same. Measured (`examples/pdaf_study.rs`, session 12): the
-/// tilted plane after 4 captures 0.035 / 0.037 / 0.036 -> 0.015 / 0.021 / 0.020 D from 2 / 0 /
-/// 4 D, the 18-case step-edge sweep's mean 0.330 -> 0.256 D (4 captures) and 0.288 -> 0.170 D
-/// (8), the 1.0 | 1.5 D step within 0.05 D from every start; worse: the 0.8 | 3.1 D step
-/// from 2 D, 0.175 -> 0.418 D.
+/// the real-time step costs the same. `--surface planar` and `--surface constant` give the
+/// alternatives; their comparison (`examples/pdaf_study.rs`, the step-edge sweep) is in
+/// `docs/notes/pdaf-focal-surface.md`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocalSurface {
     /// One focus per region.
@@ -1080,10 +1070,9 @@ impl PdafLoop {
             // depth when it repeats (both at least the tolerance, the same sign, within half of
             // `v` of each other); an edge moving sideways over a pixel changes it once. One
             // pass updates the focus and, in place, the last estimate and change, in f32 and
-            // branch-free (it vectorises): it reads and writes three maps (15 MB at 1224x1024),
-            // measured at 2.4 ms a frame against 3.0-3.6 ms for the f64 branching form. The maps
-            // are f32 anyway; f32 arithmetic moves a predicted focus by a rounding of its last
-            // bits (`pdaf_study`'s prediction table is unchanged).
+            // branch-free (it vectorises): it reads and writes three maps (15 MB at 1224x1024;
+            // its cost per frame: `docs/notes/pdaf-tracking.md`). The maps are f32 anyway; f32
+            // arithmetic moves a predicted focus only by a rounding of its last bits.
             match self.last_estimate.as_mut().filter(|v| v.len() == n) {
                 Some(prev) => {
                     let (g, tol) = (p.motion_prediction_gain, p.lag_tolerance_d);
@@ -1880,8 +1869,8 @@ impl Parents {
 /// edge (`w - f (sw - 1)` columns, `h - f (sh - 1)` rows).
 ///
 /// One row block per thread: each holds a whole child x parent table (76 k counts at 1224 px),
-/// so finer blocks would spend their time zeroing and adding tables (17 tables took 1.6-2.2 ms
-/// of a moving frame, one per thread 1.0-1.4 ms). Along a row the (child, parent) pair repeats
+/// so finer blocks would spend their time zeroing and adding tables
+/// (`docs/notes/pdaf-real-time.md`). Along a row the (child, parent) pair repeats
 /// pixel after pixel, so each run of one pair (a parent run inside a child run, both found 8
 /// labels at a time) is counted once.
 fn overlap_upsampled(
@@ -2091,14 +2080,13 @@ impl Plane {
 
 /// Coarse fallback ([`PdafParams::coarse_fallback`]) only for parents at least this far from
 /// focus, dioptres: there the fine region's low confidence is the blur's; nearer focus it is
-/// the region's own lack of texture, and its confident neighbours know better (measured on a
-/// 0.8 | 3.1 D step edge from 2 / 0 / 4 D: 0.43 / 0.71 / 0.67 D with this gate, 0.53 / 0.76 /
-/// 0.75 D without it).
+/// the region's own lack of texture, and its confident neighbours know better (the step edge
+/// with and without the gate: `docs/notes/pdaf-regions.md`).
 const COARSE_MIN_STEP_D: f64 = 0.3;
 
 /// Coarse fallback only when the unconfident regions cover at least this share of the image:
-/// a few textureless patches are filled from their neighbours without it (and tracking a
-/// converged scene skips its cost: 2.5-3.3 ms per 1224x1024 frame, measured under load).
+/// a few textureless patches are filled from their neighbours without it, and tracking a
+/// converged scene skips its cost, 2-3 ms per 1224x1024 frame (`docs/notes/pdaf-regions.md`).
 const COARSE_MIN_SHARE: f64 = 0.1;
 
 /// Reversals smaller than this are noise, not oscillation (below the 0.05 D accuracy aim),
@@ -2180,7 +2168,7 @@ fn contrast_noise(sigma: f64) -> f64 {
 /// direction (so a region's border, where a sharp neighbour's edge would count, is left out),
 /// less the noise's share ([`contrast_noise`]), at least 0. Measured on the study's noise (10000
 /// e-): a 4-neighbour Laplacian at full or half resolution is below the noise in most regions of
-/// the step edge, so nothing could be decided.
+/// the step edge, so nothing could be decided (`docs/notes/pdaf-edge-probe.md`).
 fn region_contrast(seg: &Segmentation, image: &GreyImage, sigma: f64) -> Vec<f64> {
     let f = CONTRAST_BLOCK;
     let small = regions::downsample_mean(image, f);
@@ -2330,11 +2318,10 @@ pub struct FrameReport {
 /// Regions: the first frame, and every frame after one whose measured update exceeded
 /// `lag_tolerance_d` (the scene changed), is segmented anew at the full superpixel count
 /// ([`PdafLoop::resegment_next`]); while the updates stay small the regions are kept, so a
-/// steady frame costs a tracking step (`svaf-calib bench --filter pdaf`, session 9: 22-30 ms
-/// against 32-38 ms for a re-segmented frame on 1224x1024, with the machine's load). Measured
-/// on the moving square (10 frames, 2 / 8 / 32 px per frame, `examples/pdaf_study.rs`): 0.581 /
-/// 0.580 / 0.578 D, against 0.623 / 0.554 / 0.666 D when every frame was re-segmented (the
-/// study at commit 6a60364); the approaching planes were the same either way.
+/// steady frame costs a tracking step, not a re-segmented one (`svaf-calib bench --filter
+/// pdaf`, rows "tracking" and "moving scene, segmented anew"; `docs/benchmarks.md`).
+/// Re-segmenting every frame is no better on average on the moving square, nor on the
+/// approaching planes (`docs/notes/pdaf-tracking.md`).
 pub fn track<C: Camera, I: IntoIterator<Item = (C, Option<GreyImage>)>>(
     lp: &mut PdafLoop,
     frames: I,

@@ -7,7 +7,8 @@
 //! 1. [`superpixels`]: SLIC on the grey capture, optionally at reduced resolution
 //!    (`downsample` x `downsample` block means; labels upsampled by nearest neighbour, so region
 //!    boundaries are accurate to `downsample` px). At 1224x1024 SLIC at full resolution takes
-//!    ~60 ms (README), beyond a 33 ms frame; at 1/2 resolution it is ~4x cheaper.
+//!    ~60 ms, beyond a 33 ms frame; at 1/2 resolution it is ~4x cheaper
+//!    (`docs/notes/pdaf-regions.md`).
 //! 2. Per-superpixel disparity (the caller runs an estimator).
 //! 3. [`merge`]: adjacent superpixels are joined (union-find) when both are confident, their
 //!    mean brightness differs by less than `merge_brightness_tol` (relative) and their
@@ -16,9 +17,10 @@
 //!    depth (disparity) stay apart even when their brightness is alike.
 //!
 //! Failure behaviour: a superpixel that straddles a depth edge (SLIC follows brightness, and a
-//! blurred capture has soft edges) takes a shift between the two sides; the loop re-segments
-//! every capture, and captures get sharper as the focus converges, so the edge error shrinks
-//! with the iterations (measured in the README).
+//! blurred capture has soft edges) takes a shift between the two sides. The loop segments the
+//! second, sharper capture at the full count and keeps those regions (or every capture anew
+//! with `PdafParams::resegment`), so where SLIC puts the edge bounds the error there
+//! (`docs/pdaf.md`, "Depth edges"; `docs/notes/pdaf-superpixel-count.md`).
 
 use crate::disparity::RegionDisparity;
 use crate::image::GreyImage;
@@ -182,8 +184,8 @@ fn slic_small(image: &GreyImage, p: &RegionParams) -> (Segmentation, usize) {
 
 /// Nearest-neighbour upsampling of `small`'s labels by `f` to `w x h` (columns and rows past
 /// `f` times the small size take the last small column or row). Small rows in parallel: each
-/// one's first full row is expanded, its other rows copied from it (0.82 -> 0.48 ms at
-/// 1224x1024, `f = 2`, against filling every row; a one-off timing). The raster map from big
+/// one's first full row is expanded, its other rows copied from it (cheaper than filling every
+/// row; `docs/notes/pdaf-real-time.md`). The raster map from big
 /// to small pixels is monotone and onto, so a compact `small` (labels in order of first
 /// appearance, what SLIC returns) stays compact and needs no relabelling pass (tested against
 /// relabelling). Expects

@@ -1,15 +1,17 @@
 //! Simulated Split-Lohmann camera: a scene (texture + dioptre map) seen through per-pixel focus.
 //!
 //! # Model
-//! * The SLM is conjugate to the sensor (optics.md s. 1): light arriving at sensor pixel `q`
+//! * The SLM is conjugate to the sensor (`docs/physics.md#the-optical-layout`): light arriving
+//!   at sensor pixel `q`
 //!   crossed the SLM where it sets `q`'s focus `F(q)`. So the focus is taken at the
 //!   **destination**: a scene pixel at depth `D` reaches `q` through the [`BlurKernel`] for
 //!   defocus `D - F(q)` and the ramp `nu_px = (F(q) - focus_offset_d) / focus_gain_d_per_cpx`
-//!   (calibration map, optics.md s. 3): the aperture shape and the lateral tilt follow the ramp.
+//!   (calibration map, `docs/physics.md#object-depth-and-the-ramp-to-dioptre-map`): the aperture
+//!   shape and the lateral tilt follow the ramp.
 //!   A defocused near object therefore bleeds over an in-focus background, as in a real lens.
 //!   (Taking the focus at the source instead leaves a dark or doubled column in each
 //!   dual-pixel view wherever the focus changes, which PDAF reads as a disparity of the
-//!   stripe's width; a test guards against it.)
+//!   stripe's width; a test guards against it, `docs/notes/simulator-destination-focus.md`.)
 //! * Occlusion: scene pixels are grouped into depth layers (`depth_step_d`), destination pixels
 //!   into focus bins (`focus_step_d`, each rendered at its mean focus). For every (layer, bin)
 //!   pair within reach, the layer's `texture * alpha` and `alpha` are blurred by the pair's
@@ -521,7 +523,8 @@ impl<K: BlurKernel> SimulatedCamera<K> {
     /// Gather groups, sorted far to near, with their kernels, and the destination bin of every
     /// working pixel.
     ///
-    /// The SLM is conjugate to the sensor (optics.md s. 1): the focus that blurs the light
+    /// The SLM is conjugate to the sensor (`docs/physics.md#the-optical-layout`): the focus that
+    /// blurs the light
     /// arriving at pixel `q` is the focus map at `q`, whatever pixel it came from. Destination
     /// pixels are binned by focus (`focus_step_d`); each bin is covered by windows (its bounding
     /// box, or runs of [`TILE`]-pixel tiles where it is sparse). A group is (depth layer, bin,
@@ -1328,7 +1331,8 @@ mod tests {
 
     #[test]
     fn in_focus_pixels_stay_sharp_next_to_defocused_ones() {
-        // Gather physics (optics.md s. 1): a pixel's focus blurs all light arriving there. The
+        // Gather physics (docs/physics.md#the-optical-layout): a pixel's focus blurs all light
+        // arriving there. The
         // far side, focused at 1 D, is sharp beyond the reach of the near side's 0.5 D blur; the
         // defocused near object's light bleeds over the background within that reach (as in a
         // real lens); the near side, focused at 1.5 D and opaque, is sharp up to the edge.

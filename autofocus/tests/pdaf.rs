@@ -240,8 +240,8 @@ fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
     // focus, unconfident at the full superpixel count, and without the fallback it is filled
     // from the near half (3.1 D) and stays there. With it, the far half's coarse parents
     // measure its defocus and it comes back. Compared away from the edge's halo (x < 64).
-    // The fill guard is off: since session 17 it alone also keeps the far half from the near
-    // half's fill, on the first step (0.002 D off without the fallback).
+    // The fill guard is off: it alone also keeps the far half from the near half's fill, on
+    // the first step, and would hide the fallback's effect.
     let run = |coarse_fallback: bool| {
         let out = run_step_edge(4.0, |p| {
             p.coarse_fallback = coarse_fallback;
@@ -642,7 +642,7 @@ fn focus_seams_take_a_step_edge_nearer_its_depths() {
     // A 0.8 | 3.1 D step edge from 2 D, 4 captures. Without seams, far-half regions shown
     // far from their depth compare their blur with the sharp neighbour across the focus step
     // and read a confident near-zero disparity, so they stay (measured 0.561 D); with the
-    // seams cutting the cost's support they keep moving (0.175 D since session 12). The
+    // seams cutting the cost's support they keep moving. The
     // neighbours' plane as the focal surface, as when the seams were measured (with the
     // default quadrant slopes: 0.418 against 0.657 D).
     let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;

@@ -24,10 +24,24 @@
 //! Both keys are absent for a PSF stack, so version-1 readers are unaffected.
 //! Zernike keys are Noll indices; values are waves at the design wavelength. A calibration made
 //! from the nominal optics figures alone ([`Calibration::nominal`]) has every sigma `0`.
+//!
+//! # The verdict
+//! A fitted calibration carries `fit.quality` (`ok`, `not_converged`, `model_inadequate`,
+//! `unidentifiable_core` or `out_of_bounds`; [`crate::fit::quality`]) and `fit.quality_checks`
+//! with the numbers that decided it. [`Calibration::check_quality`] is what every consumer (LUTs,
+//! patterns, autofocus) calls before using one.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use svaf_model::OpticsConfig;
+
+/// A calibration whose fit failed its own checks ([`Calibration::check_quality`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("field `fit.quality`: expected \"ok\", got \"{quality}\" ({details})")]
+pub struct PoorFit {
+    pub quality: String,
+    pub details: String,
+}
 
 /// Current schema version written by this crate.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -138,6 +152,44 @@ impl Calibration {
             field_terms: FieldTerms::default(),
             model: "nominal".into(),
             fit: serde_json::Value::Null,
+        }
+    }
+
+    /// The fit's verdict `fit.quality`, when the calibration comes from a fit that wrote one.
+    pub fn quality(&self) -> Option<&str> {
+        self.fit.get("quality").and_then(|q| q.as_str())
+    }
+
+    /// `Ok` for a nominal calibration and for a fit whose `fit.quality` is `ok`; otherwise the
+    /// verdict and the failed checks' details. A fit block without a verdict (a `calib.json` of
+    /// an older svaf-calib) is refused too: nothing says it passed.
+    pub fn check_quality(&self) -> Result<(), PoorFit> {
+        if self.fit.is_null() {
+            return Ok(());
+        }
+        let details = self.fit["quality_checks"]["failures"]
+            .as_array()
+            .map(|fs| {
+                fs.iter()
+                    .filter_map(|f| f["detail"].as_str().map(str::to_string))
+                    .collect::<Vec<_>>()
+            })
+            .unwrap_or_default();
+        match self.quality() {
+            Some("ok") => Ok(()),
+            Some(q) => Err(PoorFit {
+                quality: q.to_string(),
+                details: if details.is_empty() {
+                    "no details recorded".into()
+                } else {
+                    details.join("; ")
+                },
+            }),
+            None => Err(PoorFit {
+                quality: "missing".into(),
+                details: "the fit block has no `quality` (written before fits were judged):                           refit with this svaf-calib"
+                    .into(),
+            }),
         }
     }
 

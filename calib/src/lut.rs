@@ -1,10 +1,12 @@
 //! Calibrated look-up tables: dioptre <-> ramp, and grey level <-> phase.
 //!
 //! # Dioptre <-> ramp
-//! The calibration's map `D = focus_offset_d(x, y) + focus_gain_d_per_cpx * nu` (optics.md s. 3;
+//! The calibration's map `D = focus_offset_d(x, y) + focus_gain_d_per_cpx * nu`
+//! (`docs/physics.md#object-depth-and-the-ramp-to-dioptre-map`;
 //! `nu` in cycles per SLM pixel; field terms, when the calibration has them, shift the offset with
 //! the sensor position `(x, y) = (col, row)` relative to the image centre). It is affine, so the
-//! inverse is exact. The *usable* range is where the pupil throughput (optics.md s. 4: the stop
+//! inverse is exact. The *usable* range is where the pupil throughput
+//! (`docs/physics.md#aperture-and-throughput`: the stop
 //! disk of radius R2 intersected with CP1's image of radius R1 shifted by `s = lambda f0 nu`,
 //! [`overlap_throughput`]) stays at or above a floor, and `|nu|` stays within the finest ramp the
 //! SLM shows well (`max_ramp_cpx`, 0.25 = 4-pixel periods by default).
@@ -82,7 +84,8 @@ pub use svaf_model::aperture::disk_intersection_area as disk_overlap_area;
 
 /// Pupil throughput at ramp `nu_cpx` (cycles per SLM pixel) and `wavelength_m`: the area of the
 /// stop disk (R2) intersected with CP1's image (R1) shifted by `|s| = lambda f0 |nu| / pitch`,
-/// relative to the same at `nu = 0` (optics.md s. 4). Uses `cp1_radius_m` for R1 when given.
+/// relative to the same at `nu = 0` (`docs/physics.md#aperture-and-throughput`). Uses
+/// `cp1_radius_m` for R1 when given.
 pub fn overlap_throughput(
     optics: &OpticsConfig,
     cp1_radius_m: Option<f64>,

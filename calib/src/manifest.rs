@@ -24,7 +24,7 @@ pub struct OpticsSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub focus_offset_d: Option<f64>,
     /// Optional nominal focus gain, dioptres per cycle/px (default: from C0 and the focal
-    /// lengths, optics.md s. 2).
+    /// lengths, `docs/physics.md#object-depth-and-the-ramp-to-dioptre-map`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub focus_gain_d_per_cpx: Option<f64>,
 }

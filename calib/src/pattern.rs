@@ -23,19 +23,17 @@
 //! the rows above and below the anchor are independent halves, each further split into column
 //! strips (each strip carries its own phase state), processed on the rayon pool.
 //!
-//! **Per-frame cost (issue 4 target: 4000x2464 from 1224x1024 in <= 5 ms).** Each job keeps its
+//! **Per-frame cost (target: 4000x2464 from 1224x1024 in <= 5 ms).** Each job keeps its
 //! row of steps between rows and rewrites only the *segments* where the nearest camera pixel
 //! changed from the previous row (see `Runs`): about a third of the pixels on the prototype
 //! homography (camera-row changes) plus a few one-pixel column-boundary moves. Accumulation and
 //! the grey output are one fused pass per row; that pass and stage 1 (fused with the clip
 //! counts) are compiled for AVX-512 (BW narrows 16 phases to bytes in one instruction) or AVX2,
 //! chosen at run time, with the baseline build as the fallback (same integer arithmetic).
-//! Measured with `svaf-calib bench-slm` (release, 2 cores, other sessions building, so noisy):
-//! 6.8-12.5 ms before these changes, 3.8-4.8 ms after (memcpy of the output 0.69-0.77 ms in the
-//! same runs); the render stage alone 3.0-3.5 ms, stage 1 alone 0.67-0.8 ms. With four other
-//! CPU-bound processes on the two cores the same binary takes 15-16 ms (memcpy still 0.7 ms):
-//! the target holds only on a machine that is not oversubscribed. The non-linear grey-table path
-//! (a gather per pixel, not vectorised) takes about 10 ms.
+//! `svaf-calib bench-slm` times the pattern, the memcpy of the output (the floor), the render
+//! stage and stage 1 alone (`docs/benchmarks.md`, "SLM patterns"; the measurements behind this
+//! design: `docs/notes/pattern-speed.md`). The target holds only while the cores are free. The
+//! non-linear grey-table path (a gather per pixel, not vectorised) takes about 10 ms.
 //!
 //! **Slow twin.** [`render_naive_phase`] evaluates `H^-1` per pixel in f64, looks the focus up,
 //! and accumulates with `svaf_model::slm::accumulate_phase_cycles`; tests compare the two.

@@ -32,6 +32,12 @@ pub struct TruthParams {
     /// Noll index -> waves at the design wavelength.
     #[serde(default)]
     pub zernike: BTreeMap<String, f64>,
+    /// The bench's true objective focal length, millimetres, when it is not the nominal
+    /// `[optics] objective_focal_mm` (which the manifest keeps): the frames are rendered with
+    /// the object-space defocus scale `(f_obj / f0)^2` of this value. `focus_offset_d` and
+    /// `focus_gain_d_per_cpx` stay in true object dioptres. Must lie within 0.5-2x the nominal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objective_focal_mm: Option<f64>,
 }
 
 /// Detector model.
@@ -161,6 +167,26 @@ impl Truth {
         ))
     }
 
+    /// The optics the frames are rendered with: the manifest's nominal figures, with the true
+    /// objective focal length when `[truth] objective_focal_mm` is given.
+    pub fn render_optics(&self) -> Result<svaf_model::OpticsConfig, SimulateError> {
+        let mut optics = self.manifest().optics_config();
+        if let Some(f_mm) = self.truth.objective_focal_mm {
+            let nominal = self.optics.objective_focal_mm;
+            if !(f_mm.is_finite() && f_mm >= 0.5 * nominal && f_mm <= 2.0 * nominal) {
+                return Err(SimulateError::Truth {
+                    path: "truth.toml".into(),
+                    message: format!(
+                        "truth.objective_focal_mm: expected a value within 0.5-2x the nominal \
+                         optics.objective_focal_mm = {nominal}, got {f_mm}"
+                    ),
+                });
+            }
+            optics.objective_focal_m = f_mm * 1e-3;
+        }
+        Ok(optics)
+    }
+
     pub(crate) fn manifest(&self) -> Manifest {
         Manifest {
             kind: self.kind,
@@ -190,7 +216,7 @@ pub fn simulate(
         .into());
     }
     let m = truth.manifest();
-    let optics = m.optics_config();
+    let optics = truth.render_optics()?;
     let (sys, noll) = truth.system()?;
     let n = truth.stack.image_size;
     let model = PupilPsf::new(

@@ -150,7 +150,7 @@ pub fn simulate_dot_grid(
         .into());
     }
     let m = truth.manifest();
-    let optics = m.optics_config();
+    let optics = truth.render_optics()?;
     let (sys, static_noll) = truth.system()?;
     let noll = model_noll(&static_noll);
     let static_w: Vec<f64> = noll

@@ -40,16 +40,16 @@ enum Command {
     Pattern(cmd::pattern::PatternArgs),
     /// Benchmark of the SLM pattern generator.
     BenchSlm(cmd::bench_slm::BenchSlmArgs),
-    /// Fixed, seeded evaluation suite: charts, CSVs and report.md (issue 7).
+    /// Fixed, seeded evaluation suite: charts, CSVs and report.md.
     Evaluate(cmd::evaluate::EvaluateArgs),
 }
 
 /// glibc's allocator, tuned for per-frame image buffers: blocks up to 32 MB come from the heap
 /// (not a fresh mapping each), and freed memory is returned to the system only above 512 MB.
-/// With the defaults every 5 MB buffer of a PDAF step was mapped and unmapped again, paying
-/// page faults and TLB-shootdown interrupts to the other core: a first-frame update took
-/// 76-78 ms against 61-65 ms tuned (`svaf-calib bench --filter pdaf`, alternating runs); the
-/// tracking step is unchanged. Same effect as
+/// Why: with the defaults every 5 MB buffer of a PDAF step is mapped and unmapped again, paying
+/// page faults and TLB-shootdown interrupts to the other core; the first-frame row of
+/// `svaf-calib bench --filter pdaf` pays for it, the tracking row does not
+/// (`docs/notes/pdaf-real-time.md`). Same effect as
 /// `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=536870912`.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn tune_allocator() {

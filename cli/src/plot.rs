@@ -32,8 +32,8 @@ pub fn line_chart(
 ) -> Result<()> {
     register_font();
     svaf_calib::io::check_writable(path, force)?;
-    let tmp = path.with_extension("tmp.png");
-    {
+    let tmp = temp_beside(path)?;
+    let drawn = (|| -> Result<()> {
         let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
         root.fill(&WHITE)?;
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
@@ -88,8 +88,38 @@ pub fn line_chart(
                 .draw()?;
         }
         root.present()?;
+        Ok(())
+    })();
+    publish(drawn, &tmp, path)
+}
+
+/// A temporary PNG name beside `path`, unique to this process (`.NAME.tmp-PID.png`), in a
+/// folder that exists.
+pub fn temp_beside(path: &Path) -> Result<std::path::PathBuf> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "{}: expected an existing folder for the figure, found none at {}",
+            path.display(),
+            dir.display()
+        );
     }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "figure".into());
+    Ok(dir.join(format!(".{name}.tmp-{}.png", std::process::id())))
+}
+
+/// Rename a drawn temporary file onto `path`, or remove it when drawing failed.
+pub fn publish(drawn: Result<()>, tmp: &Path, path: &Path) -> Result<()> {
+    if let Err(e) = drawn {
+        let _ = std::fs::remove_file(tmp);
+        return Err(e.context(format!("drawing {}", path.display())));
+    }
+    std::fs::rename(tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }

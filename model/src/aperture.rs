@@ -1,4 +1,5 @@
-//! Effective aperture and throughput of the Split-Lohmann lens versus ramp (optics.md s. 4).
+//! Effective aperture and throughput of the Split-Lohmann lens versus ramp
+//! (`docs/physics.md#aperture-and-throughput`).
 //!
 //! The pupil in P2 is the intersection of the stop (radius R2, centred) and CP1's clear aperture
 //! imaged there (radius R1, displaced by `s = lambda f0 nu` along the ramp axis, sensor y).
@@ -7,7 +8,7 @@
 //! - [`effective_f_number`]: `f0 / D_eff` with `D_eff` the equal-area diameter.
 //! - [`aperture_mask`]: the shape itself on a grid (what the bokeh looks like).
 //! - [`slm_efficiency`]: the fraction of light a pixelated ramp of period `1/nu` SLM pixels sends
-//!   into the intended order, `sinc^2(nu)`, an optional extra factor (optics.md s. 5).
+//!   into the intended order, `sinc^2(nu)`, an optional extra factor (`docs/physics.md#slm-ramps`).
 //!
 //! Radii and shifts in metres, ramps in cycles per SLM pixel.
 

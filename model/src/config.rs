@@ -5,7 +5,7 @@
 use crate::error::{check_positive, ModelError};
 use serde::{Deserialize, Serialize};
 
-/// The fixed figures of a Split-Lohmann camera (see `shared/design/optics.md`, section 6).
+/// The fixed figures of a Split-Lohmann camera (see `docs/physics.md#prototype-figures`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OpticsConfig {
     /// Design wavelength in metres (Zernike coefficients are in waves at this wavelength).
@@ -27,7 +27,7 @@ pub struct OpticsConfig {
 }
 
 impl OpticsConfig {
-    /// The published prototype's figures (approx.; optics.md section 6).
+    /// The published prototype's figures (approx.; `docs/physics.md#prototype-figures`).
     pub fn prototype() -> Self {
         Self {
             wavelength_m: 530e-9,
@@ -65,7 +65,8 @@ impl OpticsConfig {
         wavelength_m * self.relay_focal_m * ramp_cycles_per_px / self.slm_pitch_m
     }
 
-    /// Nominal ramp-to-dioptre gain for a diagonal ramp at the design wavelength (optics.md s. 3):
+    /// Nominal ramp-to-dioptre gain for a diagonal ramp at the design wavelength
+    /// (`docs/physics.md#object-depth-and-the-ramp-to-dioptre-map`):
     /// (f0/f_obj)^2 * 3 sqrt(2) lambda f0 / (C0 * slm_pitch), dioptres per (cycle per SLM px).
     pub fn nominal_focus_gain_d_per_cpx(&self) -> f64 {
         let m = self.relay_focal_m / self.objective_focal_m;

@@ -1,6 +1,6 @@
 //! # svaf-model: the Split-Lohmann optical model
 //!
-//! Physics only, no I/O. See `shared/design/optics.md` for the conventions.
+//! Physics only, no I/O. See `docs/physics.md` for the physics and the conventions.
 pub mod aperture;
 pub mod config;
 pub mod error;

@@ -1,6 +1,6 @@
 //! Fit parameters: a system block shared by every frame, and a per-frame nuisance block.
 //!
-//! # Parameterisation (see `optics.md` sections 2 and 3)
+//! # Parameterisation (see `docs/physics.md#parameters-and-identifiability`)
 //! The quadratic *mean power* of the Split-Lohmann lens is carried by the calibrated ramp-to-
 //! dioptre map `D_focus(nu) = focus_offset_d + focus_gain_d_per_cpx * nu_px * lambda/lambda_d`,
 //! because from focus data only that combination of C0, f0, f_obj and lambda is identifiable.

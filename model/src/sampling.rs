@@ -97,9 +97,9 @@ pub fn keys_integral(t: f64) -> f64 {
 
 /// Pixel integration along one axis: pixel `m` collects `sum_k w[m][k] I_k` from the fine samples,
 /// where `w` integrates the cubic-convolution (Keys) interpolant of the samples over the pixel's
-/// width. At `fft_n = 2 pupil_n` the intensity is sampled at exactly its Nyquist rate; the
-/// piecewise-linear interpolant used before misfit an in-focus PSF against an 8x reference by
-/// several sigma in the focus gain, the cubic one does not (see the calibration README).
+/// width. At `fft_n = 2 pupil_n` the intensity is sampled at exactly its Nyquist rate; a
+/// piecewise-linear interpolant misfits an in-focus PSF against an 8x reference by several
+/// sigma in the focus gain, the cubic one does not (`docs/notes/calibration-sampling.md`).
 /// The weights of a fine sample over a full tiling of pixels sum to one (energy is conserved).
 #[derive(Debug, Clone)]
 pub struct PixelAxis {

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Independent JAX reference of the svaf level-2 (pupil, Fraunhofer) PSF model.
 
-Written from the documented equations (shared/design/optics.md sections 4-5 and the module doc of
+Written from the documented equations (docs/physics.md#the-level-2-pupil-model and the module doc of
 model/src/psf/pupil.rs), vectorised with jax.numpy, float64 throughout, gradients by jax.grad:
 
     s      = lambda f0 nu / p_slm                      CP1 image shift along sensor y

@@ -1,4 +1,5 @@
-//! All-in-focus baselines the spatially-varying autofocus is compared with (issue 7, s. 1),
+//! All-in-focus baselines the spatially-varying autofocus is compared with (`svaf-calib
+//! evaluate` section 1, `docs/evaluation.md`),
 //! one per file behind [`AllInFocusMethod`].
 //!
 //! | method | file | photos | what |

@@ -42,10 +42,9 @@
 //! the pixels the image borders alone would leave it is not evaluated (as a shift past the
 //! search limit). Under a uniform focus there is no seam and the estimate is the plain one,
 //! bit for bit (tested). Cost: with seams at most region borders the estimate takes about
-//! 1.2x as long (`autofocus/PDAF_NOTES.md`, real time). Measured on the 0.8 | 3.1 D step edge
-//! after 4 captures from 2 / 0 / 4 D: 0.561 / 0.578 / 0.807 D without, 0.283 / 0.467 /
-//! 0.792 D with (`autofocus/PDAF_NOTES.md`, session 11). The pyramid maps the full-resolution
-//! seams to each level: a level pixel lies in the span holding its block's centre sample.
+//! 1.2x as long (`docs/notes/pdaf-real-time.md`); what they gain at depth edges is in
+//! `docs/notes/pdaf-focus-seams.md`. The pyramid maps the full-resolution seams to each
+//! level: a level pixel lies in the span holding its block's centre sample.
 //!
 //! # Estimators
 //! * [`brute_force::BruteForce`]: every integer shift in `[-max, max]` at full resolution, a

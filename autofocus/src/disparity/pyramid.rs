@@ -15,10 +15,8 @@
 //! * Level 0 also walks from zero (the focus the loop just set), the second hypothesis for
 //!   fine texture whose coarse minimum sat in a wrong basin; the lower penalised cost wins. A
 //!   walk whose next shift lies in the main search's final window has joined that basin and
-//!   stops without a result of its own (those shifts are not evaluated twice; measured: 7 %
-//!   of the level-0 pixel-shifts on the benchmark's tracking frame; in `pdaf_study` every
-//!   final or mean RMSE moved by at most 0.01 D but the step edge's from 2 D, 0.283 -> 0.175 D
-//!   after 4 captures).
+//!   stops without a result of its own (those shifts are not evaluated twice: about 7 % of
+//!   the level-0 pixel-shifts on the benchmark's tracking frame, `docs/notes/pdaf-real-time.md`).
 //! * [`DisparityEstimator::estimate_near`] runs level 0 alone, its window walk started at
 //!   each region's hint (no coarse levels, no second hypothesis): the quadrants of
 //!   [`crate::pdaf::FocalSurface::Quadrants`], whose disparity is near their region's.
@@ -33,7 +31,7 @@
 //! there, which is most of the time). The SSD of a run is an AVX2 or AVX-512 kernel with one
 //! masked tail load (portable 8-lane code without them); rows are split into blocks processed
 //! in parallel. On the benchmark's 1224x1024 robot pair with ~550 regions and a +-112 px range
-//! the estimate takes 9-13 ms on 2 cores (README, real time).
+//! the estimate is about half of a tracking step on 2 cores (`docs/benchmarks.md`, "PDAF").
 //!
 //! # Failure behaviour
 //! A region with no pixel at a coarse level starts the next level at 0. A periodic texture can

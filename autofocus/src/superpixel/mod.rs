@@ -80,9 +80,9 @@ impl Segmentation {
     /// (a merge walk over the two rows' runs), so the work is per run, not per pixel. Up to
     /// [`ADJACENCY_BITMAP_MAX_LABELS`] labels, each block sets bits in an `n x n` bit matrix
     /// (at 600 labels, 45 kB: it stays in cache) and the blocks' matrices are OR-ed, so the
-    /// lists come out sorted and unique with no sort (the 612x512 small labels of the
-    /// 1224x1024 robot at 600 superpixels: 0.54-0.58 ms, against 1.21-1.25 ms for per-pixel
-    /// comparisons into per-label lists; one-off timings). Above it, per-label lists are
+    /// lists come out sorted and unique with no sort (about half the time of per-pixel
+    /// comparisons into per-label lists on the robot's small labels,
+    /// `docs/notes/pdaf-real-time.md`). Above it, per-label lists are
     /// joined, sorted and deduplicated. Either gives the same lists as
     /// one pass over every pixel pair ([`Segmentation::adjacency_naive`], tested on both).
     pub fn adjacency(&self) -> Vec<Vec<u32>> {

@@ -34,13 +34,11 @@
 //! difference to [`update_centres`] (the f64 per-pixel twin) by 1e-3. No early stop:
 //! `max_iter` rounds are always run.
 //!
-//! Measured (`svaf-calib autofocus bench`, scikit-image 0.26 in the same run; K=1000, m=10, 10
-//! iterations, 1224x1024; other sessions compiling on the 2 cores): 72.5 / 65.9 / 54.8 ms
-//! against 1091 / 1459 / 1289 ms, i.e. 1/15.1, 1/22.1, 1/23.5 (load average 2.2-3.8). Target
-//! 1/20: met in 2 of 3 runs, not robustly under load. The previous centre-major kernel, same
-//! conditions, interleaved (`examples/slic_profile.rs`, medians of 15): 100-110 ms against
-//! 54-56 ms now; one thread: 109 ms against 66 ms of CPU per segmentation. Boundary recall
-//! unchanged at 0.7230 (scikit-image 0.7353, -1.7 %): the labels are bit-identical to before.
+//! Speed: `svaf-calib autofocus bench` times it against scikit-image 0.26 in the same run
+//! (K=1000, m=10, 10 iterations, 1224x1024; target 1/20 of scikit-image's time), and
+//! `examples/slic_profile.rs` splits the stages. Figures and boundary recall (0.7230 against
+//! scikit-image's 0.7353): `docs/benchmarks.md`, "Simulator and SLIC"; the measurements
+//! behind the kernel's design: `docs/notes/slic-speed.md`.
 //!
 //! # Failure behaviour
 //! `n_segments` is clamped to `[1, N]`; an empty image gives an empty segmentation.

@@ -42,38 +42,34 @@
 //! and dark, the observations of one pixel have the covariance `C = diag(1 / w_f) + c 1 1^T`
 //! (`w_f` the inverse independent variance, 0 where masked; `c = PreparedGrid::dark_var`), and
 //! the cost is `1/2 sum_px r^T C^-1 r` with `C^-1 = diag(w) - c / (1 + c sum w) w w^T`
-//! (Sherman-Morrison, exact: a test compares it with a dense inverse). The former model treated
-//! `n_dark` as independent per frame (variance `2 sigma_r^2` each). The shared part does not
-//! average out over frames for the focus gain: the gain's Jacobian is `nu dpsf/dD`, odd in both
-//! the ramp and the defocus, and the two ramps' frames sit symmetrically about their foci, so
-//! the eight ramped frames see the same dark pattern coherently. It is a small effect at the
-//! study's 2 e- read noise: on the 3x3 study grid (seeds 51-150, 1e5 photons) modelling it moves
-//! the gain by 0.15 sigma rms per seed and its scatter over seeds from 1.29 to 1.25 sigma
-//! (README, "Dot grids"); it grows with the read noise against the photon noise.
+//! (Sherman-Morrison, exact: a test compares it with a dense inverse).
+//! [`DotGridOptions::correlated_dark`] `= false` treats `n_dark` as independent per frame
+//! (variance `2 sigma_r^2` each). The shared part does not average out over frames for the
+//! focus gain: the gain's Jacobian is `nu dpsf/dD`, odd in both the ramp and the defocus, and
+//! the two ramps' frames sit symmetrically about their foci, so the eight ramped frames see the
+//! same dark pattern coherently. It is a small effect at the study's 2 e- read noise (about
+//! 0.15 sigma rms per seed on the gain, `docs/notes/dotgrid-noise-model.md`); it grows with the
+//! read noise against the photon noise.
 //!
 //! # Weights
 //! Round 0 weights each pixel by the data, `1 / (d / g + sigma_r^2)`: near the start the model
 //! is far off, and the data are the only estimate of the variance. Data weights are Neyman's
 //! chi2: a pixel that fluctuates low gets a larger weight, so every fitted level comes out low
-//! by about its variance over its level (about 1 ADU on the study's 3-photon sky: mean fitted
-//! background 2.03 against 3.0, a test), and on the study grid the gain by -0.42 sigma (100
-//! seeds). Then `DotGridOptions::reweight` rounds (default 2) refit from the previous optimum
-//! with the model's inverse variance ([`reweight_by_model`]), which removes that bias (mean gain
-//! error +0.04 sigma over 250 seeds, background 3.005 +- 0.014). One round moves the gain by
-//! about 0.4 sigma, the second by about 0.02 sigma and puts the chi2 on the weights of its own optimum (chi2/dof
-//! 1.00 instead of 1.05); the two rounds cost about 50 % more fit time.
+//! by about its variance over its level (about 1 ADU on the study's 3-photon sky, a test), and
+//! so does the gain. Then `DotGridOptions::reweight` rounds (default 2) refit from the previous
+//! optimum with the model's inverse variance ([`reweight_by_model`]), which removes that bias;
+//! the second round puts the chi2 on the weights of its own optimum. The two rounds cost about
+//! 50 % more fit time. The study's figures for each weighting:
+//! `docs/notes/dotgrid-noise-model.md`.
 //!
 //! # Sampling
-//! The default model samples the sensor-plane intensity at `fft_n = 4 pupil_n` (twice the PSF
-//! stack's 2x). With the model's former linear pixel integration, an in-focus PSF with 1e5
-//! photons on a 48-pixel crop misfit a reference at `fft_n = 8 pupil_n` by a summed chi2 of 945
-//! at 2x, 149 at 3x and 35 at 4x, and the fitted gain on the shipped grid was off by -3.9 sigma
-//! at 4x and -0.5 sigma at 6x. The model now integrates by cubic convolution (commit 14fbf81).
-//! On the regenerated sample (rendered at 8x), 2x still misfits the coma (`zernike[8]` +9.5
-//! sigma, `zernike[9]` -3.7 sigma), while 4x puts all 17 system and field parameters within
-//! 2 sigma (gain -0.4 sigma) in 21 s. The ROIs of a dot grid cannot sit on the pixel grid the
-//! way the simulator's crops did, so the fit must not rely on sharing the renderer's sampling.
-//! The simulator renders dot grids at 8x.
+//! The default model samples the sensor-plane intensity at `fft_n = 4 pupil_n` (twice the
+//! Nyquist rate of `fft_n = 2 pupil_n`) and integrates each pixel by cubic convolution
+//! ([`svaf_model::sampling`]). On the shipped sample (rendered at 8x) 2x misfits the coma, while
+//! 4x puts all 17 system and field parameters within 2 sigma; at 1e6 photons per dot use 8x
+//! (`docs/calibration.md`, "Dot grids"; `docs/notes/calibration-sampling.md`). The ROIs of a
+//! dot grid cannot sit on the pixel grid the way a simulator's crops can, so the fit must not
+//! rely on sharing the renderer's sampling. The simulator renders dot grids at 8x.
 
 use super::field::{curvature_d_per_px2, dot_zernike, FieldFrame, FieldModel, Seidel};
 use super::lm::{LevenbergMarquardt, NormalEquations};
@@ -121,9 +117,11 @@ pub struct DotGridOptions {
     /// "Weights"); 0 keeps the data-based weights.
     pub reweight: usize,
     /// Treat the read noise of a dark frame as shared by every frame that subtracts it (module
-    /// docs, "Noise"); `false` treats it as independent per frame (the former model). Read by
+    /// docs, "Noise"); `false` treats it as independent per frame. Read by
     /// [`prepare_dot_grid`] (it sets `PreparedGrid::dark_var`).
     pub correlated_dark: bool,
+    /// Thresholds of the verdict written as `fit.quality` ([`super::quality`]).
+    pub quality_limits: super::quality::QualityLimits,
 }
 
 impl Default for DotGridOptions {
@@ -138,6 +136,7 @@ impl Default for DotGridOptions {
             threshold_sigma: 5.0,
             reweight: 2,
             correlated_dark: true,
+            quality_limits: super::quality::QualityLimits::default(),
         }
     }
 }
@@ -1106,6 +1105,8 @@ pub struct DotGridResult {
     pub n_pixels: usize,
     pub iterations: u64,
     pub termination: String,
+    /// The verdict on the fit, also written into `calibration.fit`.
+    pub quality: super::quality::QualityReport,
     pub seconds: f64,
     /// Parameters held fixed, with the reason.
     pub not_identifiable: Vec<(String, String)>,
@@ -1364,6 +1365,7 @@ pub fn fit_dot_grid(
     let mut theta: Option<Vec<f64>> = None;
     let mut iterations = 0;
     let mut termination = String::new();
+    let mut converged = false;
     let mut p = DVector::zeros(0);
     for round in 0..=opts.reweight {
         if round > 0 {
@@ -1389,11 +1391,16 @@ pub fn fit_dot_grid(
             .cloned()
             .ok_or_else(|| FitError::Solver("no best parameter".into()))?;
         iterations += res.state.get_iter();
-        termination = res
-            .state
-            .get_termination_reason()
-            .map(|r| r.text().to_string())
-            .unwrap_or_default();
+        let reason = res.state.get_termination_reason();
+        termination = reason.map(|r| r.text().to_string()).unwrap_or_default();
+        converged = matches!(
+            reason,
+            Some(
+                argmin::core::TerminationReason::SolverConverged
+                    | argmin::core::TerminationReason::TargetCostReached
+                    | argmin::core::TerminationReason::SolverExit(_)
+            )
+        );
     }
     let problem = build(&grid, theta.as_deref())?;
     let ne = problem.normal_equations(&p, true)?;
@@ -1479,6 +1486,8 @@ pub fn fit_dot_grid(
             "solver": "levenberg-marquardt",
             "iterations": iterations,
             "termination": termination,
+            "converged": converged,
+            "max_iterations": opts.max_iters,
             "chi2_per_dof": chi2_dof,
             "dof": dof,
             "seconds": t0.elapsed().as_secs_f64(),
@@ -1495,8 +1504,25 @@ pub fn fit_dot_grid(
             "system_parameter_names": names.iter().take(free_sys.len() + free_field.len()).collect::<Vec<_>>(),
         }),
     };
+    let quality = super::quality::assess(
+        &super::quality::FitSummary {
+            names: &names,
+            values: &theta,
+            not_identifiable: not_identifiable.iter().map(|(n, _)| n.clone()).collect(),
+            chi2_dof,
+            converged,
+            termination: termination.clone(),
+            iterations,
+            max_iters: opts.max_iters * (opts.reweight as u64 + 1),
+        },
+        &calibration.optics,
+        &opts.quality_limits,
+    );
+    let mut calibration = calibration;
+    quality.write_into(&mut calibration.fit);
     Ok(DotGridResult {
         calibration,
+        quality,
         names,
         values: theta,
         sigma,

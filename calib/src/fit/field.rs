@@ -36,12 +36,14 @@
 //! `field_curvature_d_per_px2 = -4 sqrt3 lambda z4_h2 / (kappa R2^2 h_max^2)`, which the LUT and
 //! pattern stages read as `offset(x, y) = offset + c ((x - cx)^2 + (y - cy)^2)`. This is exact at
 //! zero ramp; at a ramp `s != 0` the model also centres the object's defocus on CP1's image (the
-//! defocus walk, see the README), which a field Z4 on the stop does not do: the difference is a
-//! tilt `kappa dD s y`, below 0.01 px for the field curvature of the shipped sample.
+//! defocus walk, `docs/physics.md#the-defocus-walk`), which a field Z4 on the stop does not do:
+//! the difference is a tilt `kappa dD s y`, below 0.01 px for the field curvature of the shipped
+//! sample.
 //!
 //! # The ramp-dependent tilt
 //! The plates sit in pupil planes and the ramp is uniform over the SLM, so every field point sees
-//! the same shift `s = lambda f0 nu` of CP1's image and the same path `W_SL` (optics.md s. 2):
+//! the same shift `s = lambda f0 nu` of CP1's image and the same path `W_SL`
+//! (`docs/physics.md#the-cubic-plates-and-the-ramp`):
 //! the tilt `f0 (3/C0) (s_x^2, s_y^2)` is the same for every dot. The level-2 model carries it
 //! through `c0_m2`, and a dot grid identifies C0 from it better than a single source (every dot
 //! shares it, and each dot's position is shared by all frames). A field-dependent tilt would need

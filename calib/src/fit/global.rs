@@ -23,17 +23,15 @@
 //! badly conditioned: the standard errors differ by orders of magnitude between parameters and
 //! C0, the plate rotation and the source's y position are strongly correlated. BOBYQA's
 //! interpolation model then loses the valley, and its trust region shrinks to nothing short of
-//! the optimum. Measured on the `fit_stack` test's stack: it stopped at chi2/dof 1.0561 against
-//! LM's 1.0437, with C0 12.6 sigma, the source's y 17 sigma and the rotation 4 sigma from LM's
-//! values, after 933 evaluations, and at the same point with the cost tolerance switched off
-//! (801 evaluations). So the cost tolerance was not the cause. The fit therefore runs BOBYQA in
-//! coordinates whitened by the Fisher information at the start (the identifiability probe's,
-//! already assembled): one unit is one standard error along every direction, and it stops when
-//! its trust region is 0.01 of one (no cost tolerance: NLopt tests that one after every
-//! improving evaluation). Same stack: LM's optimum within 0.01 sigma in 367 evaluations.
-//! [`bobyqa`] (fixed scales, cost tolerance) remains for the geometric rung, which has no
-//! Jacobian. The uncertainty comes from the Fisher information at the optimum like for the
-//! other solvers.
+//! the optimum, several standard errors from LM's, with or without the cost tolerance. So the
+//! fit runs BOBYQA in coordinates whitened by the Fisher information at the start (the
+//! identifiability probe's, already assembled): one unit is one standard error along every
+//! direction, and it stops when its trust region is 0.01 of one (no cost tolerance: NLopt tests
+//! that one after every improving evaluation). The runs in fixed and whitened coordinates:
+//! `docs/notes/calibration-solvers-and-starts.md`; `examples/bobyqa_check.rs` reproduces the
+//! whitened ones. [`bobyqa`] (fixed scales, cost tolerance) remains for the geometric rung,
+//! which has no Jacobian. The uncertainty comes from the Fisher information at the optimum like
+//! for the other solvers.
 //!
 //! # Failure behaviour
 //! A point the model refuses (sampling guard, radius out of range) costs `+inf`, so both
@@ -141,6 +139,8 @@ pub struct NloptOutcome {
     pub p: DVector<f64>,
     pub evaluations: u64,
     pub termination: String,
+    /// NLopt ended on a tolerance, not its evaluation or time limit.
+    pub converged: bool,
 }
 
 fn run_nlopt<M: PsfModel>(
@@ -191,7 +191,9 @@ fn run_nlopt<M: PsfModel>(
         let _ = opt.set_local_optimizer(l);
     }
     let mut x = q0;
-    let termination = match opt.optimize(&mut x) {
+    let run = opt.optimize(&mut x);
+    let converged = super::nlopt_converged(&run);
+    let termination = match run {
         Ok((state, _)) => format!("NLopt: {state:?}"),
         Err((state, _)) => format!("NLopt stopped: {state:?}"),
     };
@@ -205,6 +207,7 @@ fn run_nlopt<M: PsfModel>(
         p,
         evaluations: evals.get(),
         termination,
+        converged,
     }
 }
 

@@ -35,6 +35,7 @@ pub mod field;
 pub mod global;
 pub mod ladder;
 pub mod lm;
+pub mod quality;
 pub mod study;
 
 use crate::calibration::{CalibratedParameters, Calibration, Estimate, FieldTerms, SCHEMA_VERSION};
@@ -93,8 +94,10 @@ pub struct FitOptions {
     /// DFT length as a multiple of `pupil_n` (at least 2: the intensity's Nyquist rate).
     /// Default 3: against PSFs rendered at 8x, a 2x fit leaves residual biases of up to 2 sigma
     /// (coma, the focus gain) even with the cubic pixel integration; 3x does not (50-seed study
-    /// in `measurements/studies/`).
+    /// in `measurements/studies/`, `docs/notes/calibration-sampling.md`).
     pub fft_factor: usize,
+    /// Thresholds of the verdict written as `fit.quality` ([`quality`]).
+    pub quality_limits: quality::QualityLimits,
 }
 
 impl FitOptions {
@@ -149,6 +152,7 @@ impl Default for FitOptions {
             start: StartKind::Coarse,
             max_evals: 3000,
             fft_factor: 3,
+            quality_limits: quality::QualityLimits::default(),
         }
     }
 }
@@ -1007,7 +1011,7 @@ impl Jacobian for StackProblem {
 /// those of the fine model.
 ///
 /// The returned optimum is therefore reached by a full Gauss-Newton step from within the
-/// settling tolerance, as before; the chord steps and the coarse matrices only replace the
+/// settling tolerance, as in plain LM; the chord steps and the coarse matrices only replace the
 /// intermediate Jacobians.
 ///
 /// A trial cost is evaluated together with its gradient (forward and backward pass) while the
@@ -1261,16 +1265,40 @@ impl argmin::core::Gradient for Normalised {
     }
 }
 
-/// Best parameter, iteration count and termination text of a finished argmin run.
-fn outcome<I: State<Param = DVector<f64>>>(state: &I) -> (DVector<f64>, u64, String) {
-    let term = state
-        .get_termination_reason()
-        .map(|r| r.text().to_string())
-        .unwrap_or_default();
+/// Best parameter, iteration count, termination text and whether the solver met its own
+/// convergence criterion (not a limit) of a finished argmin run.
+fn outcome<I: State<Param = DVector<f64>>>(state: &I) -> (DVector<f64>, u64, String, bool) {
+    let reason = state.get_termination_reason();
+    let term = reason.map(|r| r.text().to_string()).unwrap_or_default();
+    let converged = matches!(
+        reason,
+        Some(
+            argmin::core::TerminationReason::SolverConverged
+                | argmin::core::TerminationReason::TargetCostReached
+                | argmin::core::TerminationReason::SolverExit(_)
+        )
+    );
     (
         state.get_best_param().cloned().expect("best parameter"),
         state.get_iter(),
         term,
+        converged,
+    )
+}
+
+/// Whether an NLopt run ended on one of its tolerances rather than an evaluation or time limit.
+pub(crate) fn nlopt_converged(
+    r: &Result<(nlopt::SuccessState, f64), (nlopt::FailState, f64)>,
+) -> bool {
+    matches!(
+        r,
+        Ok((
+            nlopt::SuccessState::Success
+                | nlopt::SuccessState::StopValReached
+                | nlopt::SuccessState::FtolReached
+                | nlopt::SuccessState::XtolReached,
+            _
+        ))
     )
 }
 
@@ -1285,6 +1313,10 @@ pub struct FitResult {
     pub chi2_dof: f64,
     pub iterations: u64,
     pub termination: String,
+    /// The solver met its convergence criterion (not its iteration or evaluation limit).
+    pub converged: bool,
+    /// The verdict on the fit, also written into `calibration.fit`.
+    pub quality: quality::QualityReport,
     pub seconds: f64,
     pub excluded: Vec<(String, String)>,
     pub not_identifiable: Vec<String>,
@@ -1592,7 +1624,7 @@ fn fit_stack_with(
     let mut chord_steps = 0usize;
     let mut coarse_assemblies = 0usize;
     let mut final_cost = None;
-    let (p, iterations, termination) = match opts.solver {
+    let (p, iterations, termination, converged) = match opts.solver {
         SolverKind::NloptBobyqa => {
             let keep: Vec<usize> = free
                 .iter()
@@ -1616,7 +1648,7 @@ fn fit_stack_with(
                 Some(o) => o,
                 None => global::bobyqa(&problem, &p0, 10.0, opts.max_evals, &progress),
             };
-            (o.p, o.evaluations, o.termination)
+            (o.p, o.evaluations, o.termination, o.converged)
         }
         SolverKind::LevenbergMarquardt => {
             // The identifiability probe's normal equations restricted to the free parameters are
@@ -1677,7 +1709,7 @@ fn fit_stack_with(
                     .problem
                     .as_ref()
                     .expect("the problem is returned");
-                let (p, it, term) = outcome(&res.state);
+                let (p, it, term, conv) = outcome(&res.state);
                 // The fine model's Fisher information at its last linearisation point, or at
                 // the optimum when LM ended before assembling it.
                 let fisher = match tracked.last.lock().expect("fisher lock").take() {
@@ -1693,7 +1725,7 @@ fn fit_stack_with(
                     .load(std::sync::atomic::Ordering::Relaxed);
                 final_cost = tracked.cached_cost(&p);
                 *last_fisher.lock().expect("fisher lock") = Some(fisher);
-                out = Some((p, it, term));
+                out = Some((p, it, term, conv));
                 if !(chords && singular && (chord_steps > 0 || coarse.is_some())) {
                     break;
                 }
@@ -1753,12 +1785,14 @@ fn fit_stack_with(
             let _ = opt.set_maxeval((opts.max_iters * 20) as u32);
             let _ = opt.set_ftol_rel(1e-13);
             let mut x: Vec<f64> = p0.iter().copied().collect();
-            let term = match opt.optimize(&mut x) {
+            let run = opt.optimize(&mut x);
+            let converged = nlopt_converged(&run);
+            let term = match run {
                 Ok((state, _)) => format!("NLopt: {state:?}"),
                 Err((state, _)) => format!("NLopt stopped: {state:?}"),
             };
             drop(opt);
-            (DVector::from_vec(x), evals.get(), term)
+            (DVector::from_vec(x), evals.get(), term, converged)
         }
     };
     // The solvers may keep the problem (argmin's line search takes it); rebuild the same one.
@@ -1869,6 +1903,8 @@ fn fit_stack_with(
             "chord_steps": chord_steps,
             "coarse_assemblies": coarse_assemblies,
             "termination": termination,
+            "converged": converged,
+            "max_iterations": opts.max_iters,
             "chi2_per_dof": chi2_dof,
             "dof": dof,
             "seconds": t0.elapsed().as_secs_f64(),
@@ -1881,8 +1917,25 @@ fn fit_stack_with(
             "correlation": (0..np).map(|i| (0..np).map(|j| correlation[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
         }),
     };
+    let quality = quality::assess(
+        &quality::FitSummary {
+            names: &names,
+            values: &theta,
+            not_identifiable: not_identifiable.clone(),
+            chi2_dof,
+            converged,
+            termination: termination.clone(),
+            iterations,
+            max_iters: opts.max_iters,
+        },
+        &optics,
+        &opts.quality_limits,
+    );
+    let mut calibration = calibration;
+    quality.write_into(&mut calibration.fit);
     Ok(FitResult {
         calibration,
+        quality,
         names,
         values: theta,
         sigma,
@@ -1890,6 +1943,7 @@ fn fit_stack_with(
         chi2_dof,
         iterations,
         termination,
+        converged,
         seconds: t0.elapsed().as_secs_f64(),
         excluded,
         not_identifiable,

@@ -24,8 +24,6 @@ use svaf_autofocus::kernel::PupilPart;
 use svaf_autofocus::replay::ReplayCamera;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig, SimulatedCamera};
 use svaf_autofocus::{metrics, Camera, GreyImage};
-use svaf_calib::calibration::Calibration;
-use svaf_model::OpticsConfig;
 
 /// `svaf-calib autofocus ...`
 #[derive(Debug, Args)]
@@ -78,6 +76,9 @@ pub struct CdafArgs {
     /// Focus offset (dioptres at zero ramp) of the nominal calibration.
     #[arg(long, default_value_t = 2.0)]
     pub focus_offset_d: f64,
+    /// Use a calibration whose fit failed its quality checks (`fit.quality` not `ok`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
     /// Detector noise seed (simulator).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -104,12 +105,12 @@ pub fn run(args: AutofocusArgs) -> Result<()> {
 }
 
 fn run_cdaf(a: CdafArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!(
-            "output folder {} exists: expected a new path, or --force to replace it",
-            a.out.display()
-        );
-    }
+    let inputs: Vec<&Path> = [&a.scene, &a.replay, &a.calib]
+        .into_iter()
+        .flatten()
+        .map(|p| p.as_path())
+        .collect();
+    check_out_folder(&a.out, a.force, &inputs)?;
     let params = CdafParams {
         variant: if a.captures_per_iteration == 2 {
             Variant::TwoCapture
@@ -131,15 +132,12 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
     });
     let (out, range) = if let Some(dir) = &a.scene {
         let scene = Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?;
-        let calib = match &a.calib {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading calibration {}", p.display()))?;
-                serde_json::from_str::<Calibration>(&text)
-                    .with_context(|| format!("parsing calibration {}", p.display()))?
-            }
-            None => Calibration::nominal(OpticsConfig::prototype(), a.focus_offset_d),
-        };
+        let (calib, _) = super::slm_io::load_calibration(
+            a.calib.as_deref(),
+            a.focus_offset_d,
+            None,
+            a.accept_poor_fit,
+        )?;
         let config = SimConfig {
             seed: a.seed,
             noise: if a.noiseless {
@@ -175,7 +173,7 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         confidence: &out.confidence,
         all_in_focus: &out.all_in_focus,
     };
-    write_outputs(&a.out, a.force, &maps, range, summary, &[])?;
+    write_outputs(&a.out, a.force, &maps, range, summary, &[], &[])?;
     println!(
         "cdaf: {} captures, outputs in {}",
         out.captures,
@@ -194,8 +192,70 @@ pub(crate) struct DepthMaps<'a> {
     pub all_in_focus: &'a GreyImage,
 }
 
-/// Write every output (plus `extra` files: name, bytes) into a staging folder, then move it to
-/// `out`.
+/// Check an autofocus `--out` folder before any work: it must be new, or (with `force`) an
+/// existing folder that is not, and does not contain, any of `inputs`. `--force` replaces only
+/// the files the command writes ([`write_outputs`]); the folder's other contents stay.
+pub(crate) fn check_out_folder(out: &Path, force: bool, inputs: &[&Path]) -> Result<()> {
+    if out.exists() {
+        if !out.is_dir() {
+            bail!(
+                "--out {}: expected a folder (new, or an earlier output folder with --force), \
+                 found a file",
+                out.display()
+            );
+        }
+        if !force {
+            bail!(
+                "output folder {} exists: expected a new path, or --force to replace the files \
+                 this command writes there",
+                out.display()
+            );
+        }
+    }
+    let abs = |p: &Path| -> std::path::PathBuf {
+        // Canonicalise the deepest existing ancestor, then re-append the rest.
+        let mut head = p.to_path_buf();
+        let mut tail = Vec::new();
+        while !head.exists() {
+            match (head.file_name().map(|n| n.to_owned()), head.parent()) {
+                (Some(n), Some(parent)) => {
+                    tail.push(n);
+                    head = if parent.as_os_str().is_empty() {
+                        Path::new(".").to_path_buf()
+                    } else {
+                        parent.to_path_buf()
+                    };
+                }
+                _ => break,
+            }
+        }
+        let mut c = std::fs::canonicalize(&head).unwrap_or(head);
+        for n in tail.into_iter().rev() {
+            c.push(n);
+        }
+        c
+    };
+    let out_abs = abs(out);
+    for input in inputs {
+        let in_abs = abs(input);
+        if in_abs.starts_with(&out_abs) {
+            bail!(
+                "--out {}: expected a folder apart from the inputs, but it is or contains the \
+                 input {}",
+                out.display(),
+                input.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Write every output (plus `extra` files: name, bytes) into a staging folder beside `out`, then
+/// publish it: a new `out` is the staging folder renamed; into an existing one (`force`) each
+/// file is moved over its old version, the old versions kept aside until every move succeeded
+/// and put back if one fails. `optional` names the files the command writes only in some runs
+/// (the PDAF pattern): an old one this run did not write is removed with the rest, so the folder
+/// never mixes two runs. Files in `out` that the command never writes are not touched.
 pub(crate) fn write_outputs(
     out: &Path,
     force: bool,
@@ -203,6 +263,7 @@ pub(crate) fn write_outputs(
     range: (f64, f64),
     mut summary: serde_json::Value,
     extra: &[(String, Vec<u8>)],
+    optional: &[&str],
 ) -> Result<()> {
     let parent = out
         .parent()
@@ -218,7 +279,8 @@ pub(crate) fn write_outputs(
         std::process::id()
     ));
     let result = (|| -> Result<()> {
-        std::fs::create_dir_all(&stage)?;
+        std::fs::create_dir_all(&stage)
+            .with_context(|| format!("creating staging folder {}", stage.display()))?;
         let (w, h) = res.depth_d.size();
         let (lo, hi) = range;
         let scale = (hi - lo) / 65535.0;
@@ -230,7 +292,10 @@ pub(crate) fn write_outputs(
                 image::Luma([((d - lo) / scale).round().clamp(0.0, 65535.0) as u16])
             },
         );
-        depth16.save(stage.join("depth.png"))?;
+        let save_err = |f: &str| format!("writing {}", stage.join(f).display());
+        depth16
+            .save(stage.join("depth.png"))
+            .with_context(|| save_err("depth.png"))?;
         summary["depth_png"] = serde_json::json!({
             "units": "dioptres",
             "offset_d": lo,
@@ -239,11 +304,12 @@ pub(crate) fn write_outputs(
             "width": w,
             "height": h,
         });
-        write_npy(&stage.join("depth.npy"), &res.depth_d)?;
-        write_npy(&stage.join("confidence.npy"), &res.confidence)?;
+        write_npy(&stage.join("depth.npy"), res.depth_d)?;
+        write_npy(&stage.join("confidence.npy"), res.confidence)?;
         res.confidence
             .to_luma8()
-            .save(stage.join("confidence.png"))?;
+            .save(stage.join("confidence.png"))
+            .with_context(|| save_err("confidence.png"))?;
         let aif = GreyImage {
             width: w,
             height: h,
@@ -254,34 +320,91 @@ pub(crate) fn write_outputs(
                 .map(|&v| svaf_autofocus::image::linear_to_srgb(v))
                 .collect(),
         };
-        aif.to_luma8().save(stage.join("all_in_focus.png"))?;
+        aif.to_luma8()
+            .save(stage.join("all_in_focus.png"))
+            .with_context(|| save_err("all_in_focus.png"))?;
         let color = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
             let t = (res.depth_d.get(x as usize, y as usize) as f64 - lo) / (hi - lo);
             image::Rgb(turbo(t))
         });
-        color.save(stage.join("depth_color.png"))?;
+        color
+            .save(stage.join("depth_color.png"))
+            .with_context(|| save_err("depth_color.png"))?;
         for (name, bytes) in extra {
-            std::fs::write(stage.join(name), bytes).with_context(|| format!("writing {name}"))?;
+            std::fs::write(stage.join(name), bytes).with_context(|| save_err(name))?;
         }
         std::fs::write(
             stage.join("depth.json"),
             serde_json::to_string_pretty(&summary)?,
-        )?;
-        if out.exists() {
-            if !force {
-                bail!("output folder {} appeared during the run", out.display());
-            }
-            std::fs::remove_dir_all(out)
-                .with_context(|| format!("removing old {}", out.display()))?;
+        )
+        .with_context(|| save_err("depth.json"))?;
+        if !out.exists() {
+            return std::fs::rename(&stage, out)
+                .with_context(|| format!("moving outputs to {}", out.display()));
         }
-        std::fs::rename(&stage, out)
-            .with_context(|| format!("moving outputs to {}", out.display()))?;
-        Ok(())
+        if !force {
+            bail!("output folder {} appeared during the run", out.display());
+        }
+        publish_into(&stage, out, optional)
     })();
-    if result.is_err() {
+    if stage.exists() {
         let _ = std::fs::remove_dir_all(&stage);
     }
     result
+}
+
+/// Move every file of `stage` into the existing folder `out`, all or nothing: old versions (and
+/// old `optional` files this run did not write) go to `stage/.old` first and come back if any
+/// move fails.
+fn publish_into(stage: &Path, out: &Path, optional: &[&str]) -> Result<()> {
+    let old = stage.join(".old");
+    std::fs::create_dir_all(&old).with_context(|| format!("creating {}", old.display()))?;
+    let mut names: Vec<std::ffi::OsString> = std::fs::read_dir(stage)
+        .with_context(|| format!("listing {}", stage.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_file())
+        .map(|e| e.file_name())
+        .collect();
+    names.sort();
+    let mut saved = Vec::new();
+    let mut placed = Vec::new();
+    let moved = (|| -> Result<()> {
+        for n in optional.iter().map(std::ffi::OsString::from) {
+            let dest = out.join(&n);
+            if !names.contains(&n) && dest.is_file() {
+                std::fs::rename(&dest, old.join(&n))
+                    .with_context(|| format!("setting aside {}", dest.display()))?;
+                saved.push(n);
+            }
+        }
+        for n in &names {
+            let dest = out.join(n);
+            if dest.is_dir() {
+                bail!(
+                    "{}: expected a file this command writes, found a folder",
+                    dest.display()
+                );
+            }
+            if dest.exists() {
+                std::fs::rename(&dest, old.join(n))
+                    .with_context(|| format!("setting aside {}", dest.display()))?;
+                saved.push(n.clone());
+            }
+            std::fs::rename(stage.join(n), &dest)
+                .with_context(|| format!("moving {} into place", dest.display()))?;
+            placed.push(n.clone());
+        }
+        Ok(())
+    })();
+    if moved.is_err() {
+        for n in &placed {
+            let _ = std::fs::remove_file(out.join(n));
+        }
+        for n in &saved {
+            let _ = std::fs::rename(old.join(n), out.join(n));
+        }
+    }
+    moved
 }
 
 pub(crate) fn write_npy(path: &Path, img: &GreyImage) -> Result<()> {

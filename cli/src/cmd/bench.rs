@@ -274,8 +274,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// The fit benchmark: 21 depths x 5 ramps, 64x64 crops, pupil model with 15 Zernike terms
-/// (Noll 5..=19); simulated once into a temporary folder, then fitted from the coarse start.
+/// The fit benchmark (target 2 s, `docs/benchmarks.md`, "Calibration"): 21 depths x 5 ramps,
+/// 64x64 crops, pupil model with 15 Zernike terms (Noll 5..=19); simulated once into a
+/// temporary folder, then fitted from the coarse start.
 fn bench_fit(repeats: usize) -> Result<()> {
     let depths: Vec<String> = (0..21)
         .map(|i| format!("{:.2}", 1.0 + 0.1 * i as f64))

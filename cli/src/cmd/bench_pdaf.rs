@@ -8,7 +8,7 @@
 //! response). The pair is rendered once by [`DualPixelCamera`] (noise on, seed 1) at a uniform
 //! 2 D from the robot scene (`../shared/data/scenes/robot`, 1024x1024, mirrored to 1224 columns)
 //! or, without it, a synthetic 1224x1024 step edge (0.8 | 3.1 D). The loop runs with
-//! [`PdafParams::default`] (whatever the loop's owner tunes it to).
+//! [`PdafParams::default`], so the rows follow the loop's defaults.
 //!
 //! Rows (median wall ms over `runs` runs, after one warm-up):
 //! * `pdaf update (first frame)`: a fresh loop each run (construction not timed), so the step

@@ -5,7 +5,7 @@ use clap::Args;
 /// `(kernel, size, median_ms)`: the memcpy floor of the output, the per-frame pattern (focus
 /// map -> steps -> warp -> phase -> grey, warp prepared for the homography), the same with the
 /// preparation for a new homography, and the render stage alone. Medians over 31 runs.
-#[allow(dead_code)] // called by `svaf-calib bench` (the lead's), once merged
+#[allow(dead_code)] // called by `svaf-calib bench` (its `pattern` rows, `cmd::bench`)
 pub fn bench_pattern() -> Vec<(String, String, f64)> {
     svaf_calib::pattern::bench::run(31)
 }

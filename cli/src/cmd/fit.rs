@@ -46,6 +46,13 @@ pub struct FitArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// chi2/dof above which the fit is judged `model_inadequate` (a correct model fits near 1).
+    #[arg(long, default_value_t = svaf_calib::fit::quality::DEFAULT_MAX_CHI2_DOF)]
+    pub max_chi2_dof: f64,
+    /// Exit 0 even when the fit fails its quality checks (`fit.quality` still says so, and the
+    /// later commands still refuse the calibration without their own `--accept-poor-fit`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
     /// Dot grids: ROI size per dot, pixels.
     #[arg(long, default_value_t = 48)]
     pub grid_crop: usize,
@@ -75,7 +82,7 @@ pub struct FitModelArgs {
     #[arg(long, default_value_t = 64)]
     pub crop: usize,
     /// DFT length as a multiple of the pupil samples (2 = the intensity's Nyquist rate). The
-    /// default 3 fits data rendered at 8x without bias (README, calibration); 2 is about 1.8x
+    /// default 3 fits data rendered at 8x without bias (docs/calibration.md); 2 is about 1.8x
     /// faster and biases the focus gain and coma by up to 2 sigma.
     #[arg(long, default_value_t = 3)]
     pub fft_factor: usize,
@@ -162,6 +169,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     opts.solver = solver;
     opts.start = start;
     opts.max_evals = args.max_evals;
+    opts.quality_limits.max_chi2_dof = max_chi2_dof(args.max_chi2_dof)?;
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(
@@ -398,5 +406,53 @@ pub fn run(args: FitArgs) -> Result<()> {
     }
     svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
     println!("wrote {} and {}", calib_path.display(), fig_path.display());
-    Ok(())
+    judge(&res.quality, &calib_path, args.accept_poor_fit)
+}
+
+/// `--max-chi2-dof`, checked: a finite number of at least 1.
+pub fn max_chi2_dof(v: f64) -> Result<f64> {
+    if !(v.is_finite() && v >= 1.0) {
+        anyhow::bail!("--max-chi2-dof: expected a finite number >= 1, got {v}");
+    }
+    Ok(v)
+}
+
+/// Print the verdict; an error (non-zero exit) when it is not `ok` unless `accept`.
+pub fn judge(
+    q: &svaf_calib::fit::quality::QualityReport,
+    calib_path: &std::path::Path,
+    accept: bool,
+) -> Result<()> {
+    if q.sigma_inflation > 1.0 {
+        println!(
+            "sigma inflated by sqrt(chi2/dof) = {:.3} (fit.sigma_inflation)",
+            q.sigma_inflation
+        );
+    }
+    if q.is_ok() {
+        println!(
+            "fit quality: ok (chi2/dof {:.3} <= {})",
+            q.chi2_dof, q.max_chi2_dof
+        );
+        return Ok(());
+    }
+    println!("fit quality: {}", q.quality);
+    for f in &q.failures {
+        println!("  {}: {}", f.check, f.detail);
+        println!("    try: {}", f.hint);
+    }
+    if accept {
+        println!(
+            "accepted with --accept-poor-fit; lut, pattern and autofocus refuse {} unless given \
+             --accept-poor-fit too",
+            calib_path.display()
+        );
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{}: the fit failed its quality checks (fit.quality = \"{}\"); the file is written for \
+         inspection, and --accept-poor-fit accepts it",
+        calib_path.display(),
+        q.quality
+    )
 }

@@ -27,6 +27,10 @@ pub fn options(args: &FitArgs) -> Result<DotGridOptions> {
         },
         field: !args.no_field,
         max_iters: args.max_iters,
+        quality_limits: svaf_calib::fit::quality::QualityLimits {
+            max_chi2_dof: super::fit::max_chi2_dof(args.max_chi2_dof)?,
+            ..Default::default()
+        },
         ..Default::default()
     })
 }
@@ -153,7 +157,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     }
     svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
     println!("wrote {} and {}", calib_path.display(), fig_path.display());
-    Ok(())
+    super::fit::judge(&res.quality, &calib_path, args.accept_poor_fit)
 }
 
 /// measured | model | residual for the sharpest, a middle and the most blurred observation of

@@ -42,6 +42,9 @@ pub struct LutArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// Use a calibration whose fit failed its quality checks (`fit.quality` not `ok`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
 }
 
 pub fn run(args: LutArgs) -> Result<()> {
@@ -49,6 +52,7 @@ pub fn run(args: LutArgs) -> Result<()> {
         args.calib.as_deref(),
         args.focus_offset_d,
         args.wavelength_m,
+        args.accept_poor_fit,
     )?;
     let dl = DioptreLut::build(
         &cal,

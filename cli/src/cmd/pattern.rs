@@ -70,10 +70,18 @@ pub struct PatternArgs {
     pub out: PathBuf,
     #[arg(long)]
     pub force: bool,
+    /// Use a calibration whose fit failed its quality checks (`fit.quality` not `ok`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
 }
 
 pub fn run(args: PatternArgs) -> Result<()> {
-    let (cal, prov) = load_calibration(args.calib.as_deref(), args.focus_offset_d, None)?;
+    let (cal, prov) = load_calibration(
+        args.calib.as_deref(),
+        args.focus_offset_d,
+        None,
+        args.accept_poor_fit,
+    )?;
     let map = RampMap::from_calibration(&cal)?;
     let hbytes = std::fs::read(&args.homography)
         .with_context(|| format!("reading `{}`", args.homography.display()))?;

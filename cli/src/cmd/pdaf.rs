@@ -91,29 +91,29 @@ pub struct PdafArgs {
     pub segments: Option<usize>,
     /// Focal surface inside a region: `quadrants` (a plane whose slope is measured on the
     /// region's quadrants; one more estimate per capture, skipped while tracking), `planar`
-    /// (the slope of the neighbours' focus) or `constant` (one focus per region). See README,
-    /// PDAF, how the loop works.
+    /// (the slope of the neighbours' focus) or `constant` (one focus per region). See
+    /// `docs/pdaf.md`, "The loop".
     #[arg(long, default_value = "quadrants", value_parser = ["quadrants", "planar", "constant"])]
     pub surface: String,
     /// Make the capture after this many updates a contrast probe of the regions at depth
     /// edges (0: never, the default). Sharper depth edges for one capture that is not itself
-    /// all in focus; see `autofocus/PDAF_NOTES.md`, session 7.
+    /// all in focus; see `docs/notes/pdaf-edge-probe.md`.
     #[arg(long, default_value_t = 0)]
     pub edge_probe_after: usize,
     /// Focus seams: a focus step above this between row neighbours keeps the disparity cost
     /// from comparing pixels across it, dioptres (0: off; default: the loop's, 0.15). See
-    /// `autofocus/PDAF_NOTES.md`, session 11.
+    /// `docs/notes/pdaf-focus-seams.md`.
     #[arg(long, allow_hyphen_values = true)]
     pub seam_step_d: Option<f64>,
     /// `--surface quadrants`: read the quadrants' disparity on the means of this many
     /// consecutive rows (1: every row as it is; default: the loop's, 4). See
-    /// `autofocus/PDAF_NOTES.md`, sessions 14-16.
+    /// `docs/notes/pdaf-focal-surface.md`.
     #[arg(long)]
     pub quadrant_row_step: Option<usize>,
     /// Fill guard under a uniform focus, dioptres (0: off; default: the loop's, 1.0): an
     /// unconfident region whose own step is at least this keeps it when the fill from its
-    /// confident neighbours lies at least this far from it. See `autofocus/PDAF_NOTES.md`,
-    /// session 17.
+    /// confident neighbours lies at least this far from it. See
+    /// `docs/notes/pdaf-fill-guard.md`.
     #[arg(long, allow_hyphen_values = true)]
     pub edge_fill_guard_d: Option<f64>,
     /// Initial uniform focus, dioptres (default: the middle of the working range).
@@ -136,6 +136,9 @@ pub struct PdafArgs {
     /// Focus offset (dioptres at zero ramp) of the nominal calibration.
     #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
     pub focus_offset_d: f64,
+    /// Use a calibration whose fit failed its quality checks (`fit.quality` not `ok`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
     /// Detector noise seed (simulator).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -156,7 +159,7 @@ pub struct PdafArgs {
     /// clamped to the working range.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub approach_d_per_frame: f64,
-    /// Frames: motion prediction gain in [0, 2] (0: off); see README, PDAF, dynamic scenes.
+    /// Frames: motion prediction gain in [0, 2] (0: off); see `docs/pdaf.md`, "Moving scenes".
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub motion_prediction_gain: f64,
     /// Frames: the focus map estimated from a frame is shown this many frames later (1: the
@@ -215,12 +218,12 @@ fn generator(
 
 /// Run `autofocus pdaf`.
 pub fn run(a: PdafArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!(
-            "output folder {} exists: expected a new path, or --force to replace it",
-            a.out.display()
-        );
-    }
+    let inputs: Vec<&std::path::Path> = [&a.scene, &a.sequence, &a.replay, &a.homography, &a.calib]
+        .into_iter()
+        .flatten()
+        .map(|p| p.as_path())
+        .collect();
+    super::autofocus::check_out_folder(&a.out, a.force, &inputs)?;
     let mut params = PdafParams {
         estimator: a.estimator.clone(),
         start_focus_d: a.start_focus_d,
@@ -279,7 +282,12 @@ pub fn run(a: PdafArgs) -> Result<()> {
         }
         params.regions.n_segments = n;
     }
-    let (cal, prov) = load_calibration(a.calib.as_deref(), a.focus_offset_d, None)?;
+    let (cal, prov) = load_calibration(
+        a.calib.as_deref(),
+        a.focus_offset_d,
+        None,
+        a.accept_poor_fit,
+    )?;
     let gain =
         DisparityGain::from_calibration(&cal).context("disparity gain of the calibration")?;
     let mut summary = serde_json::json!({
@@ -438,7 +446,15 @@ pub fn run(a: PdafArgs) -> Result<()> {
         confidence: &out.confidence,
         all_in_focus: &out.all_in_focus,
     };
-    write_outputs(&a.out, a.force, &maps, range, summary.clone(), &extra)?;
+    write_outputs(
+        &a.out,
+        a.force,
+        &maps,
+        range,
+        summary.clone(),
+        &extra,
+        &["pattern.png"],
+    )?;
     let rmse = summary["accuracy"]["depth_rmse_d"]
         .as_f64()
         .map(|v| format!(", depth RMSE {v:.3} D"))

@@ -60,6 +60,7 @@ pub fn load_calibration(
     path: Option<&Path>,
     offset_d: f64,
     wavelength_m: Option<f64>,
+    accept_poor_fit: bool,
 ) -> Result<(Calibration, Provenance)> {
     let (cal, sha, p) = match path {
         Some(p) => {
@@ -74,6 +75,7 @@ pub fn load_calibration(
                     cal.schema
                 );
             }
+            check_fit_quality(&cal, p, accept_poor_fit)?;
             (cal, sha256_hex(&bytes), Some(p.display().to_string()))
         }
         None => (
@@ -90,6 +92,19 @@ pub fn load_calibration(
         tool: format!("svaf-calib {}", env!("CARGO_PKG_VERSION")),
     };
     Ok((cal, prov))
+}
+
+/// Refuse a calibration whose fit failed its own checks, unless `accept` (`--accept-poor-fit`).
+pub fn check_fit_quality(cal: &Calibration, path: &Path, accept: bool) -> Result<()> {
+    match cal.check_quality() {
+        Ok(()) => Ok(()),
+        Err(_) if accept => Ok(()),
+        Err(e) => Err(anyhow::Error::new(e).context(format!(
+            "{}: this calibration failed its fit's quality checks; refit it (see `svaf-calib fit \
+             --help`), or pass --accept-poor-fit to use it anyway",
+            path.display()
+        ))),
+    }
 }
 
 /// A focus map in dioptres from `.npy` (2-D f32 or f64), or an integer PNG/TIFF (8 or 16 bit)

@@ -1,6 +1,6 @@
 //! Level 2: the scalar Fraunhofer PSF of the Split-Lohmann pupil, with its adjoint.
 //!
-//! # Forward model (optics.md sections 4 and 5)
+//! # Forward model (`docs/physics.md#the-level-2-pupil-model`)
 //! For each wavelength `lambda` of the spectrum, on the pupil grid of [`crate::sampling`]:
 //!
 //! ```text
@@ -18,14 +18,16 @@
 //! Plate axes: `(x', y') = R(-theta) (x, y)` with `theta = pi/4 - psi`; `s' = R(-theta) (0, s)`.
 //!
 //! ## The defocus walk
-//! `optics.md` s. 3 writes the object's defocus as `kappa (D_obj - D_rest) r^2 / 2` about the P2
+//! See `docs/physics.md#the-defocus-walk`. The object's defocus `kappa (D_obj - D_rest) r^2 / 2`
+//! is not centred on the P2
 //! axis. Followed plane by plane (level 3, [`super::relay`]), that quadratic is formed in P1 and is
 //! relayed to P2 together with CP1's image, so it is centred on the shifted image at `s`:
 //! `kappa (D_obj - D_rest) |x - s|^2 / 2 = kappa (D_obj - D_rest) (r^2/2 - s y) + const`. With
 //! `D_rest = focus_offset_d` this is the level-2 form above plus the tilt `-kappa (D_obj - offset)
 //! s y`: a defocused point's blur is centred on CP1's image (the stop clips it on one side) and the
 //! in-focus image shift is `f0 (3 s^2/(sqrt2 C0) - kappa gain nu s)`, which for the physical gain
-//! is the cubic tilt of optics.md s. 2 with the opposite sign. The relay-chain test checks it.
+//! is the plates' own cubic tilt (`docs/physics.md#the-cubic-plates-and-the-ramp`) with the
+//! opposite sign. The relay-chain test checks it.
 //!
 //! # Adjoint
 //! With `G = d L / d PSF`: `G_I = w Wy^T G Wx`, `g_E = 2 G_I E / (fft_n^2 S0)`, `g_P = DFT^H g_E`;

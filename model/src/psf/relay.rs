@@ -1,6 +1,6 @@
 //! Level 3: the relay chain, plane by plane, as a reference for level 2.
 //!
-//! # Propagation (optics.md s. 1)
+//! # Propagation (`docs/physics.md#the-optical-layout`)
 //! A point source at depth `D_obj` forms in P1 the path `kappa (D_obj - D_rest) |x1|^2 / 2`
 //! (about P1's axis), times CP1's clear aperture (soft disk of radius R1) and CP1's profile. The 4f
 //! relay L2-SLM-L3 images P1 onto P2 inverted (two forward DFTs give `f(-x)`); the SLM ramp

@@ -1,5 +1,5 @@
-//! `svaf-calib evaluate`: a fixed, seeded suite that answers the questions of issue 7, one file
-//! per section:
+//! `svaf-calib evaluate`: a fixed, seeded suite of six questions (`docs/evaluation.md`), one
+//! file per section:
 //!
 //! | section | file | question |
 //! | --- | --- | --- |
