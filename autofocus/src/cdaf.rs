@@ -109,6 +109,15 @@ pub struct CdafParams {
     /// fraction of it (and at least 16 px); smaller groups take the most common focus.
     /// Values above 1 give the paper's rule (every new superpixel takes its most common focus).
     pub keep_minority_frac: f64,
+    /// Divide each superpixel's score by its mean intensity to the measure's power
+    /// ([`crate::focus::FocusMeasure::brightness_exponent`]), so that captures of different
+    /// brightness (the lens's throughput falls away from its rest focus; exposure and
+    /// vignetting vary) are compared by contrast alone; every capture is first scaled to a
+    /// fixed mean level, so a change of exposure cancels exactly. Default `false` (raw scores):
+    /// on the simulator's textureless scene the rescaled captures segment differently and one
+    /// flat superpixel's confidence lands just above the fill threshold, leaving it at a range
+    /// end; the default waits on an edge-aware fill (`docs/cdaf.md`).
+    pub normalise_brightness: bool,
 }
 
 impl Default for CdafParams {
@@ -125,6 +134,7 @@ impl Default for CdafParams {
             presmooth_px_per_d: 3.0,
             resegment: true,
             keep_minority_frac: 0.25,
+            normalise_brightness: false,
         }
     }
 }
@@ -159,6 +169,9 @@ pub struct CdafOutput {
     pub searched_depth_d: GreyImage,
 }
 
+/// Mean level every capture is scaled to under [`CdafParams::normalise_brightness`].
+const EXPOSURE_LEVEL: f64 = 0.5;
+
 /// Run the search on `cam`.
 ///
 /// Errors: an unknown measure name, or any camera error (propagated unchanged).
@@ -186,12 +199,34 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
     let mut last_conf_sp = Vec::new();
     let key_scale = 1e6;
     let mut noise_sigma = 0.0f64;
+    // With brightness normalisation every capture is scaled to the mean level EXPOSURE_LEVEL,
+    // so exposure changes cancel exactly before segmentation, scoring and compositing; the
+    // region scores are then normalised by their own means (throughput and vignetting that
+    // vary over the field). The first capture's own level (`exposure`) restores the composites'
+    // brightness on output.
+    let mut exposure: Option<f64> = None;
+    let norm = p.normalise_brightness;
+    let take = |cam: &mut C, map: &GreyImage, first: &mut Option<f64>| -> Result<GreyImage> {
+        let mut img = cam.capture(map)?.image;
+        if norm {
+            let mean =
+                img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len().max(1) as f64;
+            first.get_or_insert(mean);
+            if mean > 0.0 {
+                let k = (EXPOSURE_LEVEL / mean) as f32;
+                img.data.iter_mut().for_each(|v| *v *= k);
+            }
+        }
+        Ok(img)
+    };
     for it in 0..p.iterations.max(1) {
         let (seg, c_sp, centre_img) = match &aif {
             None => {
-                let img = cam
-                    .capture(&GreyImage::filled(w, h, (lo + range / 2.0) as f32))?
-                    .image;
+                let img = take(
+                    cam,
+                    &GreyImage::filled(w, h, (lo + range / 2.0) as f32),
+                    &mut exposure,
+                )?;
                 noise_sigma = estimate_noise_sigma(&img);
                 let seg = slic.segment_grey(&img);
                 let c = vec![lo + range / 2.0; seg.n_labels];
@@ -204,7 +239,7 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
                 };
                 let (seg, c) = split_by_state(&seg, &centre, key_scale, p.keep_minority_frac);
                 let img = match p.variant {
-                    Variant::ThreeCapture => cam.capture(&focus_map(&seg, &c))?.image,
+                    Variant::ThreeCapture => take(cam, &focus_map(&seg, &c), &mut exposure)?,
                     Variant::TwoCapture => prev.clone(),
                 };
                 (seg, c, img)
@@ -212,15 +247,23 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
         };
         let f_minus: Vec<f64> = c_sp.iter().map(|&c| (c - delta).max(lo)).collect();
         let f_plus: Vec<f64> = c_sp.iter().map(|&c| (c + delta).min(hi)).collect();
-        let img_minus = cam.capture(&focus_map(&seg, &f_minus))?.image;
-        let img_plus = cam.capture(&focus_map(&seg, &f_plus))?.image;
+        let img_minus = take(cam, &focus_map(&seg, &f_minus), &mut exposure)?;
+        let img_plus = take(cam, &focus_map(&seg, &f_plus), &mut exposure)?;
         let r = ((p.presmooth_px_per_d * delta).round().max(0.0) as usize).min(8);
-        let s_c = measure.region_scores(&box_blur(&centre_img, r), &seg);
-        let s_m = measure.region_scores(&box_blur(&img_minus, r), &seg);
-        let s_p = measure.region_scores(&box_blur(&img_plus, r), &seg);
-        // Score spread that pure noise of the estimated level would produce (per label).
+        let s_c = scores(&*measure, &centre_img, &seg, r, norm);
+        let s_m = scores(&*measure, &img_minus, &seg, r, norm);
+        let s_p = scores(&*measure, &img_plus, &seg, r, norm);
+        // Score spread that pure noise of the estimated level would produce (per label), on the
+        // same scale as the scores (normalised by the centre capture's region means).
         let noise_floor = if it == 0 {
-            noise_spread(&*measure, &seg, noise_sigma, r)
+            let mut f = noise_spread(&*measure, &seg, noise_sigma, r);
+            if norm {
+                let means = mean_per_label(&seg, &centre_img.data);
+                for (v, m) in f.iter_mut().zip(&means) {
+                    *v /= brightness_norm(*m, measure.brightness_exponent());
+                }
+            }
+            f
         } else {
             Vec::new()
         };
@@ -229,7 +272,7 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
             let mut b: Vec<f64> = (0..seg.n_labels)
                 .map(|l| s_m[l].max(s_c[l]).max(s_p[l]))
                 .collect();
-            b.sort_by(|x, y| x.partial_cmp(y).expect("finite score"));
+            b.sort_by(f64::total_cmp);
             b.get(b.len() / 2).copied().unwrap_or(0.0)
         };
         let mut choice = vec![0u8; seg.n_labels]; // 0 centre, 1 minus, 2 plus
@@ -297,10 +340,18 @@ pub fn run<C: Camera + ?Sized>(cam: &mut C, p: &CdafParams) -> Result<CdafOutput
         delta /= 2.0;
     }
     let seg = last_seg.expect("at least one iteration");
+    let mut all_in_focus = aif.expect("composite");
+    if let Some(m) = exposure.filter(|m| *m > 0.0) {
+        let k = (m / EXPOSURE_LEVEL) as f32;
+        all_in_focus.data.iter_mut().for_each(|v| *v *= k);
+        for rec in &mut history {
+            rec.all_in_focus.data.iter_mut().for_each(|v| *v *= k);
+        }
+    }
     Ok(CdafOutput {
         depth_d: paint(&seg, &last_depth_sp),
         confidence: paint(&seg, &last_conf_sp),
-        all_in_focus: aif.expect("composite"),
+        all_in_focus,
         captures: cam.captures() - start,
         history,
         searched_depth_d: paint(&seg, &last_searched_sp),
@@ -369,6 +420,30 @@ pub fn estimate_noise_sigma_naive(img: &GreyImage) -> f64 {
         }
     }
     (std::f64::consts::PI / 2.0).sqrt() * s / (6.0 * ((w - 2) * (h - 2)) as f64)
+}
+
+/// Per-label focus scores of `img` smoothed with radius `r`; with `normalise`, each divided by
+/// the label's mean intensity to the measure's brightness exponent.
+fn scores(
+    measure: &dyn crate::focus::FocusMeasure,
+    img: &GreyImage,
+    seg: &Segmentation,
+    r: usize,
+    normalise: bool,
+) -> Vec<f64> {
+    let mut s = measure.region_scores(&box_blur(img, r), seg);
+    if normalise {
+        let e = measure.brightness_exponent();
+        for (v, m) in s.iter_mut().zip(mean_per_label(seg, &img.data)) {
+            *v /= brightness_norm(m, e);
+        }
+    }
+    s
+}
+
+/// `mean^exponent`, the mean floored at 1e-6 (a black region has no contrast to compare).
+fn brightness_norm(mean: f64, exponent: i32) -> f64 {
+    mean.max(1e-6).powi(exponent)
 }
 
 /// Per-label score of a seeded pure-noise image of standard deviation `sigma` about a mid grey,
@@ -797,6 +872,76 @@ mod tests {
             },
         )
         .unwrap()
+    }
+
+    /// A camera whose captures vary in exposure as a real one's do: each capture scaled by its
+    /// own factor in 0.7-1.3.
+    struct Dimmed<C> {
+        inner: C,
+        taken: usize,
+    }
+
+    impl<C: Camera> Camera for Dimmed<C> {
+        fn size(&self) -> (usize, usize) {
+            self.inner.size()
+        }
+        fn working_range_d(&self) -> (f64, f64) {
+            self.inner.working_range_d()
+        }
+        fn capture(&mut self, focus_map_d: &GreyImage) -> crate::error::Result<crate::Capture> {
+            let mut c = self.inner.capture(focus_map_d)?;
+            let k = 0.7 + 0.6 * ((self.taken as f64 + 1.0) * 0.618_034).fract();
+            self.taken += 1;
+            c.image
+                .data
+                .iter_mut()
+                .for_each(|v| *v = (*v as f64 * k) as f32);
+            Ok(c)
+        }
+        fn captures(&self) -> usize {
+            self.inner.captures()
+        }
+    }
+
+    #[test]
+    fn captures_of_varying_exposure_give_the_depths_of_steady_ones() {
+        // Same scene, same noise: with the brightness normalisation the dimmed camera's depth
+        // map is the steady one's (the exposure cancels before segmentation and scoring);
+        // comparing raw scores, the two differ (0.07-0.30 D RMS), for every measure.
+        let scene = scenes::tilted_plane(192, 96, 1.0, 3.0, 12);
+        for measure in crate::focus::NAMES {
+            let run_with = |dimmed: bool, normalise: bool| {
+                let p = CdafParams {
+                    measure: measure.into(),
+                    normalise_brightness: normalise,
+                    ..params(Variant::ThreeCapture)
+                };
+                let cam = camera(scene.clone(), 13);
+                if dimmed {
+                    run(
+                        &mut Dimmed {
+                            inner: cam,
+                            taken: 0,
+                        },
+                        &p,
+                    )
+                    .unwrap()
+                    .depth_d
+                } else {
+                    run(&mut { cam }, &p).unwrap().depth_d
+                }
+            };
+            let d = crate::metrics::rmse(&run_with(false, true), &run_with(true, true));
+            let raw = crate::metrics::rmse(&run_with(false, false), &run_with(true, false));
+            assert!(
+                d < 1e-6,
+                "{measure}: normalised, dimmed vs steady {d:.2e} D RMS"
+            );
+            assert!(
+                raw > 0.02,
+                "{measure}: raw scores, dimmed vs steady {raw:.4} D RMS"
+            );
+        }
     }
 
     fn params(variant: Variant) -> CdafParams {

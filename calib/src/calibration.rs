@@ -85,9 +85,19 @@ pub struct CalibratedParameters {
     pub focus_gain_d_per_cpx: Estimate,
     pub plate_rotation_rad: Estimate,
     pub cp1_radius_m: Estimate,
+    /// The object-space defocus scale: the bench's `(f_obj / f0)^2` over the nominal one, so
+    /// `optics.objective_focal_m` = nominal objective x sqrt(scale) (the file's `optics` holds
+    /// the fitted objective). `{"identifiable": false}` when the data cannot tell it from the
+    /// focus map (fewer than 3 object depths); 1 in a nominal calibration.
+    #[serde(default = "nominal_scale")]
+    pub object_defocus_scale: Estimate,
     /// Noll index (as a string key) to coefficient in waves at the design wavelength.
     #[serde(default)]
     pub zernike: BTreeMap<String, Estimate>,
+}
+
+fn nominal_scale() -> Estimate {
+    Estimate::exact(1.0)
 }
 
 /// Field dependence of focus (from dot grids): focus_offset_d(x, y) = offset + a*x + b*y +
@@ -147,6 +157,7 @@ impl Calibration {
                 focus_gain_d_per_cpx: Estimate::exact(optics.nominal_focus_gain_d_per_cpx()),
                 plate_rotation_rad: Estimate::exact(0.0),
                 cp1_radius_m: Estimate::exact(optics.plate_aperture_radius_m),
+                object_defocus_scale: Estimate::exact(1.0),
                 zernike: BTreeMap::new(),
             },
             field_terms: FieldTerms::default(),

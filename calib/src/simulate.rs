@@ -167,6 +167,15 @@ impl Truth {
         ))
     }
 
+    /// The true object-space defocus scale `(f_true / f_nominal)^2` (1 without
+    /// `[truth] objective_focal_mm`).
+    pub fn object_defocus_scale(&self) -> f64 {
+        self.truth
+            .objective_focal_mm
+            .map(|f| (f / self.optics.objective_focal_mm).powi(2))
+            .unwrap_or(1.0)
+    }
+
     /// The optics the frames are rendered with: the manifest's nominal figures, with the true
     /// objective focal length when `[truth] objective_focal_mm` is given.
     pub fn render_optics(&self) -> Result<svaf_model::OpticsConfig, SimulateError> {
@@ -187,11 +196,17 @@ impl Truth {
         Ok(optics)
     }
 
+    /// The manifest the simulator writes: the nominal `[optics]`, and `[camera]` with the
+    /// detector's `gain_e_per_adu` when `[camera]` does not state its own (the fit's noise model
+    /// needs it: without it the shot noise is taken at 1 e-/ADU and, for a gain g, the sigma
+    /// come out about sqrt(g) too large).
     pub(crate) fn manifest(&self) -> Manifest {
+        let mut camera = self.camera.clone();
+        camera.gain_e_per_adu = camera.gain_e_per_adu.or(Some(self.detector.gain_e_per_adu));
         Manifest {
             kind: self.kind,
             optics: self.optics.clone(),
-            camera: self.camera.clone(),
+            camera,
             slm: self.slm.clone(),
             frames: Vec::new(),
         }

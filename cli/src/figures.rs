@@ -46,7 +46,17 @@ pub fn residuals(
         let a = active.iter().position(|&x| x == fi).unwrap();
         let s = res.unpacked.sources[f.source];
         let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
-        let psf = model.forward(&res.unpacked.sys, &f.frame, centre, &mut Default::default())?;
+        // The model at the fitted object-space defocus scale (`StackProblem::model_frame_of`).
+        let frame = svaf_model::Frame {
+            object_d: f.frame.object_d * res.unpacked.object_defocus_scale,
+            ..f.frame
+        };
+        let psf = model.forward(
+            &res.unpacked.model_sys,
+            &frame,
+            centre,
+            &mut Default::default(),
+        )?;
         let m: Vec<f64> = psf
             .iter()
             .map(|p| res.unpacked.amp[a] * p + res.unpacked.bg[a])

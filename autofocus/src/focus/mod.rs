@@ -8,6 +8,9 @@
 //! | `laplacian` | variance of the 4-neighbour Laplacian | second derivative |
 //! | `normalized-variance` | intensity variance / mean (Groen et al. 1985) | statistics |
 //!
+//! Each measure states how it scales with brightness ([`FocusMeasure::brightness_exponent`]), so
+//! a caller can normalise it by the region's mean intensity (CDAF does by default).
+//!
 //! Pixel-level responses use replicated borders; region statistics are accumulated in f64. Every
 //! measure has a direct per-region twin ([`FocusMeasure::region_score_naive`]) used by tests.
 //! All are larger when sharper for ordinary textures; none is guaranteed unimodal in focus for
@@ -35,6 +38,13 @@ pub trait FocusMeasure: Send + Sync {
 
     /// Score of one label by direct evaluation of the definition (the slow twin).
     fn region_score_naive(&self, img: &GreyImage, seg: &Segmentation, label: u32) -> f64;
+
+    /// How the score scales with brightness: scaling the image by `a` scales the score by
+    /// `a^brightness_exponent()` (2 for gradient and Laplacian energies, 1 for variance over
+    /// mean). Dividing by the region's mean intensity to this power makes the score invariant.
+    fn brightness_exponent(&self) -> i32 {
+        2
+    }
 
     /// Score of the whole image.
     fn score(&self, img: &GreyImage) -> f64 {
@@ -118,6 +128,35 @@ mod tests {
     fn texture(w: usize, h: usize) -> GreyImage {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
         GreyImage::from_fn(w, h, |_, _| 0.2 + 0.6 * rng.gen::<f32>())
+    }
+
+    #[test]
+    fn scores_scale_with_brightness_to_their_stated_exponent() {
+        // score(a I) = a^e score(I): dividing by the region mean to the power e makes every
+        // measure invariant to a brightness change.
+        let img = texture(40, 30);
+        let seg = crate::superpixel::Slic {
+            n_segments: 12,
+            ..Default::default()
+        }
+        .segment_grey(&img);
+        let a = 0.63f32;
+        let dim = GreyImage::from_fn(40, 30, |x, y| a * img.get(x, y));
+        for name in NAMES {
+            let m = by_name(name).unwrap();
+            let e = m.brightness_exponent();
+            for (s, t) in m
+                .region_scores(&img, &seg)
+                .iter()
+                .zip(m.region_scores(&dim, &seg))
+            {
+                let want = s * (a as f64).powi(e);
+                assert!(
+                    (t - want).abs() <= 1e-5 * want.abs(),
+                    "{name}: {t} vs {want}"
+                );
+            }
+        }
     }
 
     #[test]

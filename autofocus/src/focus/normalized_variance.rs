@@ -15,6 +15,10 @@ impl FocusMeasure for NormalizedVariance {
         "normalized-variance"
     }
 
+    fn brightness_exponent(&self) -> i32 {
+        1
+    }
+
     fn region_scores(&self, img: &GreyImage, seg: &Segmentation) -> Vec<f64> {
         region_moments(&img.data, seg)
             .iter()

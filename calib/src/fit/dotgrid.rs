@@ -1460,6 +1460,7 @@ pub fn fit_dot_grid(
             focus_gain_d_per_cpx: est("focus_gain_d_per_cpx"),
             plate_rotation_rad: est("plate_rotation_rad"),
             cp1_radius_m: est("cp1_radius_m"),
+            object_defocus_scale: Estimate::not_identifiable(),
             zernike,
         },
         field_terms: FieldTerms {

@@ -84,7 +84,12 @@ impl<'a, M: PsfModel> Projected<'a, M> {
             .into_par_iter()
             .map_init(Default::default, |ws, a| {
                 let f = &pr.stack.frames[pr.active[a]];
-                let psf = self.model.forward(&u.sys, &f.frame, pr.centre(&u, f), ws)?;
+                let psf = self.model.forward(
+                    &u.model_sys,
+                    &pr.model_frame_of(&u, f),
+                    pr.centre(&u, f),
+                    ws,
+                )?;
                 // Weighted normal equations of (a, b).
                 let (mut s11, mut s12, mut s22, mut t1, mut t2) = (0.0, 0.0, 0.0, 0.0, 0.0);
                 for ((m, d), w) in psf.iter().zip(&f.counts).zip(&f.weights) {

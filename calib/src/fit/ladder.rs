@@ -301,12 +301,14 @@ fn problem_at(
     opts: &FitOptions,
     free: &[usize],
     sys: &SystemParams,
+    defocus_scale0: f64,
     sources: &[[f64; 2]],
     frames: &[usize],
     amp_bg: &dyn Fn(usize) -> Option<(f64, f64)>,
 ) -> Result<StackProblem, FitError> {
     let st = Start {
         sys0: sys.clone(),
+        defocus_scale0,
         active: frames.to_vec(),
         excluded: Vec::new(),
         sys_scale: system_scales(opts, sys),
@@ -337,7 +339,7 @@ pub fn holdout_rung(
     folds: usize,
 ) -> Result<HoldOut, FitError> {
     let t0 = std::time::Instant::now();
-    let sys_names = SystemParams::names(&opts.noll);
+    let sys_names = super::fit_parameter_names(&opts.noll);
     let free: Vec<usize> = full
         .names
         .iter()
@@ -379,6 +381,7 @@ pub fn holdout_rung(
             opts,
             &free,
             &full.unpacked.sys,
+            full.unpacked.object_defocus_scale,
             &full.unpacked.sources,
             &train,
             &full_amp_bg,
@@ -393,7 +396,16 @@ pub fn holdout_rung(
         iterations += res.state.get_iter();
         let p = res.state.get_best_param().cloned().expect("best parameter");
         let u = pr.unpack(&p);
-        let ho = problem_at(stack, opts, &free, &u.sys, &u.sources, &test, &|_| None)?;
+        let ho = problem_at(
+            stack,
+            opts,
+            &free,
+            &u.sys,
+            u.object_defocus_scale,
+            &u.sources,
+            &test,
+            &|_| None,
+        )?;
         let proj = global::Projected::new(&ho);
         let fits = proj.frame_fits(&vec![0.0; proj.n()])?;
         for (&i, (_, _, cost)) in test.iter().zip(fits) {

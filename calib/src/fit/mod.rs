@@ -52,6 +52,27 @@ use svaf_model::{
     Frame, ModelError, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View,
 };
 
+/// Name of the object-space defocus scale `k` in the fit's parameter list: the true
+/// `(f_obj / f0)^2` over the nominal one from the manifest's `objective_focal_mm`. It follows the
+/// model's system parameters in the flat vector (index `N_SYSTEM_SCALARS + n_zernike`).
+pub const OBJECT_DEFOCUS_SCALE: &str = "object_defocus_scale";
+
+/// The names of the flat vector the fit indexes with `free`: the model's system parameters, then
+/// [`OBJECT_DEFOCUS_SCALE`].
+pub fn fit_parameter_names(noll: &[usize]) -> Vec<String> {
+    let mut v = SystemParams::names(noll);
+    v.push(OBJECT_DEFOCUS_SCALE.to_string());
+    v
+}
+
+/// Distinct object depths (dioptres, to 1e-9 D) among the frames.
+pub fn distinct_depths(stack: &PreparedStack) -> usize {
+    let mut d: Vec<f64> = stack.frames.iter().map(|f| f.frame.object_d).collect();
+    d.sort_by(f64::total_cmp);
+    d.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+    d.len()
+}
+
 /// Errors of the fit; each names the file and what was expected.
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
@@ -98,6 +119,9 @@ pub struct FitOptions {
     pub fft_factor: usize,
     /// Thresholds of the verdict written as `fit.quality` ([`quality`]).
     pub quality_limits: quality::QualityLimits,
+    /// Fit the object-space defocus scale ([`OBJECT_DEFOCUS_SCALE`]) when the stack spans at
+    /// least 3 object depths (default `true`); otherwise it is held at 1 (the nominal objective).
+    pub fit_object_defocus_scale: bool,
 }
 
 impl FitOptions {
@@ -153,6 +177,7 @@ impl Default for FitOptions {
             max_evals: 3000,
             fft_factor: 3,
             quality_limits: quality::QualityLimits::default(),
+            fit_object_defocus_scale: true,
         }
     }
 }
@@ -586,6 +611,8 @@ pub struct StackProblem {
     /// Indices (into the flat system vector) of the fitted system parameters.
     pub free: Vec<usize>,
     pub sys0: SystemParams,
+    /// The object-space defocus scale where it is not fitted (and the start where it is).
+    pub defocus_scale0: f64,
     pub theta0: Vec<f64>,
     pub scale: Vec<f64>,
     /// Frames in use.
@@ -595,7 +622,13 @@ pub struct StackProblem {
 /// Unpacked parameters.
 #[derive(Debug, Clone)]
 pub struct Unpacked {
+    /// The system parameters, the focus map in true object dioptres.
     pub sys: SystemParams,
+    /// The object-space defocus scale `k` (1: the nominal objective).
+    pub object_defocus_scale: f64,
+    /// What the model evaluates: `sys` with the offset and gain times `k` (with every object
+    /// depth times `k`, see [`StackProblem::model_frame_of`]).
+    pub model_sys: SystemParams,
     pub sources: Vec<[f64; 2]>,
     pub amp: Vec<f64>,
     pub bg: Vec<f64>,
@@ -622,7 +655,7 @@ impl StackProblem {
 
     /// Names of the fitted parameters.
     pub fn names(&self) -> Vec<String> {
-        let sys_names = SystemParams::names(self.model.noll());
+        let sys_names = fit_parameter_names(self.model.noll());
         let mut v: Vec<String> = self.free.iter().map(|&i| sys_names[i].clone()).collect();
         for s in 0..self.stack.n_sources {
             v.push(format!("source[{s}].x_px"));
@@ -649,10 +682,15 @@ impl StackProblem {
     pub fn unpack(&self, p: &DVector<f64>) -> Unpacked {
         let th = self.theta(p);
         let mut flat = self.sys0.to_vec();
+        flat.push(self.defocus_scale0);
         for (k, &i) in self.free.iter().enumerate() {
             flat[i] = th[k];
         }
+        let k_scale = flat.pop().expect("layout");
         let sys = SystemParams::from_slice(&flat, self.model.n_zernike()).expect("layout");
+        let mut model_sys = sys.clone();
+        model_sys.focus_offset_d *= k_scale;
+        model_sys.focus_gain_d_per_cpx *= k_scale;
         let sources = (0..self.stack.n_sources)
             .map(|s| [th[self.src_index(s)], th[self.src_index(s) + 1]])
             .collect();
@@ -664,10 +702,42 @@ impl StackProblem {
             .collect();
         Unpacked {
             sys,
+            object_defocus_scale: k_scale,
+            model_sys,
             sources,
             amp,
             bg,
         }
+    }
+
+    /// The frame the model evaluates: its object depth times the defocus scale. The defocus and
+    /// the defocus walk depend on `k (D - offset - gain nu)` and `k (D - offset)` only
+    /// (`docs/physics.md`), so `(k D, k offset, k gain)` in the nominal model is the scaled model.
+    pub fn model_frame_of(&self, u: &Unpacked, f: &PreparedFrame) -> Frame {
+        Frame {
+            object_d: f.frame.object_d * u.object_defocus_scale,
+            ..f.frame
+        }
+    }
+
+    /// Per fitted system parameter `k`, the model's Jacobian columns and coefficients that make
+    /// its column on frame `f`: one column for most; `k x` the model's for the offset and gain;
+    /// for the defocus scale `(offset - D) d/d offset + gain d/d gain` (the model's columns at
+    /// the scaled point; `d/dD = -d/d offset` there).
+    fn system_columns(&self, u: &Unpacked, f: &PreparedFrame) -> Vec<[(usize, f64); 2]> {
+        let n_model = N_SYSTEM_SCALARS + self.model.n_zernike();
+        let k = u.object_defocus_scale;
+        self.free
+            .iter()
+            .map(|&i| match i {
+                1 | 2 => [(i, k), (i, 0.0)],
+                i if i == n_model => [
+                    (1, u.sys.focus_offset_d - f.frame.object_d),
+                    (2, u.sys.focus_gain_d_per_cpx),
+                ],
+                i => [(i, 1.0), (i, 0.0)],
+            })
+            .collect()
     }
 
     fn centre(&self, u: &Unpacked, f: &PreparedFrame) -> [f64; 2] {
@@ -688,9 +758,12 @@ impl StackProblem {
         ws: &mut svaf_model::psf::pupil::PupilWorkspace,
     ) -> Result<Vec<f64>, ModelError> {
         let f = &self.stack.frames[self.active[a]];
-        let psf = self
-            .model
-            .forward(&u.sys, &f.frame, self.centre(u, f), ws)?;
+        let psf = self.model.forward(
+            &u.model_sys,
+            &self.model_frame_of(u, f),
+            self.centre(u, f),
+            ws,
+        )?;
         Ok(psf.iter().map(|p| u.amp[a] * p + u.bg[a]).collect())
     }
 
@@ -758,8 +831,8 @@ impl StackProblem {
         let frame = |mut acc: Acc, a: usize| -> Result<Acc, ModelError> {
             let f = &self.stack.frames[self.active[a]];
             let psf = self.model.psf_jacobian_into(
-                &u.sys,
-                &f.frame,
+                &u.model_sys,
+                &self.model_frame_of(&u, f),
                 self.centre(&u, f),
                 &mut acc.ws,
                 &mut acc.jac,
@@ -779,13 +852,17 @@ impl StackProblem {
                 ])
                 .collect();
             let nl = idx.len();
-            let cols: Vec<usize> = (0..nl)
+            // Each local column as model columns with coefficients (a second coefficient of 0
+            // adds nothing, exactly).
+            let sys_cols = self.system_columns(&u, f);
+            let cols: Vec<[(usize, f64); 2]> = (0..nl)
                 .map(|k| match k {
-                    k if k < nf => self.free[k],
-                    k if k < nf + 2 => ncols_model - 2 + (k - nf),
-                    k => ncols_model + (k - nf - 2),
+                    k if k < nf => sys_cols[k],
+                    k if k < nf + 2 => [(ncols_model - 2 + (k - nf), 1.0), (0, 0.0)],
+                    k => [(ncols_model + (k - nf - 2), 1.0), (0, 0.0)],
                 })
                 .collect();
+
             let scale: Vec<f64> = (0..nl)
                 .map(|k| self.scale[idx[k]] * if k < nf + 2 { u.amp[a] } else { 1.0 })
                 .collect();
@@ -834,17 +911,41 @@ impl StackProblem {
             acc.prod.gemm(1.0, &jt, &rhs, 0.0);
             // Scatter the scaled upper triangles to the global (symmetric) matrices.
             let prod = &acc.prod;
+            let at = |cs: &[(usize, f64); 2], col: usize| -> f64 {
+                cs.iter()
+                    .filter(|(_, c)| *c != 0.0)
+                    .map(|&(m, c)| c * prod[(m, col)])
+                    .sum()
+            };
+            let pair = |ci: &[(usize, f64); 2], cj: &[(usize, f64); 2], off: usize| -> f64 {
+                cj.iter()
+                    .filter(|(_, c)| *c != 0.0)
+                    .map(|&(m, c)| c * at(ci, off + m))
+                    .sum()
+            };
+            let mut jtr_local = vec![0.0; nl];
+            let mut jtj_local = vec![0.0; nl * nl];
+            let mut fisher_local = vec![0.0; if also_fisher { nl * nl } else { 0 }];
             for j in 0..nl {
-                acc.jtr[idx[j]] += scale[j] * prod[(cols[j], nr - 1)];
+                jtr_local[j] = scale[j] * at(&cols[j], nr - 1);
                 for i in 0..=j {
                     let s = scale[i] * scale[j];
-                    let v = s * prod[(cols[i], cols[j])];
+                    jtj_local[i * nl + j] = s * pair(&cols[i], &cols[j], 0);
+                    if also_fisher {
+                        fisher_local[i * nl + j] = s * pair(&cols[i], &cols[j], nm);
+                    }
+                }
+            }
+            for j in 0..nl {
+                acc.jtr[idx[j]] += jtr_local[j];
+                for i in 0..=j {
+                    let v = jtj_local[i * nl + j];
                     acc.jtj[(idx[i], idx[j])] += v;
                     if i != j {
                         acc.jtj[(idx[j], idx[i])] += v;
                     }
                     if let Some(fm) = acc.fisher.as_mut() {
-                        let v = s * prod[(cols[i], nm + cols[j])];
+                        let v = fisher_local[i * nl + j];
                         fm[(idx[i], idx[j])] += v;
                         if i != j {
                             fm[(idx[j], idx[i])] += v;
@@ -903,8 +1004,8 @@ impl StackProblem {
                 };
                 frame_loss_grad(
                     &self.model,
-                    &u.sys,
-                    &f.frame,
+                    &u.model_sys,
+                    &self.model_frame_of(&u, f),
                     &fp,
                     &data,
                     LossKind::WeightedLeastSquares,
@@ -918,10 +1019,14 @@ impl StackProblem {
             let lg = part?;
             cost += lg.loss;
             let sys = lg.system.to_vec();
-            for (k, &i) in self.free.iter().enumerate() {
-                g[k] += sys[i];
-            }
             let f = &self.stack.frames[self.active[a]];
+            for (k, cs) in self.system_columns(&u, f).iter().enumerate() {
+                g[k] += cs
+                    .iter()
+                    .filter(|(_, c)| *c != 0.0)
+                    .map(|&(m, c)| c * sys[m])
+                    .sum::<f64>();
+            }
             let si = self.src_index(f.source);
             g[si] += lg.frame.cx_px;
             g[si + 1] += lg.frame.cy_px;
@@ -1372,6 +1477,8 @@ fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
 /// with the reason) and the parameter scales.
 pub struct Start {
     pub sys0: SystemParams,
+    /// The object-space defocus scale at the start (1: the nominal objective).
+    pub defocus_scale0: f64,
     pub active: Vec<usize>,
     pub excluded: Vec<(String, String)>,
     sys_scale: Vec<f64>,
@@ -1467,6 +1574,7 @@ pub fn start_at(
     let sys_scale = system_scales(opts, &sys0);
     Ok(Start {
         sys0,
+        defocus_scale0: 1.0,
         active,
         excluded,
         sys_scale,
@@ -1474,16 +1582,20 @@ pub fn start_at(
     })
 }
 
-/// The scales of the flat system parameters at `sys0` (`theta = theta0 + scale p`): 10 % of
-/// C0, the CP1 radius and the gain, 0.1 D in the offset, 0.01 rad, 0.05 waves.
-fn system_scales(opts: &FitOptions, sys0: &SystemParams) -> Vec<f64> {
-    SystemParams::names(&opts.noll)
+/// The scales of the flat fit parameters at `sys0` (`theta = theta0 + scale p`): 10 % of
+/// C0, the CP1 radius and the gain, 0.1 D in the offset, 0.01 rad, 0.05 waves, and 0.01 in the
+/// object-space defocus scale.
+pub(crate) fn system_scales(opts: &FitOptions, sys0: &SystemParams) -> Vec<f64> {
+    let mut flat = sys0.to_vec();
+    flat.push(1.0);
+    fit_parameter_names(&opts.noll)
         .iter()
-        .zip(&sys0.to_vec())
+        .zip(&flat)
         .map(|(n, v)| match n.as_str() {
             "c0_m2" | "cp1_radius_m" | "focus_gain_d_per_cpx" => v.abs().max(1e-12) * 0.1,
             "focus_offset_d" => 0.1,
             "plate_rotation_rad" => 0.01,
+            OBJECT_DEFOCUS_SCALE => 0.01,
             _ => 0.05,
         })
         .collect()
@@ -1497,7 +1609,8 @@ pub fn build_problem(
     free: Vec<usize>,
 ) -> Result<StackProblem, FitError> {
     let optics = stack.manifest.optics_config();
-    let sys_flat = start.sys0.to_vec();
+    let mut sys_flat = start.sys0.to_vec();
+    sys_flat.push(start.defocus_scale0);
     let mut theta0: Vec<f64> = free.iter().map(|&i| sys_flat[i]).collect();
     let mut scale: Vec<f64> = free.iter().map(|&i| start.sys_scale[i]).collect();
     for s in &stack.sources0 {
@@ -1521,13 +1634,15 @@ pub fn build_problem(
         stack: stack.clone(),
         free,
         sys0: start.sys0.clone(),
+        defocus_scale0: start.defocus_scale0,
         theta0,
         scale,
         active: start.active.clone(),
     })
 }
 
-/// The problem at the fit's start with every system parameter free (for tests and tools).
+/// The problem at the fit's start with every system parameter and the object-space defocus
+/// scale free (for tests and tools).
 pub fn stack_problem_at_start(
     stack: &PreparedStack,
     opts: &FitOptions,
@@ -1537,7 +1652,7 @@ pub fn stack_problem_at_start(
         stack,
         opts,
         &st,
-        (0..N_SYSTEM_SCALARS + opts.noll.len()).collect(),
+        (0..=N_SYSTEM_SCALARS + opts.noll.len()).collect(),
     )
 }
 
@@ -1592,7 +1707,11 @@ fn fit_stack_with(
         st = start_at(&stack, opts, problem.unpack(&g.p).sys)?;
     }
     let excluded = st.excluded.clone();
-    let n_sys_all = N_SYSTEM_SCALARS + opts.noll.len();
+    // The model's system parameters, then the object-space defocus scale when three or more
+    // object depths can tell it from the focus map (docs/physics.md, identifiability).
+    let n_model_sys = N_SYSTEM_SCALARS + opts.noll.len();
+    let scale_free = opts.fit_object_defocus_scale && distinct_depths(&stack) >= 3;
+    let n_sys_all = n_model_sys + usize::from(scale_free);
     let build = |free: Vec<usize>| build_problem(&stack, opts, &st, free);
     let all: Vec<usize> = (0..n_sys_all).collect();
     // Levenberg-Marquardt at a sampling finer than the Nyquist rate takes its matrices before the
@@ -1613,8 +1732,11 @@ fn fit_stack_with(
     let p0 = DVector::zeros(probe.n_params());
     let ne0 = probe.normal_equations(&p0, false)?;
     let dropped = unidentifiable(&ne0, n_sys_all);
-    let sys_names = SystemParams::names(&opts.noll);
-    let not_identifiable: Vec<String> = dropped.iter().map(|&i| sys_names[i].clone()).collect();
+    let sys_names = fit_parameter_names(&opts.noll);
+    let mut not_identifiable: Vec<String> = dropped.iter().map(|&i| sys_names[i].clone()).collect();
+    if !scale_free {
+        not_identifiable.push(OBJECT_DEFOCUS_SCALE.to_string());
+    }
     let free: Vec<usize> = all.into_iter().filter(|i| !dropped.contains(i)).collect();
     let problem = build(free.clone())?;
     let p0 = DVector::zeros(problem.n_params());
@@ -1868,16 +1990,21 @@ fn fit_stack_with(
         zernike.insert(j.to_string(), est(&format!("zernike[{j}]")));
     }
     let names = problem.names();
+    // The file's optics carry the fitted objective, so every later stage that maps object
+    // dioptres to the pupil (kappa = (f_obj / f0)^2) uses it.
+    let mut fitted_optics = optics;
+    fitted_optics.objective_focal_m = optics.objective_focal_m * u.object_defocus_scale.sqrt();
     let calibration = Calibration {
         schema: "svaf-calibration".into(),
         schema_version: SCHEMA_VERSION,
-        optics,
+        optics: fitted_optics,
         parameters: CalibratedParameters {
             c0_m2: est("c0_m2"),
             focus_offset_d: est("focus_offset_d"),
             focus_gain_d_per_cpx: est("focus_gain_d_per_cpx"),
             plate_rotation_rad: est("plate_rotation_rad"),
             cp1_radius_m: est("cp1_radius_m"),
+            object_defocus_scale: est(OBJECT_DEFOCUS_SCALE),
             zernike,
         },
         field_terms: FieldTerms::default(),
@@ -1908,6 +2035,7 @@ fn fit_stack_with(
             "chi2_per_dof": chi2_dof,
             "dof": dof,
             "seconds": t0.elapsed().as_secs_f64(),
+            "nominal_objective_focal_m": optics.objective_focal_m,
             "frames_used": problem.active.len(),
             "frames_excluded": excluded.iter().map(|(f, r)| serde_json::json!({"file": f, "reason": r})).collect::<Vec<_>>(),
             "not_identifiable": not_identifiable,
@@ -1957,12 +2085,23 @@ fn fit_stack_with(
 }
 
 /// Cramer-Rao bound (1 sigma) of the fitted parameters for the same frames, at the true
-/// parameters `truth` (system) and the fit's nuisance values.
+/// parameters `truth` (system) and the fit's nuisance values, with the nominal objective.
 pub fn cramer_rao(
     stack: &PreparedStack,
     opts: &FitOptions,
     result: &FitResult,
     truth: &SystemParams,
+) -> Result<Vec<f64>, FitError> {
+    cramer_rao_scaled(stack, opts, result, truth, 1.0)
+}
+
+/// [`cramer_rao`] at a true object-space defocus scale `truth_defocus_scale`.
+pub fn cramer_rao_scaled(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    result: &FitResult,
+    truth: &SystemParams,
+    truth_defocus_scale: f64,
 ) -> Result<Vec<f64>, FitError> {
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
@@ -1971,12 +2110,14 @@ pub fn cramer_rao(
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;
-    let sys_names = SystemParams::names(&opts.noll);
+    let sys_names = fit_parameter_names(&opts.noll);
     let free: Vec<usize> = result
         .names
         .iter()
         .filter_map(|n| sys_names.iter().position(|s| s == n))
         .collect();
+    let mut truth_flat = truth.to_vec();
+    truth_flat.push(truth_defocus_scale);
     let active: Vec<usize> = stack
         .frames
         .iter()
@@ -1987,7 +2128,7 @@ pub fn cramer_rao(
     let theta0 = result.values.clone();
     let mut theta0 = theta0;
     for (k, &i) in free.iter().enumerate() {
-        theta0[k] = truth.to_vec()[i];
+        theta0[k] = truth_flat[i];
     }
     let scale = vec![1.0; theta0.len()];
     let problem = StackProblem {
@@ -1995,6 +2136,7 @@ pub fn cramer_rao(
         stack: stack.clone(),
         free,
         sys0: truth.clone(),
+        defocus_scale0: truth_defocus_scale,
         theta0,
         scale,
         active,

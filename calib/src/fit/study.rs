@@ -1,7 +1,7 @@
 //! Accuracy study on simulated data: many seeds of the same truth, each simulated, fitted and
 //! compared with the truth and the Cramer-Rao bound (`svaf-calib fit-study`).
 
-use super::{cramer_rao, fit_stack, prepare, FitError, FitOptions};
+use super::{fit_stack, prepare, FitError, FitOptions};
 use crate::simulate::{simulate, Truth};
 use std::sync::Arc;
 
@@ -61,9 +61,11 @@ pub fn run_study(
                     .unwrap_or(0.0)
             })
             .collect();
-        let crb = cramer_rao(&stack, opts, &res, &tsys)?;
-        let names_all = svaf_model::SystemParams::names(&opts.noll);
-        let flat = tsys.to_vec();
+        let truth_scale = truth.object_defocus_scale();
+        let crb = super::cramer_rao_scaled(&stack, opts, &res, &tsys, truth_scale)?;
+        let names_all = super::fit_parameter_names(&opts.noll);
+        let mut flat = tsys.to_vec();
+        flat.push(truth_scale);
         let mut o = SeedOutcome {
             seed,
             names: vec![],

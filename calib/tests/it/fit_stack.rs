@@ -445,8 +445,8 @@ fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
     }
     assert_eq!(
         compared,
-        5 + 2 + 2,
-        "5 scalars, 2 Zernikes, the source: {:?}",
+        5 + 2 + 1 + 2,
+        "5 scalars, 2 Zernikes, the object-space defocus scale, the source: {:?}",
         lm.names
     );
 }
@@ -479,21 +479,25 @@ fn variable_projection_solves_amplitude_and_background_exactly() {
 }
 
 #[test]
-fn the_verdict_flags_an_objective_off_its_nominal_focal_length() {
+fn the_verdict_flags_an_objective_off_its_nominal_focal_length_when_the_scale_is_held() {
     // Rendered with the true objective 4 % longer than the manifest's nominal 40 mm (the
-    // object-space defocus scale 8 % off), the model cannot fit: the verdict must say so. The
-    // same stack at the nominal objective must pass, and a fit cut off at one iteration must
-    // say it did not converge.
+    // object-space defocus scale 8 % off): with the scale held at its nominal value the model
+    // cannot fit and the verdict must say so; fitted (the default), it fits at the noise floor.
+    // A fit cut off at one iteration must say it did not converge.
     use svaf_calib::fit::quality::FitQuality;
     let off = TRUTH.replace(
         "cp1_radius_m = 0.00605",
         "cp1_radius_m = 0.00605\nobjective_focal_mm = 41.6",
     );
     let opts = small_opts(vec![5, 6, 7, 8]);
+    let held = FitOptions {
+        fit_object_defocus_scale: false,
+        ..opts.clone()
+    };
     let nominal = Simulated::new(31, "verdict-nominal");
     let r = fit_stack(
-        prepare(&nominal.dir, &opts).unwrap(),
-        &opts,
+        prepare(&nominal.dir, &held).unwrap(),
+        &held,
         Arc::new(|_, _| {}),
     )
     .unwrap();
@@ -522,8 +526,8 @@ fn the_verdict_flags_an_objective_off_its_nominal_focal_length() {
     assert!(r1.calibration.check_quality().is_err());
     let bent = Simulated::from_truth(&off, 31, "verdict-objective");
     let r = fit_stack(
-        prepare(&bent.dir, &opts).unwrap(),
-        &opts,
+        prepare(&bent.dir, &held).unwrap(),
+        &held,
         Arc::new(|_, _| {}),
     )
     .unwrap();
@@ -538,4 +542,171 @@ fn the_verdict_flags_an_objective_off_its_nominal_focal_length() {
     let e = r.calibration.check_quality().unwrap_err();
     assert_eq!(e.quality, "model_inadequate");
     assert!(e.details.contains("chi2/dof"), "{}", e.details);
+    // Fitted, the scale absorbs it: ok, and the file's optics carry the fitted objective.
+    let r = fit_stack(
+        prepare(&bent.dir, &opts).unwrap(),
+        &opts,
+        Arc::new(|_, _| {}),
+    )
+    .unwrap();
+    assert_eq!(r.quality.quality, FitQuality::Ok, "{:?}", r.quality);
+    let (k, k_s) = get(&r, svaf_calib::fit::OBJECT_DEFOCUS_SCALE);
+    let k_true = (41.6f64 / 40.0).powi(2);
+    assert!((k - k_true).abs() < 3.0 * k_s, "{k} +- {k_s} vs {k_true}");
+    let f_fit = r.calibration.optics.objective_focal_m;
+    assert!((f_fit - 0.04 * k.sqrt()).abs() < 1e-12, "{f_fit}");
+}
+
+#[test]
+fn the_defocus_scale_is_the_objective_focal_length_and_its_gradient_matches_differences() {
+    // The fit evaluates the object-space defocus scale k as (k D, k offset, k gain) in the
+    // nominal model. That must equal the model built with the objective sqrt(k) times longer,
+    // and the scale's Jacobian column must match central differences of the plain cost.
+    use svaf_model::{PsfModel, PupilPsf, Spectrum};
+    let sim = Simulated::new(41, "defocus-scale");
+    let opts = small_opts(vec![5, 8]);
+    let stack = prepare(&sim.dir, &opts).unwrap();
+    let mut problem = svaf_calib::fit::stack_problem_at_start(&stack, &opts).unwrap();
+    let names = problem.names();
+    let ks = names
+        .iter()
+        .position(|n| n == svaf_calib::fit::OBJECT_DEFOCUS_SCALE)
+        .expect("the scale is a fit parameter");
+    let k = 1.0813;
+    problem.theta0[ks] = k;
+    let p = nalgebra::DVector::from_fn(problem.n_params(), |i, _| 0.2 * ((i as f64) * 1.3).cos());
+    let u = problem.unpack(&p);
+    assert!((u.object_defocus_scale - (k + problem.scale[ks] * p[ks])).abs() < 1e-15);
+    let mut optics = stack.manifest.optics_config();
+    optics.objective_focal_m *= u.object_defocus_scale.sqrt();
+    let direct = PupilPsf::new(
+        optics,
+        opts.sampling(stack.crop),
+        Spectrum::mono(optics.wavelength_m),
+        &opts.noll,
+    )
+    .unwrap();
+    for a in [0, problem.active.len() / 2, problem.active.len() - 1] {
+        let f = &stack.frames[problem.active[a]];
+        let s = u.sources[f.source];
+        let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
+        let want = direct
+            .forward(&u.sys, &f.frame, centre, &mut Default::default())
+            .unwrap();
+        let got = problem.model_frame(&u, a).unwrap();
+        let peak = want.iter().fold(0.0f64, |m, v| m.max(*v));
+        for (g, w) in got.iter().zip(&want) {
+            let w = u.amp[a] * w + u.bg[a];
+            assert!(
+                (g - w).abs() <= 1e-9 * u.amp[a] * peak,
+                "frame {a}: {g} vs {w}"
+            );
+        }
+    }
+    let ne = problem.normal_equations(&p, false).unwrap();
+    let adj = problem.adjoint_gradient(&p).unwrap();
+    for i in [ks, 0, 1, 2] {
+        let h = 1e-4;
+        let mut pp = p.clone();
+        pp[i] += h;
+        let cp = problem.cost_of(&pp).unwrap();
+        pp[i] -= 2.0 * h;
+        let cm = problem.cost_of(&pp).unwrap();
+        let fd = (cp - cm) / (2.0 * h);
+        let tol = 1e-5 * fd.abs().max(ne.jtr.amax() * 1e-3);
+        assert!(
+            (ne.jtr[i] - fd).abs() <= tol,
+            "{}: J^T W r {} vs differences {fd}",
+            names[i],
+            ne.jtr[i]
+        );
+        assert!(
+            (adj[i] - fd).abs() <= tol,
+            "{}: adjoint {} vs differences {fd}",
+            names[i],
+            adj[i]
+        );
+    }
+}
+
+/// The bench the issue describes: an objective 3-5 % off its nominal focal length, C0 3-10 %
+/// and CP1's radius 5 % off their nominal values, fitted from the default start.
+fn off_nominal_truth(seed: u64) -> String {
+    let t = seed as f64;
+    let objective = 40.0 * (1.03 + 0.02 * ((t * 0.37).fract()));
+    let c0 = 0.019337
+        * (1.0 + if seed % 2 == 0 { 1.0 } else { -1.0 } * (0.03 + 0.07 * ((t * 0.61).fract())));
+    let cp1 = 6.25e-3 * if seed % 3 == 0 { 1.05 } else { 0.95 };
+    TRUTH
+        .replace("c0_m2 = 0.0201", &format!("c0_m2 = {c0:.6}"))
+        .replace(
+            "cp1_radius_m = 0.00605",
+            &format!("cp1_radius_m = {cp1:.7}\nobjective_focal_mm = {objective:.4}"),
+        )
+}
+
+#[test]
+fn a_bench_off_its_nominal_objective_c0_and_cp1_is_recovered_within_two_sigma() {
+    let opts = small_opts(vec![5, 6, 7, 8]);
+    let seeds: Vec<u64> = (101..125).collect();
+    let mut within = [0usize; 3];
+    for &seed in &seeds {
+        let text = off_nominal_truth(seed);
+        let sim = Simulated::from_truth(&text, seed, &format!("offnom-{seed}"));
+        let truth = Truth::load(&sim.tpath).unwrap();
+        let (sys, _) = truth.system().unwrap();
+        let r = fit_stack(
+            prepare(&sim.dir, &opts).unwrap(),
+            &opts,
+            Arc::new(|_, _| {}),
+        )
+        .unwrap();
+        assert_eq!(
+            r.quality.quality,
+            svaf_calib::fit::quality::FitQuality::Ok,
+            "seed {seed}: {:?}",
+            r.quality
+        );
+        let (c0, c0_s) = get(&r, "c0_m2");
+        let (gain, gain_s) = get(&r, "focus_gain_d_per_cpx");
+        let (off, off_s) = get(&r, "focus_offset_d");
+        let (k, _) = get(&r, svaf_calib::fit::OBJECT_DEFOCUS_SCALE);
+        assert!(
+            (c0 / sys.c0_m2 - 1.0).abs() < 0.03,
+            "seed {seed}: C0 {c0} vs {}",
+            sys.c0_m2
+        );
+        assert!(
+            (gain / sys.focus_gain_d_per_cpx - 1.0).abs() < 0.003,
+            "seed {seed}: gain {gain} vs {}",
+            sys.focus_gain_d_per_cpx
+        );
+        assert!(
+            (off - sys.focus_offset_d).abs() < 0.01,
+            "seed {seed}: offset {off} vs {}",
+            sys.focus_offset_d
+        );
+        assert!(
+            (k / truth.object_defocus_scale() - 1.0).abs() < 0.01,
+            "seed {seed}: scale {k}"
+        );
+        for (j, (v, s, t)) in [
+            (c0, c0_s, sys.c0_m2),
+            (gain, gain_s, sys.focus_gain_d_per_cpx),
+            (off, off_s, sys.focus_offset_d),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            within[j] += usize::from((v - t).abs() <= 2.0 * s);
+        }
+    }
+    for (j, name) in ["C0", "gain", "offset"].iter().enumerate() {
+        assert!(
+            within[j] * 10 >= seeds.len() * 9,
+            "{name}: within 2 sigma in {} of {} seeds",
+            within[j],
+            seeds.len()
+        );
+    }
 }

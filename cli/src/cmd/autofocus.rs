@@ -61,6 +61,11 @@ pub struct CdafArgs {
     /// Focus measure: tenengrad, laplacian, normalized-variance.
     #[arg(long, default_value = "tenengrad")]
     pub measure: String,
+    /// Compare captures by contrast alone: each capture scaled to a fixed mean level and each
+    /// superpixel's score divided by its mean intensity to the measure's power. For captures
+    /// whose brightness varies (exposure, the lens's throughput away from rest, vignetting).
+    #[arg(long)]
+    pub normalise_brightness: bool,
     /// Captures per iteration: 3 (the paper's) or 2 (centre capture reused).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(2..=3))]
     pub captures_per_iteration: u8,
@@ -120,6 +125,7 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         iterations: a.iterations,
         n_segments: a.segments,
         measure: a.measure.clone(),
+        normalise_brightness: a.normalise_brightness,
         ..CdafParams::default()
     };
     // Fail on a bad measure name before any capture.
@@ -127,6 +133,7 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
     let mut summary = serde_json::json!({
         "variant": format!("{:?}", params.variant),
         "measure": a.measure,
+        "normalise_brightness": a.normalise_brightness,
         "iterations": a.iterations,
         "segments": a.segments,
     });

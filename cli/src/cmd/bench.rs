@@ -319,14 +319,16 @@ pupil_n = 128
     let dir = std::env::temp_dir().join(format!("svaf-bench-fit-{}", std::process::id()));
     let t: svaf_calib::simulate::Truth = toml::from_str(&truth)?;
     svaf_calib::simulate::simulate(&t, &truth, &dir, true)?;
-    // The default sampling (3x, unbiased against an 8x render) and the Nyquist-rate 2x.
-    for fft_factor in [3usize, 2] {
+    // The default sampling (3x, unbiased against an 8x render) and the Nyquist-rate 2x; the
+    // peer row holds the object-space defocus scale (one parameter fewer).
+    for (fft_factor, fit_scale) in [(3usize, true), (3, false), (2, true)] {
         let opts = svaf_calib::fit::FitOptions {
             pupil_n: 128,
             crop: 64,
             noll: (5..=19).collect(),
             max_iters: 60,
             fft_factor,
+            fit_object_defocus_scale: fit_scale,
             ..Default::default()
         };
         let stack = svaf_calib::fit::prepare(&dir, &opts)?;
@@ -340,7 +342,10 @@ pupil_n = 128
         let r = last.expect("ran");
         emit(
             "fit_psf_stack",
-            &format!("21x5_frames_crop64_pupil128_fft{fft_factor}x_z15"),
+            &format!(
+                "21x5_frames_crop64_pupil128_fft{fft_factor}x_z15{}",
+                if fit_scale { "" } else { "_scale_held" }
+            ),
             m,
             &format!(
                 ", \"iterations\": {}, \"chi2_dof\": {:.3}, \"frames_used\": {}, \"threads\": {}",

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
 use svaf_calib::fit::ladder::{default_ladder, fit_geometric, fit_ladder, holdout_ladder};
-use svaf_calib::fit::{cramer_rao, fit_stack, prepare, FitOptions};
+use svaf_calib::fit::{cramer_rao_scaled, fit_stack, prepare, FitOptions};
 use svaf_calib::simulate::Truth;
 
 #[derive(Args, Debug)]
@@ -49,6 +49,10 @@ pub struct FitArgs {
     /// chi2/dof above which the fit is judged `model_inadequate` (a correct model fits near 1).
     #[arg(long, default_value_t = svaf_calib::fit::quality::DEFAULT_MAX_CHI2_DOF)]
     pub max_chi2_dof: f64,
+    /// Hold the object-space defocus scale at 1 (the manifest's objective focal length taken as
+    /// exact). By default it is fitted whenever the stack spans at least 3 object depths.
+    #[arg(long)]
+    pub hold_object_defocus_scale: bool,
     /// Exit 0 even when the fit fails its quality checks (`fit.quality` still says so, and the
     /// later commands still refuse the calibration without their own `--accept-poor-fit`).
     #[arg(long)]
@@ -170,6 +174,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     opts.start = start;
     opts.max_evals = args.max_evals;
     opts.quality_limits.max_chi2_dof = max_chi2_dof(args.max_chi2_dof)?;
+    opts.fit_object_defocus_scale = !args.hold_object_defocus_scale;
     let stack =
         prepare(&args.dir, &opts).with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(
@@ -317,12 +322,15 @@ pub fn run(args: FitArgs) -> Result<()> {
         bar.finish_and_clear();
         r
     };
-    let truth = match &args.truth {
-        Some(p) => Some(Truth::load(p)?.system()?),
-        None => None,
-    };
+    let truth_file = args.truth.as_deref().map(Truth::load).transpose()?;
+    let truth_scale = truth_file
+        .as_ref()
+        .map_or(1.0, |t| t.object_defocus_scale());
+    let truth = truth_file.as_ref().map(|t| t.system()).transpose()?;
     let crb = match &truth {
-        Some((t, noll)) if *noll == opts.noll => Some(cramer_rao(&stack, &opts, &res, t)?),
+        Some((t, noll)) if *noll == opts.noll => {
+            Some(cramer_rao_scaled(&stack, &opts, &res, t, truth_scale)?)
+        }
         Some((t, noll)) => {
             // Express the truth on the fitted Noll list (missing terms are zero).
             let mut tz = t.clone();
@@ -336,7 +344,7 @@ pub fn run(args: FitArgs) -> Result<()> {
                         .unwrap_or(0.0)
                 })
                 .collect();
-            Some(cramer_rao(&stack, &opts, &res, &tz)?)
+            Some(cramer_rao_scaled(&stack, &opts, &res, &tz, truth_scale)?)
         }
         None => None,
     };
@@ -359,7 +367,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         "{:>22} {:>14} {:>12} {:>14} {:>9} {:>12}",
         "parameter", "value", "sigma", "truth", "err/sigma", "CRB"
     );
-    let sys_names = svaf_model::SystemParams::names(&opts.noll);
+    let sys_names = svaf_calib::fit::fit_parameter_names(&opts.noll);
     for (k, name) in res.names.iter().enumerate() {
         let Some(i) = sys_names.iter().position(|n| n == name) else {
             continue;
@@ -367,7 +375,9 @@ pub fn run(args: FitArgs) -> Result<()> {
         let (tv, es, cr) = match (&truth, &crb) {
             (Some((t, noll)), Some(c)) => {
                 let flat = t.to_vec();
-                let tv = if i < 5 {
+                let tv = if name == svaf_calib::fit::OBJECT_DEFOCUS_SCALE {
+                    truth_scale
+                } else if i < 5 {
                     flat[i]
                 } else {
                     let j = opts.noll[i - 5];
