@@ -8,7 +8,7 @@ use svaf_calib::fit::{fit_stack, prepare, FitOptions, SolverKind};
 use svaf_calib::simulate::{simulate, Truth};
 
 fn main() {
-    let truth_text = include_str!("../tests/fit_stack.rs");
+    let truth_text = include_str!("../tests/it/fit_stack.rs");
     // The test's TRUTH constant, between its raw-string delimiters.
     let start = truth_text.find("r#\"\nkind").expect("TRUTH") + 3;
     let end = start + truth_text[start..].find("\"#;").expect("TRUTH end");
