@@ -182,7 +182,7 @@ fn main() {
     let med: Vec<f64> = per
         .iter_mut()
         .map(|v| {
-            v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            v.sort_by(|a, b| a.total_cmp(b));
             v.get(v.len() / 2).copied().unwrap_or(0.0) as f64
         })
         .collect();
@@ -261,7 +261,7 @@ fn main() {
                 td.push(truth.data[i]);
             }
         }
-        td.sort_by(|p, q| p.partial_cmp(q).unwrap());
+        td.sort_by(|p, q| p.total_cmp(q));
         println!(
             "iteration {} -> {}: {cnt} px ({:.2} %) got > 0.5 D worse, bbox ({x0},{y0})-({x1},{y1}), median true depth {:.2} D",
             k,
@@ -348,7 +348,7 @@ fn main() {
                 };
                 cnt[k] += 1;
                 let am = (0..c.len())
-                    .max_by(|&a, &b| c[a][l].partial_cmp(&c[b][l]).unwrap())
+                    .max_by(|&a, &b| c[a][l].total_cmp(&c[b][l]))
                     .unwrap();
                 e2 += (foci[am] - med[l]).powi(2);
             }

@@ -247,7 +247,7 @@ fn main() {
         )
         .unwrap();
         let mut d = out.depth_d.data.clone();
-        d.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        d.sort_by(|a, b| a.total_cmp(b));
         let med = d[d.len() / 2];
         println!("| {period} | 1.6 | {med:.3} | {:+.3} |", med - 1.6);
     }

@@ -32,7 +32,7 @@ fn main() {
             let _ = cam.capture(&f).expect("capture");
             t.push(t0.elapsed().as_secs_f64() * 1e3);
         }
-        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        t.sort_by(|a, b| a.total_cmp(b));
         println!("{name}: median {:.1} ms (min {:.1})", t[2], t[0]);
     }
 }

@@ -70,7 +70,7 @@ fn main() {
         seg = Some(slic.segment_rgb8(&rgb));
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
-    times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    times.sort_by(|a, b| a.total_cmp(b));
     let seg = seg.unwrap();
     let r = boundary_recall(&seg, &truth, TOLERANCE_PX).unwrap();
     println!(
@@ -89,7 +89,7 @@ fn main() {
             sg = Some(s2.segment_rgb8(&rgb));
             t.push(t0.elapsed().as_secs_f64() * 1e3);
         }
-        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        t.sort_by(|a, b| a.total_cmp(b));
         let sg = sg.unwrap();
         println!(
             "svaf Slic max_iter={iters}: median {:.1} ms, {} labels, boundary recall {:.4}",

@@ -17,7 +17,7 @@ fn median_ms(n: usize, mut f: impl FnMut()) -> f64 {
             t0.elapsed().as_secs_f64() * 1e3
         })
         .collect();
-    t.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
+    t.sort_by(|a, b| a.total_cmp(b));
     if std::env::var_os("SLIC_PROFILE_MIN").is_some() {
         t[0]
     } else {

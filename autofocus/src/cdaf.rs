@@ -633,7 +633,7 @@ pub fn fill_low_confidence_adjacent(
             if v.is_empty() {
                 continue;
             }
-            v.sort_by(|a, b| a.partial_cmp(b).expect("finite depth"));
+            v.sort_by(|a, b| a.total_cmp(b));
             updates.push((l, v[(v.len() - 1) / 2]));
         }
         if updates.is_empty() {
@@ -1088,9 +1088,7 @@ mod tests {
             .filter(|&i| s[i] > s[i - 1] && s[i] > s[i + 1])
             .count();
         assert!(local_max >= 1, "expected a side lobe: {s:?}");
-        let argmax = (0..s.len())
-            .max_by(|&a, &b| s[a].partial_cmp(&s[b]).unwrap())
-            .unwrap();
+        let argmax = (0..s.len()).max_by(|&a, &b| s[a].total_cmp(&s[b])).unwrap();
         assert!(argmax <= 2, "in focus is the main peak: {s:?}");
     }
 

@@ -146,7 +146,7 @@ impl ReplayCamera {
             }
             stack.push((c.focus_d, img));
         }
-        stack.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite foci"));
+        stack.sort_by(|a, b| a.0.total_cmp(&b.0));
         let range = match m.working_range_d {
             Some((lo, hi)) if lo.is_finite() && hi.is_finite() && lo < hi => (lo, hi),
             Some((lo, hi)) => {

@@ -158,8 +158,8 @@ fn main() {
     }
     for (wi, label) in noise.iter().enumerate() {
         let (rows, secs, chi) = (&all_rows[wi], &mut all_secs[wi], &mut all_chi[wi]);
-        secs.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        chi.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        secs.sort_by(|a, b| a.total_cmp(b));
+        chi.sort_by(|a, b| a.total_cmp(b));
         println!(
         "{seeds} seeds from {first}, {photons:e} photons, render fft {render}x, fit fft {fit_fft}x, noise model {label}; median fit {:.2} s, median chi2/dof {:.3}",
         secs[secs.len() / 2],
@@ -182,7 +182,7 @@ fn main() {
             let scatter = sd_err / mean_sigma;
             let scatter_se = scatter / (2.0 * (nv - 1.0).max(1.0)).sqrt();
             let mut r: Vec<f64> = v.iter().map(|e| e.1).collect();
-            r.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            r.sort_by(|a, b| a.total_cmp(b));
             println!(
             "| {name} | {:.0} % | {mean:+.2} | {sd:.2} | {scatter:.2} +- {scatter_se:.2} | {:.3} | {:.3} |",
             100.0 * within,

@@ -49,7 +49,7 @@ fn main() {
         times.push(s);
         last = Some(r);
     }
-    times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    times.sort_by(|a, b| a.total_cmp(b));
     println!(
         "median {:.3} s over {}",
         times[times.len() / 2],
@@ -82,7 +82,7 @@ fn kernels(stack: &svaf_calib::fit::PreparedStack, opts: &FitOptions, k: usize) 
                 t.elapsed().as_secs_f64() * 1e3
             })
             .collect();
-        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        t.sort_by(|a, b| a.total_cmp(b));
         println!(
             "{name}: min {:.1} ms, median {:.1} ms",
             t[0],

@@ -29,8 +29,7 @@ pub fn residuals(
     order.sort_by(|a, b| {
         stack.frames[*b]
             .sharpness
-            .partial_cmp(&stack.frames[*a].sharpness)
-            .unwrap()
+            .total_cmp(&stack.frames[*a].sharpness)
     });
     let picks: Vec<usize> = [0, order.len() / 2, order.len() - 1]
         .iter()

@@ -1,6 +1,16 @@
 //! `svaf-calib`: the one binary of the svaf toolkit. Only this crate prints.
 use clap::{Parser, Subcommand};
 
+/// Pipe-safe `println!` for the whole binary: a write error on stdout (a closed pipe, as with
+/// `svaf-calib ... | head`) is ignored instead of panicking, so the command still writes its
+/// files and exits with its own status. Shadows the standard macro in every module below.
+macro_rules! println {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 mod cmd;
 mod figures;
 mod plot;

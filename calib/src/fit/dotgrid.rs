@@ -226,7 +226,7 @@ fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }
 
@@ -286,7 +286,7 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
         ));
     }
     let mut depths: Vec<f64> = manifest.frames.iter().map(|f| f.object_diopter).collect();
-    depths.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    depths.sort_by(|a, b| a.total_cmp(b));
     depths.dedup();
     if depths.len() < 2 {
         return Err(bad_data(
@@ -349,7 +349,7 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
             Some(d) => d.data.clone(),
             None => {
                 let mut s = raws[0].data.clone();
-                s.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                s.sort_by(|a, b| a.total_cmp(b));
                 s.truncate(s.len() / 2);
                 s
             }
@@ -458,7 +458,7 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
             }
         }
     }
-    cands.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap());
+    cands.sort_by(|a, b| b.0.total_cmp(&a.0));
     // Suppression within a whole crop (neighbouring dots must be a crop apart anyway, and the
     // rings of defocused discs make weak maxima up to a blur radius away), and at least
     // `MIN_PEAK_FRACTION` of the brightest dot.
@@ -1200,7 +1200,7 @@ fn null_directions(ne: &NormalEquations, n_check: usize) -> Vec<usize> {
             .eigenvalues
             .iter()
             .enumerate()
-            .min_by(|a, b| a.1.partial_cmp(b.1).unwrap())
+            .min_by(|a, b| a.1.total_cmp(b.1))
         else {
             break;
         };
@@ -1212,7 +1212,7 @@ fn null_directions(ne: &NormalEquations, n_check: usize) -> Vec<usize> {
             .iter()
             .enumerate()
             .filter(|(_, &g)| g < n_check)
-            .max_by(|x, y| v[x.0].abs().partial_cmp(&v[y.0].abs()).unwrap())
+            .max_by(|x, y| v[x.0].abs().total_cmp(&v[y.0].abs()))
         else {
             break;
         };

@@ -114,7 +114,7 @@ pub fn fit_ladder(
     let best = fits
         .iter()
         .enumerate()
-        .min_by(|a, b| a.1.bic.partial_cmp(&b.1.bic).unwrap())
+        .min_by(|a, b| a.1.bic.total_cmp(&b.1.bic))
         .map(|(i, _)| i)
         .ok_or_else(|| FitError::NotIdentifiable("empty model ladder".into()))?;
     Ok((fits, best))
@@ -206,9 +206,9 @@ pub fn holdout_folds(stack: &PreparedStack, folds: usize) -> Vec<Option<usize>> 
         }
         idx.sort_by(|&a, &b| {
             let (fa, fb) = (&stack.frames[a].frame, &stack.frames[b].frame);
-            (fa.ramp_cycles_per_px, fa.object_d)
-                .partial_cmp(&(fb.ramp_cycles_per_px, fb.object_d))
-                .unwrap()
+            fa.ramp_cycles_per_px
+                .total_cmp(&fb.ramp_cycles_per_px)
+                .then(fa.object_d.total_cmp(&fb.object_d))
         });
         for (r, &i) in idx.iter().enumerate() {
             out[i] = Some(r % folds);
@@ -462,11 +462,7 @@ pub fn holdout_ladder(
             .sum()
     };
     let best = (0..rungs.len())
-        .min_by(|&a, &b| {
-            on_common(&rungs[a])
-                .partial_cmp(&on_common(&rungs[b]))
-                .unwrap()
-        })
+        .min_by(|&a, &b| on_common(&rungs[a]).total_cmp(&on_common(&rungs[b])))
         .ok_or_else(|| FitError::NotIdentifiable("empty model ladder".into()))?;
     let delta_vs_best = rungs
         .iter()

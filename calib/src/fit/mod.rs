@@ -215,7 +215,7 @@ pub struct PreparedStack {
 }
 
 fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v.sort_by(|a, b| a.total_cmp(b));
     if v.is_empty() {
         0.0
     } else {
@@ -250,7 +250,7 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
     let full = ((1u64 << manifest.camera.bit_depth) - 1) as f64;
     let gain = manifest.camera.gain_e_per_adu.unwrap_or(1.0);
     let mut depths: Vec<f64> = manifest.frames.iter().map(|f| f.object_diopter).collect();
-    depths.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    depths.sort_by(|a, b| a.total_cmp(b));
     depths.dedup();
     if depths.len() < 2 {
         return Err(FitError::Data {
@@ -449,7 +449,7 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
         let best = pre
             .iter()
             .filter(|p| p.1 == s)
-            .max_by(|a, b| a.6.partial_cmp(&b.6).unwrap());
+            .max_by(|a, b| a.6.total_cmp(&b.6));
         if let Some((_, _, counts, masked, bg, _, _)) = best {
             let peak = counts.iter().map(|v| v - bg).fold(f64::MIN, f64::max);
             let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
@@ -477,14 +477,14 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
             .filter(|p| p.1 == s)
             .map(|p| (p.6, p.5))
             .collect();
-        v.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap());
+        v.sort_by(|a, b| b.0.total_cmp(&a.0));
         let top: Vec<f64> = v.iter().take(v.len().div_ceil(3)).map(|p| p.1).collect();
         *sf = top.iter().sum::<f64>() / top.len().max(1) as f64;
     }
     let mut frames = Vec::new();
     for (f, src, counts, masked, bg, flux, sharp) in pre {
         let mut sorted = counts.clone();
-        sorted.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        sorted.sort_by(|a, b| a.total_cmp(b));
         let low = sorted[sorted.len() / 10];
         let bg = bg.min(low.max(0.0));
         let flux = if flux < 0.5 * src_flux[src] {
@@ -559,7 +559,7 @@ pub fn coarse_start(stack: &PreparedStack, nominal_gain: f64) -> (f64, f64, Vec<
 /// dot-grid starts.
 pub fn focus_line(samples: &[(f64, f64, f64)], nominal_gain: f64) -> (f64, f64, Vec<(f64, f64)>) {
     let mut ramps: Vec<f64> = samples.iter().map(|s| s.0).collect();
-    ramps.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    ramps.sort_by(|a, b| a.total_cmp(b));
     ramps.dedup();
     let mut best = Vec::new();
     for &nu in &ramps {
@@ -568,11 +568,11 @@ pub fn focus_line(samples: &[(f64, f64, f64)], nominal_gain: f64) -> (f64, f64, 
             .filter(|s| s.0 == nu)
             .map(|s| (s.1, s.2))
             .collect();
-        pts.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
         let Some((k, _)) = pts
             .iter()
             .enumerate()
-            .max_by(|a, b| a.1 .1.partial_cmp(&b.1 .1).unwrap())
+            .max_by(|a, b| a.1 .1.total_cmp(&b.1 .1))
         else {
             continue;
         };
@@ -1454,7 +1454,7 @@ fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
             .eigenvalues
             .iter()
             .enumerate()
-            .min_by(|a, b| a.1.partial_cmp(b.1).unwrap())
+            .min_by(|a, b| a.1.total_cmp(b.1))
             .unwrap();
         if lmin > 1e-9 {
             break;
@@ -1464,7 +1464,7 @@ fn unidentifiable(ne: &NormalEquations, n_sys: usize) -> Vec<usize> {
             .iter()
             .enumerate()
             .filter(|(_, &g)| g < n_sys)
-            .max_by(|x, y| v[x.0].abs().partial_cmp(&v[y.0].abs()).unwrap())
+            .max_by(|x, y| v[x.0].abs().total_cmp(&v[y.0].abs()))
         else {
             break;
         };

@@ -185,23 +185,14 @@ fn residual_figure(
         h[0] * h[0] + h[1] * h[1]
     };
     let nd = grid.dots.len();
-    let centre = (0..nd)
-        .min_by(|a, b| r2(*a).partial_cmp(&r2(*b)).unwrap())
-        .unwrap();
-    let edge = (0..nd)
-        .max_by(|a, b| r2(*a).partial_cmp(&r2(*b)).unwrap())
-        .unwrap();
+    let centre = (0..nd).min_by(|a, b| r2(*a).total_cmp(&r2(*b))).unwrap();
+    let edge = (0..nd).max_by(|a, b| r2(*a).total_cmp(&r2(*b))).unwrap();
     let mut picks = Vec::new();
     for d in [centre, edge] {
         let mut os: Vec<usize> = (0..grid.obs.len())
             .filter(|&o| grid.obs[o].dot == d)
             .collect();
-        os.sort_by(|a, b| {
-            grid.obs[*b]
-                .sharpness
-                .partial_cmp(&grid.obs[*a].sharpness)
-                .unwrap()
-        });
+        os.sort_by(|a, b| grid.obs[*b].sharpness.total_cmp(&grid.obs[*a].sharpness));
         for k in [0, os.len() / 2, os.len() - 1] {
             picks.push(os[k]);
         }

@@ -209,6 +209,9 @@ fn a_fit_that_fails_its_checks_exits_non_zero_and_later_commands_refuse_it() {
         "nothing written when refused"
     );
     let accepted = lut(true, "lut");
+    // A missing --out-dir is created.
+    assert!(lut(true, "lut_new").status.success());
+    assert!(d.join("lut_new/dioptre_lut.csv").is_file());
     assert!(
         accepted.status.success(),
         "{}",

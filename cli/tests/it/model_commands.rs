@@ -126,3 +126,25 @@ fn psf_writes_a_through_focus_stack_and_refuses_bad_input() {
         String::from_utf8_lossy(&alias.stderr)
     );
 }
+
+#[test]
+fn a_closed_stdout_pipe_does_not_panic_and_the_outputs_are_written() {
+    // The reader goes away before the command prints (as with `| head -0`): the command must
+    // still write its figure and exit 0, with no panic message.
+    let t = tempfile::tempdir().unwrap();
+    let plot = t.path().join("a.png");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
+        .arg("aperture")
+        .arg("--plot")
+        .arg(&plot)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(plot.is_file());
+}
