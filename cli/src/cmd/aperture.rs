@@ -35,12 +35,42 @@ pub struct ApertureArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// Calibration file (`calib.json`): its optics, fitted C0, CP1 radius and ramp-to-dioptre
+    /// map replace the optics flags and `--focus-offset-d`.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Use a calibration whose fit failed its quality checks (`fit.quality` not `ok`).
+    #[arg(long)]
+    pub accept_poor_fit: bool,
 }
 
 pub fn run(args: ApertureArgs) -> Result<()> {
-    let o = args.optics.optics()?;
-    let r1 = o.plate_aperture_radius_m;
-    let gain = o.nominal_focus_gain_d_per_cpx();
+    let (o, r1, gain, offset_d) = match &args.calib {
+        None => {
+            let o = args.optics.optics()?;
+            let gain = o.nominal_focus_gain_d_per_cpx();
+            (o, o.plate_aperture_radius_m, gain, args.focus_offset_d)
+        }
+        Some(p) => {
+            let (cal, _) = super::slm_io::load_calibration(
+                Some(p),
+                args.focus_offset_d,
+                None,
+                args.accept_poor_fit,
+            )?;
+            let mut o = cal.optics;
+            let fitted =
+                |e: &svaf_calib::calibration::Estimate, nominal: f64| e.value().unwrap_or(nominal);
+            o.c0_m2 = fitted(&cal.parameters.c0_m2, o.c0_m2);
+            let r1 = fitted(&cal.parameters.cp1_radius_m, o.plate_aperture_radius_m);
+            let gain = fitted(
+                &cal.parameters.focus_gain_d_per_cpx,
+                o.nominal_focus_gain_d_per_cpx(),
+            );
+            let offset = fitted(&cal.parameters.focus_offset_d, args.focus_offset_d);
+            (o, r1, gain, offset)
+        }
+    };
     anyhow::ensure!(
         args.steps >= 2,
         "--steps must be at least 2, got {}",
@@ -52,7 +82,7 @@ pub fn run(args: ApertureArgs) -> Result<()> {
         args.ramp_max
     );
     println!(
-        "optics: f0 {:.1} mm, R2 {:.3} mm, R1 {:.3} mm, C0 {:.5e} m^2, lambda {:.0} nm; rest f/{:.2}; nominal gain {:.3} D per cycle/px",
+        "optics: f0 {:.1} mm, R2 {:.3} mm, R1 {:.3} mm, C0 {:.5e} m^2, lambda {:.0} nm; rest f/{:.2}; gain {:.3} D per cycle/px",
         o.relay_focal_m * 1e3,
         o.stop_radius_m * 1e3,
         r1 * 1e3,
@@ -79,7 +109,7 @@ pub fn run(args: ApertureArgs) -> Result<()> {
         println!(
             "{:>10.4} {:>9.3} {:>9.3} {:>11.4} {:>8.2} {:>9.4} {:>9.3} {:>9.3}",
             nu,
-            args.focus_offset_d + gain * nu,
+            offset_d + gain * nu,
             a.shift_m * 1e3,
             a.throughput,
             a.effective_f_number,
@@ -107,17 +137,14 @@ pub fn run(args: ApertureArgs) -> Result<()> {
     let pts: Vec<(f64, f64)> = (0..=200)
         .map(|i| {
             let nu = -args.ramp_max + 2.0 * args.ramp_max * i as f64 / 200.0;
-            (
-                args.focus_offset_d + gain * nu,
-                aperture_at(&o, r1, nu).throughput,
-            )
+            (offset_d + gain * nu, aperture_at(&o, r1, nu).throughput)
         })
         .collect();
     let eff: Vec<(f64, f64)> = (0..=200)
         .map(|i| {
             let nu = -args.ramp_max + 2.0 * args.ramp_max * i as f64 / 200.0;
             (
-                args.focus_offset_d + gain * nu,
+                offset_d + gain * nu,
                 aperture_at(&o, r1, nu).throughput * slm_efficiency(nu),
             )
         })

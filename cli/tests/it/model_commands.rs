@@ -148,3 +148,64 @@ fn a_closed_stdout_pipe_does_not_panic_and_the_outputs_are_written() {
     assert!(!err.contains("panicked"), "{err}");
     assert!(plot.is_file());
 }
+
+#[test]
+fn aperture_with_a_calibration_uses_its_fitted_values() {
+    // A calibration with CP1's radius 10 % small, a focus offset of 1 D and a gain of 11 D per
+    // cycle/px must give the table the same optics flags give.
+    let t = tempfile::tempdir().unwrap();
+    let mut cal =
+        svaf_calib::calibration::Calibration::nominal(svaf_model::OpticsConfig::prototype(), 1.0);
+    cal.parameters.cp1_radius_m = svaf_calib::calibration::Estimate::exact(5.625e-3);
+    let gain = 11.0;
+    cal.parameters.focus_gain_d_per_cpx = svaf_calib::calibration::Estimate::exact(gain);
+    let path = t.path().join("calib.json");
+    std::fs::write(&path, serde_json::to_vec(&cal).unwrap()).unwrap();
+    let table = |args: &[&str], plot: &str| {
+        let out = bin()
+            .arg("aperture")
+            .args(args)
+            .arg("--plot")
+            .arg(t.path().join(plot))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let with_cal = table(&["--calib", path.to_str().unwrap()], "a.png");
+    // The same overlap from the flags; the dioptre column differs only by the gain.
+    let flags = table(
+        &[
+            "--plate-aperture-radius-mm",
+            "5.625",
+            "--focus-offset-d",
+            "1.0",
+        ],
+        "b.png",
+    );
+    let rows = |s: &str| -> Vec<Vec<f64>> {
+        s.lines()
+            .filter_map(|l| {
+                let v: Vec<f64> = l
+                    .split_whitespace()
+                    .filter_map(|w| w.parse().ok())
+                    .collect();
+                (v.len() == 8).then_some(v)
+            })
+            .collect()
+    };
+    let (a, b) = (rows(&with_cal), rows(&flags));
+    assert_eq!(a.len(), 11, "{with_cal}");
+    assert_eq!(a.len(), b.len());
+    for (ra, rb) in a.iter().zip(&b) {
+        assert!((ra[1] - (1.0 + gain * ra[0])).abs() < 1e-3, "{ra:?}");
+        for k in [0, 2, 3, 4, 5, 6, 7] {
+            assert_eq!(ra[k], rb[k], "column {k}: {ra:?} vs {rb:?}");
+        }
+    }
+    assert!(with_cal.contains("R1 5.625 mm"), "{with_cal}");
+}
