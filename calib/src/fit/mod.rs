@@ -65,9 +65,13 @@ pub fn fit_parameter_names(noll: &[usize]) -> Vec<String> {
     v
 }
 
-/// Distinct object depths (dioptres, to 1e-9 D) among the frames.
-pub fn distinct_depths(stack: &PreparedStack) -> usize {
-    let mut d: Vec<f64> = stack.frames.iter().map(|f| f.frame.object_d).collect();
+/// Distinct object depths (dioptres, to 1e-9 D) among the frames `active` (indices into
+/// `stack.frames`).
+pub fn distinct_depths(stack: &PreparedStack, active: &[usize]) -> usize {
+    let mut d: Vec<f64> = active
+        .iter()
+        .map(|&a| stack.frames[a].frame.object_d)
+        .collect();
     d.sort_by(f64::total_cmp);
     d.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
     d.len()
@@ -1710,7 +1714,7 @@ fn fit_stack_with(
     // The model's system parameters, then the object-space defocus scale when three or more
     // object depths can tell it from the focus map (docs/physics.md, identifiability).
     let n_model_sys = N_SYSTEM_SCALARS + opts.noll.len();
-    let scale_free = opts.fit_object_defocus_scale && distinct_depths(&stack) >= 3;
+    let scale_free = opts.fit_object_defocus_scale && distinct_depths(&stack, &st.active) >= 3;
     let n_sys_all = n_model_sys + usize::from(scale_free);
     let build = |free: Vec<usize>| build_problem(&stack, opts, &st, free);
     let all: Vec<usize> = (0..n_sys_all).collect();
@@ -1993,7 +1997,9 @@ fn fit_stack_with(
     // The file's optics carry the fitted objective, so every later stage that maps object
     // dioptres to the pupil (kappa = (f_obj / f0)^2) uses it.
     let mut fitted_optics = optics;
-    fitted_optics.objective_focal_m = optics.objective_focal_m * u.object_defocus_scale.sqrt();
+    if u.object_defocus_scale > 0.0 {
+        fitted_optics.objective_focal_m = optics.objective_focal_m * u.object_defocus_scale.sqrt();
+    }
     let calibration = Calibration {
         schema: "svaf-calibration".into(),
         schema_version: SCHEMA_VERSION,

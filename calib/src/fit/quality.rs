@@ -20,7 +20,8 @@ use serde::{Deserialize, Serialize};
 use svaf_model::OpticsConfig;
 
 /// Default `chi2/dof` above which a fit is `model_inadequate`. Between the shipped sample's
-/// 1.05 and the 1.4 of a stack whose objective is 4 % off its nominal focal length.
+/// 1.05 and the 1.45 of a stack whose objective is 4 % off its nominal focal length, fitted with
+/// the object-space defocus scale held at its nominal value.
 pub const DEFAULT_MAX_CHI2_DOF: f64 = 1.2;
 
 /// Verdict on a fit.
@@ -71,8 +72,9 @@ impl std::fmt::Display for FitQuality {
 pub struct QualityLimits {
     /// `chi2/dof` above this is `model_inadequate` (default [`DEFAULT_MAX_CHI2_DOF`]).
     pub max_chi2_dof: f64,
-    /// C0, the focus gain and the CP1 radius must lie within `[nominal / f, nominal * f]` with
-    /// this factor `f` (default 3), and the gain must keep its nominal sign.
+    /// C0, the focus gain, the CP1 radius and the object-space defocus scale (nominal 1) must
+    /// lie within `[nominal / f, nominal * f]` with this factor `f` (default 3), and the gain
+    /// must keep its nominal sign.
     pub max_ratio_to_nominal: f64,
     /// Largest plausible |focus offset|, dioptres (default 30).
     pub max_abs_focus_offset_d: f64,
@@ -154,6 +156,7 @@ pub fn assess(fit: &FitSummary, optics: &OpticsConfig, limits: &QualityLimits) -
             optics.nominal_focus_gain_d_per_cpx(),
         ),
         ("cp1_radius_m", optics.plate_aperture_radius_m),
+        ("object_defocus_scale", 1.0),
     ] {
         if let Some(v) = value(name) {
             let ratio = v / nominal;
@@ -296,6 +299,7 @@ mod tests {
             "cp1_radius_m",
             "zernike[5]",
             "amplitude[0]",
+            "object_defocus_scale",
         ]
         .map(String::from)
         .to_vec();
@@ -307,6 +311,7 @@ mod tests {
             o.plate_aperture_radius_m,
             0.05,
             1e9,
+            1.04,
         ];
         (names, values, o)
     }
@@ -364,7 +369,9 @@ mod tests {
         let (n, v, o) = nominal();
         let lim = QualityLimits::default();
         for (k, bad) in [
-            (2usize, -v[2]),
+            (7usize, 0.2),
+            (7, -1.0),
+            (2, -v[2]),
             (1, 45.0),
             (3, 0.5),
             (5, 7.0),

@@ -361,7 +361,11 @@ pub fn run(args: FitArgs) -> Result<()> {
         println!("  excluded {f}: {why}");
     }
     for n in &res.not_identifiable {
-        println!("  {n}: not identifiable from these data (held at its nominal value)");
+        if n == svaf_calib::fit::OBJECT_DEFOCUS_SCALE && args.hold_object_defocus_scale {
+            println!("  {n}: held at 1 (--hold-object-defocus-scale)");
+        } else {
+            println!("  {n}: not identifiable from these data (held at its nominal value)");
+        }
     }
     println!(
         "{:>22} {:>14} {:>12} {:>14} {:>9} {:>12}",
