@@ -3,7 +3,7 @@
 use anyhow::Result;
 use std::path::Path;
 use svaf_calib::fit::{FitOptions, FitResult, PreparedStack};
-use svaf_model::{PsfModel, PupilPsf, SamplingSpec, Spectrum};
+use svaf_model::{PsfModel, PupilPsf, Spectrum};
 
 /// `measured | model | residual` rows for up to three frames (the sharpest, the median and the
 /// most defocused), each scaled to its measured peak; residuals mid-grey at zero, +-20 % of the
@@ -18,7 +18,8 @@ pub fn residuals(
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
-        SamplingSpec::new(opts.pupil_n, stack.crop),
+        // The fit's own sampling (its DFT factor), so the figure shows the fitted model.
+        opts.sampling(stack.crop),
         Spectrum::mono(optics.wavelength_m),
         &opts.noll,
     )?;
