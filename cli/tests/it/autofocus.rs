@@ -1,12 +1,8 @@
 //! CLI tests of `svaf-calib autofocus cdaf`: outputs, atomicity, and clear errors on bad input.
 
+use super::common::{bin, run_ok};
 use std::path::Path;
-use std::process::Command;
 use svaf_autofocus::{scenes, GreyImage};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 /// Write a scene folder: texture.png (8-bit sRGB grey) and diopter.png (8-bit, value/255*4 D).
 fn write_scene(dir: &Path, tex: &GreyImage, depth: &GreyImage) {
@@ -20,16 +16,6 @@ fn write_scene(dir: &Path, tex: &GreyImage, depth: &GreyImage) {
         image::Luma([(depth.get(x as usize, y as usize) / 4.0 * 255.0).round() as u8])
     });
     d.save(dir.join("diopter.png")).unwrap();
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let o = bin().args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "{args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
 fn run_err(args: &[&str]) -> String {

@@ -1,12 +1,8 @@
 //! CLI tests of `simulate` and `fit`: the shipped sample, and bad input (clear error naming the
 //! file and key, non-zero exit, no output).
 
+use super::common::bin;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/psf_stack")

@@ -2,12 +2,8 @@
 //! terms, residual figure, refusal to overwrite), and a grid without dots (clear error, no
 //! output).
 
+use super::common::bin;
 use std::path::Path;
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 /// The shipped dot-grid truth, shrunk to a 3x3 grid on 144x144 frames at pupil 64.
 fn small_truth(dir: &Path, photons: f64) -> std::path::PathBuf {

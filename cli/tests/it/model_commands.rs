@@ -1,11 +1,7 @@
 //! CLI tests of the model subcommands: `aperture`, `psf`, `bench`.
 
+use super::common::bin;
 use std::path::PathBuf;
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("svaf-cli-{name}-{}", std::process::id()));

@@ -2,26 +2,12 @@
 //! simulated scene, outputs and their consistency, no overwrite without `--force`, and clear
 //! errors (nothing left behind) on a missing replay file and on a focal-stack replay folder.
 
+use super::common::{bin, run_ok};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use svaf_autofocus::{scenes, GreyImage};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_dual_pixel")
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let o = bin().args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "{args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
 fn run_err(args: &[&str]) -> String {

@@ -1,12 +1,9 @@
 //! End-to-end tests of `svaf-calib register`, `lut` and `pattern` on the committed sample data.
 
+use super::common::bin;
 use ndarray_npy::WriteNpyExt;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
-}
 
 fn measurements() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../measurements")
