@@ -12,6 +12,7 @@ pub mod fastmath;
 pub mod fft2;
 pub mod params;
 pub mod sampling;
+pub mod simd;
 pub mod zernike;
 pub use params::{Frame, FrameParams, Spectrum, SystemParams, View};
 pub use sampling::SamplingSpec;
