@@ -20,6 +20,12 @@ pub enum IoError {
         #[source]
         source: std::io::Error,
     },
+    #[error("{path}: cannot decode: {message}; supported: {supported}")]
+    Decode {
+        path: PathBuf,
+        message: String,
+        supported: String,
+    },
     #[error("{path}: cannot encode image: {source}")]
     Image {
         path: PathBuf,

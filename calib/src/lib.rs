@@ -1,9 +1,11 @@
 pub mod calibration;
 pub mod fit;
+pub mod frames;
 pub mod freeform;
 pub mod io;
 pub mod lut;
 pub mod manifest;
+pub mod manifest_table;
 pub mod pattern;
 pub mod register;
 pub mod simulate;

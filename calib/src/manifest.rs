@@ -42,6 +42,22 @@ pub struct CameraSection {
     /// Optional: electrons per ADU (default 1).
     #[serde(default)]
     pub gain_e_per_adu: Option<f64>,
+    /// Optional: where `bit_depth` significant bits sit in a wider integer container, "lsb"
+    /// (default: stored as is) or "msb" (shifted up to fill the container).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<String>,
+    /// Optional: the value at which the sensor saturates, in ADU after alignment (default
+    /// `2^bit_depth - 1`). Pixels at or above it are masked; values above it are refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_adu: Option<f64>,
+}
+
+impl CameraSection {
+    /// The saturation level in ADU: `saturation_adu`, else `2^bit_depth - 1`.
+    pub fn full_scale_adu(&self) -> f64 {
+        self.saturation_adu
+            .unwrap_or(((1u64 << self.bit_depth.min(63)) - 1) as f64)
+    }
 }
 
 /// `[slm]`.
@@ -56,6 +72,9 @@ pub struct SlmSection {
 #[serde(deny_unknown_fields)]
 pub struct FrameEntry {
     pub file: String,
+    /// Optional: the page of a multi-page TIFF (0-based); required for a file with several pages.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub page: Option<u32>,
     /// Depth of the point source(s), dioptres.
     pub object_diopter: f64,
     /// Signed ramp frequency on the SLM, cycles per SLM pixel.
@@ -122,11 +141,12 @@ impl Manifest {
             path: path.clone(),
             message: e.to_string(),
         })?;
-        m.validate(dir, &path)?;
+        m.validate_in(dir, &path)?;
         Ok(m)
     }
 
-    fn validate(&self, dir: &Path, path: &Path) -> Result<(), ManifestError> {
+    /// Check every key's range and that every named file exists in `dir`; errors name `path`.
+    pub fn validate_in(&self, dir: &Path, path: &Path) -> Result<(), ManifestError> {
         let bad = |key: &str, got: f64, expected: &str| ManifestError::Value {
             path: path.to_path_buf(),
             key: key.into(),
@@ -215,6 +235,26 @@ impl Manifest {
                 });
             }
         }
+        if let Some(a) = &self.camera.alignment {
+            if crate::frames::Alignment::from_name(a).is_none() {
+                return Err(ManifestError::Value {
+                    path: path.to_path_buf(),
+                    key: "camera.alignment".into(),
+                    got: format!("\"{a}\""),
+                    expected: "\"lsb\" or \"msb\"".into(),
+                });
+            }
+        }
+        if let Some(v) = self.camera.saturation_adu {
+            let max = ((1u64 << self.camera.bit_depth) - 1) as f64;
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(bad(
+                    "camera.saturation_adu",
+                    v,
+                    &format!("a level in (0, {max}] ADU (camera.bit_depth = {})", self.camera.bit_depth),
+                ));
+            }
+        }
         if self.frames.is_empty() {
             return Err(ManifestError::Value {
                 path: path.to_path_buf(),
@@ -251,6 +291,98 @@ impl Manifest {
                     }
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// How this manifest's frames are read: channel, bit depth and alignment, without a page.
+    pub fn frame_read(&self) -> crate::frames::FrameRead {
+        use crate::frames::{Alignment, Channel};
+        crate::frames::FrameRead {
+            page: None,
+            channel: self
+                .camera
+                .channel
+                .as_deref()
+                .and_then(Channel::from_name)
+                .unwrap_or_default(),
+            bit_depth: self.camera.bit_depth,
+            alignment: self
+                .camera
+                .alignment
+                .as_deref()
+                .and_then(Alignment::from_name)
+                .unwrap_or_default(),
+        }
+    }
+
+    /// Read frame `i` (its page, if any) from the measurement folder `dir` as grey ADU, and
+    /// refuse values outside `0..=full scale` (`camera.bit_depth`, `alignment`,
+    /// `saturation_adu`), naming the likely cause.
+    ///
+    /// # Errors
+    /// [`ManifestError::Image`] from the reader; [`ManifestError::Value`] for a pixel value out of
+    /// the declared range.
+    pub fn read_frame(&self, dir: &Path, i: usize) -> Result<GreyImage, ManifestError> {
+        let f = &self.frames[i];
+        let how = crate::frames::FrameRead {
+            page: f.page,
+            ..self.frame_read()
+        };
+        let path = dir.join(&f.file);
+        let img = crate::frames::read_frame(&path, &how)?;
+        self.check_range(&path, &img, &format!("frame[{i}].file"))?;
+        Ok(img)
+    }
+
+    /// Read a dark frame named by a `[[frame]]` entry, with the frames' settings.
+    pub fn read_dark(&self, dir: &Path, file: &str) -> Result<GreyImage, ManifestError> {
+        let path = dir.join(file);
+        let img = crate::frames::read_frame(&path, &self.frame_read())?;
+        self.check_range(&path, &img, "frame[*].dark")?;
+        Ok(img)
+    }
+
+    fn check_range(&self, path: &Path, img: &GreyImage, key: &str) -> Result<(), ManifestError> {
+        let full = self.camera.full_scale_adu();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for &v in &img.data {
+            if v.is_nan() {
+                lo = f64::NAN;
+                break;
+            }
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        if lo.is_nan() || !hi.is_finite() {
+            return Err(ManifestError::Value {
+                path: path.to_path_buf(),
+                key: key.into(),
+                got: "NaN or infinite pixel values".into(),
+                expected: "finite pixel values".into(),
+            });
+        }
+        // Float data may dip below zero after a camera's own offset correction; integers cannot.
+        if hi > full * (1.0 + 1e-9) || lo < -full {
+            let alignment = self.camera.alignment.as_deref().unwrap_or("lsb");
+            let hint = if hi > full && alignment == "lsb" && hi <= 65535.0 && self.camera.bit_depth < 16 {
+                " (the data look MSB-aligned in a 16-bit container: set camera.alignment = \"msb\", or raise camera.bit_depth)"
+            } else {
+                ""
+            };
+            return Err(ManifestError::Value {
+                path: path.to_path_buf(),
+                key: key.into(),
+                got: format!("pixel values {lo}..{hi} ADU"),
+                expected: format!(
+                    "values in 0..={full} ADU (camera.bit_depth = {}, camera.alignment = \"{alignment}\"{}){hint}",
+                    self.camera.bit_depth,
+                    self.camera
+                        .saturation_adu
+                        .map(|s| format!(", camera.saturation_adu = {s}"))
+                        .unwrap_or_default()
+                ),
+            });
         }
         Ok(())
     }

@@ -283,6 +283,7 @@ pub fn simulate(
             ));
             manifest.frames.push(FrameEntry {
                 file: name,
+                page: None,
                 object_diopter: depth,
                 ramp_cycles_per_px: ramp,
                 source: Some(0),

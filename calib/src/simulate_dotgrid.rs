@@ -246,6 +246,7 @@ pub fn simulate_dot_grid(
                 io::gray16_bytes(Path::new(&name), n, n, &img)?,
             ));
             manifest.frames.push(FrameEntry {
+                page: None,
                 file: name,
                 object_diopter: depth,
                 ramp_cycles_per_px: ramp,

@@ -36,6 +36,8 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// Write a simulated measurement folder from known parameters.
     Simulate(cmd::simulate::SimulateArgs),
+    /// Write a measurement folder's manifest.toml from a header TOML and a CSV frame table.
+    Manifest(cmd::manifest::ManifestArgs),
     /// Calibrate the model from a measured PSF stack.
     Fit(cmd::fit::FitArgs),
     /// Accuracy study: simulate and fit many seeds, compare with truth and the Cramer-Rao bound.
@@ -88,6 +90,7 @@ fn main() {
         Command::Psf(a) => cmd::psf::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Manifest(a) => cmd::manifest::run(a),
         Command::Fit(a) => cmd::fit::run(a),
         Command::FitStudy(a) => cmd::fit_study::run(a),
         Command::Autofocus(args) => cmd::autofocus::run(args),

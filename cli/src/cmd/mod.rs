@@ -11,6 +11,7 @@ pub mod fit;
 pub mod fit_dotgrid;
 pub mod fit_study;
 pub mod lut;
+pub mod manifest;
 pub mod pattern;
 pub mod pdaf;
 pub mod psf;
