@@ -6,9 +6,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
-use svaf_calib::fit::ladder::{default_ladder, fit_geometric, fit_ladder, holdout_ladder};
-use svaf_calib::fit::{cramer_rao_scaled, fit_stack, prepare, FitOptions};
+use svaf_calib::fit::ladder::{
+    default_ladder, fit_geometric, fit_ladder, holdout_ladder, GeometricFit, RungFit,
+};
+use svaf_calib::fit::{
+    cramer_rao_scaled, fit_stack, prepare, FitOptions, FitResult, PreparedStack,
+};
 use svaf_calib::simulate::Truth;
+use svaf_model::SystemParams;
 
 #[derive(Args, Debug)]
 pub struct FitArgs {
@@ -197,126 +202,9 @@ pub fn run(args: FitArgs) -> Result<()> {
     });
     let mut selection = serde_json::Value::Null;
     let res = if auto {
-        let rungs = default_ladder();
-        let geo = fit_geometric(&stack, &opts, progress.clone())?;
-        let (fits, best) = fit_ladder(&stack, &opts, &rungs, progress)?;
-        bar.finish_and_clear();
-        println!("model ladder (BIC = chi2 + k ln N; lowest wins, delta above 10 is very strong evidence):");
-        println!(
-            "{:>10} {:>6} {:>14} {:>10} {:>14} {:>12} {:>8}",
-            "model", "k", "chi2", "chi2/dof", "BIC", "delta BIC", "time s"
-        );
-        println!(
-            "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
-            "geometric",
-            geo.n_params,
-            geo.chi2,
-            geo.chi2_dof,
-            geo.bic,
-            geo.bic - fits[best].bic,
-            geo.seconds,
-            if geo.bic < fits[best].bic {
-                "  <- lowest BIC: rays suffice here; calib.json holds the best pupil rung"
-            } else {
-                ""
-            }
-        );
-        for (i, f) in fits.iter().enumerate() {
-            println!(
-                "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
-                f.rung.name,
-                f.n_params,
-                f.chi2,
-                f.result.chi2_dof,
-                f.bic,
-                f.bic - fits[best].bic,
-                f.result.seconds,
-                if i == best { "  <- chosen" } else { "" }
-            );
-        }
-        let holdout = if args.holdout_folds > 0 {
-            let hb = ProgressBar::new(fits.len() as u64);
-            hb.set_style(
-                ProgressStyle::with_template("held-out refits {bar:30} {pos}/{len} rungs").unwrap(),
-            );
-            let h = holdout_ladder(&stack, &opts, &fits, args.holdout_folds, &|r| {
-                hb.set_position(r as u64)
-            })?;
-            hb.finish_and_clear();
-            println!(
-                "held-out frames ({} folds; each rung refitted without a fold, then predicting it; \
-                 delta against the lowest, +- its standard error over frames):",
-                h.folds
-            );
-            println!(
-                "{:>10} {:>8} {:>14} {:>10} {:>22} {:>8}",
-                "model", "frames", "held-out chi2", "chi2/dof", "delta chi2", "time s"
-            );
-            for (i, (f, r)) in fits.iter().zip(&h.rungs).enumerate() {
-                let (d, se) = h.delta_vs_best[i];
-                println!(
-                    "{:>10} {:>8} {:>14.1} {:>10.4} {:>22} {:>8.2}{}",
-                    f.rung.name,
-                    r.n_frames,
-                    r.chi2,
-                    r.chi2_dof,
-                    format!("{d:+.1} +- {se:.1}"),
-                    r.seconds,
-                    if i == h.best { "  <- lowest" } else { "" }
-                );
-            }
-            let agrees = h.best == best;
-            println!(
-                "held-out choice: {}; BIC choice: {} ({})",
-                fits[h.best].rung.name,
-                fits[best].rung.name,
-                if agrees {
-                    "they agree".to_string()
-                } else if h.supports(best, 2.0) {
-                    "BIC's choice is within 2 standard errors of the held-out lowest".to_string()
-                } else {
-                    "they disagree beyond 2 standard errors; calib.json keeps BIC's choice"
-                        .to_string()
-                }
-            );
-            serde_json::json!({
-                "folds": h.folds,
-                "assignment": "per source, frames sorted by (ramp, depth), frame r in fold r mod folds",
-                "refit": "Levenberg-Marquardt on the other folds, warm-started from the rung's full fit; held-out frames' amplitude and background by weighted least squares",
-                "chosen": fits[h.best].rung.name,
-                "agrees_with_bic": agrees,
-                "bic_choice_within_2se": h.supports(best, 2.0),
-                "rungs": fits.iter().zip(&h.rungs).zip(&h.delta_vs_best).map(|((f, r), (d, se))| serde_json::json!({
-                    "model": f.rung.name, "frames": r.n_frames, "n_pixels": r.n_pixels,
-                    "chi2": r.chi2, "chi2_per_dof": r.chi2_dof,
-                    "delta_chi2_vs_lowest": d, "delta_chi2_se": se,
-                    "iterations": r.iterations, "seconds": r.seconds,
-                })).collect::<Vec<_>>(),
-            })
-        } else {
-            serde_json::Value::Null
-        };
-        selection = serde_json::json!({
-            "criterion": "BIC = chi2 + k ln N",
-            "chosen": fits[best].rung.name,
-            "geometric": {
-                "model": "geometric", "k": geo.n_params, "n_pixels": geo.n_pixels,
-                "chi2": geo.chi2, "chi2_per_dof": geo.chi2_dof, "bic": geo.bic,
-                "delta_bic": geo.bic - fits[best].bic, "seconds": geo.seconds,
-                "evaluations": geo.evaluations,
-                "parameters": geo.names.iter().zip(&geo.values).map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
-            },
-            "rungs": fits.iter().map(|f| serde_json::json!({
-                "model": f.rung.name, "noll": f.rung.noll, "k": f.n_params, "n_pixels": f.n_pixels,
-                "chi2": f.chi2, "chi2_per_dof": f.result.chi2_dof, "bic": f.bic,
-                "delta_bic": f.bic - fits[best].bic, "seconds": f.result.seconds,
-            })).collect::<Vec<_>>(),
-        });
-        if !holdout.is_null() {
-            selection["holdout"] = holdout;
-        }
-        opts.noll = fits[best].rung.noll.clone();
-        fits.into_iter().nth(best).expect("chosen rung").result
+        let (res, sel) = fit_auto(&args, &stack, &mut opts, progress, &bar)?;
+        selection = sel;
+        res
     } else {
         let r = fit_stack(stack.clone(), &opts, progress)?;
         bar.finish_and_clear();
@@ -327,9 +215,190 @@ pub fn run(args: FitArgs) -> Result<()> {
         .as_ref()
         .map_or(1.0, |t| t.object_defocus_scale());
     let truth = truth_file.as_ref().map(|t| t.system()).transpose()?;
-    let crb = match &truth {
+    let crb = crb_at_truth(&stack, &opts, &res, truth.as_ref(), truth_scale)?;
+    print_fit(
+        &args,
+        &res,
+        &opts,
+        truth.as_ref(),
+        crb.as_deref(),
+        truth_scale,
+    );
+    // Residual figure: measured | model | residual for up to three frames.
+    crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
+    let mut cal = res.calibration.clone();
+    if !selection.is_null() {
+        cal.fit["model_selection"] = selection;
+    }
+    if let Some(c) = &crb {
+        cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
+    }
+    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
+    println!("wrote {} and {}", calib_path.display(), fig_path.display());
+    judge(&res.quality, &calib_path, args.accept_poor_fit)
+}
+
+/// `--zernike auto`: fit the geometric model and the model ladder, print the ladder table (and
+/// the held-out table with `--holdout-folds`), set `opts.noll` to the chosen rung's terms and
+/// return its fit with the `model_selection` record for calib.json.
+fn fit_auto(
+    args: &FitArgs,
+    stack: &PreparedStack,
+    opts: &mut FitOptions,
+    progress: svaf_calib::fit::Progress,
+    bar: &ProgressBar,
+) -> Result<(FitResult, serde_json::Value)> {
+    let rungs = default_ladder();
+    let geo = fit_geometric(stack, opts, progress.clone())?;
+    let (fits, best) = fit_ladder(stack, opts, &rungs, progress)?;
+    bar.finish_and_clear();
+    print_ladder(&geo, &fits, best);
+    let holdout = if args.holdout_folds > 0 {
+        holdout_report(stack, opts, &fits, best, args.holdout_folds)?
+    } else {
+        serde_json::Value::Null
+    };
+    let mut selection = serde_json::json!({
+        "criterion": "BIC = chi2 + k ln N",
+        "chosen": fits[best].rung.name,
+        "geometric": {
+            "model": "geometric", "k": geo.n_params, "n_pixels": geo.n_pixels,
+            "chi2": geo.chi2, "chi2_per_dof": geo.chi2_dof, "bic": geo.bic,
+            "delta_bic": geo.bic - fits[best].bic, "seconds": geo.seconds,
+            "evaluations": geo.evaluations,
+            "parameters": geo.names.iter().zip(&geo.values).map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
+        },
+        "rungs": fits.iter().map(|f| serde_json::json!({
+            "model": f.rung.name, "noll": f.rung.noll, "k": f.n_params, "n_pixels": f.n_pixels,
+            "chi2": f.chi2, "chi2_per_dof": f.result.chi2_dof, "bic": f.bic,
+            "delta_bic": f.bic - fits[best].bic, "seconds": f.result.seconds,
+        })).collect::<Vec<_>>(),
+    });
+    if !holdout.is_null() {
+        selection["holdout"] = holdout;
+    }
+    opts.noll = fits[best].rung.noll.clone();
+    let res = fits.into_iter().nth(best).expect("chosen rung").result;
+    Ok((res, selection))
+}
+
+/// Print the model ladder: the geometric model, then each pupil rung, BIC against the chosen.
+fn print_ladder(geo: &GeometricFit, fits: &[RungFit], best: usize) {
+    println!(
+        "model ladder (BIC = chi2 + k ln N; lowest wins, delta above 10 is very strong evidence):"
+    );
+    println!(
+        "{:>10} {:>6} {:>14} {:>10} {:>14} {:>12} {:>8}",
+        "model", "k", "chi2", "chi2/dof", "BIC", "delta BIC", "time s"
+    );
+    println!(
+        "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
+        "geometric",
+        geo.n_params,
+        geo.chi2,
+        geo.chi2_dof,
+        geo.bic,
+        geo.bic - fits[best].bic,
+        geo.seconds,
+        if geo.bic < fits[best].bic {
+            "  <- lowest BIC: rays suffice here; calib.json holds the best pupil rung"
+        } else {
+            ""
+        }
+    );
+    for (i, f) in fits.iter().enumerate() {
+        println!(
+            "{:>10} {:>6} {:>14.1} {:>10.3} {:>14.1} {:>12.1} {:>8.2}{}",
+            f.rung.name,
+            f.n_params,
+            f.chi2,
+            f.result.chi2_dof,
+            f.bic,
+            f.bic - fits[best].bic,
+            f.result.seconds,
+            if i == best { "  <- chosen" } else { "" }
+        );
+    }
+}
+
+/// Validate the fitted ladder on `folds` held-out folds: print the held-out table and how its
+/// choice compares with BIC's (`best`), and return the `holdout` record.
+fn holdout_report(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    fits: &[RungFit],
+    best: usize,
+    folds: usize,
+) -> Result<serde_json::Value> {
+    let hb = ProgressBar::new(fits.len() as u64);
+    hb.set_style(
+        ProgressStyle::with_template("held-out refits {bar:30} {pos}/{len} rungs").unwrap(),
+    );
+    let h = holdout_ladder(stack, opts, fits, folds, &|r| hb.set_position(r as u64))?;
+    hb.finish_and_clear();
+    println!(
+        "held-out frames ({} folds; each rung refitted without a fold, then predicting it; \
+         delta against the lowest, +- its standard error over frames):",
+        h.folds
+    );
+    println!(
+        "{:>10} {:>8} {:>14} {:>10} {:>22} {:>8}",
+        "model", "frames", "held-out chi2", "chi2/dof", "delta chi2", "time s"
+    );
+    for (i, (f, r)) in fits.iter().zip(&h.rungs).enumerate() {
+        let (d, se) = h.delta_vs_best[i];
+        println!(
+            "{:>10} {:>8} {:>14.1} {:>10.4} {:>22} {:>8.2}{}",
+            f.rung.name,
+            r.n_frames,
+            r.chi2,
+            r.chi2_dof,
+            format!("{d:+.1} +- {se:.1}"),
+            r.seconds,
+            if i == h.best { "  <- lowest" } else { "" }
+        );
+    }
+    let agrees = h.best == best;
+    println!(
+        "held-out choice: {}; BIC choice: {} ({})",
+        fits[h.best].rung.name,
+        fits[best].rung.name,
+        if agrees {
+            "they agree".to_string()
+        } else if h.supports(best, 2.0) {
+            "BIC's choice is within 2 standard errors of the held-out lowest".to_string()
+        } else {
+            "they disagree beyond 2 standard errors; calib.json keeps BIC's choice".to_string()
+        }
+    );
+    Ok(serde_json::json!({
+        "folds": h.folds,
+        "assignment": "per source, frames sorted by (ramp, depth), frame r in fold r mod folds",
+        "refit": "Levenberg-Marquardt on the other folds, warm-started from the rung's full fit; held-out frames' amplitude and background by weighted least squares",
+        "chosen": fits[h.best].rung.name,
+        "agrees_with_bic": agrees,
+        "bic_choice_within_2se": h.supports(best, 2.0),
+        "rungs": fits.iter().zip(&h.rungs).zip(&h.delta_vs_best).map(|((f, r), (d, se))| serde_json::json!({
+            "model": f.rung.name, "frames": r.n_frames, "n_pixels": r.n_pixels,
+            "chi2": r.chi2, "chi2_per_dof": r.chi2_dof,
+            "delta_chi2_vs_lowest": d, "delta_chi2_se": se,
+            "iterations": r.iterations, "seconds": r.seconds,
+        })).collect::<Vec<_>>(),
+    }))
+}
+
+/// The Cramer-Rao bound at the known truth (`None` without one), the truth expressed on the
+/// fitted Noll list.
+fn crb_at_truth(
+    stack: &PreparedStack,
+    opts: &FitOptions,
+    res: &FitResult,
+    truth: Option<&(SystemParams, Vec<usize>)>,
+    truth_scale: f64,
+) -> Result<Option<Vec<f64>>> {
+    Ok(match truth {
         Some((t, noll)) if *noll == opts.noll => {
-            Some(cramer_rao_scaled(&stack, &opts, &res, t, truth_scale)?)
+            Some(cramer_rao_scaled(stack, opts, res, t, truth_scale)?)
         }
         Some((t, noll)) => {
             // Express the truth on the fitted Noll list (missing terms are zero).
@@ -344,10 +413,22 @@ pub fn run(args: FitArgs) -> Result<()> {
                         .unwrap_or(0.0)
                 })
                 .collect();
-            Some(cramer_rao_scaled(&stack, &opts, &res, &tz, truth_scale)?)
+            Some(cramer_rao_scaled(stack, opts, res, &tz, truth_scale)?)
         }
         None => None,
-    };
+    })
+}
+
+/// Print the fit summary, the exclusions and held parameters, the parameter table (with the
+/// truth, error in sigmas and the Cramer-Rao bound when known) and the ramp-to-dioptre map.
+fn print_fit(
+    args: &FitArgs,
+    res: &FitResult,
+    opts: &FitOptions,
+    truth: Option<&(SystemParams, Vec<usize>)>,
+    crb: Option<&[f64]>,
+    truth_scale: f64,
+) {
     println!(
         "{} after {} iterations ({}), {:.2} s; chi2/dof = {:.3}; {} frames used",
         res.calibration.model,
@@ -376,7 +457,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         let Some(i) = sys_names.iter().position(|n| n == name) else {
             continue;
         };
-        let (tv, es, cr) = match (&truth, &crb) {
+        let (tv, es, cr) = match (truth, crb) {
             (Some((t, noll)), Some(c)) => {
                 let flat = t.to_vec();
                 let tv = if name == svaf_calib::fit::OBJECT_DEFOCUS_SCALE {
@@ -409,18 +490,6 @@ pub fn run(args: FitArgs) -> Result<()> {
             res.calibration.focus_d(0.0).unwrap_or(f64::NAN)
         );
     }
-    // Residual figure: measured | model | residual for up to three frames.
-    crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
-    let mut cal = res.calibration.clone();
-    if !selection.is_null() {
-        cal.fit["model_selection"] = selection;
-    }
-    if let Some(c) = &crb {
-        cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
-    }
-    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
-    println!("wrote {} and {}", calib_path.display(), fig_path.display());
-    judge(&res.quality, &calib_path, args.accept_poor_fit)
 }
 
 /// `--max-chi2-dof`, checked: a finite number of at least 1.

@@ -224,64 +224,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         .map(|p| p.as_path())
         .collect();
     super::autofocus::check_out_folder(&a.out, a.force, &inputs)?;
-    let mut params = PdafParams {
-        estimator: a.estimator.clone(),
-        start_focus_d: a.start_focus_d,
-        ..PdafParams::default()
-    };
-    if let Some(n) = a.max_captures {
-        params.max_captures = n;
-    }
-    if let Some(t) = a.tolerance_d {
-        if !(t.is_finite() && t >= 0.0) {
-            bail!("--tolerance-d: expected a finite value >= 0 dioptres, got {t}");
-        }
-        params.tolerance_d = t;
-    }
-    params.edge_probe_after = a.edge_probe_after;
-    params.surface = match a.surface.as_str() {
-        "planar" => FocalSurface::Planar,
-        "constant" => FocalSurface::Constant,
-        _ => FocalSurface::Quadrants,
-    };
-    // Validated with the other parameters when the loop is made, before any capture.
-    if let Some(v) = a.seam_step_d {
-        params.seam_step_d = v;
-    }
-    if let Some(v) = a.quadrant_row_step {
-        params.quadrant_row_step = v;
-    }
-    if let Some(v) = a.edge_fill_guard_d {
-        params.edge_fill_guard_d = v;
-    }
-    if a.frames > 0 && a.scene.is_none() {
-        bail!("--frames: expected --scene (a simulated scene to move), got a replay");
-    }
-    if a.latency_frames == 0 {
-        bail!("--latency-frames: expected at least 1 frame, got 0");
-    }
-    // Checked whole (every frame's files and size) before the first capture.
-    let sequence = match &a.sequence {
-        Some(d) => Some(
-            SceneSequence::open(d)
-                .with_context(|| format!("opening scene sequence {}", d.display()))?,
-        ),
-        None => None,
-    };
-    // Validated with the other parameters when the loop is made, before any capture.
-    params.motion_prediction_gain = a.motion_prediction_gain;
-    if !a.approach_d_per_frame.is_finite() {
-        bail!(
-            "--approach-d-per-frame: expected a finite rate in dioptres per frame, got {}",
-            a.approach_d_per_frame
-        );
-    }
-    if let Some(n) = a.segments {
-        if n == 0 {
-            bail!("--segments: expected at least 1, got 0");
-        }
-        params.regions.n_segments = n;
-    }
+    let (params, sequence) = loop_params(&a)?;
     let (cal, prov) = load_calibration(
         a.calib.as_deref(),
         a.focus_offset_d,
@@ -304,8 +247,6 @@ pub fn run(a: PdafArgs) -> Result<()> {
         "start_focus_d": params.start_focus_d,
         "calibration_sha256": prov.calibration_sha256,
     });
-    let mut frames = None;
-    let slm_size;
     let simulated = match (&a.scene, &sequence) {
         (Some(dir), _) => {
             Some(Scene::load(dir).with_context(|| format!("loading scene {}", dir.display()))?)
@@ -316,93 +257,32 @@ pub fn run(a: PdafArgs) -> Result<()> {
         ),
         (None, None) => None,
     };
-    let (out, range, truth) = if let Some(scene) = simulated {
-        let config = SimConfig {
-            seed: a.seed,
-            noise: if a.noiseless {
-                None
-            } else {
-                Some(NoiseModel::default())
-            },
-            ..SimConfig::default()
-        };
-        let truth = scene.depth_d.clone();
-        let moving = (a.frames > 0).then(|| scene.clone());
-        let mut cam = DualPixelCamera::new(scene, GeometricKernel::new(cal.optics), &cal, config)
-            .context("dual-pixel camera for the scene")?;
-        let gen = prepare(&a, &cal, &cam)?;
-        slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
-        let out = pdaf::run(&mut cam, gain, &params, gen)?;
-        let range_d = cam.working_range_d();
-        let frames_of: Option<(usize, Box<FrameSource>)> = match (&moving, &sequence) {
-            (Some(scene), _) => Some((
-                a.frames,
-                Box::new(move |t| {
-                    Ok(scenes::moved(
-                        scene,
-                        t,
-                        a.shift_px_per_frame,
-                        a.approach_d_per_frame,
-                        range_d,
-                    ))
-                }),
-            )),
-            (None, Some(seq)) => Some((
-                seq.len() - 1,
-                Box::new(move |t| {
-                    seq.load(t).with_context(|| {
-                        format!("loading frame {t} of sequence {}", seq.dir.display())
-                    })
-                }),
-            )),
-            (None, None) => None,
-        };
-        if let Some((n, source)) = frames_of {
-            let rows = follow(
-                n,
-                a.latency_frames,
-                &*source,
-                &cal,
-                config,
-                gain,
-                &params,
-                &out,
-                &mut cam,
-            )?;
-            let errs: Vec<f64> = rows
-                .iter()
-                .filter_map(|r| r["focus_rmse_d"].as_f64())
-                .collect();
-            summary["tracking"] = serde_json::json!({
-                "frames": n,
-                "sequence": a.sequence,
-                "shift_px_per_frame": a.shift_px_per_frame,
-                "approach_d_per_frame": a.approach_d_per_frame,
-                "motion_prediction_gain": a.motion_prediction_gain,
-                "latency_frames": a.latency_frames,
-                "mean_focus_rmse_d": errs.iter().sum::<f64>() / errs.len().max(1) as f64,
-                "lagging_frames": rows.iter().filter(|r| r["lagging"] == true).count(),
-            });
-            frames = Some(rows);
-        }
-        summary["source"] = match (&a.scene, &sequence) {
-            (Some(dir), _) => serde_json::json!({"scene": dir, "seed": a.seed,
-                "noise": !a.noiseless}),
-            (None, seq) => serde_json::json!({"sequence": seq.as_ref().map(|s| &s.dir),
-                "frames": seq.as_ref().map(|s| s.len()), "seed": a.seed, "noise": !a.noiseless}),
-        };
-        (out, cam.working_range_d(), Some(truth))
+    let done = if let Some(scene) = simulated {
+        run_simulated(&a, scene, &sequence, &cal, gain, &params, &mut summary)?
     } else {
         let dir = a.replay.as_ref().context("expected --scene or --replay")?;
         let mut cam = DualPixelReplay::open(dir)
             .with_context(|| format!("opening dual-pixel replay folder {}", dir.display()))?;
         let gen = prepare(&a, &cal, &cam)?;
-        slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
+        let slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
         let truth = cam.truth_depth_d.clone();
         let out = pdaf::run(&mut cam, gain, &params, gen)?;
         summary["source"] = serde_json::json!({"replay": dir, "pairs": cam.pairs.len()});
-        (out, cam.working_range_d(), truth)
+        Run {
+            out,
+            range: cam.working_range_d(),
+            truth,
+            slm_size,
+            frames: None,
+        }
     };
+    let Run {
+        out,
+        range,
+        truth,
+        slm_size,
+        frames,
+    } = done;
     let rows: Vec<serde_json::Value> = out
         .history
         .iter()
@@ -466,6 +346,178 @@ pub fn run(a: PdafArgs) -> Result<()> {
         a.out.display()
     );
     Ok(())
+}
+
+/// The loop's parameters from the flags, each checked before any capture, and the
+/// `--sequence` folder opened (checked whole: every frame's files and size).
+fn loop_params(a: &PdafArgs) -> Result<(PdafParams, Option<SceneSequence>)> {
+    let mut params = PdafParams {
+        estimator: a.estimator.clone(),
+        start_focus_d: a.start_focus_d,
+        ..PdafParams::default()
+    };
+    if let Some(n) = a.max_captures {
+        params.max_captures = n;
+    }
+    if let Some(t) = a.tolerance_d {
+        if !(t.is_finite() && t >= 0.0) {
+            bail!("--tolerance-d: expected a finite value >= 0 dioptres, got {t}");
+        }
+        params.tolerance_d = t;
+    }
+    params.edge_probe_after = a.edge_probe_after;
+    params.surface = match a.surface.as_str() {
+        "planar" => FocalSurface::Planar,
+        "constant" => FocalSurface::Constant,
+        _ => FocalSurface::Quadrants,
+    };
+    // Validated with the other parameters when the loop is made, before any capture.
+    if let Some(v) = a.seam_step_d {
+        params.seam_step_d = v;
+    }
+    if let Some(v) = a.quadrant_row_step {
+        params.quadrant_row_step = v;
+    }
+    if let Some(v) = a.edge_fill_guard_d {
+        params.edge_fill_guard_d = v;
+    }
+    if a.frames > 0 && a.scene.is_none() {
+        bail!("--frames: expected --scene (a simulated scene to move), got a replay");
+    }
+    if a.latency_frames == 0 {
+        bail!("--latency-frames: expected at least 1 frame, got 0");
+    }
+    // Checked whole (every frame's files and size) before the first capture.
+    let sequence = match &a.sequence {
+        Some(d) => Some(
+            SceneSequence::open(d)
+                .with_context(|| format!("opening scene sequence {}", d.display()))?,
+        ),
+        None => None,
+    };
+    // Validated with the other parameters when the loop is made, before any capture.
+    params.motion_prediction_gain = a.motion_prediction_gain;
+    if !a.approach_d_per_frame.is_finite() {
+        bail!(
+            "--approach-d-per-frame: expected a finite rate in dioptres per frame, got {}",
+            a.approach_d_per_frame
+        );
+    }
+    if let Some(n) = a.segments {
+        if n == 0 {
+            bail!("--segments: expected at least 1, got 0");
+        }
+        params.regions.n_segments = n;
+    }
+    Ok((params, sequence))
+}
+
+/// What a loop run hands to the outputs.
+struct Run {
+    out: PdafOutput,
+    /// The camera's working range, dioptres.
+    range: (f64, f64),
+    /// The true depth map when known, dioptres.
+    truth: Option<GreyImage>,
+    /// `--pattern`: the SLM size (width, height), pixels.
+    slm_size: Option<(usize, usize)>,
+    /// `--frames` / `--sequence`: one row per followed frame.
+    frames: Option<Vec<serde_json::Value>>,
+}
+
+/// `--scene` / `--sequence`: the loop on a simulated dual-pixel camera of `scene` (frame 0 of a
+/// sequence), then following the moving scene (`summary["tracking"]`); sets
+/// `summary["source"]`.
+fn run_simulated(
+    a: &PdafArgs,
+    scene: Scene,
+    sequence: &Option<SceneSequence>,
+    cal: &Calibration,
+    gain: DisparityGain,
+    params: &PdafParams,
+    summary: &mut serde_json::Value,
+) -> Result<Run> {
+    let config = SimConfig {
+        seed: a.seed,
+        noise: if a.noiseless {
+            None
+        } else {
+            Some(NoiseModel::default())
+        },
+        ..SimConfig::default()
+    };
+    let truth = scene.depth_d.clone();
+    let moving = (a.frames > 0).then(|| scene.clone());
+    let mut cam = DualPixelCamera::new(scene, GeometricKernel::new(cal.optics), cal, config)
+        .context("dual-pixel camera for the scene")?;
+    let gen = prepare(a, cal, &cam)?;
+    let slm_size = gen.as_ref().map(|g| (g.geom.width, g.geom.height));
+    let out = pdaf::run(&mut cam, gain, params, gen)?;
+    let range_d = cam.working_range_d();
+    let frames_of: Option<(usize, Box<FrameSource>)> = match (&moving, sequence) {
+        (Some(scene), _) => Some((
+            a.frames,
+            Box::new(move |t| {
+                Ok(scenes::moved(
+                    scene,
+                    t,
+                    a.shift_px_per_frame,
+                    a.approach_d_per_frame,
+                    range_d,
+                ))
+            }),
+        )),
+        (None, Some(seq)) => Some((
+            seq.len() - 1,
+            Box::new(move |t| {
+                seq.load(t)
+                    .with_context(|| format!("loading frame {t} of sequence {}", seq.dir.display()))
+            }),
+        )),
+        (None, None) => None,
+    };
+    let mut frames = None;
+    if let Some((n, source)) = frames_of {
+        let rows = follow(
+            n,
+            a.latency_frames,
+            &*source,
+            cal,
+            config,
+            gain,
+            params,
+            &out,
+            &mut cam,
+        )?;
+        let errs: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r["focus_rmse_d"].as_f64())
+            .collect();
+        summary["tracking"] = serde_json::json!({
+            "frames": n,
+            "sequence": a.sequence,
+            "shift_px_per_frame": a.shift_px_per_frame,
+            "approach_d_per_frame": a.approach_d_per_frame,
+            "motion_prediction_gain": a.motion_prediction_gain,
+            "latency_frames": a.latency_frames,
+            "mean_focus_rmse_d": errs.iter().sum::<f64>() / errs.len().max(1) as f64,
+            "lagging_frames": rows.iter().filter(|r| r["lagging"] == true).count(),
+        });
+        frames = Some(rows);
+    }
+    summary["source"] = match (&a.scene, sequence) {
+        (Some(dir), _) => serde_json::json!({"scene": dir, "seed": a.seed,
+            "noise": !a.noiseless}),
+        (None, seq) => serde_json::json!({"sequence": seq.as_ref().map(|s| &s.dir),
+            "frames": seq.as_ref().map(|s| s.len()), "seed": a.seed, "noise": !a.noiseless}),
+    };
+    Ok(Run {
+        out,
+        range: cam.working_range_d(),
+        truth: Some(truth),
+        slm_size,
+        frames,
+    })
 }
 
 /// Frame `t` of a moving scene (`--frames` or `--sequence`).
