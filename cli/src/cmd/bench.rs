@@ -177,99 +177,113 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
     }
     for pupil_n in [64usize, 128, 256] {
-        // A 64x64 crop needs a field of view above 64 px: pupil 64 cannot hold it.
-        let crop = if pupil_n == 64 { 48 } else { 64 };
-        let model = PupilPsf::new(
-            o,
-            SamplingSpec::new(pupil_n, crop),
-            Spectrum::mono(o.wavelength_m),
-            &noll,
-        )?;
-        let max_defocus = if pupil_n == 64 { 0.25 } else { 0.5 };
-        let frames: Vec<Frame> = (0..21)
-            .map(|i| {
-                let ramp = -0.1 + 0.01 * i as f64;
-                Frame {
-                    object_d: sys.focus_offset_d
-                        + sys.focus_gain_d_per_cpx * ramp
-                        + max_defocus * ((i as f64) * 0.9).sin(),
-                    ramp_cycles_per_px: ramp,
-                    view: View::Full,
-                }
-            })
-            .collect();
-        let centre = (crop as f64 - 1.0) / 2.0;
-        let fp = FrameParams {
-            cx_px: centre + 0.3,
-            cy_px: centre - 0.2,
-            amplitude: 1e5,
-            background: 2.0,
-        };
-        let data: Vec<Vec<f64>> = frames
-            .iter()
-            .map(|f| {
-                let p = model
-                    .forward(&sys, f, [fp.cx_px, fp.cy_px], &mut Default::default())
-                    .unwrap();
-                p.iter()
-                    .map(|v| fp.amplitude * v + fp.background + 0.5)
-                    .collect()
-            })
-            .collect();
-        let weights = vec![1.0; crop * crop];
-        let obs: Vec<FrameObs> = frames
-            .iter()
-            .zip(&data)
-            .map(|(f, d)| FrameObs {
-                frame: *f,
-                params: fp,
-                data: FrameData {
-                    counts: d,
-                    weights: &weights,
-                },
-            })
-            .collect();
-        let size = format!("pupil{pupil_n}_fft{}_crop{crop}_z15", 2 * pupil_n);
-        if want("psf_loss_grad_single") {
-            let mut ws = Default::default();
-            let m = median_ms(args.repeats * 3, || {
-                let _ = svaf_model::loss::frame_loss_grad(
-                    &model,
-                    &sys,
-                    &obs[3].frame,
-                    &fp,
-                    &obs[3].data,
-                    LossKind::PoissonNll,
-                    &mut ws,
-                )
+        bench_psf(pupil_n, o, &noll, &sys, args.repeats, &want)?;
+    }
+    Ok(())
+}
+
+/// The PSF kernels at `pupil_n` (the 64-sample pupil on a 48x48 crop, the others 64x64): one
+/// frame's loss and gradient, one forward model and the 21-frame batch, each when `want`ed.
+fn bench_psf(
+    pupil_n: usize,
+    o: OpticsConfig,
+    noll: &[usize],
+    sys: &SystemParams,
+    repeats: usize,
+    want: &dyn Fn(&str) -> bool,
+) -> Result<()> {
+    // A 64x64 crop needs a field of view above 64 px: pupil 64 cannot hold it.
+    let crop = if pupil_n == 64 { 48 } else { 64 };
+    let model = PupilPsf::new(
+        o,
+        SamplingSpec::new(pupil_n, crop),
+        Spectrum::mono(o.wavelength_m),
+        noll,
+    )?;
+    let max_defocus = if pupil_n == 64 { 0.25 } else { 0.5 };
+    let frames: Vec<Frame> = (0..21)
+        .map(|i| {
+            let ramp = -0.1 + 0.01 * i as f64;
+            Frame {
+                object_d: sys.focus_offset_d
+                    + sys.focus_gain_d_per_cpx * ramp
+                    + max_defocus * ((i as f64) * 0.9).sin(),
+                ramp_cycles_per_px: ramp,
+                view: View::Full,
+            }
+        })
+        .collect();
+    let centre = (crop as f64 - 1.0) / 2.0;
+    let fp = FrameParams {
+        cx_px: centre + 0.3,
+        cy_px: centre - 0.2,
+        amplitude: 1e5,
+        background: 2.0,
+    };
+    let data: Vec<Vec<f64>> = frames
+        .iter()
+        .map(|f| {
+            let p = model
+                .forward(sys, f, [fp.cx_px, fp.cy_px], &mut Default::default())
                 .unwrap();
-            });
-            emit("psf_loss_grad_single", &size, m, ", \"threads\": 1");
-        }
-        if want("psf_forward_single") {
-            let mut ws = Default::default();
-            let m = median_ms(args.repeats * 3, || {
-                let _ = model
-                    .forward(&sys, &obs[3].frame, [fp.cx_px, fp.cy_px], &mut ws)
-                    .unwrap();
-            });
-            emit("psf_forward_single", &size, m, ", \"threads\": 1");
-        }
-        if want("psf_value_grad_batch21") {
-            let m = median_ms(args.repeats, || {
-                let _ = batch_loss_grad(&model, &sys, &obs, LossKind::PoissonNll).unwrap();
-            });
-            emit(
-                "psf_value_grad_batch21",
-                &size,
-                m,
-                &format!(
-                    ", \"per_psf_ms\": {:.4}, \"threads\": {}",
-                    m / 21.0,
-                    rayon::current_num_threads()
-                ),
-            );
-        }
+            p.iter()
+                .map(|v| fp.amplitude * v + fp.background + 0.5)
+                .collect()
+        })
+        .collect();
+    let weights = vec![1.0; crop * crop];
+    let obs: Vec<FrameObs> = frames
+        .iter()
+        .zip(&data)
+        .map(|(f, d)| FrameObs {
+            frame: *f,
+            params: fp,
+            data: FrameData {
+                counts: d,
+                weights: &weights,
+            },
+        })
+        .collect();
+    let size = format!("pupil{pupil_n}_fft{}_crop{crop}_z15", 2 * pupil_n);
+    if want("psf_loss_grad_single") {
+        let mut ws = Default::default();
+        let m = median_ms(repeats * 3, || {
+            let _ = svaf_model::loss::frame_loss_grad(
+                &model,
+                sys,
+                &obs[3].frame,
+                &fp,
+                &obs[3].data,
+                LossKind::PoissonNll,
+                &mut ws,
+            )
+            .unwrap();
+        });
+        emit("psf_loss_grad_single", &size, m, ", \"threads\": 1");
+    }
+    if want("psf_forward_single") {
+        let mut ws = Default::default();
+        let m = median_ms(repeats * 3, || {
+            let _ = model
+                .forward(sys, &obs[3].frame, [fp.cx_px, fp.cy_px], &mut ws)
+                .unwrap();
+        });
+        emit("psf_forward_single", &size, m, ", \"threads\": 1");
+    }
+    if want("psf_value_grad_batch21") {
+        let m = median_ms(repeats, || {
+            let _ = batch_loss_grad(&model, sys, &obs, LossKind::PoissonNll).unwrap();
+        });
+        emit(
+            "psf_value_grad_batch21",
+            &size,
+            m,
+            &format!(
+                ", \"per_psf_ms\": {:.4}, \"threads\": {}",
+                m / 21.0,
+                rayon::current_num_threads()
+            ),
+        );
     }
     Ok(())
 }

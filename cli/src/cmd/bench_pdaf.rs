@@ -141,8 +141,7 @@ fn describe(t: &Timing, size: &str) -> (String, String) {
         }
     );
     let extra = format!(
-        ", \"stages_ms\": {{\"regions\": {:.3}, \"estimate\": {:.3}, \"merge\": {:.3}, \
-         \"update\": {:.3}, \"pattern\": {:.3}}}, \"target_ms\": {TARGET_MS}, \"target_met\": {}",
+        ", \"stages_ms\": {{\"regions\": {:.3}, \"estimate\": {:.3}, \"merge\": {:.3}, \"update\": {:.3}, \"pattern\": {:.3}}}, \"target_ms\": {TARGET_MS}, \"target_met\": {}",
         s.regions_ms,
         s.estimate_ms,
         s.merge_ms,
@@ -151,6 +150,12 @@ fn describe(t: &Timing, size: &str) -> (String, String) {
         t.wall_ms <= TARGET_MS
     );
     (text, extra)
+}
+
+/// A row of `kernel` from a timing (see [`describe`]).
+fn timing_row(kernel: &str, t: &Timing, size: &str) -> Row {
+    let (text, extra) = describe(t, size);
+    (kernel.into(), text, t.wall_ms, extra)
 }
 
 /// Run the PDAF benchmark (see the module docs); `runs` is raised to at least 15.
@@ -204,18 +209,13 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         max_disp = lp.params.disparity.max_disparity_px;
         time_first(&mut lp, &cap)
     })?;
-    let (text, extra) = describe(
+    rows.push(timing_row(
+        "pdaf update (first frame)",
         &first,
         &format!(
             "{size}, {} superpixels -> {} regions",
             step.n_superpixels, step.n_regions
         ),
-    );
-    rows.push((
-        "pdaf update (first frame)".into(),
-        text,
-        first.wall_ms,
-        extra,
     ));
 
     // A static scene: one loop again and again, regions kept from its second frame, not
@@ -223,20 +223,17 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     let mut lp = new_loop()?;
     lp.update(&cap)?;
     let (stat, _) = timed(runs, || time_first(&mut lp, &cap))?;
-    let (text, extra) = describe(&stat, &size);
-    rows.push((
-        "pdaf update (static scene, quadrant slopes)".into(),
-        text,
-        stat.wall_ms,
-        extra,
+    rows.push(timing_row(
+        "pdaf update (static scene, quadrant slopes)",
+        &stat,
+        &size,
     ));
 
     // Tracking: the same loop in tracking mode (`PdafLoop::set_tracking`, as `pdaf::track`
     // runs it): regions kept, the neighbours' slopes, no extra estimate.
     lp.set_tracking(true);
     let (track, _) = timed(runs, || time_first(&mut lp, &cap))?;
-    let (text, extra) = describe(&track, &size);
-    rows.push(("pdaf update (tracking)".into(), text, track.wall_ms, extra));
+    rows.push(timing_row("pdaf update (tracking)", &track, &size));
 
     // Tracking with motion prediction (gain 1, `PdafLoop::set_tracking`): what its passes over
     // the focus map add. The scene holds still, so no change repeats and the focus stays the
@@ -254,18 +251,13 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     lp_mp.update(&cap)?;
     lp_mp.set_tracking(true);
     let (mp, _) = timed(runs, || time_first(&mut lp_mp, &cap))?;
-    let (text, extra) = describe(
+    rows.push(timing_row(
+        "pdaf update (tracking, motion prediction on)",
         &mp,
         &format!(
             "{size}; over tracking {:.2}",
             mp.wall_ms / track.wall_ms.max(1e-9)
         ),
-    );
-    rows.push((
-        "pdaf update (tracking, motion prediction on)".into(),
-        text,
-        mp.wall_ms,
-        extra,
     ));
 
     // Moving scene: every frame segmented anew at the full count (what `pdaf::track` does after
@@ -274,18 +266,13 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         lp.resegment_next();
         time_first(&mut lp, &cap)
     })?;
-    let (text, extra) = describe(
+    rows.push(timing_row(
+        "pdaf update (moving scene, segmented anew)",
         &moving,
         &format!(
             "{size}, {} superpixels -> {} regions",
             step.n_superpixels, step.n_regions
         ),
-    );
-    rows.push((
-        "pdaf update (moving scene, segmented anew)".into(),
-        text,
-        moving.wall_ms,
-        extra,
     ));
 
     // Peers.
@@ -294,49 +281,12 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
         _ => anyhow::bail!("the benchmark capture has no dual-pixel views"),
     };
     match peers(left, right, &[max_disp, 16], 15, runs) {
-        Ok(p) => {
-            let threads = p["threads"].as_u64().unwrap_or(0);
-            let ver = p["cv2"].as_str().unwrap_or("?").to_string();
-            let mut peer_rows: Vec<(String, Option<f64>)> = vec![(
-                "box-filter gradient disparity (numpy/opencv, 15 px)".into(),
-                p["box_gradient_ms"].as_f64(),
-            )];
-            for r in [max_disp, 16] {
-                peer_rows.push((
-                    format!("box-filter SAD search +-{r} px (numpy/opencv, 15 px)"),
-                    p["box_sad_ms"][r.to_string()].as_f64(),
-                ));
-            }
-            for preset in ["fast", "medium"] {
-                peer_rows.push((
-                    format!("opencv DIS flow ({preset})"),
-                    p["dis_ms"][preset].as_f64(),
-                ));
-            }
-            for (k, ms) in peer_rows {
-                let Some(ms) = ms else { continue };
-                rows.push((
-                    format!("pdaf peer: {k}"),
-                    format!(
-                        "{w}x{h}, cv2 {ver}, {threads} threads; svaf / peer: first frame {:.2}, \
-                         static scene {:.2}, tracking {:.2}, segmented anew {:.2}",
-                        first.wall_ms / ms,
-                        stat.wall_ms / ms,
-                        track.wall_ms / ms,
-                        moving.wall_ms / ms
-                    ),
-                    ms,
-                    format!(
-                        ", \"ratio_first_over_peer\": {:.4}, \"ratio_static_over_peer\": {:.4}, \
-                         \"ratio_tracking_over_peer\": {:.4}, \"ratio_moving_over_peer\": {:.4}",
-                        first.wall_ms / ms,
-                        stat.wall_ms / ms,
-                        track.wall_ms / ms,
-                        moving.wall_ms / ms
-                    ),
-                ));
-            }
-        }
+        Ok(p) => rows.extend(peer_rows(
+            &p,
+            max_disp,
+            (w, h),
+            [&first, &stat, &track, &moving],
+        )),
         Err(e) => rows.push((
             "pdaf peers (unavailable)".into(),
             format!("{e:#}").replace('"', "'"),
@@ -346,14 +296,66 @@ fn bench(runs: usize) -> Result<Vec<Row>> {
     }
     // The tracking step again: how much the load drifted while the peers ran.
     let (again, _) = timed(runs, || time_first(&mut lp, &cap))?;
-    let (text, extra) = describe(&again, &size);
-    rows.push((
-        "pdaf update (tracking, again after the peers)".into(),
-        text,
-        again.wall_ms,
-        extra,
+    rows.push(timing_row(
+        "pdaf update (tracking, again after the peers)",
+        &again,
+        &size,
     ));
     Ok(rows)
+}
+
+/// The peers' rows from their script's JSON `p`, each with the ratios svaf / peer of the
+/// first-frame, static-scene, tracking and segmented-anew timings `t`.
+fn peer_rows(
+    p: &serde_json::Value,
+    max_disp: usize,
+    (w, h): (usize, usize),
+    t: [&Timing; 4],
+) -> Vec<Row> {
+    let [first, stat, track, moving] = t;
+    let mut rows = Vec::new();
+    let threads = p["threads"].as_u64().unwrap_or(0);
+    let ver = p["cv2"].as_str().unwrap_or("?").to_string();
+    let mut peer_ms: Vec<(String, Option<f64>)> = vec![(
+        "box-filter gradient disparity (numpy/opencv, 15 px)".into(),
+        p["box_gradient_ms"].as_f64(),
+    )];
+    for r in [max_disp, 16] {
+        peer_ms.push((
+            format!("box-filter SAD search +-{r} px (numpy/opencv, 15 px)"),
+            p["box_sad_ms"][r.to_string()].as_f64(),
+        ));
+    }
+    for preset in ["fast", "medium"] {
+        peer_ms.push((
+            format!("opencv DIS flow ({preset})"),
+            p["dis_ms"][preset].as_f64(),
+        ));
+    }
+    for (k, ms) in peer_ms {
+        let Some(ms) = ms else { continue };
+        rows.push((
+            format!("pdaf peer: {k}"),
+            format!(
+                "{w}x{h}, cv2 {ver}, {threads} threads; svaf / peer: first frame {:.2}, \
+                 static scene {:.2}, tracking {:.2}, segmented anew {:.2}",
+                first.wall_ms / ms,
+                stat.wall_ms / ms,
+                track.wall_ms / ms,
+                moving.wall_ms / ms
+            ),
+            ms,
+            format!(
+                ", \"ratio_first_over_peer\": {:.4}, \"ratio_static_over_peer\": {:.4}, \
+                 \"ratio_tracking_over_peer\": {:.4}, \"ratio_moving_over_peer\": {:.4}",
+                first.wall_ms / ms,
+                stat.wall_ms / ms,
+                track.wall_ms / ms,
+                moving.wall_ms / ms
+            ),
+        ));
+    }
+    rows
 }
 
 /// The Python that runs the peers (see the module notes).
