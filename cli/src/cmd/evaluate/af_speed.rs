@@ -13,7 +13,9 @@ use super::methods::{cdaf_curve, cdaf_params, pdaf_curve, pdaf_params, Curve};
 use super::{f, Ctx, SectionOut, Table};
 use anyhow::Result;
 use std::collections::BTreeMap;
-use svaf_autofocus::cdaf::Variant;
+use svaf_autofocus::baselines::Setup;
+use svaf_autofocus::cdaf::{CdafParams, Variant};
+use svaf_autofocus::pdaf::PdafParams;
 use svaf_autofocus::{metrics, scenes};
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
@@ -24,73 +26,8 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let oracle = s.oracle()?;
     let base = cdaf_params(Variant::ThreeCapture, w, h, ctx.quick);
     let seg0 = base.n_segments;
-    let segs: Vec<usize> = if ctx.quick {
-        vec![seg0 / 2, seg0]
-    } else {
-        vec![seg0 / 6, seg0 / 2, seg0, seg0 * 2]
-    };
-    // (series, setting label, run)
-    type Run = Box<dyn Fn() -> Result<Curve>>;
-    let mut runs: Vec<(String, String, Run)> = vec![];
-    for &n in &segs {
-        let mut p = base.clone();
-        p.n_segments = n;
-        let st = s.clone();
-        runs.push((
-            "CDAF 3-capture: superpixels".into(),
-            format!("{n} superpixels"),
-            Box::new(move || cdaf_curve(&st, &p)),
-        ));
-    }
-    for m in ["laplacian", "normalized-variance"] {
-        let mut p = base.clone();
-        p.measure = m.into();
-        let st = s.clone();
-        runs.push((
-            "CDAF 3-capture: focus measure".into(),
-            m.to_string(),
-            Box::new(move || cdaf_curve(&st, &p)),
-        ));
-    }
-    let iters: Vec<usize> = if ctx.quick { vec![2] } else { vec![3, 4] };
-    for it in iters {
-        let mut p = base.clone();
-        p.iterations = it;
-        let st = s.clone();
-        runs.push((
-            "CDAF 3-capture: iterations".into(),
-            format!("{it} iterations"),
-            Box::new(move || cdaf_curve(&st, &p)),
-        ));
-    }
-    {
-        let p = cdaf_params(Variant::TwoCapture, w, h, ctx.quick);
-        let st = s.clone();
-        runs.push((
-            "CDAF 2-capture".into(),
-            "default".into(),
-            Box::new(move || cdaf_curve(&st, &p)),
-        ));
-    }
     let pbase = pdaf_params(w, h, ctx.quick);
-    let pseg: Vec<usize> = if ctx.quick {
-        vec![pbase.regions.n_segments]
-    } else {
-        vec![pbase.regions.n_segments / 2, pbase.regions.n_segments]
-    };
-    for est in ["pyramid", "brute-force"] {
-        for &n in &pseg {
-            let mut p = pbase.clone();
-            p.estimator = est.into();
-            p.regions.n_segments = n;
-            let st = s.clone();
-            runs.push((
-                format!("PDAF {est}"),
-                format!("{n} superpixels"),
-                Box::new(move || pdaf_curve(&st, &p)),
-            ));
-        }
-    }
+    let runs = settings(&s, &base, &pbase, (w, h), ctx.quick);
     let mut table = Table::new(
         "af_speed",
         &[
@@ -103,7 +40,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         ],
     );
     let mut series: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
-    let mut rows = vec![];
+    let mut rows: Vec<SpeedRow> = vec![];
     let n = runs.len() as f64;
     for (k, (name, setting, run)) in runs.iter().enumerate() {
         ctx.progress(k as f64 / n, &format!("3: {name}, {setting}"));
@@ -143,34 +80,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         log_x: true,
         ..Default::default()
     })?;
-    let best = rows
-        .iter()
-        .min_by(|a, b| a.3.total_cmp(&b.3))
-        .expect("runs");
-    let fastest = rows
-        .iter()
-        .min_by(|a, b| a.2.total_cmp(&b.2))
-        .expect("runs");
-    // Pareto front: no other run both faster and more accurate.
-    let front: Vec<String> = rows
-        .iter()
-        .filter(|r| !rows.iter().any(|o| o.2 < r.2 && o.3 < r.3))
-        .map(|r| format!("{} / {} ({} s, {} D)", r.0, r.1, f(r.2, 3), f(r.3, 3)))
-        .collect();
-    let findings = vec![
-        format!(
-            "Most accurate: {} / {}: depth RMSE {} D in {} s. Fastest: {} / {}: {} s, {} D.",
-            best.0,
-            best.1,
-            f(best.3, 3),
-            f(best.2, 3),
-            fastest.0,
-            fastest.1,
-            f(fastest.2, 3),
-            f(fastest.3, 3)
-        ),
-        format!("Pareto front (time, error): {}.", front.join("; ")),
-    ];
+    let findings = speed_findings(&rows);
     Ok(SectionOut {
         title: "Autofocus: compute time against accuracy".into(),
         intro: format!(
@@ -189,4 +99,120 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         findings,
         seconds: 0.0,
     })
+}
+
+/// A setting's run: the method's curve on the scene.
+type Run = Box<dyn Fn() -> Result<Curve>>;
+
+/// One run: (method, setting, compute s, depth RMSE D, AIF PSNR dB).
+type SpeedRow = (String, String, f64, f64, f64);
+
+/// Every setting of the section as (series, setting label, run): CDAF 3-capture around `base`
+/// (superpixels, focus measure, iterations), CDAF 2-capture, and PDAF around `pbase`
+/// (estimator x superpixels).
+fn settings(
+    s: &Setup,
+    base: &CdafParams,
+    pbase: &PdafParams,
+    (w, h): (usize, usize),
+    quick: bool,
+) -> Vec<(String, String, Run)> {
+    let seg0 = base.n_segments;
+    let segs: Vec<usize> = if quick {
+        vec![seg0 / 2, seg0]
+    } else {
+        vec![seg0 / 6, seg0 / 2, seg0, seg0 * 2]
+    };
+    let mut runs: Vec<(String, String, Run)> = vec![];
+    for &n in &segs {
+        let mut p = base.clone();
+        p.n_segments = n;
+        let st = s.clone();
+        runs.push((
+            "CDAF 3-capture: superpixels".into(),
+            format!("{n} superpixels"),
+            Box::new(move || cdaf_curve(&st, &p)),
+        ));
+    }
+    for m in ["laplacian", "normalized-variance"] {
+        let mut p = base.clone();
+        p.measure = m.into();
+        let st = s.clone();
+        runs.push((
+            "CDAF 3-capture: focus measure".into(),
+            m.to_string(),
+            Box::new(move || cdaf_curve(&st, &p)),
+        ));
+    }
+    let iters: Vec<usize> = if quick { vec![2] } else { vec![3, 4] };
+    for it in iters {
+        let mut p = base.clone();
+        p.iterations = it;
+        let st = s.clone();
+        runs.push((
+            "CDAF 3-capture: iterations".into(),
+            format!("{it} iterations"),
+            Box::new(move || cdaf_curve(&st, &p)),
+        ));
+    }
+    {
+        let p = cdaf_params(Variant::TwoCapture, w, h, quick);
+        let st = s.clone();
+        runs.push((
+            "CDAF 2-capture".into(),
+            "default".into(),
+            Box::new(move || cdaf_curve(&st, &p)),
+        ));
+    }
+    let pseg: Vec<usize> = if quick {
+        vec![pbase.regions.n_segments]
+    } else {
+        vec![pbase.regions.n_segments / 2, pbase.regions.n_segments]
+    };
+    for est in ["pyramid", "brute-force"] {
+        for &n in &pseg {
+            let mut p = pbase.clone();
+            p.estimator = est.into();
+            p.regions.n_segments = n;
+            let st = s.clone();
+            runs.push((
+                format!("PDAF {est}"),
+                format!("{n} superpixels"),
+                Box::new(move || pdaf_curve(&st, &p)),
+            ));
+        }
+    }
+    runs
+}
+
+/// The most accurate and the fastest run, and the Pareto front of time against error.
+fn speed_findings(rows: &[SpeedRow]) -> Vec<String> {
+    let best = rows
+        .iter()
+        .min_by(|a, b| a.3.total_cmp(&b.3))
+        .expect("runs");
+    let fastest = rows
+        .iter()
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .expect("runs");
+    // Pareto front: no other run both faster and more accurate.
+    let front: Vec<String> = rows
+        .iter()
+        .filter(|r| !rows.iter().any(|o| o.2 < r.2 && o.3 < r.3))
+        .map(|r| format!("{} / {} ({} s, {} D)", r.0, r.1, f(r.2, 3), f(r.3, 3)))
+        .collect();
+    vec![
+        format!(
+            "Most accurate: {} / {}: depth RMSE {} D in {} s. Fastest: {} / {}: {} s, {} D.",
+            best.0,
+            best.1,
+            f(best.3, 3),
+            f(best.2, 3),
+            fastest.0,
+            fastest.1,
+            f(fastest.2, 3),
+            f(fastest.3, 3)
+        ),
+        format!("Pareto front (time, error): {}.", front.join("; ")),
+    ]
 }

@@ -87,95 +87,17 @@ struct Row {
     ssim: f64,
 }
 
+/// Mean (captures, PSNR dB, SSIM) per family over scenes and seeds, per capture count.
+type FamilyPoints = BTreeMap<String, Vec<(usize, f64, f64)>>;
+
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let (sc, notes) = scenes(ctx)?;
     let seeds: Vec<u64> = vec![1];
-    let mut rows: Vec<Row> = vec![];
-    let total = (sc.len() * seeds.len()) as f64;
-    let mut done = 0.0;
-    for (name, scene) in &sc {
-        for &seed in &seeds {
-            let s = setup(scene.clone(), seed);
-            let oracle = s.oracle()?;
-            let (w, h) = scene.texture.size();
-            for m in comparison(w, h, ctx.quick) {
-                ctx.progress(done / total, &format!("1: {name}, {}", m.label()));
-                let c = m.curve(&s)?;
-                for p in &c.points {
-                    rows.push(Row {
-                        scene: name.clone(),
-                        method: m.label(),
-                        family: m.family(),
-                        captures: p.captures,
-                        psnr: metrics::psnr(&p.all_in_focus, &oracle, 1.0),
-                        ssim: metrics::ssim(&p.all_in_focus, &oracle, 1.0),
-                    });
-                }
-            }
-            done += 1.0;
-        }
-    }
-    // Raw: every row, averaged over seeds.
-    let mut raw = Table::new(
-        "aif_by_scene",
-        &["scene", "method", "family", "captures", "psnr_db", "ssim"],
-    );
-    let mut by_key: BTreeMap<(String, String, String, usize), Vec<(f64, f64)>> = BTreeMap::new();
-    for r in &rows {
-        by_key
-            .entry((
-                r.family.clone(),
-                r.method.clone(),
-                r.scene.clone(),
-                r.captures,
-            ))
-            .or_default()
-            .push((r.psnr, r.ssim));
-    }
-    for ((fam, meth, scene, cap), v) in &by_key {
-        let n = v.len() as f64;
-        raw.push(vec![
-            scene.clone(),
-            meth.clone(),
-            fam.clone(),
-            cap.to_string(),
-            f(v.iter().map(|x| x.0).sum::<f64>() / n, 3),
-            f(v.iter().map(|x| x.1).sum::<f64>() / n, 4),
-        ]);
-    }
+    let rows = measure(ctx, &sc, &seeds)?;
+    let raw = raw_table(&rows);
     // Summary: mean over scenes and seeds per (family, captures).
     let scene_names: Vec<String> = sc.iter().map(|(n, _)| n.clone()).collect();
-    let mut header = vec!["family", "captures", "mean_psnr_db", "mean_ssim"];
-    let cols: Vec<String> = scene_names.iter().map(|n| format!("psnr_db {n}")).collect();
-    header.extend(cols.iter().map(|s| s.as_str()));
-    let mut summary = Table::new("aif_summary", &header);
-    let mut fam_points: BTreeMap<String, Vec<(usize, f64, f64)>> = BTreeMap::new();
-    let mut groups: BTreeMap<(String, usize), Vec<&Row>> = BTreeMap::new();
-    for r in &rows {
-        groups
-            .entry((r.family.clone(), r.captures))
-            .or_default()
-            .push(r);
-    }
-    for ((fam, cap), g) in &groups {
-        let n = g.len() as f64;
-        let mp = g.iter().map(|r| r.psnr).sum::<f64>() / n;
-        let ms = g.iter().map(|r| r.ssim).sum::<f64>() / n;
-        let mut row = vec![fam.clone(), cap.to_string(), f(mp, 2), f(ms, 3)];
-        for sn in &scene_names {
-            let v: Vec<f64> = g
-                .iter()
-                .filter(|r| &r.scene == sn)
-                .map(|r| r.psnr)
-                .collect();
-            row.push(f(v.iter().sum::<f64>() / v.len().max(1) as f64, 2));
-        }
-        summary.push(row);
-        fam_points
-            .entry(fam.clone())
-            .or_default()
-            .push((*cap, mp, ms));
-    }
+    let (summary, fam_points) = summary_table(&rows, &scene_names);
     let mut psnr_series = vec![];
     let mut ssim_series = vec![];
     for (fam, pts) in &fam_points {
@@ -206,6 +128,141 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         series: ssim_series,
         ..Default::default()
     })?;
+    let findings = aif_findings(notes, &fam_points);
+    Ok(SectionOut {
+        title: "All-in-focus quality against the number of photos".into(),
+        intro: format!(
+            "Scenes: {}; noise seeds {:?}. Methods: CDAF (the paper's 3-capture search and the \
+             2-capture variant; every iteration is a point), focal stack (N uniform captures at \
+             bin centres of the 0-4 D range, merged per pixel by the box-averaged squared \
+             Laplacian), focal sweep (one exposure over the range, Wiener deconvolution with the \
+             sweep kernel of 2 D), small aperture (f/22, diffraction core, 1/10.5 of the \
+             photons), and PDAF when present. Values are means over scenes and seeds.",
+            scene_names.join(", "),
+            seeds
+        ),
+        charts: vec![
+            (
+                "aif_psnr.png".into(),
+                chart_psnr,
+                "AIF PSNR vs photos".into(),
+            ),
+            (
+                "aif_ssim.png".into(),
+                chart_ssim,
+                "AIF SSIM vs photos".into(),
+            ),
+        ],
+        tables: vec![summary],
+        raw: vec![raw],
+        findings,
+        seconds: 0.0,
+    })
+}
+
+/// Every method of the comparison on every scene and seed: one row per point of its curve.
+fn measure(ctx: &Ctx, sc: &[(String, Scene)], seeds: &[u64]) -> Result<Vec<Row>> {
+    let mut rows: Vec<Row> = vec![];
+    let total = (sc.len() * seeds.len()) as f64;
+    let mut done = 0.0;
+    for (name, scene) in sc {
+        for &seed in seeds {
+            let s = setup(scene.clone(), seed);
+            let oracle = s.oracle()?;
+            let (w, h) = scene.texture.size();
+            for m in comparison(w, h, ctx.quick) {
+                ctx.progress(done / total, &format!("1: {name}, {}", m.label()));
+                let c = m.curve(&s)?;
+                for p in &c.points {
+                    rows.push(Row {
+                        scene: name.clone(),
+                        method: m.label(),
+                        family: m.family(),
+                        captures: p.captures,
+                        psnr: metrics::psnr(&p.all_in_focus, &oracle, 1.0),
+                        ssim: metrics::ssim(&p.all_in_focus, &oracle, 1.0),
+                    });
+                }
+            }
+            done += 1.0;
+        }
+    }
+    Ok(rows)
+}
+
+/// Raw: every row, averaged over seeds.
+fn raw_table(rows: &[Row]) -> Table {
+    let mut raw = Table::new(
+        "aif_by_scene",
+        &["scene", "method", "family", "captures", "psnr_db", "ssim"],
+    );
+    let mut by_key: BTreeMap<(String, String, String, usize), Vec<(f64, f64)>> = BTreeMap::new();
+    for r in rows {
+        by_key
+            .entry((
+                r.family.clone(),
+                r.method.clone(),
+                r.scene.clone(),
+                r.captures,
+            ))
+            .or_default()
+            .push((r.psnr, r.ssim));
+    }
+    for ((fam, meth, scene, cap), v) in &by_key {
+        let n = v.len() as f64;
+        raw.push(vec![
+            scene.clone(),
+            meth.clone(),
+            fam.clone(),
+            cap.to_string(),
+            f(v.iter().map(|x| x.0).sum::<f64>() / n, 3),
+            f(v.iter().map(|x| x.1).sum::<f64>() / n, 4),
+        ]);
+    }
+    raw
+}
+
+/// The summary table (mean PSNR and SSIM per family and capture count, and the PSNR per scene)
+/// and the same means as points per family.
+fn summary_table(rows: &[Row], scene_names: &[String]) -> (Table, FamilyPoints) {
+    let mut header = vec!["family", "captures", "mean_psnr_db", "mean_ssim"];
+    let cols: Vec<String> = scene_names.iter().map(|n| format!("psnr_db {n}")).collect();
+    header.extend(cols.iter().map(|s| s.as_str()));
+    let mut summary = Table::new("aif_summary", &header);
+    let mut fam_points: FamilyPoints = BTreeMap::new();
+    let mut groups: BTreeMap<(String, usize), Vec<&Row>> = BTreeMap::new();
+    for r in rows {
+        groups
+            .entry((r.family.clone(), r.captures))
+            .or_default()
+            .push(r);
+    }
+    for ((fam, cap), g) in &groups {
+        let n = g.len() as f64;
+        let mp = g.iter().map(|r| r.psnr).sum::<f64>() / n;
+        let ms = g.iter().map(|r| r.ssim).sum::<f64>() / n;
+        let mut row = vec![fam.clone(), cap.to_string(), f(mp, 2), f(ms, 3)];
+        for sn in scene_names {
+            let v: Vec<f64> = g
+                .iter()
+                .filter(|r| &r.scene == sn)
+                .map(|r| r.psnr)
+                .collect();
+            row.push(f(v.iter().sum::<f64>() / v.len().max(1) as f64, 2));
+        }
+        summary.push(row);
+        fam_points
+            .entry(fam.clone())
+            .or_default()
+            .push((*cap, mp, ms));
+    }
+    (summary, fam_points)
+}
+
+/// The findings after `notes`: each family at its best mean PSNR, the paper's ordering checked
+/// pair by pair, the mechanisms, CDAF against the focal stack at equal photos and the small
+/// aperture.
+fn aif_findings(notes: Vec<String>, fam_points: &FamilyPoints) -> Vec<String> {
     // Findings: each family at its best mean PSNR.
     let mut best: Vec<(String, usize, f64, f64)> = fam_points
         .iter()
@@ -314,33 +371,5 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             f(sa.2, 2)
         ));
     }
-    Ok(SectionOut {
-        title: "All-in-focus quality against the number of photos".into(),
-        intro: format!(
-            "Scenes: {}; noise seeds {:?}. Methods: CDAF (the paper's 3-capture search and the \
-             2-capture variant; every iteration is a point), focal stack (N uniform captures at \
-             bin centres of the 0-4 D range, merged per pixel by the box-averaged squared \
-             Laplacian), focal sweep (one exposure over the range, Wiener deconvolution with the \
-             sweep kernel of 2 D), small aperture (f/22, diffraction core, 1/10.5 of the \
-             photons), and PDAF when present. Values are means over scenes and seeds.",
-            scene_names.join(", "),
-            seeds
-        ),
-        charts: vec![
-            (
-                "aif_psnr.png".into(),
-                chart_psnr,
-                "AIF PSNR vs photos".into(),
-            ),
-            (
-                "aif_ssim.png".into(),
-                chart_ssim,
-                "AIF SSIM vs photos".into(),
-            ),
-        ],
-        tables: vec![summary],
-        raw: vec![raw],
-        findings,
-        seconds: 0.0,
-    })
+    findings
 }

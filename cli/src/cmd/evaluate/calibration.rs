@@ -181,83 +181,7 @@ fn configs(quick: bool) -> Vec<Config> {
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     let seeds: Vec<u64> = vec![1];
     let cfgs = configs(ctx.quick);
-    let mut raw = Table::new(
-        "calibration_fits",
-        &[
-            "seed",
-            "rung",
-            "solver",
-            "max_iters",
-            "iterations",
-            "fit_s",
-            "chi2_dof",
-            "parameter",
-            "estimate",
-            "truth",
-            "crb",
-            "z",
-        ],
-    );
-    // (config index) -> per seed (seconds, rms z, |gain z|, chi2)
-    let mut agg: BTreeMap<usize, Vec<(f64, f64, f64, f64)>> = BTreeMap::new();
-    let mut crb_gain = vec![];
-    let total = (seeds.len() * (cfgs.len() + 1)) as f64;
-    let mut done = 0.0;
-    for &seed in &seeds {
-        ctx.progress(
-            done / total,
-            &format!("2: seed {seed}, simulate + reference"),
-        );
-        let s = study_stack(ctx, seed)?;
-        let crb = crb_reference(&s)?;
-        crb_gain.push(crb.get("focus_gain_d_per_cpx").copied().unwrap_or(f64::NAN));
-        done += 1.0;
-        for (k, c) in cfgs.iter().enumerate() {
-            ctx.progress(
-                done / total,
-                &format!(
-                    "2: seed {seed}, {} {} {}",
-                    c.rung, c.solver_name, c.max_iters
-                ),
-            );
-            let opts = s.options(c.noll.clone(), c.solver, c.max_iters);
-            let res = fit_stack(s.stack.clone(), &opts, Arc::new(|_, _| {}))
-                .with_context(|| format!("fit {} {} seed {seed}", c.rung, c.solver_name))?;
-            let mut zs = vec![];
-            let mut gz = f64::NAN;
-            for name in PHYSICAL {
-                let Some(i) = res.names.iter().position(|n| n == name) else {
-                    continue;
-                };
-                let t = StudyStack::value(&s.truth, name);
-                let b = crb[name];
-                let z = (res.values[i] - t) / b;
-                zs.push(z);
-                if name == "focus_gain_d_per_cpx" {
-                    gz = z;
-                }
-                raw.push(vec![
-                    seed.to_string(),
-                    c.rung.into(),
-                    c.solver_name.into(),
-                    c.max_iters.to_string(),
-                    res.iterations.to_string(),
-                    f(res.seconds, 3),
-                    f(res.chi2_dof, 4),
-                    name.into(),
-                    format!("{:e}", res.values[i]),
-                    format!("{t:e}"),
-                    format!("{b:e}"),
-                    f(z, 3),
-                ]);
-            }
-            let rms = (zs.iter().map(|z| z * z).sum::<f64>() / zs.len().max(1) as f64).sqrt();
-            agg.entry(k)
-                .or_default()
-                .push((res.seconds, rms, gz.abs(), res.chi2_dof));
-            done += 1.0;
-        }
-    }
+    let (raw, agg, crb_gain) = fit_all(ctx, &seeds, &cfgs)?;
     let mut table = Table::new(
         "calibration_summary",
         &[
@@ -315,7 +239,128 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         log_y: true,
         hlines: vec![("Cramer-Rao floor (RMS z = 1)".into(), 1.0)],
     })?;
-    // Findings.
+    let findings = summary_findings(&summary_rows, crb_gain);
+    Ok(SectionOut {
+        title: "Calibration: fit time against parameter error".into(),
+        intro: format!(
+            "Truth `{}`{}; seeds {:?}; every configuration from the same data-driven start. \
+             Error unit: the Cramer-Rao bound of the true model (z5-11) at the truth; RMS over \
+             c0, focus offset, focus gain, plate rotation and CP1 radius. The dashed line is the \
+             floor of an efficient estimator. All rungs are the level-2 pupil model (the fit has \
+             no level-1 or level-3 path; section 6 compares the levels on captures).",
+            ctx.truth.display(),
+            if ctx.quick {
+                " shrunk to 3 depths x 3 ramps, 48 px, pupil 96"
+            } else {
+                ""
+            },
+            seeds
+        ),
+        charts: vec![(
+            "calibration_time_vs_error.png".into(),
+            chart,
+            "fit time vs error".into(),
+        )],
+        tables: vec![table],
+        raw: vec![raw],
+        findings,
+        seconds: 0.0,
+    })
+}
+
+/// Per configuration and seed (seconds, RMS z, |gain z|, chi2/dof).
+type Aggregate = BTreeMap<usize, Vec<(f64, f64, f64, f64)>>;
+
+/// Fit every configuration on every seed's stack: the raw table (one row per fit and physical
+/// parameter), the aggregate per configuration and the focus-gain Cramer-Rao bound per seed.
+fn fit_all(ctx: &Ctx, seeds: &[u64], cfgs: &[Config]) -> Result<(Table, Aggregate, Vec<f64>)> {
+    let mut raw = Table::new(
+        "calibration_fits",
+        &[
+            "seed",
+            "rung",
+            "solver",
+            "max_iters",
+            "iterations",
+            "fit_s",
+            "chi2_dof",
+            "parameter",
+            "estimate",
+            "truth",
+            "crb",
+            "z",
+        ],
+    );
+    // (config index) -> per seed (seconds, rms z, |gain z|, chi2)
+    let mut agg: Aggregate = BTreeMap::new();
+    let mut crb_gain = vec![];
+    let total = (seeds.len() * (cfgs.len() + 1)) as f64;
+    let mut done = 0.0;
+    for &seed in seeds {
+        ctx.progress(
+            done / total,
+            &format!("2: seed {seed}, simulate + reference"),
+        );
+        let s = study_stack(ctx, seed)?;
+        let crb = crb_reference(&s)?;
+        crb_gain.push(crb.get("focus_gain_d_per_cpx").copied().unwrap_or(f64::NAN));
+        done += 1.0;
+        for (k, c) in cfgs.iter().enumerate() {
+            ctx.progress(
+                done / total,
+                &format!(
+                    "2: seed {seed}, {} {} {}",
+                    c.rung, c.solver_name, c.max_iters
+                ),
+            );
+            let opts = s.options(c.noll.clone(), c.solver, c.max_iters);
+            let res = fit_stack(s.stack.clone(), &opts, Arc::new(|_, _| {}))
+                .with_context(|| format!("fit {} {} seed {seed}", c.rung, c.solver_name))?;
+            let mut zs = vec![];
+            let mut gz = f64::NAN;
+            for name in PHYSICAL {
+                let Some(i) = res.names.iter().position(|n| n == name) else {
+                    continue;
+                };
+                let t = StudyStack::value(&s.truth, name);
+                let b = crb[name];
+                let z = (res.values[i] - t) / b;
+                zs.push(z);
+                if name == "focus_gain_d_per_cpx" {
+                    gz = z;
+                }
+                raw.push(vec![
+                    seed.to_string(),
+                    c.rung.into(),
+                    c.solver_name.into(),
+                    c.max_iters.to_string(),
+                    res.iterations.to_string(),
+                    f(res.seconds, 3),
+                    f(res.chi2_dof, 4),
+                    name.into(),
+                    format!("{:e}", res.values[i]),
+                    format!("{t:e}"),
+                    format!("{b:e}"),
+                    f(z, 3),
+                ]);
+            }
+            let rms = (zs.iter().map(|z| z * z).sum::<f64>() / zs.len().max(1) as f64).sqrt();
+            agg.entry(k)
+                .or_default()
+                .push((res.seconds, rms, gz.abs(), res.chi2_dof));
+            done += 1.0;
+        }
+    }
+    Ok((raw, agg, crb_gain))
+}
+
+/// The findings: the fastest configuration near the floor, the biased rungs, each gradient
+/// solver against LM and the focus-gain bound. `summary_rows` are (config, median fit s, median RMS z,
+/// median |gain z|, median chi2/dof).
+fn summary_findings(
+    summary_rows: &[(&Config, f64, f64, f64, f64)],
+    crb_gain: Vec<f64>,
+) -> Vec<String> {
     let mut findings = vec![];
     let efficient: Vec<_> = summary_rows.iter().filter(|r| r.2 <= 2.0).collect();
     if let Some(fast) = efficient.iter().min_by(|a, b| a.1.total_cmp(&b.1)) {
@@ -329,7 +374,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             f(fast.2, 3)
         ));
     }
-    for r in &summary_rows {
+    for r in summary_rows {
         if r.0.solver_name == "lm" && r.0.max_iters == 60 && r.2 > 3.0 {
             findings.push(format!(
                 "Rung {} is biased: RMS z {} (gain off by {} CRB) in {} s: a too-small model is \
@@ -367,30 +412,5 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         "The focus-gain Cramer-Rao bound (1 sigma) is {} D per cycle/px (median over seeds).",
         f(median(crb_gain), 5)
     ));
-    Ok(SectionOut {
-        title: "Calibration: fit time against parameter error".into(),
-        intro: format!(
-            "Truth `{}`{}; seeds {:?}; every configuration from the same data-driven start. \
-             Error unit: the Cramer-Rao bound of the true model (z5-11) at the truth; RMS over \
-             c0, focus offset, focus gain, plate rotation and CP1 radius. The dashed line is the \
-             floor of an efficient estimator. All rungs are the level-2 pupil model (the fit has \
-             no level-1 or level-3 path; section 6 compares the levels on captures).",
-            ctx.truth.display(),
-            if ctx.quick {
-                " shrunk to 3 depths x 3 ramps, 48 px, pupil 96"
-            } else {
-                ""
-            },
-            seeds
-        ),
-        charts: vec![(
-            "calibration_time_vs_error.png".into(),
-            chart,
-            "fit time vs error".into(),
-        )],
-        tables: vec![table],
-        raw: vec![raw],
-        findings,
-        seconds: 0.0,
-    })
+    findings
 }

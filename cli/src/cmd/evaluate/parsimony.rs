@@ -136,8 +136,48 @@ fn level_capture<K: BlurKernel>(
     Ok((img, t.elapsed().as_secs_f64()))
 }
 
+/// One capture of the PSF-level study: (focus D, kernel, PSNR against the sharp texture minus
+/// level 3's dB, seconds per capture, level 3's seconds per capture).
+type LevelRow = (f64, String, f64, f64, f64);
+
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     // Focal surfaces.
+    let (raw, table, surf_series, mut findings) = focal_surfaces(ctx)?;
+    let chart_surf = line_chart(&LineChart {
+        title: "Focal surface: parameters vs capture PSNR (truth-fitted)".into(),
+        x_label: "focus-map parameters".into(),
+        y_label: "PSNR vs oracle (dB)".into(),
+        series: surf_series,
+        log_x: true,
+        ..Default::default()
+    })?;
+    // PSF levels.
+    let (w, h) = if ctx.quick { (48, 40) } else { (96, 72) };
+    let (pupil_n, crop) = (320, 45);
+    let (levels, level_rows) = psf_levels(ctx, (w, h), pupil_n, crop)?;
+    findings.push(level_finding(&level_rows));
+    Ok(SectionOut {
+        title: "Model no more than the scene needs".into(),
+        intro: format!(
+            "Focal surfaces fitted to the true depth of each section-1 scene, one noisy capture \
+             each (seed 3) against the oracle; PSF levels on a {w}x{h} tilted plane (1.7-2.3 D), \
+             noiseless, pupil {pupil_n}, crop {crop}, level 3 (relay chain) as the reference."
+        ),
+        charts: vec![(
+            "parsimony_surfaces.png".into(),
+            chart_surf,
+            "focal surface parameters vs PSNR".into(),
+        )],
+        tables: vec![table, levels],
+        raw: vec![raw],
+        findings,
+        seconds: 0.0,
+    })
+}
+
+/// The focal-surface study on every scene of section 1: the raw table, the choice table, one
+/// chart series per scene and the findings (the scene notes, then one per scene).
+fn focal_surfaces(ctx: &Ctx) -> Result<(Table, Table, Vec<Series>, Vec<String>)> {
     let (sc, notes) = scenes(ctx)?;
     let mut raw = Table::new(
         "parsimony_surfaces",
@@ -221,20 +261,20 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             f(res[4].2, 2),
         ));
     }
-    let chart_surf = line_chart(&LineChart {
-        title: "Focal surface: parameters vs capture PSNR (truth-fitted)".into(),
-        x_label: "focus-map parameters".into(),
-        y_label: "PSNR vs oracle (dB)".into(),
-        series: surf_series,
-        log_x: true,
-        ..Default::default()
-    })?;
-    // PSF levels.
-    let (w, h) = if ctx.quick { (48, 40) } else { (96, 72) };
+    Ok((raw, table, surf_series, findings))
+}
+
+/// The PSF-level study on a `w`x`h` tilted plane at two foci (see the module notes): the table
+/// and one row per capture.
+fn psf_levels(
+    ctx: &Ctx,
+    (w, h): (usize, usize),
+    pupil_n: usize,
+    crop: usize,
+) -> Result<(Table, Vec<LevelRow>)> {
     let scene = synth::tilted_plane(w, h, 1.7, 2.3, 21);
     let optics = OpticsConfig::prototype();
     let sys = SystemParams::nominal(&optics, 2.0, 0);
-    let (pupil_n, crop) = (320, 45);
     let mk = |l| ModelKernel::new(l, optics, sys.clone(), pupil_n, crop);
     let l3 = mk(Level::Relay)?;
     let calib = l3.calibration();
@@ -251,7 +291,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
         ],
     );
     let focus_list = [2.0, 1.8];
-    let mut level_rows = vec![];
+    let mut level_rows: Vec<LevelRow> = vec![];
     for (fi, &focus) in focus_list.iter().enumerate() {
         ctx.progress(
             0.6 + 0.4 * fi as f64 / 2.0,
@@ -293,6 +333,12 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             f(ref_t, 3),
         ]);
     }
+    Ok((levels, level_rows))
+}
+
+/// The PSF-level finding: the cheapest kernel within 0.5 dB of level 3 at every focus, ordered
+/// by cost, with its time per capture.
+fn level_finding(level_rows: &[LevelRow]) -> String {
     // Cheapest level within 0.5 dB at every focus, ordered by cost.
     let order = [
         "autofocus geometric kernel",
@@ -315,7 +361,7 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     };
     let ref_t = level_rows.iter().map(|r| r.4).sum::<f64>() / level_rows.len().max(1) as f64;
     match cheapest {
-        Some(n) => findings.push(format!(
+        Some(n) => format!(
             "PSF level: the cheapest kernel whose captures come within 0.5 dB of the relay \
              chain at both foci is the {n} ({} s per capture against {} s for level 3: {}x \
              faster); largest |delta| {} dB.",
@@ -330,27 +376,8 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
                     .fold(0.0, f64::max),
                 3
             )
-        )),
-        None => findings.push(
-            "PSF level: no cheaper level comes within 0.5 dB of the relay chain at both foci."
-                .into(),
         ),
+        None => "PSF level: no cheaper level comes within 0.5 dB of the relay chain at both foci."
+            .into(),
     }
-    Ok(SectionOut {
-        title: "Model no more than the scene needs".into(),
-        intro: format!(
-            "Focal surfaces fitted to the true depth of each section-1 scene, one noisy capture \
-             each (seed 3) against the oracle; PSF levels on a {w}x{h} tilted plane (1.7-2.3 D), \
-             noiseless, pupil {pupil_n}, crop {crop}, level 3 (relay chain) as the reference."
-        ),
-        charts: vec![(
-            "parsimony_surfaces.png".into(),
-            chart_surf,
-            "focal surface parameters vs PSNR".into(),
-        )],
-        tables: vec![table, levels],
-        raw: vec![raw],
-        findings,
-        seconds: 0.0,
-    })
 }
