@@ -125,7 +125,10 @@ pub fn read_frame(path: &Path, how: &FrameRead) -> Result<GreyImage, IoError> {
             source,
         })?;
         if n < 4 {
-            return Err(decode_error(path, "the file is shorter than any image header"));
+            return Err(decode_error(
+                path,
+                "the file is shorter than any image header",
+            ));
         }
     }
     let is_tiff = head.starts_with(b"II*\0") || head.starts_with(b"MM\0*");
@@ -230,20 +233,46 @@ fn read_with_image_crate(path: &Path) -> Result<Decoded, IoError> {
     let (cols, rows) = (img.width() as usize, img.height() as usize);
     use image::DynamicImage as D;
     let (channels, samples) = match img {
-        D::ImageLuma8(b) => (1, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8)),
-        D::ImageLumaA8(b) => (2, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8)),
-        D::ImageRgb8(b) => (3, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8)),
-        D::ImageRgba8(b) => (4, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8)),
-        D::ImageLuma16(b) => (1, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16)),
-        D::ImageLumaA16(b) => {
-            (2, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16))
-        }
-        D::ImageRgb16(b) => (3, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16)),
-        D::ImageRgba16(b) => {
-            (4, Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16))
-        }
-        D::ImageRgb32F(b) => (3, Samples::Float(b.into_raw().into_iter().map(f64::from).collect())),
-        D::ImageRgba32F(b) => (4, Samples::Float(b.into_raw().into_iter().map(f64::from).collect())),
+        D::ImageLuma8(b) => (
+            1,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8),
+        ),
+        D::ImageLumaA8(b) => (
+            2,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8),
+        ),
+        D::ImageRgb8(b) => (
+            3,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8),
+        ),
+        D::ImageRgba8(b) => (
+            4,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 8),
+        ),
+        D::ImageLuma16(b) => (
+            1,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16),
+        ),
+        D::ImageLumaA16(b) => (
+            2,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16),
+        ),
+        D::ImageRgb16(b) => (
+            3,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16),
+        ),
+        D::ImageRgba16(b) => (
+            4,
+            Samples::Int(b.into_raw().into_iter().map(f64::from).collect(), 16),
+        ),
+        D::ImageRgb32F(b) => (
+            3,
+            Samples::Float(b.into_raw().into_iter().map(f64::from).collect()),
+        ),
+        D::ImageRgba32F(b) => (
+            4,
+            Samples::Float(b.into_raw().into_iter().map(f64::from).collect()),
+        ),
         other => {
             return Err(decode_error(
                 path,
@@ -265,13 +294,15 @@ fn read_tiff(path: &Path, page: Option<u32>) -> Result<Decoded, IoError> {
             path: path.to_path_buf(),
             source,
         })?;
-        tiff::decoder::Decoder::new(BufReader::new(f)).map_err(|e| decode_error(path, e.to_string()))
+        tiff::decoder::Decoder::new(BufReader::new(f))
+            .map_err(|e| decode_error(path, e.to_string()))
     };
     // Count the pages first: a stack file read without a page is an error, not page 0.
     let mut dec = open()?;
     let mut pages = 1u32;
     while dec.more_images() {
-        dec.next_image().map_err(|e| decode_error(path, e.to_string()))?;
+        dec.next_image()
+            .map_err(|e| decode_error(path, e.to_string()))?;
         pages += 1;
         if pages > 100_000 {
             return Err(decode_error(path, "more than 100000 pages"));
@@ -292,7 +323,10 @@ fn read_tiff(path: &Path, page: Option<u32>) -> Result<Decoded, IoError> {
                 path: path.to_path_buf(),
                 what: "page".into(),
                 expected: format!("a page in 0..={}", n - 1),
-                got: format!("{p} (the file has {n} page{})", if n == 1 { "" } else { "s" }),
+                got: format!(
+                    "{p} (the file has {n} page{})",
+                    if n == 1 { "" } else { "s" }
+                ),
             })
         }
         (Some(p), _) => p as usize,
@@ -304,7 +338,10 @@ fn read_tiff(path: &Path, page: Option<u32>) -> Result<Decoded, IoError> {
         .dimensions()
         .map_err(|e| decode_error(path, e.to_string()))?;
     check_size(path, h as u64, w as u64)?;
-    let channels = match dec.colortype().map_err(|e| decode_error(path, e.to_string()))? {
+    let channels = match dec
+        .colortype()
+        .map_err(|e| decode_error(path, e.to_string()))?
+    {
         tiff::ColorType::Gray(_) => 1,
         tiff::ColorType::GrayA(_) => 2,
         tiff::ColorType::RGB(_) => 3,
@@ -320,7 +357,10 @@ fn read_tiff(path: &Path, page: Option<u32>) -> Result<Decoded, IoError> {
     limits.decoding_buffer_size = (MAX_FRAME_PIXELS as usize) * 8;
     let mut dec = dec.with_limits(limits);
     use tiff::decoder::DecodingResult as R;
-    let samples = match dec.read_image().map_err(|e| decode_error(path, e.to_string()))? {
+    let samples = match dec
+        .read_image()
+        .map_err(|e| decode_error(path, e.to_string()))?
+    {
         R::U8(v) => Samples::Int(v.into_iter().map(f64::from).collect(), 8),
         R::U16(v) => Samples::Int(v.into_iter().map(f64::from).collect(), 16),
         R::U32(v) => Samples::Int(v.into_iter().map(f64::from).collect(), 32),
@@ -339,7 +379,10 @@ fn read_tiff(path: &Path, page: Option<u32>) -> Result<Decoded, IoError> {
         Samples::Int(v, _) | Samples::Float(v) => v.len(),
     };
     if have < rows * cols * channels {
-        return Err(decode_error(path, "the TIFF holds fewer samples than its size says"));
+        return Err(decode_error(
+            path,
+            "the TIFF holds fewer samples than its size says",
+        ));
     }
     Ok(Decoded {
         rows,
@@ -372,7 +415,8 @@ fn read_npy(path: &Path) -> Result<Decoded, IoError> {
         .checked_add(header_len)
         .filter(|&e| e <= bytes.len())
         .ok_or_else(|| bad("the header runs past the end of the file"))?;
-    let header = std::str::from_utf8(&bytes[start..data_start]).map_err(|_| bad("header not text"))?;
+    let header =
+        std::str::from_utf8(&bytes[start..data_start]).map_err(|_| bad("header not text"))?;
     let field = |key: &str| -> Option<&str> {
         let at = header.find(&format!("'{key}'"))? + key.len() + 2;
         let rest = header[at..].trim_start().strip_prefix(':')?.trim_start();

@@ -251,7 +251,10 @@ impl Manifest {
                 return Err(bad(
                     "camera.saturation_adu",
                     v,
-                    &format!("a level in (0, {max}] ADU (camera.bit_depth = {})", self.camera.bit_depth),
+                    &format!(
+                        "a level in (0, {max}] ADU (camera.bit_depth = {})",
+                        self.camera.bit_depth
+                    ),
                 ));
             }
         }
@@ -365,7 +368,11 @@ impl Manifest {
         // Float data may dip below zero after a camera's own offset correction; integers cannot.
         if hi > full * (1.0 + 1e-9) || lo < -full {
             let alignment = self.camera.alignment.as_deref().unwrap_or("lsb");
-            let hint = if hi > full && alignment == "lsb" && hi <= 65535.0 && self.camera.bit_depth < 16 {
+            let hint = if hi > full
+                && alignment == "lsb"
+                && hi <= 65535.0
+                && self.camera.bit_depth < 16
+            {
                 " (the data look MSB-aligned in a 16-bit container: set camera.alignment = \"msb\", or raise camera.bit_depth)"
             } else {
                 ""

@@ -14,7 +14,14 @@ use crate::manifest::{FrameEntry, Manifest, ManifestError};
 use std::path::Path;
 
 /// The columns a frame table may have, in the order they are written.
-pub const COLUMNS: [&str; 6] = ["file", "object_diopter", "ramp_cycles_per_px", "page", "source", "dark"];
+pub const COLUMNS: [&str; 6] = [
+    "file",
+    "object_diopter",
+    "ramp_cycles_per_px",
+    "page",
+    "source",
+    "dark",
+];
 
 /// Build and validate a manifest for the measurement folder `dir` from the header TOML text
 /// (read from `header_path`) and the frame table CSV text (read from `table_path`).
@@ -73,15 +80,23 @@ fn read_table(path: &Path, text: &str) -> Result<Vec<FrameEntry>, ManifestError>
         if !COLUMNS.contains(n) {
             return Err(parse_err(
                 hline,
-                format!("unknown column `{n}`: expected some of {}", COLUMNS.join(", ")),
+                format!(
+                    "unknown column `{n}`: expected some of {}",
+                    COLUMNS.join(", ")
+                ),
             ));
         }
     }
     let col = |name: &str| names.iter().position(|n| *n == name);
-    let (Some(cf), Some(cd), Some(cr)) = (col("file"), col("object_diopter"), col("ramp_cycles_per_px")) else {
+    let (Some(cf), Some(cd), Some(cr)) = (
+        col("file"),
+        col("object_diopter"),
+        col("ramp_cycles_per_px"),
+    ) else {
         return Err(parse_err(
             hline,
-            "the header row must name the columns file, object_diopter and ramp_cycles_per_px".into(),
+            "the header row must name the columns file, object_diopter and ramp_cycles_per_px"
+                .into(),
         ));
     };
     let mut frames = Vec::new();
@@ -90,20 +105,30 @@ fn read_table(path: &Path, text: &str) -> Result<Vec<FrameEntry>, ManifestError>
         if cells.len() != names.len() {
             return Err(parse_err(
                 line,
-                format!("{} cells, expected {} (as the header row)", cells.len(), names.len()),
+                format!(
+                    "{} cells, expected {} (as the header row)",
+                    cells.len(),
+                    names.len()
+                ),
             ));
         }
         let cell = |c: Option<usize>| c.map(|c| cells[c]).filter(|s| !s.is_empty());
         let number = |name: &str, c: usize| -> Result<f64, ManifestError> {
             cells[c].parse::<f64>().map_err(|_| {
-                parse_err(line, format!("column `{name}` = `{}`: expected a number", cells[c]))
+                parse_err(
+                    line,
+                    format!("column `{name}` = `{}`: expected a number", cells[c]),
+                )
             })
         };
         let index = |name: &str| -> Result<Option<u32>, ManifestError> {
             cell(col(name))
                 .map(|s| {
                     s.parse::<u32>().map_err(|_| {
-                        parse_err(line, format!("column `{name}` = `{s}`: expected a non-negative integer"))
+                        parse_err(
+                            line,
+                            format!("column `{name}` = `{s}`: expected a non-negative integer"),
+                        )
                     })
                 })
                 .transpose()
@@ -146,7 +171,8 @@ mod tests {
         let d = folder("ok", &["a.png", "stack.tif", "dark.png"]);
         let table = "# frames\nfile,object_diopter,ramp_cycles_per_px,page,source,dark\n\
                      a.png,0.5,-0.1,,,\nstack.tif,1.5,0.05,0,3,dark.png\nstack.tif, 2.5 ,0.1,1,3,dark.png\n";
-        let m = manifest_from_table(&d, Path::new("h.toml"), HEADER, Path::new("t.csv"), table).unwrap();
+        let m = manifest_from_table(&d, Path::new("h.toml"), HEADER, Path::new("t.csv"), table)
+            .unwrap();
         assert_eq!(m.frames.len(), 3);
         assert_eq!(m.frames[2].page, Some(1));
         assert_eq!(m.frames[2].object_diopter, 2.5);
@@ -168,18 +194,33 @@ mod tests {
                 .to_string()
         };
         let e = run("file,object_diopter\na.png,1\n");
-        assert!(e.contains("t.csv") && e.contains("ramp_cycles_per_px"), "{e}");
+        assert!(
+            e.contains("t.csv") && e.contains("ramp_cycles_per_px"),
+            "{e}"
+        );
         let e = run("file,object_diopter,ramp_cycles_per_px\na.png,near,0.1\n");
-        assert!(e.contains("line 2") && e.contains("object_diopter") && e.contains("near"), "{e}");
+        assert!(
+            e.contains("line 2") && e.contains("object_diopter") && e.contains("near"),
+            "{e}"
+        );
         let e = run("file,object_diopter,ramp_cycles_per_px,depth\n");
         assert!(e.contains("unknown column `depth`"), "{e}");
         let e = run("file,object_diopter,ramp_cycles_per_px\nmissing.png,1,0.1\n");
-        assert!(e.contains("frame[0].file") && e.contains("missing.png"), "{e}");
+        assert!(
+            e.contains("frame[0].file") && e.contains("missing.png"),
+            "{e}"
+        );
         let e = run("file,object_diopter,ramp_cycles_per_px\na.png,1,0.9\n");
         assert!(e.contains("frame[0].ramp_cycles_per_px"), "{e}");
-        let e = manifest_from_table(&d, Path::new("h.toml"), "kind = 3\n", Path::new("t.csv"), "file,object_diopter,ramp_cycles_per_px\n")
-            .unwrap_err()
-            .to_string();
+        let e = manifest_from_table(
+            &d,
+            Path::new("h.toml"),
+            "kind = 3\n",
+            Path::new("t.csv"),
+            "file,object_diopter,ramp_cycles_per_px\n",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("h.toml"), "{e}");
     }
 }

@@ -12,7 +12,9 @@ fn tmp(tag: &str) -> PathBuf {
 }
 
 fn ramp(n: usize, scale: u32) -> Vec<u16> {
-    (0..n).map(|i| ((i as u32 * 37 + 11) % scale) as u16).collect()
+    (0..n)
+        .map(|i| ((i as u32 * 37 + 11) % scale) as u16)
+        .collect()
 }
 
 fn write_tiff_pages(path: &Path, w: u32, h: u32, pages: &[Vec<u16>]) {
@@ -42,19 +44,36 @@ fn png_frames_read_as_the_image_crate_reads_them() {
         .unwrap()
         .save(&p16)
         .unwrap();
-    let v8: Vec<u8> = ramp((w * h * 3) as usize, 255).into_iter().map(|v| v as u8).collect();
+    let v8: Vec<u8> = ramp((w * h * 3) as usize, 255)
+        .into_iter()
+        .map(|v| v as u8)
+        .collect();
     let p8 = d.join("rgb8.png");
-    image::RgbImage::from_raw(w, h, v8).unwrap().save(&p8).unwrap();
+    image::RgbImage::from_raw(w, h, v8)
+        .unwrap()
+        .save(&p8)
+        .unwrap();
     for (p, ch, name) in [
         (&p16, Channel::Luma, "luma"),
         (&p8, Channel::Luma, "luma"),
         (&p8, Channel::G, "g"),
     ] {
-        let a = read_frame(p, &FrameRead { channel: ch, ..grey(None) }).unwrap();
+        let a = read_frame(
+            p,
+            &FrameRead {
+                channel: ch,
+                ..grey(None)
+            },
+        )
+        .unwrap();
         let b = read_grey(p, Some(name)).unwrap();
         assert_eq!((a.rows, a.cols), (b.rows, b.cols));
         for (x, y) in a.data.iter().zip(&b.data) {
-            assert!((x - y).abs() <= 1e-9 * y.abs().max(1.0), "{}: {x} vs {y}", p.display());
+            assert!(
+                (x - y).abs() <= 1e-9 * y.abs().max(1.0),
+                "{}: {x} vs {y}",
+                p.display()
+            );
         }
     }
     let a = read_frame(&p16, &grey(None)).unwrap();
@@ -65,7 +84,9 @@ fn png_frames_read_as_the_image_crate_reads_them() {
 fn a_multi_page_tiff_is_read_by_page_and_refused_without_one() {
     let d = tmp("pages");
     let (w, h) = (9u32, 5u32);
-    let pages: Vec<Vec<u16>> = (0..3).map(|k| ramp((w * h) as usize, 1000 + 7 * k)).collect();
+    let pages: Vec<Vec<u16>> = (0..3)
+        .map(|k| ramp((w * h) as usize, 1000 + 7 * k))
+        .collect();
     let p = d.join("stack.tif");
     write_tiff_pages(&p, w, h, &pages);
     for (k, want) in pages.iter().enumerate() {
@@ -80,7 +101,10 @@ fn a_multi_page_tiff_is_read_by_page_and_refused_without_one() {
     // One page: no page needed, page 0 accepted.
     let one = d.join("one.tif");
     write_tiff_pages(&one, w, h, &pages[..1]);
-    assert_eq!(read_frame(&one, &grey(None)).unwrap().data, read_frame(&one, &grey(Some(0))).unwrap().data);
+    assert_eq!(
+        read_frame(&one, &grey(None)).unwrap().data,
+        read_frame(&one, &grey(Some(0))).unwrap().data
+    );
 }
 
 #[test]
@@ -128,7 +152,10 @@ fn float_tiff_and_npy_frames_keep_their_values() {
 #[test]
 fn an_npy_header_that_claims_a_huge_array_is_an_error_not_an_abort() {
     let d = tmp("huge");
-    for (shape, phrase) in [("(100000, 100000)", "pixels"), ("(10000, 10000)", "the file holds")] {
+    for (shape, phrase) in [
+        ("(100000, 100000)", "pixels"),
+        ("(10000, 10000)", "the file holds"),
+    ] {
         let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
         let mut header = dict.into_bytes();
         while (10 + header.len() + 1) % 64 != 0 {
@@ -172,12 +199,22 @@ fn a_file_no_reader_accepts_is_cannot_decode_with_the_supported_list() {
     let p = d.join("frame.png");
     std::fs::write(&p, b"this is not an image at all").unwrap();
     let e = read_frame(&p, &grey(None)).unwrap_err().to_string();
-    assert!(e.contains("cannot decode") && e.contains("NumPy") && e.contains("frame.png"), "{e}");
-    let e = read_frame(&d.join("absent.png"), &grey(None)).unwrap_err().to_string();
+    assert!(
+        e.contains("cannot decode") && e.contains("NumPy") && e.contains("frame.png"),
+        "{e}"
+    );
+    let e = read_frame(&d.join("absent.png"), &grey(None))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("absent.png"), "{e}");
 }
 
-fn manifest_with(d: &Path, camera_extra: &str, frame_extra: &str, file: &str) -> Result<Manifest, ManifestError> {
+fn manifest_with(
+    d: &Path,
+    camera_extra: &str,
+    frame_extra: &str,
+    file: &str,
+) -> Result<Manifest, ManifestError> {
     let text = format!(
         "kind = \"psf_stack\"\n[optics]\nwavelength_nm = 530.0\nrelay_focal_mm = 85.0\n\
          objective_focal_mm = 40.0\nc0_m2 = 0.019\nstop_radius_mm = 6.25\n\
@@ -193,20 +230,30 @@ fn manifest_with(d: &Path, camera_extra: &str, frame_extra: &str, file: &str) ->
 fn data_above_the_declared_bit_depth_are_refused_with_the_likely_cause() {
     let d = tmp("range");
     let (w, h) = (8u32, 3u32);
-    let stored: Vec<u16> = ramp((w * h) as usize, 4096).iter().map(|&v| v << 4).collect();
+    let stored: Vec<u16> = ramp((w * h) as usize, 4096)
+        .iter()
+        .map(|&v| v << 4)
+        .collect();
     image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, stored)
         .unwrap()
         .save(d.join("f.png"))
         .unwrap();
     let m = manifest_with(&d, "", "", "f.png").unwrap();
     let e = m.read_frame(&d, 0).unwrap_err().to_string();
-    assert!(e.contains("frame[0].file") && e.contains("msb") && e.contains("4095"), "{e}");
+    assert!(
+        e.contains("frame[0].file") && e.contains("msb") && e.contains("4095"),
+        "{e}"
+    );
     let m = manifest_with(&d, "alignment = \"msb\"", "", "f.png").unwrap();
     let img = m.read_frame(&d, 0).unwrap();
     assert!(img.data.iter().all(|&v| v <= 4095.0));
-    let e = manifest_with(&d, "alignment = \"middle\"", "", "f.png").unwrap_err().to_string();
+    let e = manifest_with(&d, "alignment = \"middle\"", "", "f.png")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("camera.alignment") && e.contains("msb"), "{e}");
-    let e = manifest_with(&d, "saturation_adu = 5000.0", "", "f.png").unwrap_err().to_string();
+    let e = manifest_with(&d, "saturation_adu = 5000.0", "", "f.png")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("camera.saturation_adu"), "{e}");
 }
 
@@ -218,7 +265,10 @@ fn a_manifest_frame_names_its_page() {
     write_tiff_pages(&d.join("s.tif"), w, h, &pages);
     let m = manifest_with(&d, "", "page = 1", "s.tif").unwrap();
     let img = m.read_frame(&d, 0).unwrap();
-    assert_eq!(img.data, pages[1].iter().map(|&v| v as f64).collect::<Vec<_>>());
+    assert_eq!(
+        img.data,
+        pages[1].iter().map(|&v| v as f64).collect::<Vec<_>>()
+    );
     let m = manifest_with(&d, "", "", "s.tif").unwrap();
     let e = m.read_frame(&d, 0).unwrap_err().to_string();
     assert!(e.contains("2 pages") && e.contains("s.tif"), "{e}");
