@@ -197,7 +197,7 @@ fn run_nlopt<M: PsfModel>(
     }
     let mut x = q0;
     let run = opt.optimize(&mut x);
-    let converged = super::nlopt_converged(&run);
+    let converged = nlopt_converged(&run);
     let termination = match run {
         Ok((state, _)) => format!("NLopt: {state:?}"),
         Err((state, _)) => format!("NLopt stopped: {state:?}"),
@@ -214,6 +214,22 @@ fn run_nlopt<M: PsfModel>(
         termination,
         converged,
     }
+}
+
+/// Whether an NLopt run ended on one of its tolerances rather than an evaluation or time limit.
+pub(crate) fn nlopt_converged(
+    r: &Result<(nlopt::SuccessState, f64), (nlopt::FailState, f64)>,
+) -> bool {
+    matches!(
+        r,
+        Ok((
+            nlopt::SuccessState::Success
+                | nlopt::SuccessState::StopValReached
+                | nlopt::SuccessState::FtolReached
+                | nlopt::SuccessState::XtolReached,
+            _
+        ))
+    )
 }
 
 /// Stopping rules and first step of an NLopt run (in the optimiser's coordinates).
