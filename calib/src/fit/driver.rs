@@ -40,7 +40,8 @@ pub struct FitResult {
 /// iteration.
 ///
 /// Errors: too few frames the sampling can model, a Fisher information that is singular at the
-/// optimum ([`FitError::NotIdentifiable`]), a solver failure.
+/// optimum ([`FitError::NotIdentifiable`]), a solver failure, an NLopt solver or the global
+/// start in a build without the `nlopt` feature ([`FitError::MissingFeature`]).
 pub fn fit_stack(
     stack: PreparedStack,
     opts: &FitOptions,
@@ -70,6 +71,7 @@ fn fit_stack_with(
     shortcuts: bool,
 ) -> Result<FitResult, FitError> {
     let t0 = std::time::Instant::now();
+    opts.check_features()?;
     let optics = stack.manifest.optics_config();
     let (st, global_evals) = start_with_global(&stack, opts, &progress)?;
     let excluded = st.excluded.clone();
@@ -111,7 +113,7 @@ fn fit_stack_with(
             // same scaling): BOBYQA's iterations stay derivative-free, its coordinates are the
             // start's standard errors ([`global::bobyqa_whitened`]).
             let fisher = ne0.jtj.select_rows(&keep).select_columns(&keep);
-            solvers::bobyqa(&problem, &p0, &fisher, opts, &observer)
+            solvers::bobyqa(&problem, &p0, &fisher, opts, &observer)?
         }
         SolverKind::LevenbergMarquardt => {
             // The identifiability probe's normal equations restricted to the free parameters are
@@ -221,7 +223,7 @@ fn start_with_global(
             global::GlobalBox::default(),
             opts.max_evals,
             &|e, c| (progress)(e, c),
-        );
+        )?;
         global_evals = g.evaluations;
         // Restart there, so that frames the nominal start could not model come back.
         st = start_at(stack, opts, problem.unpack(&g.p).sys)?;

@@ -36,8 +36,13 @@
 //! # Failure behaviour
 //! A point the model refuses (sampling guard, radius out of range) costs `+inf`, so both
 //! methods step back from it. NLopt's own stop reason is reported as the termination text.
+//!
+//! # Cargo feature
+//! The searches run NLopt's C library, built only with the `nlopt` cargo feature; without it
+//! [`global_start`], [`bobyqa`], [`bobyqa_with`] and [`bobyqa_whitened`] return
+//! [`FitError::MissingFeature`]. [`Projected`] needs no NLopt.
 
-use super::StackProblem;
+use super::{FitError, StackProblem};
 use nalgebra::DVector;
 use rayon::prelude::*;
 use svaf_model::{PsfModel, PupilPsf};
@@ -148,19 +153,52 @@ pub struct NloptOutcome {
     pub converged: bool,
 }
 
+/// The NLopt algorithms of these searches.
+#[derive(Debug, Clone, Copy)]
+enum Method {
+    /// `G_MLSL_LDS`: multi-level single linkage from low-discrepancy starts.
+    MlslLds,
+    /// `LN_BOBYQA`: Powell's derivative-free quadratic-model trust region.
+    Bobyqa,
+}
+
+impl Method {
+    #[cfg(feature = "nlopt")]
+    fn algorithm(self) -> nlopt::Algorithm {
+        match self {
+            Self::MlslLds => nlopt::Algorithm::GMlslLds,
+            Self::Bobyqa => nlopt::Algorithm::Bobyqa,
+        }
+    }
+
+    /// What needs NLopt, for [`FitError::MissingFeature`].
+    #[cfg(not(feature = "nlopt"))]
+    fn name(self) -> &'static str {
+        match self {
+            Self::MlslLds => "NLopt's MLSL global search",
+            Self::Bobyqa => "NLopt's BOBYQA",
+        }
+    }
+}
+
+/// Minimise the projected cost of `proj` at `map(x)` over `x` in the box `[lower, upper]` from
+/// `q0` with `algorithm` (and `local` as MLSL's local optimiser); the best point as a full
+/// scaled parameter vector.
+#[cfg(feature = "nlopt")]
+#[allow(clippy::too_many_arguments)]
 fn run_nlopt<M: PsfModel>(
     proj: &Projected<M>,
-    algorithm: nlopt::Algorithm,
+    algorithm: Method,
     lower: &[f64],
     upper: &[f64],
     q0: Vec<f64>,
     max_evals: u32,
-    local: Option<nlopt::Algorithm>,
+    local: Option<Method>,
     // Applied to a subset of q: `map(x) -> q`.
     map: &dyn Fn(&[f64]) -> Vec<f64>,
     stops: Stops,
     progress: &dyn Fn(u64, f64),
-) -> NloptOutcome {
+) -> Result<NloptOutcome, FitError> {
     let n = lower.len();
     let evals = std::cell::Cell::new(0u64);
     let best = std::cell::Cell::new(f64::INFINITY);
@@ -174,7 +212,7 @@ fn run_nlopt<M: PsfModel>(
         progress(evals.get(), best.get());
         c / c_ref
     };
-    let mut opt = nlopt::Nlopt::new(algorithm, n, obj, nlopt::Target::Minimize, ());
+    let mut opt = nlopt::Nlopt::new(algorithm.algorithm(), n, obj, nlopt::Target::Minimize, ());
     let _ = opt.set_lower_bounds(lower);
     let _ = opt.set_upper_bounds(upper);
     let _ = opt.set_maxeval(max_evals);
@@ -190,7 +228,7 @@ fn run_nlopt<M: PsfModel>(
         let _ = opt.set_initial_step1(stops.initial_step);
     }
     if let Some(alg) = local {
-        let mut l = opt.get_local_optimizer(alg);
+        let mut l = opt.get_local_optimizer(alg.algorithm());
         let _ = l.set_ftol_rel(1e-6);
         let _ = l.set_xtol_rel(1e-4);
         let _ = opt.set_local_optimizer(l);
@@ -208,15 +246,34 @@ fn run_nlopt<M: PsfModel>(
         .expand(&q)
         .map(|(p, _)| p)
         .unwrap_or_else(|_| DVector::zeros(proj.problem.n_params()));
-    NloptOutcome {
+    Ok(NloptOutcome {
         p,
         evaluations: evals.get(),
         termination,
         converged,
-    }
+    })
+}
+
+/// [`run_nlopt`] in a build without NLopt: [`FitError::MissingFeature`].
+#[cfg(not(feature = "nlopt"))]
+#[allow(clippy::too_many_arguments)]
+fn run_nlopt<M: PsfModel>(
+    _proj: &Projected<M>,
+    algorithm: Method,
+    _lower: &[f64],
+    _upper: &[f64],
+    _q0: Vec<f64>,
+    _max_evals: u32,
+    _local: Option<Method>,
+    _map: &dyn Fn(&[f64]) -> Vec<f64>,
+    _stops: Stops,
+    _progress: &dyn Fn(u64, f64),
+) -> Result<NloptOutcome, FitError> {
+    Err(FitError::missing_nlopt(algorithm.name()))
 }
 
 /// Whether an NLopt run ended on one of its tolerances rather than an evaluation or time limit.
+#[cfg(feature = "nlopt")]
 pub(crate) fn nlopt_converged(
     r: &Result<(nlopt::SuccessState, f64), (nlopt::FailState, f64)>,
 ) -> bool {
@@ -234,6 +291,7 @@ pub(crate) fn nlopt_converged(
 
 /// Stopping rules and first step of an NLopt run (in the optimiser's coordinates).
 #[derive(Debug, Clone, Copy)]
+#[cfg_attr(not(feature = "nlopt"), allow(dead_code))]
 struct Stops {
     /// First step (BOBYQA's initial trust-region radius `rhobeg`).
     initial_step: f64,
@@ -277,12 +335,14 @@ impl Default for GlobalBox {
 /// MLSL (low-discrepancy starts, BOBYQA local searches) over C0, the focus offset and the focus
 /// gain within `bx` around the problem's start, the remaining parameters at their start values.
 /// Returns the full scaled parameter vector of the best point found.
+///
+/// Errors: [`FitError::MissingFeature`] in a build without the `nlopt` feature.
 pub fn global_start(
     problem: &StackProblem,
     bx: GlobalBox,
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
-) -> NloptOutcome {
+) -> Result<NloptOutcome, FitError> {
     let proj = Projected::new(problem);
     let names = problem.names();
     let nq = proj.n();
@@ -313,12 +373,12 @@ pub fn global_start(
     };
     run_nlopt(
         &proj,
-        nlopt::Algorithm::GMlslLds,
+        Method::MlslLds,
         &lower,
         &upper,
         vec![0.0; dims.len()],
         max_evals,
-        Some(nlopt::Algorithm::Bobyqa),
+        Some(Method::Bobyqa),
         &map,
         COST_STOPS,
         progress,
@@ -327,13 +387,15 @@ pub fn global_start(
 
 /// BOBYQA on every nonlinear parameter from the scaled start `p0` (a box of +-`half_width`
 /// scaled units around it), amplitudes and backgrounds by projection.
+///
+/// Errors: [`FitError::MissingFeature`] in a build without the `nlopt` feature.
 pub fn bobyqa(
     problem: &StackProblem,
     p0: &DVector<f64>,
     half_width: f64,
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
-) -> NloptOutcome {
+) -> Result<NloptOutcome, FitError> {
     bobyqa_with(
         &Projected::new(problem),
         p0,
@@ -350,7 +412,7 @@ pub fn bobyqa_with<M: PsfModel>(
     half_width: f64,
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
-) -> NloptOutcome {
+) -> Result<NloptOutcome, FitError> {
     let nq = proj.n();
     let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
     // The CP1 radius only matters while the CP1 disk clips the stop: keep it within +-10 % of
@@ -371,7 +433,7 @@ pub fn bobyqa_with<M: PsfModel>(
     let map = |x: &[f64]| x.to_vec();
     run_nlopt(
         proj,
-        nlopt::Algorithm::Bobyqa,
+        Method::Bobyqa,
         &lower,
         &upper,
         q0,
@@ -392,6 +454,8 @@ pub fn bobyqa_with<M: PsfModel>(
 /// region of `initial_sigma` and stops when it has shrunk to `final_sigma` standard errors; no
 /// cost tolerance (NLopt tests it after every improving evaluation). The box is +-`1e4`
 /// standard errors. `None` when `fisher` is not positive definite.
+///
+/// Errors: [`FitError::MissingFeature`] in a build without the `nlopt` feature.
 pub fn bobyqa_whitened(
     problem: &StackProblem,
     p0: &DVector<f64>,
@@ -400,11 +464,17 @@ pub fn bobyqa_whitened(
     final_sigma: f64,
     max_evals: u32,
     progress: &dyn Fn(u64, f64),
-) -> Option<NloptOutcome> {
+) -> Result<Option<NloptOutcome>, FitError> {
     let proj = Projected::new(problem);
     let nq = proj.n();
-    let cov = fisher.clone().cholesky()?.inverse();
-    let l = cov.view((0, 0), (nq, nq)).clone_owned().cholesky()?.l();
+    let Some(chol) = fisher.clone().cholesky() else {
+        return Ok(None);
+    };
+    let cov = chol.inverse();
+    let Some(chol_q) = cov.view((0, 0), (nq, nq)).clone_owned().cholesky() else {
+        return Ok(None);
+    };
+    let l = chol_q.l();
     let q0: Vec<f64> = p0.iter().take(nq).copied().collect();
     let map = |z: &[f64]| -> Vec<f64> {
         let z = DVector::from_column_slice(z);
@@ -412,9 +482,9 @@ pub fn bobyqa_whitened(
         q0.iter().zip(d.iter()).map(|(a, b)| a + b).collect()
     };
     let half = 1e4;
-    Some(run_nlopt(
+    run_nlopt(
         &proj,
-        nlopt::Algorithm::Bobyqa,
+        Method::Bobyqa,
         &vec![-half; nq],
         &vec![half; nq],
         vec![0.0; nq],
@@ -427,5 +497,6 @@ pub fn bobyqa_whitened(
             xtol_abs: Some(final_sigma),
         },
         progress,
-    ))
+    )
+    .map(Some)
 }

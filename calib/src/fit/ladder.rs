@@ -139,6 +139,9 @@ pub struct GeometricFit {
 /// Fit the geometric (ray-optics) model: the focus map, C0, the plate rotation, the CP1
 /// radius and the source positions by BOBYQA on the variable-projection cost, from the same
 /// start as the pupil rungs. Its BIC is comparable with theirs (same pixels, same weights).
+///
+/// Errors: the start's, the model's; [`FitError::MissingFeature`] in a build without the
+/// `nlopt` feature (BOBYQA is NLopt's).
 pub fn fit_geometric(
     stack: &PreparedStack,
     base: &FitOptions,
@@ -164,7 +167,7 @@ pub fn fit_geometric(
     let p0 = nalgebra::DVector::zeros(problem.n_params());
     let out = global::bobyqa_with(&proj, &p0, 50.0, opts.max_evals.min(1000), &|e, c| {
         progress(e, c)
-    });
+    })?;
     let (_, cost) = proj.expand(&out.p.as_slice()[..proj.n()])?;
     let n_pixels: usize = problem
         .active

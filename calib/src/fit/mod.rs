@@ -30,6 +30,13 @@
 //! Frames the sampling cannot represent at the start (the pupil grid's guard) are excluded and
 //! listed, instead of being fitted with a wrong PSF.
 //!
+//! # Cargo feature `nlopt`
+//! The NLopt solvers ([`SolverKind::NloptLbfgs`], [`SolverKind::NloptBobyqa`]), the global
+//! start ([`StartKind::Global`], [`global`]) and the geometric rung of the model ladder
+//! ([`ladder::fit_geometric`]) run NLopt's C library, which `svaf-calib` builds only with its
+//! `nlopt` feature (off by default; the CLI turns it on). Without it they return
+//! [`FitError::MissingFeature`]; every other method is pure Rust.
+//!
 //! # Files
 //! - `options.rs`: [`FitOptions`], [`StartKind`], [`SolverKind`], [`FitError`], [`Progress`].
 //! - `packing.rs`: the scaled parameter vector shared with the dot-grid fit (layout, scales,

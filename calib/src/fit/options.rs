@@ -27,6 +27,23 @@ pub enum FitError {
     NotIdentifiable(String),
     #[error("solver failed: {0}")]
     Solver(String),
+    /// The method asked for needs a cargo feature this build of `svaf-calib` lacks (the NLopt
+    /// solvers and the global start need `nlopt`).
+    #[error(
+        "{what} needs NLopt, and this build of svaf-calib lacks its `{feature}` cargo feature \
+         (build with `--features {feature}`)"
+    )]
+    MissingFeature { feature: &'static str, what: String },
+}
+
+impl FitError {
+    /// [`FitError::MissingFeature`] for the `nlopt` feature.
+    pub fn missing_nlopt(what: impl Into<String>) -> Self {
+        Self::MissingFeature {
+            feature: "nlopt",
+            what: what.into(),
+        }
+    }
 }
 
 /// Options of the fit.
@@ -60,6 +77,22 @@ pub struct FitOptions {
 }
 
 impl FitOptions {
+    /// Whether this build can run the chosen solver and start: without the `nlopt` cargo
+    /// feature, [`SolverKind::NloptLbfgs`], [`SolverKind::NloptBobyqa`] and
+    /// [`StartKind::Global`] give [`FitError::MissingFeature`].
+    pub fn check_features(&self) -> Result<(), FitError> {
+        if cfg!(feature = "nlopt") {
+            return Ok(());
+        }
+        let what = match (self.solver, self.start) {
+            (SolverKind::NloptLbfgs, _) => "the solver `nlopt-lbfgs`",
+            (SolverKind::NloptBobyqa, _) => "the solver `nlopt-bobyqa`",
+            (_, StartKind::Global) => "the global start",
+            _ => return Ok(()),
+        };
+        Err(FitError::missing_nlopt(what))
+    }
+
     /// The model's sampling for a square crop.
     pub fn sampling(&self, crop: usize) -> SamplingSpec {
         SamplingSpec {
@@ -80,7 +113,8 @@ pub enum StartKind {
     /// `optics.focus_gain_d_per_cpx`, default from C0); aberrations zero.
     Nominal,
     /// The nominal start, then NLopt's MLSL over C0, offset and gain
-    /// ([`global`](super::global)), then the local solver from the best point.
+    /// ([`global`](super::global)), then the local solver from the best point. Needs the
+    /// `nlopt` cargo feature.
     Global,
 }
 
@@ -95,10 +129,10 @@ pub enum SolverKind {
     /// backward pass per frame and evaluation, no Jacobian.
     Lbfgs,
     /// NLopt's L-BFGS (`NLOPT_LD_LBFGS`) on the same adjoint gradient: the C library as an
-    /// independent alternative.
+    /// independent alternative. Needs the `nlopt` cargo feature.
     NloptLbfgs,
     /// NLopt's BOBYQA (derivative-free) on the variable-projection cost
-    /// ([`global::bobyqa`](super::global::bobyqa)).
+    /// ([`global::bobyqa`](super::global::bobyqa)). Needs the `nlopt` cargo feature.
     NloptBobyqa,
 }
 

@@ -89,14 +89,19 @@ pub(super) fn bobyqa(
     fisher: &DMatrix<f64>,
     opts: &FitOptions,
     observer: &ProgressObserver,
-) -> SolverRun {
+) -> Result<SolverRun, FitError> {
     let progress = |e, c| (observer.f)(e, c);
-    let o = match global::bobyqa_whitened(problem, p0, fisher, 1.0, 0.01, opts.max_evals, &progress)
-    {
-        Some(o) => o,
-        None => global::bobyqa(problem, p0, 10.0, opts.max_evals, &progress),
-    };
-    SolverRun::plain((o.p, o.evaluations, o.termination, o.converged))
+    let o =
+        match global::bobyqa_whitened(problem, p0, fisher, 1.0, 0.01, opts.max_evals, &progress)? {
+            Some(o) => o,
+            None => global::bobyqa(problem, p0, 10.0, opts.max_evals, &progress)?,
+        };
+    Ok(SolverRun::plain((
+        o.p,
+        o.evaluations,
+        o.termination,
+        o.converged,
+    )))
 }
 
 /// Levenberg-Marquardt from `p0` with the start's normal equations `ne_start`, through
@@ -233,6 +238,7 @@ pub(super) fn lbfgs(
 
 /// NLopt's L-BFGS (`NLOPT_LD_LBFGS`) on the adjoint gradient, the cost normalised by its
 /// starting value; a point the model refuses costs +inf.
+#[cfg(feature = "nlopt")]
 pub(super) fn nlopt_lbfgs(
     problem: &StackProblem,
     p0: &DVector<f64>,
@@ -284,4 +290,15 @@ pub(super) fn nlopt_lbfgs(
         term,
         converged,
     )))
+}
+
+/// [`nlopt_lbfgs`] in a build without NLopt: [`FitError::MissingFeature`].
+#[cfg(not(feature = "nlopt"))]
+pub(super) fn nlopt_lbfgs(
+    _problem: &StackProblem,
+    _p0: &DVector<f64>,
+    _opts: &FitOptions,
+    _observer: &ProgressObserver,
+) -> Result<SolverRun, FitError> {
+    Err(FitError::missing_nlopt("the solver `nlopt-lbfgs`"))
 }

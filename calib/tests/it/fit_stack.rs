@@ -152,15 +152,20 @@ fn model_ladder_picks_the_terms_the_data_hold() {
         .map(|f| format!("{}: BIC {:.1}", f.rung.name, f.bic))
         .collect();
     assert_eq!(fits[best].rung.name, "z5-8", "{names:?}");
-    // The geometric rung (rays) cannot describe diffraction-limited PSFs near focus.
-    let geo = svaf_calib::fit::ladder::fit_geometric(&stack, &opts, Arc::new(|_, _| {})).unwrap();
-    assert!(geo.chi2.is_finite() && geo.values.iter().all(|v| v.is_finite()));
-    assert!(
-        geo.bic - fits[best].bic > 10.0,
-        "geometric BIC {} vs chosen {}",
-        geo.bic,
-        fits[best].bic
-    );
+    // The geometric rung (rays) cannot describe diffraction-limited PSFs near focus. It is
+    // fitted by NLopt's BOBYQA.
+    #[cfg(feature = "nlopt")]
+    {
+        let geo =
+            svaf_calib::fit::ladder::fit_geometric(&stack, &opts, Arc::new(|_, _| {})).unwrap();
+        assert!(geo.chi2.is_finite() && geo.values.iter().all(|v| v.is_finite()));
+        assert!(
+            geo.bic - fits[best].bic > 10.0,
+            "geometric BIC {} vs chosen {}",
+            geo.bic,
+            fits[best].bic
+        );
+    }
     assert!(
         fits[0].bic - fits[best].bic > 10.0,
         "defocus-only must be strongly rejected: {names:?}"
@@ -393,18 +398,22 @@ fn converges_from_nominal_values_far_from_the_truth() {
     }
     // The global start (NLopt MLSL) reaches it too from the farthest corner without the data's
     // coarse focus map.
-    let r = fit_from(1.3, 1.0, 1.2, StartKind::Global);
-    for n in MAP {
-        let (v, _) = get(&r, n);
-        let (v0, s0) = get(&reference, n);
-        assert!(
-            ((v - v0) / s0).abs() < 0.1,
-            "global start: {n} = {v} vs {v0} (sigma {s0})"
-        );
+    #[cfg(feature = "nlopt")]
+    {
+        let r = fit_from(1.3, 1.0, 1.2, StartKind::Global);
+        for n in MAP {
+            let (v, _) = get(&r, n);
+            let (v0, s0) = get(&reference, n);
+            assert!(
+                ((v - v0) / s0).abs() < 0.1,
+                "global start: {n} = {v} vs {v0} (sigma {s0})"
+            );
+        }
     }
 }
 
 #[test]
+#[cfg(feature = "nlopt")]
 fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
     // BOBYQA (no derivatives in its iterations, whitened by the Fisher information at the
     // start) must reach LM's optimum from the same start: every system parameter and the source
@@ -449,6 +458,71 @@ fn derivative_free_bobyqa_reaches_the_levenberg_marquardt_optimum() {
         "5 scalars, 2 Zernikes, the object-space defocus scale, the source: {:?}",
         lm.names
     );
+}
+
+#[test]
+#[cfg(not(feature = "nlopt"))]
+fn without_nlopt_its_solvers_the_global_start_and_the_geometric_rung_are_typed_errors() {
+    // A build without the `nlopt` feature keeps the solver and start kinds; asking for them
+    // gives `FitError::MissingFeature` naming the feature, not a panic or a silent fallback.
+    use svaf_calib::fit::FitError;
+    let sim = Simulated::new(27, "no-nlopt");
+    let opts = small_opts(vec![5]);
+    let stack = prepare(&sim.dir, &opts).unwrap();
+    let missing = |r: Result<(), FitError>, what: &str| match r {
+        Err(FitError::MissingFeature { feature, what: w }) => {
+            assert_eq!(feature, "nlopt", "{what}");
+            assert!(w.contains(what), "{w} vs {what}");
+        }
+        other => panic!("{what}: expected MissingFeature, got {other:?}"),
+    };
+    for (solver, what) in [
+        (SolverKind::NloptLbfgs, "nlopt-lbfgs"),
+        (SolverKind::NloptBobyqa, "nlopt-bobyqa"),
+    ] {
+        let o = FitOptions {
+            solver,
+            ..opts.clone()
+        };
+        missing(
+            fit_stack(stack.clone(), &o, Arc::new(|_, _| {})).map(|_| ()),
+            what,
+        );
+    }
+    let o = FitOptions {
+        start: StartKind::Global,
+        ..opts.clone()
+    };
+    missing(
+        fit_stack(stack.clone(), &o, Arc::new(|_, _| {})).map(|_| ()),
+        "global start",
+    );
+    missing(
+        svaf_calib::fit::ladder::fit_geometric(&stack, &opts, Arc::new(|_, _| {})).map(|_| ()),
+        "BOBYQA",
+    );
+    let problem = svaf_calib::fit::stack_problem_at_start(&stack, &opts).unwrap();
+    missing(
+        svaf_calib::fit::global::global_start(
+            &problem,
+            svaf_calib::fit::global::GlobalBox::default(),
+            100,
+            &|_, _| {},
+        )
+        .map(|_| ()),
+        "MLSL",
+    );
+    let e = fit_stack(
+        stack,
+        &FitOptions {
+            solver: SolverKind::NloptBobyqa,
+            ..opts
+        },
+        Arc::new(|_, _| {}),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`nlopt` cargo feature"), "{e}");
 }
 
 #[test]
