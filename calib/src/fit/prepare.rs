@@ -4,7 +4,7 @@
 
 use super::FitError;
 use super::FitOptions;
-use crate::manifest::{read_grey, FrameEntry, GreyImage, Kind, Manifest};
+use crate::manifest::{FrameEntry, GreyImage, Kind, Manifest};
 use std::collections::BTreeMap;
 use std::path::Path;
 use svaf_model::{Frame, View};
@@ -85,8 +85,7 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
             got: "\"dot_grid\"".into(),
         });
     }
-    let channel = manifest.camera.channel.clone();
-    let full = ((1u64 << manifest.camera.bit_depth) - 1) as f64;
+    let full = manifest.camera.full_scale_adu();
     let gain = manifest.camera.gain_e_per_adu.unwrap_or(1.0);
     let mut depths: Vec<f64> = manifest.frames.iter().map(|f| f.object_diopter).collect();
     depths.sort_by(|a, b| a.total_cmp(b));
@@ -100,7 +99,7 @@ pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError>
         });
     }
     let (src_of, n_sources) = source_ids(&manifest);
-    let (raws, darks, rows, cols) = read_images(dir, &manifest, channel.as_deref())?;
+    let (raws, darks, rows, cols) = read_images(dir, &manifest)?;
     let read_noise = read_noise(&darks, &raws);
     let crop = opts.crop.min(rows).min(cols);
     let mut pre = Vec::new();
@@ -164,14 +163,13 @@ fn source_ids(manifest: &Manifest) -> (Vec<usize>, usize) {
 fn read_images(
     dir: &Path,
     manifest: &Manifest,
-    channel: Option<&str>,
 ) -> Result<(Vec<GreyImage>, BTreeMap<String, GreyImage>, usize, usize), FitError> {
     let mut raws = Vec::new();
     let mut darks: BTreeMap<String, GreyImage> = BTreeMap::new();
     let mut shape = None;
-    for f in &manifest.frames {
+    for (i, f) in manifest.frames.iter().enumerate() {
         let path = dir.join(&f.file);
-        let img = read_grey(&path, channel)?;
+        let img = manifest.read_frame(dir, i)?;
         if img.data.iter().any(|v| !v.is_finite()) {
             return Err(FitError::Data {
                 path,
@@ -194,7 +192,7 @@ fn read_images(
         }
         if let Some(d) = &f.dark {
             if !darks.contains_key(d) {
-                let dimg = read_grey(&dir.join(d), channel)?;
+                let dimg = manifest.read_dark(dir, d)?;
                 if (dimg.rows, dimg.cols) != (img.rows, img.cols) {
                     return Err(FitError::Data {
                         path: dir.join(d),

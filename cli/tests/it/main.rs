@@ -5,6 +5,7 @@ mod common;
 mod evaluate;
 mod fit_commands;
 mod fit_dotgrid_cli;
+mod formats;
 mod model_commands;
 mod pdaf_cli;
 mod slm_cli;

@@ -5,7 +5,7 @@
 use super::DotGridOptions;
 use crate::fit::field::FieldFrame;
 use crate::fit::FitError;
-use crate::manifest::{read_grey, GreyImage, Kind, Manifest};
+use crate::manifest::{GreyImage, Kind, Manifest};
 use std::collections::BTreeMap;
 use std::path::Path;
 use svaf_model::{Frame, View};
@@ -145,7 +145,7 @@ pub fn prepare_dot_grid(dir: &Path, opts: &DotGridOptions) -> Result<PreparedGri
             format!("the single depth {} D", depths[0]),
         ));
     }
-    let full = ((1u64 << manifest.camera.bit_depth) - 1) as f64;
+    let full = manifest.camera.full_scale_adu();
     let gain = manifest.camera.gain_e_per_adu.unwrap_or(1.0);
     let (raws, darks) = read_images(dir, &manifest)?;
     let (rows, cols) = (raws[0].rows, raws[0].cols);
@@ -225,12 +225,11 @@ fn read_images(
     dir: &Path,
     manifest: &Manifest,
 ) -> Result<(Vec<GreyImage>, BTreeMap<String, GreyImage>), FitError> {
-    let channel = manifest.camera.channel.clone();
     let mut raws: Vec<GreyImage> = Vec::new();
     let mut darks: BTreeMap<String, GreyImage> = BTreeMap::new();
-    for f in &manifest.frames {
+    for (i, f) in manifest.frames.iter().enumerate() {
         let path = dir.join(&f.file);
-        let img = read_grey(&path, channel.as_deref())?;
+        let img = manifest.read_frame(dir, i)?;
         if img.data.iter().any(|v| !v.is_finite()) {
             return Err(bad_data(
                 &path,
@@ -254,7 +253,7 @@ fn read_images(
         }
         if let Some(d) = &f.dark {
             if !darks.contains_key(d) {
-                let dimg = read_grey(&dir.join(d), channel.as_deref())?;
+                let dimg = manifest.read_dark(dir, d)?;
                 if (dimg.rows, dimg.cols) != (img.rows, img.cols) {
                     return Err(bad_data(
                         &dir.join(d),
