@@ -223,22 +223,7 @@ pub fn simulate_dot_grid(
                 view: View::Full,
             };
             let mut e = vec![d.background_photons; n * n];
-            for (s, o, c) in &placed {
-                let psf = model.forward(s, &frame, *c, &mut Default::default())?;
-                for r in 0..rc {
-                    let y = o[1] + r as i64;
-                    if y < 0 || y >= n as i64 {
-                        continue;
-                    }
-                    for col in 0..rc {
-                        let x = o[0] + col as i64;
-                        if x < 0 || x >= n as i64 {
-                            continue;
-                        }
-                        e[y as usize * n + x as usize] += d.photons * psf[r * rc + col];
-                    }
-                }
-            }
+            add_dots(&mut e, n, &model, &placed, &frame, rc, d.photons)?;
             let img = digitise(&e, &mut rng);
             let name = format!("f{idx:03}.png");
             files.push((
@@ -262,6 +247,54 @@ pub fn simulate_dot_grid(
     for (name, bytes) in &files {
         io::write_atomic(&out.join(name), bytes, force)?;
     }
+    write_truth_dots(out, truth_text, &dots, &ff, force)?;
+    let text = toml::to_string_pretty(&manifest).map_err(|e| SimulateError::Truth {
+        path: out.join("manifest.toml").display().to_string(),
+        message: e.to_string(),
+    })?;
+    io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
+    Ok(idx)
+}
+
+/// Add `photons` times the PSF of every placed dot (`(system, crop origin, centre in the crop)`,
+/// crops `rc` square) into the `n x n` exposure `e`; what falls off the image is dropped.
+fn add_dots(
+    e: &mut [f64],
+    n: usize,
+    model: &PupilPsf,
+    placed: &[(SystemParams, [i64; 2], [f64; 2])],
+    frame: &Frame,
+    rc: usize,
+    photons: f64,
+) -> Result<(), SimulateError> {
+    for (s, o, c) in placed {
+        let psf = model.forward(s, frame, *c, &mut Default::default())?;
+        for r in 0..rc {
+            let y = o[1] + r as i64;
+            if y < 0 || y >= n as i64 {
+                continue;
+            }
+            for col in 0..rc {
+                let x = o[0] + col as i64;
+                if x < 0 || x >= n as i64 {
+                    continue;
+                }
+                e[y as usize * n + x as usize] += photons * psf[r * rc + col];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Write `truth.toml` (the input plus the dot positions as comments) and `truth_dots.json`
+/// (positions and field coordinates) into `out`.
+fn write_truth_dots(
+    out: &Path,
+    truth_text: &str,
+    dots: &[[f64; 2]],
+    ff: &FieldFrame,
+    force: bool,
+) -> Result<(), SimulateError> {
     let mut truth_out = truth_text.to_string();
     truth_out.push_str(
         "\n# written by svaf-calib simulate: the dot positions actually used (x, y) px\n",
@@ -280,10 +313,5 @@ pub fn simulate_dot_grid(
         }),
         force,
     )?;
-    let text = toml::to_string_pretty(&manifest).map_err(|e| SimulateError::Truth {
-        path: out.join("manifest.toml").display().to_string(),
-        message: e.to_string(),
-    })?;
-    io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
-    Ok(idx)
+    Ok(())
 }
