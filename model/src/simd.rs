@@ -51,8 +51,8 @@ impl SimdLevel {
 pub fn detected() -> SimdLevel {
     #[cfg(target_arch = "x86_64")]
     {
-        let avx2 =
-            std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+        let avx2 = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
         let avx512 = avx2
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -104,7 +104,10 @@ mod tests {
     #[test]
     fn a_cap_lowers_the_level_and_never_raises_it() {
         assert_eq!(capped(SimdLevel::Avx512, Some("avx2")), SimdLevel::Avx2);
-        assert_eq!(capped(SimdLevel::Avx512, Some("baseline")), SimdLevel::Baseline);
+        assert_eq!(
+            capped(SimdLevel::Avx512, Some("baseline")),
+            SimdLevel::Baseline
+        );
         assert_eq!(capped(SimdLevel::Avx2, Some("avx512")), SimdLevel::Avx2);
         assert_eq!(capped(SimdLevel::Avx2, Some("nonsense")), SimdLevel::Avx2);
         assert_eq!(capped(SimdLevel::Baseline, None), SimdLevel::Baseline);
@@ -114,7 +117,10 @@ mod tests {
     fn the_level_in_use_is_what_svaf_simd_asks_for() {
         let want = capped(detected(), std::env::var("SVAF_SIMD").ok().as_deref());
         assert_eq!(level(), want);
-        if let Some(cap) = std::env::var("SVAF_SIMD").ok().as_deref().and_then(SimdLevel::from_name)
+        if let Some(cap) = std::env::var("SVAF_SIMD")
+            .ok()
+            .as_deref()
+            .and_then(SimdLevel::from_name)
         {
             assert!(level() <= cap);
         }

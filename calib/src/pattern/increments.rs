@@ -156,28 +156,38 @@ pub fn focus_to_increments_into(
     Ok(rep)
 }
 
-/// Stage-1 loops, compiled for AVX2 when the CPU has it (same arithmetic, wider lanes).
-mod kernels {
-    /// `pub fn NAME(args) -> R { body }`, dispatched at run time to an AVX2 build of the body.
+/// Stage-1 loops, compiled for AVX2 when [`svaf_model::simd::avx2`] allows it (same arithmetic,
+/// wider lanes).
+pub(super) mod kernels {
+    /// `fn NAME(args) -> R { body }`: the function `NAME`, which runs `NAME::avx2` (an AVX2 build
+    /// of the body) when [`svaf_model::simd::avx2`] allows it and `NAME::portable` otherwise;
+    /// both builds stay callable, for the tests.
     macro_rules! dispatch {
         ($(#[$m:meta])* fn $name:ident($($a:ident: $t:ty),*) -> $r:ty $body:block) => {
             $(#[$m])*
-            pub(super) fn $name($($a: $t),*) -> $r {
-                #[inline(always)]
-                fn generic($($a: $t),*) -> $r $body
-                #[cfg(target_arch = "x86_64")]
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2($($a: $t),*) -> $r {
-                    generic($($a),*)
-                }
+            pub(in crate::pattern) fn $name($($a: $t),*) -> $r {
                 #[cfg(target_arch = "x86_64")]
                 {
-                    if std::arch::is_x86_feature_detected!("avx2") {
-                        // SAFETY: AVX2 is available (checked just above).
-                        return unsafe { avx2($($a),*) };
+                    if svaf_model::simd::avx2() {
+                        // SAFETY: `simd::avx2()` implies AVX2 on this CPU.
+                        return unsafe { $name::avx2($($a),*) };
                     }
                 }
-                generic($($a),*)
+                $name::portable($($a),*)
+            }
+
+            #[doc = concat!("The builds of `", stringify!($name), "`: portable and AVX2.")]
+            pub(in crate::pattern) mod $name {
+                /// The portable build.
+                #[inline(always)]
+                pub(in crate::pattern) fn portable($($a: $t),*) -> $r $body
+
+                /// The AVX2 build.
+                #[cfg(target_arch = "x86_64")]
+                #[target_feature(enable = "avx2")]
+                pub(in crate::pattern) unsafe fn avx2($($a: $t),*) -> $r {
+                    portable($($a),*)
+                }
             }
         };
     }
@@ -199,7 +209,7 @@ mod kernels {
         /// `round((clamp(d, lo, hi) - offset) * scale)` modulo `2^32`; NaN gives 0 (the rest
         /// focus). Branch-free: adding 1.5 * 2^52 leaves the rounded integer (two's complement,
         /// so wrapping) in the low mantissa bits (|value| < 2^51). Vectorises; no libm rounding.
-        /// Also returns [`count`]'s counts against `range32` (one pass over the chunk).
+        /// Also returns [`count()`]'s counts against `range32` (one pass over the chunk).
         fn steps(
             dst: &mut [u32],
             src: &[f32],

@@ -29,7 +29,8 @@
 //! homography (camera-row changes) plus a few one-pixel column-boundary moves. Accumulation and
 //! the grey output are one fused pass per row; that pass and stage 1 (fused with the clip
 //! counts) are compiled for AVX-512 (BW narrows 16 phases to bytes in one instruction) or AVX2,
-//! chosen at run time, with the baseline build as the fallback (same integer arithmetic).
+//! chosen at run time by `svaf_model::simd` (capped by `SVAF_SIMD`), with the baseline build as
+//! the fallback (same integer arithmetic).
 //! `svaf-calib bench-slm` times the pattern, the memcpy of the output (the floor), the render
 //! stage and stage 1 alone (`docs/benchmarks.md`, "SLM patterns"; the measurements behind this
 //! design: `docs/notes/pattern-speed.md`). The target holds only while the cores are free. The

@@ -4,6 +4,8 @@
 use super::runs::Runs;
 use super::{CameraSteps, FocusMap, PatternError, RampMap, RampMode, SlmGeometry, Warp};
 use rayon::prelude::*;
+#[cfg(target_arch = "x86_64")]
+use svaf_model::simd;
 use svaf_model::slm::{self, PhaseLut, RampAxis};
 
 /// Split the rows (`w` wide) of `half` into `nstrips` column strips of `strip_w`.
@@ -22,18 +24,19 @@ fn split_strips<T>(half: &mut [T], w: usize, strip_w: usize, nstrips: usize) -> 
 }
 
 /// One job of the row-axis render: one half (rows below or above the anchor) of one strip.
-struct RowJob<'a> {
-    runs: &'a Runs,
-    steps: &'a [u32],
-    outside: u32,
-    anchor: usize,
-    strip: usize,
-    n: usize,
+pub(super) struct RowJob<'a> {
+    pub(super) runs: &'a Runs,
+    pub(super) steps: &'a [u32],
+    pub(super) outside: u32,
+    pub(super) anchor: usize,
+    pub(super) strip: usize,
+    pub(super) n: usize,
 }
 
 impl RowJob<'_> {
     /// [`RowJob::run`], compiled for AVX-512 (BW: one instruction narrows 16 phases to bytes) or
-    /// AVX2 when the CPU has them (same integer arithmetic, wider lanes).
+    /// AVX2, used when [`svaf_model::simd::avx512`] or [`svaf_model::simd::avx2`] allows it (same
+    /// integer arithmetic, wider lanes).
     fn run_dispatch<T: Copy>(
         &self,
         is_lower: bool,
@@ -42,14 +45,12 @@ impl RowJob<'_> {
     ) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-            {
-                // SAFETY: AVX-512 F/BW/VL are available (checked just above).
+            if simd::avx512() {
+                // SAFETY: `simd::avx512()` implies AVX-512 F/BW/VL and AVX2 on this CPU.
                 return unsafe { self.run_avx512(is_lower, rows, emit) };
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: AVX2 is available (checked just above).
+            if simd::avx2() {
+                // SAFETY: `simd::avx2()` implies AVX2 on this CPU.
                 return unsafe { self.run_avx2(is_lower, rows, emit) };
             }
         }
@@ -58,7 +59,7 @@ impl RowJob<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
-    unsafe fn run_avx512<T: Copy>(
+    pub(super) unsafe fn run_avx512<T: Copy>(
         &self,
         is_lower: bool,
         rows: &mut [&mut [T]],
@@ -69,7 +70,7 @@ impl RowJob<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn run_avx2<T: Copy>(
+    pub(super) unsafe fn run_avx2<T: Copy>(
         &self,
         is_lower: bool,
         rows: &mut [&mut [T]],
@@ -81,7 +82,12 @@ impl RowJob<'_> {
     /// Accumulate outwards from the anchor: the buffer keeps the previous row's steps, so each
     /// fill writes only the row's changed segments; accumulation and output are one pass.
     #[inline(always)]
-    fn run<T: Copy>(&self, is_lower: bool, rows: &mut [&mut [T]], emit: &impl Fn(u32) -> T) {
+    pub(super) fn run<T: Copy>(
+        &self,
+        is_lower: bool,
+        rows: &mut [&mut [T]],
+        emit: &impl Fn(u32) -> T,
+    ) {
         let n = self.n;
         let mut phase = vec![0u32; n];
         let mut buf = vec![0u32; n + 4];

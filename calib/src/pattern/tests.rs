@@ -1,6 +1,8 @@
+use super::render::RowJob;
 use super::runs::OUTSIDE;
 use super::*;
 use nalgebra::Matrix3;
+use svaf_model::simd::{self, SimdLevel};
 use svaf_model::slm::{self, PhaseLut, RampAxis};
 
 fn setup(w: usize, h: usize) -> (SlmGeometry, Matrix3<f64>) {
@@ -268,4 +270,139 @@ fn bad_inputs_are_clear_errors() {
         render(&g, &w, &steps, 0, &lut, &mut [0u8; 10]),
         Err(PatternError::Size { .. })
     ));
+}
+
+/// The SIMD levels this CPU can run, portable first. The build-comparison tests run every one of
+/// them whatever `SVAF_SIMD` says; the cap picks the build the rest of the suite runs through
+/// the dispatch.
+fn runnable_levels() -> Vec<SimdLevel> {
+    [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512]
+        .into_iter()
+        .filter(|l| *l <= simd::detected())
+        .collect()
+}
+
+/// The stage-1 kernels' AVX2 build against the portable build, bit for bit (steps and counts),
+/// on NaN, clipped and in-range values and lengths that leave vector remainders; and the
+/// dispatched kernels (the build `SVAF_SIMD` selects) against the portable build.
+#[test]
+fn stage1_kernels_simd_build_equals_the_portable_build() {
+    use super::increments::kernels::{count, steps};
+    let src: Vec<f32> = (0..1037)
+        .map(|k| match k % 53 {
+            0 => f32::NAN,
+            1 => -0.7,
+            2 => 5.2,
+            _ => 4.1 * (k as f32 * 0.37).sin().abs(),
+        })
+        .collect();
+    let (lo, hi) = (0.0f64, 4.0f64);
+    let range32 = (lo as f32, hi as f32);
+    let (offset, scale) = (2.0, slm::FIXED_ONE_CYCLE / 11.93);
+    let mut compared = 0;
+    for len in [0, 1, 7, 16, 33, 530, src.len()] {
+        let s = &src[..len];
+        let want_counts = count::portable(s, range32.0, range32.1);
+        let mut want = vec![0u32; len];
+        let fused_counts = steps::portable(&mut want, s, offset, scale, (lo, hi), range32);
+        assert_eq!(fused_counts, want_counts);
+        assert_eq!(count(s, range32.0, range32.1), want_counts);
+        let mut got = vec![1u32; len];
+        assert_eq!(
+            steps(&mut got, s, offset, scale, (lo, hi), range32),
+            want_counts
+        );
+        assert_eq!(got, want, "dispatched build, length {len}");
+        #[cfg(target_arch = "x86_64")]
+        if simd::detected() >= SimdLevel::Avx2 {
+            // SAFETY: this CPU has AVX2 (`simd::detected`).
+            let counts = unsafe { count::avx2(s, range32.0, range32.1) };
+            assert_eq!(counts, want_counts, "AVX2 counts, length {len}");
+            let mut got = vec![1u32; len];
+            // SAFETY: as above.
+            let counts = unsafe { steps::avx2(&mut got, s, offset, scale, (lo, hi), range32) };
+            assert_eq!(counts, want_counts, "AVX2 fused counts, length {len}");
+            assert_eq!(got, want, "AVX2 steps, length {len}");
+            compared += 1;
+        }
+    }
+    if simd::detected() >= SimdLevel::Avx2 {
+        assert!(compared > 0);
+    }
+}
+
+/// One row job built for `level` (at most [`simd::detected`]) into fresh rows of `job.n`.
+fn run_job<T: Copy + Default>(
+    job: &RowJob,
+    is_lower: bool,
+    nrows: usize,
+    level: SimdLevel,
+    emit: &impl Fn(u32) -> T,
+) -> Vec<T> {
+    assert!(level <= simd::detected());
+    let mut out = vec![T::default(); nrows * job.n];
+    let mut rows: Vec<&mut [T]> = out.chunks_mut(job.n).collect();
+    match level {
+        SimdLevel::Baseline => job.run(is_lower, &mut rows, emit),
+        // SAFETY: this CPU has AVX2 (checked above against `simd::detected`).
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2 => unsafe { job.run_avx2(is_lower, &mut rows, emit) },
+        // SAFETY: this CPU has AVX-512 F/BW/VL and AVX2 (as above).
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx512 => unsafe { job.run_avx512(is_lower, &mut rows, emit) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("no SIMD builds off x86-64"),
+    }
+    drop(rows);
+    out
+}
+
+/// Every SIMD build of the row-axis render job (AVX2, AVX-512) against the portable build, bit
+/// for bit, on every strip and both halves, for the three outputs: raw phase, grey by shift (the
+/// linear-LUT path) and grey by table (the gather path).
+#[test]
+fn row_job_simd_builds_equal_the_portable_build() {
+    let (g, hm) = setup(230, 170);
+    let warp = Warp::new(&hm, (60, 50), &g).unwrap();
+    let map = RampMap::centre(2.0, 11.93);
+    let (steps, _) = focus_to_increments(
+        &smooth_focus(60, 50),
+        &map,
+        (0.0, 4.0),
+        RampMode::Continuous,
+        false,
+    )
+    .unwrap();
+    let runs = &warp.runs;
+    let a = g.anchor.min(g.height - 1);
+    let table: Vec<u8> = (0..4096u32).map(|k| (k * 7 % 251) as u8).collect();
+    let mut compared = 0;
+    for s in 0..runs.nstrips {
+        let job = RowJob {
+            runs,
+            steps: &steps.steps,
+            outside: slm::cycles_to_fixed(0.0123),
+            anchor: a,
+            strip: s,
+            n: runs.strip_w.min(g.width - s * runs.strip_w),
+        };
+        for is_lower in [false, true] {
+            let nrows = if is_lower { g.height - a } else { a };
+            let base = SimdLevel::Baseline;
+            let phase = run_job(&job, is_lower, nrows, base, &|p| p);
+            let shift = run_job(&job, is_lower, nrows, base, &|p| (p >> 24) as u8);
+            let gather = run_job(&job, is_lower, nrows, base, &|p| table[(p >> 20) as usize]);
+            assert!(phase.iter().any(|&p| p != 0));
+            for level in runnable_levels() {
+                let at = format!("{level:?}, strip {s}, lower {is_lower}");
+                assert_eq!(run_job(&job, is_lower, nrows, level, &|p| p), phase, "{at}");
+                let got = run_job(&job, is_lower, nrows, level, &|p| (p >> 24) as u8);
+                assert_eq!(got, shift, "{at}");
+                let got = run_job(&job, is_lower, nrows, level, &|p| table[(p >> 20) as usize]);
+                assert_eq!(got, gather, "{at}");
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 2 * runs.nstrips * runnable_levels().len());
 }

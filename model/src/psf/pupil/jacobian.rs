@@ -6,6 +6,8 @@ use super::state::{
 use crate::error::ModelError;
 use crate::params::{Frame, SystemParams};
 use crate::psf::PsfModel;
+#[cfg(target_arch = "x86_64")]
+use crate::simd;
 use num_complex::Complex64;
 
 impl PupilPsf {
@@ -252,21 +254,23 @@ impl PupilPsf {
 
     /// One Jacobian column of band `b` from the support-ordered pupil derivative `js.dp` and the
     /// transposed field `js.field_t`: adds `weight * Wy dI Wx^T` into `out` (row-major crop).
-    /// Compiled for AVX2+FMA when the processor has them (chosen at run time) and for the
-    /// baseline; no fused multiply-adds either way (the same products and sums as the reference).
+    /// Compiled for AVX2+FMA (used when [`crate::simd::avx2`] allows it) and for the baseline;
+    /// no fused multiply-adds either way (the same products and sums as the reference).
     pub(super) fn jac_column(&self, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn f(m: &PupilPsf, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
-                    m.jac_column_impl(b, js, out)
-                }
-                // SAFETY: the features were detected on this processor.
-                unsafe { f(self, b, js, out) };
+            if simd::avx2() {
+                // SAFETY: `simd::avx2()` implies AVX2 and FMA on this processor.
+                unsafe { self.jac_column_avx2(b, js, out) };
                 return;
             }
         }
+        self.jac_column_impl(b, js, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn jac_column_avx2(&self, b: &Band, js: &mut JacScratch, out: &mut [f64]) {
         self.jac_column_impl(b, js, out)
     }
 

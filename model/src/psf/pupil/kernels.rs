@@ -1,14 +1,17 @@
 //! The hot loops of the forward and backward passes (amplitude and phase fill, Zernike path,
-//! gradient moments and dot products), each with an AVX2+FMA build chosen at run time.
+//! gradient moments and dot products), each with an AVX2+FMA build used when
+//! [`crate::simd::avx2`] allows it.
 
 use super::state::{BandState, CubicTerms, FrameGeom, PupilPsf};
 use crate::fastmath;
 use crate::params::{Frame, SystemParams, View};
+#[cfg(target_arch = "x86_64")]
+use crate::simd;
 use num_complex::Complex64;
 
 impl PupilPsf {
     /// Amplitude, phase and pupil field of one band on the support (the hot loops), compiled twice:
-    /// for AVX2+FMA when the processor has them (chosen at run time) and for the baseline.
+    /// for AVX2+FMA (used when [`crate::simd::avx2`] allows it) and for the baseline.
     pub(super) fn fill_band(
         &self,
         st: &mut BandState,
@@ -19,8 +22,8 @@ impl PupilPsf {
     ) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the features were detected on this processor.
+            if simd::avx2() {
+                // SAFETY: `simd::avx2()` implies AVX2 and FMA on this processor.
                 unsafe { self.fill_band_avx2(st, g, sys, frame, zpath) };
                 return;
             }
@@ -117,13 +120,9 @@ impl PupilPsf {
     pub(super) fn moments_dispatch(&self, gw: &[f64]) -> [f64; 5] {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn m(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
-                    moments(w, x, y)
-                }
-                // SAFETY: the features were detected on this processor.
-                return unsafe { m(gw, &self.sx, &self.sy) };
+            if simd::avx2() {
+                // SAFETY: `simd::avx2()` implies AVX2 and FMA on this processor.
+                return unsafe { moments_avx2(gw, &self.sx, &self.sy) };
             }
         }
         moments(gw, &self.sx, &self.sy)
@@ -134,14 +133,10 @@ impl PupilPsf {
         let ns = self.support.len();
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn d(a: &[f64], b: &[f64]) -> f64 {
-                    dot(a, b)
-                }
+            if simd::avx2() {
                 for (j, gz) in out.iter_mut().enumerate() {
-                    // SAFETY: the features were detected on this processor.
-                    *gz += unsafe { d(&self.basis[j * ns..(j + 1) * ns], gw) } * lambda_d;
+                    // SAFETY: `simd::avx2()` implies AVX2 and FMA on this processor.
+                    *gz += unsafe { dot_avx2(&self.basis[j * ns..(j + 1) * ns], gw) } * lambda_d;
                 }
                 return;
             }
@@ -155,8 +150,8 @@ impl PupilPsf {
     pub(super) fn zernike_path(&self, sys: &SystemParams, out: &mut Vec<f64>) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the features were detected on this processor.
+            if simd::avx2() {
+                // SAFETY: `simd::avx2()` implies AVX2 and FMA on this processor.
                 unsafe { self.zernike_path_avx2(sys, out) };
                 return;
             }
@@ -189,7 +184,7 @@ impl PupilPsf {
 
 /// Dot product with eight independent accumulators (vectorises; no fast-math needed).
 #[inline(always)]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0f64; 8];
     let ca = a.chunks_exact(8);
     let cb = b.chunks_exact(8);
@@ -209,7 +204,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// `[sum w x, sum w y, sum w x^2, sum w y^2, sum w x y]`, four lanes at a time.
 #[inline(always)]
-fn moments(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
+pub(super) fn moments(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
     let mut acc = [[0.0f64; 4]; 5];
     let n4 = w.len() / 4 * 4;
     for k in (0..n4).step_by(4) {
@@ -237,6 +232,20 @@ fn moments(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
         out[4] += wi * xi * yi;
     }
     out
+}
+
+/// [`dot`] compiled for AVX2+FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
+    dot(a, b)
+}
+
+/// [`moments`] compiled for AVX2+FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn moments_avx2(w: &[f64], x: &[f64], y: &[f64]) -> [f64; 5] {
+    moments(w, x, y)
 }
 
 /// Soft-edged disk: 1 inside, 0 outside, linear over one sample `dx` across the edge.
