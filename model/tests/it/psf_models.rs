@@ -166,7 +166,12 @@ fn random_params(rot: f64, r1_scale: f64, z: [f64; 6], offset: f64) -> SystemPar
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+    // A fixed seed: the same 12 cases on every run, so a failure reproduces.
+    #![proptest_config(ProptestConfig {
+        cases: 12,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_5a1f),
+        .. ProptestConfig::default()
+    })]
 
     #[test]
     fn adjoint_matches_finite_differences(
