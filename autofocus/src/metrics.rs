@@ -7,6 +7,12 @@
 //! [`region_oracle_sq`] is the floor of a region-wise focus map: every region at its own true
 //! surface, which no per-region estimate can beat (its twin in the tests is a per-region SVD
 //! least-squares fit).
+//!
+//! [`image_optimal_focus`] (file `metrics/image_optimal.rs`) finds the focus that serves the
+//! image best at every pixel, to report beside the depth error against the truth.
+
+mod image_optimal;
+pub use image_optimal::{depth_on_layers, image_optimal_focus, ImageOptimalFocus};
 
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;
