@@ -177,3 +177,106 @@ fn quick_report_matches_its_csvs_and_is_finite() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("report.md"));
     assert_eq!(std::fs::read(out.join("report.md")).unwrap(), before);
 }
+
+/// Every file under `dir`, relative to it, sorted.
+fn tree(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p.strip_prefix(dir).unwrap().to_path_buf());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn sample_data_section_regenerates_the_shipped_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("samples");
+    let o = Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
+        .args(["evaluate", "--sections", "sample-data", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "evaluate failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## sample-data. "), "{md}");
+    assert!(!md.contains("## 1. "), "sections 1-6 ran: {md}");
+    for name in [
+        "replay_step_edge",
+        "replay_dual_pixel",
+        "sequence_moving_square",
+    ] {
+        let (ours, shipped) = (out.join(name), root().join("measurements").join(name));
+        let files = tree(&ours);
+        assert_eq!(files, tree(&shipped), "{name}: file lists differ");
+        for f in files {
+            let (x, y) = (
+                std::fs::read(ours.join(&f)).unwrap(),
+                std::fs::read(shipped.join(&f)).unwrap(),
+            );
+            if x == y {
+                continue;
+            }
+            // The replays' images were rendered before later rounding-level changes of the
+            // simulator: the same size, every value within one count of an 8-bit file or
+            // 8 counts of a 16-bit one (1.2e-4 of full scale).
+            assert!(
+                name != "sequence_moving_square" && f.extension().is_some_and(|e| e == "png"),
+                "{name}/{} differs from the shipped file",
+                f.display()
+            );
+            let (a, b) = (
+                image::load_from_memory(&x).unwrap().into_luma16(),
+                image::load_from_memory(&y).unwrap().into_luma16(),
+            );
+            assert_eq!(a.dimensions(), b.dimensions(), "{name}/{}", f.display());
+            // The tolerance in 16-bit units.
+            let count = if image::load_from_memory(&y)
+                .unwrap()
+                .color()
+                .bytes_per_pixel()
+                == 1
+            {
+                257
+            } else {
+                8
+            };
+            let worst = a
+                .pixels()
+                .zip(b.pixels())
+                .map(|(p, q)| (p[0] as i32 - q[0] as i32).abs())
+                .max()
+                .unwrap();
+            assert!(worst <= count, "{name}/{}: {worst} apart", f.display());
+        }
+    }
+}
+
+#[test]
+fn an_unknown_section_name_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_svaf-calib"))
+        .args(["evaluate", "--sections", "no-such-study", "--out"])
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no-such-study") && err.contains("pdaf-study"),
+        "{err}"
+    );
+    assert!(!dir.path().join("x").exists());
+}

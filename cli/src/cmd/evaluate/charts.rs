@@ -7,7 +7,7 @@ use plotters::prelude::*;
 static FONT: &[u8] = include_bytes!("../../../assets/DejaVuSans.ttf");
 static REGISTER: std::sync::Once = std::sync::Once::new();
 
-fn register_font() {
+pub fn register_font() {
     REGISTER.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
     });
@@ -51,7 +51,7 @@ pub struct LineChart {
     pub hlines: Vec<(String, f64)>,
 }
 
-fn png_bytes(buf: Vec<u8>, w: u32, h: u32) -> Result<Vec<u8>> {
+pub fn png_bytes(buf: Vec<u8>, w: u32, h: u32) -> Result<Vec<u8>> {
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| anyhow!("chart buffer size"))?;
     let mut out = std::io::Cursor::new(Vec::new());
     img.write_to(&mut out, image::ImageFormat::Png)?;

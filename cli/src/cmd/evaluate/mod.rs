@@ -12,6 +12,9 @@
 //!
 //! The methods compared in sections 1, 3-5 are listed once in `methods.rs`.
 //!
+//! Named sections (`--sections pdaf-study,...`, none by default) regenerate the studies under
+//! `measurements/studies/` and the shipped sample data; `studies.rs` lists them.
+//!
 //! # Outputs and failure behaviour
 //! Every chart (PNG), table (CSV) and `report.md` is built in memory; only when the whole suite
 //! has succeeded are the files written, each atomically ([`svaf_calib::io::write_atomic`]). An
@@ -29,6 +32,16 @@ mod failure;
 mod methods;
 mod parsimony;
 mod resolution;
+mod sample_data;
+mod studies;
+mod study_cdaf;
+mod study_cdaf_chart;
+mod study_cdaf_robot;
+mod study_cdaf_stack;
+mod study_dotgrid;
+mod study_far_start;
+mod study_pdaf;
+mod study_pdaf_more;
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -54,9 +67,20 @@ pub struct EvaluateArgs {
     /// Truth file of the calibration study (section 2).
     #[arg(long, default_value = "measurements/psf_stack_truth.toml")]
     pub truth: PathBuf,
-    /// Run only these sections (comma-separated numbers 1-6); default all.
+    /// Run only these sections (comma-separated numbers 1-6 and names); default 1-6. The
+    /// named sections run only when named: pdaf-study (writes pdaf_study.md, regenerates
+    /// measurements/studies/pdaf_study.md, about 2 min), cdaf-study (cdaf_study_tables.md and
+    /// cdaf_accuracy.png: the tables of measurements/studies/cdaf_study.md and
+    /// autofocus/docs/cdaf_accuracy.png, about 1 min), cdaf-robot (cdaf_robot_errors.md: where
+    /// the robot's CDAF error is, in measurements/studies/cdaf_study.md, about 1 min),
+    /// dotgrid-study (dotgrid_study.txt: measurements/studies/dotgrid_study_*.txt, 3 s per seed
+    /// and noise model), far-start (far_start.md: measurements/studies/far_start.md, about 2
+    /// min), sample-data (replay_step_edge/, replay_dual_pixel/, sequence_moving_square/:
+    /// the shipped samples under measurements/, seconds).
     #[arg(long, value_delimiter = ',')]
-    pub sections: Vec<usize>,
+    pub sections: Vec<String>,
+    #[command(flatten)]
+    pub studies: studies::StudyArgs,
 }
 
 /// Settings shared by the sections.
@@ -64,6 +88,8 @@ pub struct Ctx {
     pub quick: bool,
     pub robot: PathBuf,
     pub truth: PathBuf,
+    /// Settings of the named sections.
+    pub studies: studies::StudyArgs,
     bar: ProgressBar,
     section: u64,
 }
@@ -159,6 +185,18 @@ pub fn median(mut v: Vec<f64>) -> f64 {
 
 type SectionFn = fn(&Ctx) -> Result<SectionOut>;
 
+/// What a named section contributes: files written as they are (paths relative to `--out`)
+/// and a short entry in the report.
+pub struct StudyOut {
+    pub title: String,
+    pub intro: String,
+    /// (path relative to `--out`, bytes)
+    pub files: Vec<(String, Vec<u8>)>,
+    pub seconds: f64,
+}
+
+type StudyFn = fn(&Ctx) -> Result<StudyOut>;
+
 pub fn run(a: EvaluateArgs) -> Result<()> {
     let t0 = Instant::now();
     let all: [(usize, SectionFn); 6] = [
@@ -169,20 +207,15 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         (5, resolution::run),
         (6, parsimony::run),
     ];
+    let (numbers, named) = studies::parse_sections(&a.sections)?;
     let chosen: Vec<(usize, SectionFn)> = all
         .iter()
-        .filter(|(n, _)| a.sections.is_empty() || a.sections.contains(n))
+        .filter(|(n, _)| a.sections.is_empty() || numbers.contains(n))
         .cloned()
         .collect();
-    for n in &a.sections {
-        anyhow::ensure!(
-            (1..=6).contains(n),
-            "--sections: expected numbers 1-6, got {n}"
-        );
-    }
     // Fail before the work if the report would be refused at the end.
     svaf_calib::io::check_writable(&a.out.join("report.md"), a.force)?;
-    let bar = ProgressBar::new(1000 * chosen.len() as u64);
+    let bar = ProgressBar::new(1000 * (chosen.len() + named.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] section {msg}")
             .expect("template")
@@ -192,6 +225,7 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         quick: a.quick,
         robot: a.robot.clone(),
         truth: a.truth.clone(),
+        studies: a.studies.clone(),
         bar,
         section: 0,
     };
@@ -204,6 +238,17 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         o.seconds = t.elapsed().as_secs_f64();
         ctx.bar.println(format!("section {n}: {:.1} s", o.seconds));
         outs.push((*n, o));
+    }
+    let mut study_outs = Vec::new();
+    for (k, (name, fun)) in named.iter().enumerate() {
+        ctx.section = (chosen.len() + k) as u64;
+        ctx.progress(0.0, name);
+        let t = Instant::now();
+        let mut o = fun(&ctx).with_context(|| format!("evaluation section {name}"))?;
+        o.seconds = t.elapsed().as_secs_f64();
+        ctx.bar
+            .println(format!("section {name}: {:.1} s", o.seconds));
+        study_outs.push((name.clone(), o));
     }
     ctx.bar.finish_and_clear();
     let total = t0.elapsed().as_secs_f64();
@@ -243,6 +288,10 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         }
         md.push_str(&format!("\n(section time {:.1} s)\n\n", o.seconds));
     }
+    for (name, o) in study_outs {
+        md.push_str(&studies::report_entry(&name, &o));
+        files.extend(o.files);
+    }
     files.push(("report.md".into(), md.into_bytes()));
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for (name, _) in &files {
@@ -253,7 +302,7 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
     }
     println!(
         "evaluate: {} sections, {} files in {} ({total:.1} s)",
-        outs.len(),
+        outs.len() + named.len(),
         files.len(),
         a.out.display()
     );
