@@ -176,6 +176,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
             emit(&kernel, &size, ms, &extra);
         }
     }
+    for (kernel, size, ms) in super::bench_stages::bench_estimates(&want) {
+        emit(&kernel, &size, ms, "");
+    }
     for pupil_n in [64usize, 128, 256] {
         // A 64x64 crop needs a field of view above 64 px: pupil 64 cannot hold it.
         let crop = if pupil_n == 64 { 48 } else { 64 };
@@ -276,7 +279,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
 /// The fit benchmark (target 2 s, `docs/benchmarks.md`, "Calibration"): 21 depths x 5 ramps,
 /// 64x64 crops, pupil model with 15 Zernike terms (Noll 5..=19); simulated once into a
-/// temporary folder, then fitted from the coarse start.
+/// temporary folder, then fitted from the coarse start. Then `fit_psf_stack_kernel` rows: the
+/// default fit's kernels at its start, median of 5 (`bench_stages::bench_fit_kernels`).
 fn bench_fit(repeats: usize) -> Result<()> {
     let depths: Vec<String> = (0..21)
         .map(|i| format!("{:.2}", 1.0 + 0.1 * i as f64))
@@ -321,6 +325,7 @@ pupil_n = 128
     svaf_calib::simulate::simulate(&t, &truth, &dir, true)?;
     // The default sampling (3x, unbiased against an 8x render) and the Nyquist-rate 2x; the
     // peer row holds the object-space defocus scale (one parameter fewer).
+    let mut kernels = Vec::new();
     for (fft_factor, fit_scale) in [(3usize, true), (3, false), (2, true)] {
         let opts = svaf_calib::fit::FitOptions {
             pupil_n: 128,
@@ -340,6 +345,9 @@ pupil_n = 128
             );
         });
         let r = last.expect("ran");
+        if fft_factor == 3 && fit_scale {
+            kernels = super::bench_stages::bench_fit_kernels(&stack, &opts, 5)?;
+        }
         emit(
             "fit_psf_stack",
             &format!(
@@ -354,6 +362,15 @@ pupil_n = 128
                 r.calibration.fit["frames_used"],
                 rayon::current_num_threads()
             ),
+        );
+    }
+    // The default fit's kernels at its start (`bench_stages.rs`).
+    for (name, ms) in kernels {
+        emit(
+            "fit_psf_stack_kernel",
+            &format!("{name}, 21x5_frames_crop64_pupil128_fft3x_z15"),
+            ms,
+            &format!(", \"threads\": {}", rayon::current_num_threads()),
         );
     }
     let _ = std::fs::remove_dir_all(&dir);

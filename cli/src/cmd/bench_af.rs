@@ -10,7 +10,9 @@
 //!   the same Rust code and the time ratio. The Python is `$SVAF_SKIMAGE_PYTHON`, else the first
 //!   of `.venv-skimage/bin/python`, `/tmp/skenv/bin/python`, `python3` that imports skimage;
 //!   without one the row says so;
-//! * `cdaf 2-capture (5 iter)`: the whole search on a 256x256 step-edge scene.
+//! * `cdaf 2-capture (5 iter)`: the whole search on a 256x256 step-edge scene;
+//! * the simulator's and SLIC's stage rows of `bench_stages.rs` (far and spatially varying
+//!   focus; Lab conversion, one round, connectivity).
 
 use std::time::Instant;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
@@ -64,6 +66,7 @@ pub fn bench_autofocus() -> Vec<(String, String, f64)> {
         format!("{w}x{h}"),
         ms,
     ));
+    out.extend(super::bench_stages::bench_sim(&mut cam, name));
     let robot_rgb = robot_dir().and_then(|d| {
         let t = image::open(d.join("texture.png")).ok()?.to_rgb8();
         let dep = image::open(d.join("diopter.png")).ok()?.to_luma8();
@@ -124,6 +127,7 @@ pub fn bench_autofocus() -> Vec<(String, String, f64)> {
             ms,
         ));
     }
+    out.extend(super::bench_stages::bench_slic_stages(&rgb));
     match skimage_slic(&rgb, 10) {
         Ok((sk_ms, labels)) => {
             let sseg = Segmentation::compact(labels, rgb.width() as usize, rgb.height() as usize);

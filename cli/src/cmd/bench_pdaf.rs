@@ -72,7 +72,7 @@ fn mirror_to(img: &GreyImage, w: usize, h: usize) -> GreyImage {
 }
 
 /// The scene (and its name), 1224x1024.
-fn scene() -> (Scene, &'static str) {
+pub fn scene() -> (Scene, &'static str) {
     let (w, h) = (1224, 1024);
     if let Some(s) = robot_dir().and_then(|d| Scene::load(d).ok()) {
         let tex = mirror_to(&s.texture, w, h);

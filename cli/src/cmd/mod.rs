@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_af;
 pub mod bench_pdaf;
 pub mod bench_slm;
+pub mod bench_stages;
 pub mod common;
 pub mod evaluate;
 pub mod fit;
