@@ -35,9 +35,10 @@
 //! `max_iter` rounds are always run.
 //!
 //! Speed: `svaf-calib autofocus bench` times it against scikit-image 0.26 in the same run
-//! (K=1000, m=10, 10 iterations, 1224x1024; target 1/20 of scikit-image's time), and
-//! `examples/slic_profile.rs` splits the stages. Figures and boundary recall (0.7230 against
-//! scikit-image's 0.7353): `docs/benchmarks.md`, "Simulator and SLIC"; the measurements
+//! (K=1000, m=10, 10 iterations, 1224x1024; target 1/20 of scikit-image's time), and its
+//! `slic stage` rows (also `svaf-calib bench --filter slic`) split the stages. Figures and
+//! boundary recall (0.7230 against scikit-image's 0.7353): `docs/benchmarks.md`, "Simulator
+//! and SLIC"; the measurements
 //! behind the kernel's design: `docs/notes/slic-speed.md`.
 //!
 //! # Failure behaviour
