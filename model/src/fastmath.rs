@@ -6,23 +6,23 @@
 //! (tested against it with a fixed seed); the pupil phases here stay below a few thousand radians.
 
 const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
-const PIO2_1: f64 = 1.570_796_326_734_125_614_17; // first 33 bits of pi/2
-const PIO2_1T: f64 = 6.077_100_506_506_192_249_32e-11; // pi/2 - PIO2_1
+const PIO2_1: f64 = 1.570_796_326_734_125_6; // first 33 bits of pi/2
+const PIO2_1T: f64 = 6.077_100_506_506_192e-11; // pi/2 - PIO2_1
 const ROUND: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding and subtracting rounds to integer
 
 // fdlibm __kernel_sin / __kernel_cos coefficients.
-const S1: f64 = -1.666_666_666_666_663_243_48e-01;
-const S2: f64 = 8.333_333_333_322_489_461_38e-03;
-const S3: f64 = -1.984_126_982_985_794_931_65e-04;
-const S4: f64 = 2.755_731_370_707_006_767_69e-06;
-const S5: f64 = -2.505_076_025_340_686_341_96e-08;
-const S6: f64 = 1.589_690_995_211_550_103_61e-10;
-const C1: f64 = 4.166_666_666_666_660_190_37e-02;
-const C2: f64 = -1.388_888_888_887_410_957_45e-03;
-const C3: f64 = 2.480_158_728_947_672_941_09e-05;
-const C4: f64 = -2.755_731_435_139_066_330_35e-07;
-const C5: f64 = 2.087_572_321_298_174_827_64e-09;
-const C6: f64 = -1.135_964_755_778_819_482_78e-11;
+const S1: f64 = -1.666_666_666_666_663_2e-1;
+const S2: f64 = 8.333_333_333_322_49e-3;
+const S3: f64 = -1.984_126_982_985_795e-4;
+const S4: f64 = 2.755_731_370_707_006_8e-6;
+const S5: f64 = -2.505_076_025_340_686_3e-8;
+const S6: f64 = 1.589_690_995_211_55e-10;
+const C1: f64 = 4.166_666_666_666_66e-2;
+const C2: f64 = -1.388_888_888_887_411e-3;
+const C3: f64 = 2.480_158_728_947_673e-5;
+const C4: f64 = -2.755_731_435_139_066_3e-7;
+const C5: f64 = 2.087_572_321_298_175e-9;
+const C6: f64 = -1.135_964_755_778_819_5e-11;
 
 /// `(sin x, cos x)`.
 #[inline(always)]

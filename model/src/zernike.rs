@@ -36,7 +36,7 @@ pub fn noll_to_nm(j: usize) -> Result<(usize, i32), ModelError> {
     // non-zero |m| appearing twice (cos/sin pair); Noll's parity rule picks cos for even j.
     let first = n * (n + 1) / 2 + 1; // first j of order n
     let k = j - first; // 0-based position within order
-    let m_abs = if n % 2 == 0 {
+    let m_abs = if n.is_multiple_of(2) {
         // m = 0, 2, 2, 4, 4, ...
         2 * k.div_ceil(2)
     } else {
@@ -45,7 +45,7 @@ pub fn noll_to_nm(j: usize) -> Result<(usize, i32), ModelError> {
     };
     let m = if m_abs == 0 {
         0
-    } else if j % 2 == 0 {
+    } else if j.is_multiple_of(2) {
         m_abs as i32
     } else {
         -(m_abs as i32)

@@ -144,8 +144,8 @@ fn source_ids(manifest: &Manifest) -> (Vec<usize>, usize) {
             let n = ids.len();
             *ids.entry(key).or_insert(n)
         } else {
-            let n = ids.len() + i + 1_000_000;
-            n
+            
+            ids.len() + i + 1_000_000
         };
         src_of.push(idx);
     }

@@ -132,7 +132,7 @@ fn check_model_gradients<M: PsfModel>(
         .collect();
     let steps: Vec<f64> = {
         let mut v = vec![sys.c0_m2 * 1e-6, 1e-6, 1e-5, 1e-6, 1e-10];
-        v.extend(std::iter::repeat(1e-6).take(NOLL.len()));
+        v.extend(std::iter::repeat_n(1e-6, NOLL.len()));
         v.extend([1e-5, 1e-5, fp.amplitude * 1e-6, 1e-4]);
         v.iter().map(|h| h * step_scale).collect()
     };
