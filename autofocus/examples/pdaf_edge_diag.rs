@@ -56,7 +56,7 @@ fn main() {
     p.regions.n_segments = nseg;
     p.regions.merge = std::env::var("NOMERGE").is_err();
     if let Ok(e) = std::env::var("ESTIMATOR") {
-        p.estimator = e;
+        p.estimator = e.parse().unwrap();
     }
     let env = |k: &str| std::env::var(k).ok().map(|v| v.parse::<f64>().unwrap());
     p.seam_step_d = env("SEAM_STEP").unwrap_or(p.seam_step_d);

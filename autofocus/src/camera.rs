@@ -5,7 +5,8 @@
 //! patterns). It returns a [`Capture`] and counts captures, since the number of photos is the
 //! cost the autofocus loops are judged by. Implementations: [`crate::simulator::SimulatedCamera`]
 //! (a scene plus the optical model) and [`crate::replay::ReplayCamera`] (a folder of real or
-//! pre-rendered captures).
+//! pre-rendered captures); [`MisregisteredCamera`] wraps one with a mis-registered SLM (a test
+//! camera).
 
 use crate::error::Result;
 use crate::image::GreyImage;
@@ -43,4 +44,36 @@ pub trait Camera {
 
     /// Number of captures taken so far.
     fn captures(&self) -> usize;
+}
+
+/// A camera whose SLM is mis-registered: the focus it realises at pixel `(x, y)` is the one
+/// requested at `(x - dx, y - dy)` (a homography off by a translation; edges replicated).
+#[derive(Debug)]
+pub struct MisregisteredCamera<C: Camera> {
+    /// The camera.
+    pub inner: C,
+    /// Offset in camera pixels.
+    pub offset_px: (i64, i64),
+}
+
+impl<C: Camera> Camera for MisregisteredCamera<C> {
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+    fn working_range_d(&self) -> (f64, f64) {
+        self.inner.working_range_d()
+    }
+    fn capture(&mut self, focus_map_d: &GreyImage) -> Result<Capture> {
+        let (w, h) = focus_map_d.size();
+        let (dx, dy) = self.offset_px;
+        let shifted = GreyImage::from_fn(w, h, |x, y| {
+            let xs = (x as i64 - dx).clamp(0, w as i64 - 1) as usize;
+            let ys = (y as i64 - dy).clamp(0, h as i64 - 1) as usize;
+            focus_map_d.get(xs, ys)
+        });
+        self.inner.capture(&shifted)
+    }
+    fn captures(&self) -> usize {
+        self.inner.captures()
+    }
 }

@@ -143,6 +143,49 @@ pub fn moved(
     }
 }
 
+/// A dynamic test scene at frame `t`: a textured background plane at `bg_d` and a textured
+/// square of side `size_px` at `obj_d` whose left edge is at `x0_px + speed_px * t` (wrapping
+/// around the width), vertically centred.
+#[allow(clippy::too_many_arguments)]
+pub fn moving_square(
+    w: usize,
+    h: usize,
+    t: usize,
+    size_px: usize,
+    x0_px: f64,
+    speed_px: f64,
+    bg_d: f32,
+    obj_d: f32,
+    seed: u64,
+) -> Scene {
+    let bg = texture(w, h, seed);
+    let fg = texture(size_px.max(1), size_px.max(1), seed + 77);
+    let left = (x0_px + speed_px * t as f64).rem_euclid(w as f64) as usize;
+    let top = h.saturating_sub(size_px) / 2;
+    let inside = |x: usize, y: usize| -> Option<(usize, usize)> {
+        let dx = (x + w - left) % w;
+        let dy = y.checked_sub(top)?;
+        (dx < size_px && dy < size_px).then_some((dx, dy))
+    };
+    Scene {
+        texture: GreyImage::from_fn(w, h, |x, y| match inside(x, y) {
+            Some((i, j)) => fg.get(i, j),
+            None => bg.get(x, y),
+        }),
+        depth_d: GreyImage::from_fn(
+            w,
+            h,
+            |x, y| {
+                if inside(x, y).is_some() {
+                    obj_d
+                } else {
+                    bg_d
+                }
+            },
+        ),
+    }
+}
+
 #[cfg(test)]
 mod moved_tests {
     use super::*;

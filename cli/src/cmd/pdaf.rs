@@ -41,7 +41,7 @@ use std::path::PathBuf;
 use svaf_autofocus::dual_pixel::DualPixelCamera;
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::pdaf::{
-    self, flags, DisparityGain, FocalSurface, PdafOutput, PdafParams, Status, Step,
+    self, flags, DisparityGain, Estimator, FocalSurface, PdafOutput, PdafParams, Status, Step,
 };
 use svaf_autofocus::replay_dual_pixel::DualPixelReplay;
 use svaf_autofocus::sequence::SceneSequence;
@@ -84,8 +84,8 @@ pub struct PdafArgs {
     #[arg(long)]
     pub max_captures: Option<usize>,
     /// Disparity estimator.
-    #[arg(long, default_value = "pyramid", value_parser = ["pyramid", "brute-force"])]
-    pub estimator: String,
+    #[arg(long, default_value = "pyramid", value_parser = estimator_parser())]
+    pub estimator: Estimator,
     /// SLIC superpixels of the first capture (default: the loop's).
     #[arg(long)]
     pub segments: Option<usize>,
@@ -216,6 +216,13 @@ fn generator(
         .context("preparing the camera-to-SLM warp for --pattern")
 }
 
+/// `--estimator`: one of the estimators' names ([`svaf_autofocus::disparity::NAMES`]).
+fn estimator_parser() -> impl clap::builder::TypedValueParser<Value = Estimator> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(svaf_autofocus::disparity::NAMES)
+        .try_map(|name| name.parse::<Estimator>())
+}
+
 /// Run `autofocus pdaf`.
 pub fn run(a: PdafArgs) -> Result<()> {
     let inputs: Vec<&std::path::Path> = [&a.scene, &a.sequence, &a.replay, &a.homography, &a.calib]
@@ -225,7 +232,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         .collect();
     super::autofocus::check_out_folder(&a.out, a.force, &inputs)?;
     let mut params = PdafParams {
-        estimator: a.estimator.clone(),
+        estimator: a.estimator,
         start_focus_d: a.start_focus_d,
         ..PdafParams::default()
     };

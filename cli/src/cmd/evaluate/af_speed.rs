@@ -14,6 +14,7 @@ use super::{f, Ctx, SectionOut, Table};
 use anyhow::Result;
 use std::collections::BTreeMap;
 use svaf_autofocus::cdaf::Variant;
+use svaf_autofocus::pdaf::Estimator;
 use svaf_autofocus::{metrics, scenes};
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
@@ -78,10 +79,10 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
     } else {
         vec![pbase.regions.n_segments / 2, pbase.regions.n_segments]
     };
-    for est in ["pyramid", "brute-force"] {
+    for est in Estimator::ALL {
         for &n in &pseg {
             let mut p = pbase.clone();
-            p.estimator = est.into();
+            p.estimator = est;
             p.regions.n_segments = n;
             let st = s.clone();
             runs.push((
