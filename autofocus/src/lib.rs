@@ -83,6 +83,7 @@ pub mod pdaf;
 pub mod regions;
 pub mod replay;
 pub mod replay_dual_pixel;
+mod replay_manifest;
 pub mod scenes;
 pub mod sequence;
 pub mod simulator;

@@ -27,6 +27,7 @@
 use crate::camera::{Camera, Capture};
 use crate::error::{out_of_range, AfError, Result};
 use crate::image::{load_linear_grey, GreyImage};
+use crate::replay_manifest::{self as manifest, manifest_err};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -46,7 +47,7 @@ pub struct ReplayManifest {
     #[serde(default = "default_schema")]
     pub schema: String,
     /// Format version (1).
-    #[serde(default = "one")]
+    #[serde(default = "crate::replay_manifest::one")]
     pub schema_version: u32,
     /// Search range; defaults to the span of the foci.
     #[serde(default)]
@@ -57,9 +58,6 @@ pub struct ReplayManifest {
 
 fn default_schema() -> String {
     "svaf-replay".into()
-}
-fn one() -> u32 {
-    1
 }
 
 /// A camera replaying a focal stack.
@@ -74,29 +72,14 @@ pub struct ReplayCamera {
 impl ReplayCamera {
     /// Open `dir/manifest.json` and load every capture.
     pub fn open(dir: &Path) -> Result<Self> {
-        let mpath = dir.join("manifest.json");
-        if !dir.is_dir() {
-            return Err(AfError::Io {
-                path: dir.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a directory"),
-            });
-        }
-        if !mpath.exists() {
-            let n = std::fs::read_dir(dir).map(|r| r.count()).unwrap_or(0);
-            return Err(AfError::EmptyReplay {
-                path: dir.to_path_buf(),
-                got: format!("no manifest.json ({n} other entries)"),
-            });
-        }
-        let text = std::fs::read_to_string(&mpath).map_err(|source| AfError::Io {
-            path: mpath.clone(),
-            source,
-        })?;
-        let m: ReplayManifest = serde_json::from_str(&text).map_err(|e| AfError::Manifest {
-            path: mpath.clone(),
-            field: "(document)".into(),
-            expected: "JSON with a `captures` list of {file, focus_d}".into(),
-            got: e.to_string(),
+        let (mpath, text) = manifest::read_manifest(dir)?;
+        let m: ReplayManifest = serde_json::from_str(&text).map_err(|e| {
+            manifest_err(
+                &mpath,
+                "(document)",
+                "JSON with a `captures` list of {file, focus_d}",
+                e,
+            )
         })?;
         Self::from_manifest(dir, &mpath, &m)
     }
@@ -110,24 +93,10 @@ impl ReplayCamera {
         }
         // Check every file before decoding any.
         let paths: Vec<PathBuf> = m.captures.iter().map(|c| dir.join(&c.file)).collect();
-        for p in &paths {
-            if !p.is_file() {
-                return Err(AfError::MissingFile {
-                    manifest: mpath.to_path_buf(),
-                    path: p.clone(),
-                });
-            }
-        }
+        manifest::check_files(mpath, &paths)?;
         let mut stack = Vec::with_capacity(paths.len());
         for (i, (c, p)) in m.captures.iter().zip(&paths).enumerate() {
-            if !c.focus_d.is_finite() {
-                return Err(AfError::Manifest {
-                    path: mpath.to_path_buf(),
-                    field: format!("captures[{i}].focus_d"),
-                    expected: "a finite focus in dioptres".into(),
-                    got: c.focus_d.to_string(),
-                });
-            }
+            manifest::check_focus(mpath, &format!("captures[{i}].focus_d"), c.focus_d)?;
             let img = load_linear_grey(p)?;
             if let Some((_, first)) = stack.first() {
                 let first: &GreyImage = first;
@@ -147,18 +116,8 @@ impl ReplayCamera {
             stack.push((c.focus_d, img));
         }
         stack.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let range = match m.working_range_d {
-            Some((lo, hi)) if lo.is_finite() && hi.is_finite() && lo < hi => (lo, hi),
-            Some((lo, hi)) => {
-                return Err(AfError::Manifest {
-                    path: mpath.to_path_buf(),
-                    field: "working_range_d".into(),
-                    expected: "[lo, hi] with lo < hi".into(),
-                    got: format!("[{lo}, {hi}]"),
-                })
-            }
-            None => (stack[0].0, stack[stack.len() - 1].0),
-        };
+        let range = manifest::check_range(mpath, m.working_range_d, "[lo, hi] with lo < hi")?
+            .unwrap_or((stack[0].0, stack[stack.len() - 1].0));
         Ok(Self {
             stack,
             range,
@@ -168,13 +127,7 @@ impl ReplayCamera {
 
     /// Index of the stack image nearest `focus_d` (ties to the lower focus).
     pub fn nearest(&self, focus_d: f64) -> usize {
-        let mut best = 0;
-        for (i, (f, _)) in self.stack.iter().enumerate() {
-            if (f - focus_d).abs() < (self.stack[best].0 - focus_d).abs() {
-                best = i;
-            }
-        }
-        best
+        manifest::nearest(self.stack.len(), |i| self.stack[i].0, focus_d)
     }
 }
 
@@ -226,19 +179,7 @@ pub fn write_replay(
     images: &[(f64, GreyImage)],
     range: Option<(f64, f64)>,
 ) -> Result<()> {
-    let tmp = dir.with_extension("partial");
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| AfError::Io { path, source }
-    };
-    if dir.exists() {
-        return Err(AfError::Io {
-            path: dir.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "replay folder exists"),
-        });
-    }
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let tmp = manifest::begin_write(dir)?;
     let mut entries = Vec::new();
     for (i, (f, img)) in images.iter().enumerate() {
         let name = format!("capture_{i:03}.png");
@@ -266,14 +207,8 @@ pub fn write_replay(
         working_range_d: range,
         captures: entries,
     };
-    let mp = tmp.join("manifest.json");
-    std::fs::write(
-        &mp,
-        serde_json::to_string_pretty(&m).expect("manifest json"),
-    )
-    .map_err(io(&mp))?;
-    std::fs::rename(&tmp, dir).map_err(io(dir))?;
-    Ok(())
+    let text = serde_json::to_string_pretty(&m).expect("manifest json");
+    manifest::finish_write(&tmp, dir, &text)
 }
 
 #[cfg(test)]

@@ -47,6 +47,7 @@
 use crate::camera::{Camera, Capture};
 use crate::error::{out_of_range, AfError, Result};
 use crate::image::{linear_to_srgb, load_linear_grey, GreyImage};
+use crate::replay_manifest::{self as manifest, manifest_err};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -82,7 +83,7 @@ pub struct DualPixelManifest {
     #[serde(default = "default_schema")]
     pub schema: String,
     /// Format version (1).
-    #[serde(default = "one")]
+    #[serde(default = "crate::replay_manifest::one")]
     pub schema_version: u32,
     /// Search range, dioptres; defaults to the span of the foci.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -99,9 +100,6 @@ pub struct DualPixelManifest {
 
 fn default_schema() -> String {
     SCHEMA.into()
-}
-fn one() -> u32 {
-    1
 }
 fn half() -> f64 {
     0.5
@@ -129,38 +127,12 @@ pub struct DualPixelReplay {
     captures: usize,
 }
 
-fn manifest_err(mpath: &Path, field: &str, expected: &str, got: impl ToString) -> AfError {
-    AfError::Manifest {
-        path: mpath.to_path_buf(),
-        field: field.into(),
-        expected: expected.into(),
-        got: got.to_string(),
-    }
-}
-
 impl DualPixelReplay {
     /// Open `dir/manifest.json` and load every pair (and the truth, if named).
     ///
     /// Errors: see the module docs; every check runs before the first capture.
     pub fn open(dir: &Path) -> Result<Self> {
-        if !dir.is_dir() {
-            return Err(AfError::Io {
-                path: dir.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a directory"),
-            });
-        }
-        let mpath = dir.join("manifest.json");
-        if !mpath.exists() {
-            let n = std::fs::read_dir(dir).map(|r| r.count()).unwrap_or(0);
-            return Err(AfError::EmptyReplay {
-                path: dir.to_path_buf(),
-                got: format!("no manifest.json ({n} other entries)"),
-            });
-        }
-        let text = std::fs::read_to_string(&mpath).map_err(|source| AfError::Io {
-            path: mpath.clone(),
-            source,
-        })?;
+        let (mpath, text) = manifest::read_manifest(dir)?;
         let value: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| manifest_err(&mpath, "(document)", "a JSON object", e.to_string()))?;
         // The schema first, so a focal stack is named as such rather than "missing `pairs`".
@@ -215,14 +187,7 @@ impl DualPixelReplay {
             ));
         }
         for (i, e) in m.pairs.iter().enumerate() {
-            if !e.focus_d.is_finite() {
-                return Err(manifest_err(
-                    mpath,
-                    &format!("pairs[{i}].focus_d"),
-                    "a finite focus in dioptres",
-                    e.focus_d,
-                ));
-            }
+            manifest::check_focus(mpath, &format!("pairs[{i}].focus_d"), e.focus_d)?;
         }
         // Check every file before decoding any.
         let mut files: Vec<(String, PathBuf)> = Vec::new();
@@ -233,14 +198,7 @@ impl DualPixelReplay {
         if let Some(t) = &m.truth_depth {
             files.push(("truth_depth.file".into(), dir.join(&t.file)));
         }
-        for (_, p) in &files {
-            if !p.is_file() {
-                return Err(AfError::MissingFile {
-                    manifest: mpath.to_path_buf(),
-                    path: p.clone(),
-                });
-            }
-        }
+        manifest::check_files(mpath, files.iter().map(|(_, p)| p))?;
         let gain = m.view_gain as f32;
         let mut pairs: Vec<DualPixelPair> = Vec::with_capacity(m.pairs.len());
         for (i, e) in m.pairs.iter().enumerate() {
@@ -279,16 +237,10 @@ impl DualPixelReplay {
         // Stable: equal foci keep the manifest order (the first one wins the nearest search).
         pairs.sort_by(|a, b| a.focus_d.total_cmp(&b.focus_d));
         let (w, h) = pairs[0].left.size();
-        let range = match m.working_range_d {
-            Some((lo, hi)) if lo.is_finite() && hi.is_finite() && lo < hi => (lo, hi),
-            Some((lo, hi)) => {
-                return Err(manifest_err(
-                    mpath,
-                    "working_range_d",
-                    "[lo, hi] dioptres with lo < hi",
-                    format!("[{lo}, {hi}]"),
-                ))
-            }
+        let given =
+            manifest::check_range(mpath, m.working_range_d, "[lo, hi] dioptres with lo < hi")?;
+        let range = match given {
+            Some(range) => range,
             None => {
                 let (lo, hi) = (pairs[0].focus_d, pairs[pairs.len() - 1].focus_d);
                 if !(lo < hi) {
@@ -316,13 +268,7 @@ impl DualPixelReplay {
 
     /// Index of the pair nearest `focus_d` (ties to the lower focus).
     pub fn nearest(&self, focus_d: f64) -> usize {
-        let mut best = 0;
-        for (i, p) in self.pairs.iter().enumerate() {
-            if (p.focus_d - focus_d).abs() < (self.pairs[best].focus_d - focus_d).abs() {
-                best = i;
-            }
-        }
-        best
+        manifest::nearest(self.pairs.len(), |i| self.pairs[i].focus_d, focus_d)
     }
 }
 
@@ -446,19 +392,7 @@ pub fn write_replay_dual_pixel(
     bits: BitDepth,
 ) -> Result<()> {
     let view_gain = 0.5f32;
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| AfError::Io { path, source }
-    };
-    if dir.exists() {
-        return Err(AfError::Io {
-            path: dir.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "replay folder exists"),
-        });
-    }
-    let tmp = dir.with_extension("partial");
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let tmp = manifest::begin_write(dir)?;
     let res = (|| -> Result<()> {
         let save = |img: &GreyImage, name: &str| -> Result<()> {
             let p = tmp.join(name);
@@ -523,12 +457,9 @@ pub fn write_replay_dual_pixel(
             truth_depth: truth,
             pairs: entries,
         };
-        let mp = tmp.join("manifest.json");
         let mut text = serde_json::to_string_pretty(&m).expect("manifest json");
         text.push('\n');
-        std::fs::write(&mp, text).map_err(io(&mp))?;
-        std::fs::rename(&tmp, dir).map_err(io(dir))?;
-        Ok(())
+        manifest::finish_write(&tmp, dir, &text)
     })();
     if res.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
