@@ -134,6 +134,9 @@ mod update;
 #[cfg(test)]
 mod tests;
 
+#[cfg(doc)]
+use crate::disparity;
+
 pub use crate::camera::MisregisteredCamera;
 pub use crate::scenes::moving_square;
 pub use controller::PdafLoop;
