@@ -15,7 +15,7 @@ use anyhow::Result;
 use std::collections::BTreeMap;
 use svaf_autofocus::baselines::Setup;
 use svaf_autofocus::cdaf::{CdafParams, Variant};
-use svaf_autofocus::pdaf::PdafParams;
+use svaf_autofocus::pdaf::{Estimator, PdafParams};
 use svaf_autofocus::{metrics, scenes};
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
@@ -169,10 +169,10 @@ fn settings(
     } else {
         vec![pbase.regions.n_segments / 2, pbase.regions.n_segments]
     };
-    for est in ["pyramid", "brute-force"] {
+    for est in Estimator::ALL {
         for &n in &pseg {
             let mut p = pbase.clone();
-            p.estimator = est.into();
+            p.estimator = est;
             p.regions.n_segments = n;
             let st = s.clone();
             runs.push((
