@@ -79,7 +79,7 @@ fn fmt_tick(v: f64, log: bool) -> String {
     let a = x.abs();
     trim(if a == 0.0 {
         "0".into()
-    } else if a >= 1000.0 || a < 0.01 {
+    } else if !(0.01..1000.0).contains(&a) {
         format!("{x:.1e}")
     } else if a >= 100.0 {
         format!("{x:.0}")

@@ -201,7 +201,7 @@ fn failure_map(
             values: vals[ri].clone(),
             fail: vals[ri]
                 .iter()
-                .map(|row| row.iter().map(|&e| !(e <= FAIL_RMSE_D)).collect())
+                .map(|row| row.iter().map(|&e| failed(e)).collect())
                 .collect(),
         })
         .collect();
@@ -213,7 +213,7 @@ fn failure_map(
     )?;
     let file = format!(
         "failure_{}.png",
-        m.to_lowercase().replace(' ', "_").replace('-', "_")
+        m.to_lowercase().replace([' ', '-'], "_")
     );
     let chart = (file, png, format!("{m} failure map"));
     let cells = ranges.len() * wells.len() * contrasts.len();
@@ -221,7 +221,7 @@ fn failure_map(
         .iter()
         .flatten()
         .flatten()
-        .filter(|&&e| !(e <= FAIL_RMSE_D))
+        .filter(|&&e| failed(e))
         .count();
     // Where it fails first: lowest contrast that still works at the best noise, per range.
     let mut limits = vec![];
@@ -383,4 +383,10 @@ fn convergence_finding(pts: &[(f64, f64)], dists: &[f64]) -> String {
             f(2.0 * dists[dists.len() - 1], 0)
         ),
     }
+}
+
+/// A cell fails when its depth RMSE is above the threshold or not a number (a run that measured
+/// nothing).
+fn failed(rmse_d: f64) -> bool {
+    rmse_d.is_nan() || rmse_d > FAIL_RMSE_D
 }
