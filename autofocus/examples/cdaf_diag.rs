@@ -93,7 +93,7 @@ fn main() {
     let p = CdafParams {
         variant,
         n_segments: segments,
-        measure: measure.clone(),
+        measure: measure.parse().expect("a focus measure name"),
         ..CdafParams::default()
     };
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());

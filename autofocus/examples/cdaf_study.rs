@@ -30,7 +30,7 @@ fn base_params() -> CdafParams {
         p.keep_minority_frac = v;
     }
     if let Ok(m) = std::env::var("CDAF_MEASURE") {
-        p.measure = m;
+        p.measure = m.parse().expect("CDAF_MEASURE: a focus measure name");
     }
     p
 }

@@ -1,6 +1,7 @@
 //! Contrast (focus) measures, scored per region of a [`Segmentation`].
 //!
-//! One measure per file behind [`FocusMeasure`]; [`by_name`] picks one for a CLI flag.
+//! One measure per file behind [`FocusMeasure`]; [`Measure`] names one (the CDAF parameter, a CLI
+//! flag) and [`by_name`] builds one from its name.
 //!
 //! | name | measure | kind |
 //! | --- | --- | --- |
@@ -58,23 +59,93 @@ pub trait FocusMeasure: Send + Sync {
     }
 }
 
-/// Names accepted by [`by_name`].
+/// Names accepted by [`by_name`] (and by [`Measure`]'s parser), one per measure.
 pub const NAMES: [&str; 3] = ["tenengrad", "laplacian", "normalized-variance"];
+
+/// A focus measure by name: the selector a search's parameters hold
+/// ([`crate::cdaf::CdafParams::measure`]).
+///
+/// Written (`Display`, serde) as its name in [`NAMES`]; read (`FromStr`, serde) from those
+/// names or the aliases `variance-of-laplacian` and `normalised-variance`. Any other name is
+/// [`crate::AfError::OutOfRange`] for the field `focus measure`, naming the accepted values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Measure {
+    /// [`Tenengrad`] (`tenengrad`).
+    Tenengrad,
+    /// [`VarianceOfLaplacian`] (`laplacian`).
+    Laplacian,
+    /// [`NormalizedVariance`] (`normalized-variance`).
+    NormalizedVariance,
+}
+
+impl Measure {
+    /// Every measure, in the order of [`NAMES`].
+    pub const ALL: [Measure; 3] = [
+        Measure::Tenengrad,
+        Measure::Laplacian,
+        Measure::NormalizedVariance,
+    ];
+
+    /// The measure's name (its entry of [`NAMES`]).
+    pub fn name(self) -> &'static str {
+        match self {
+            Measure::Tenengrad => NAMES[0],
+            Measure::Laplacian => NAMES[1],
+            Measure::NormalizedVariance => NAMES[2],
+        }
+    }
+
+    /// The measure itself.
+    pub fn build(self) -> Box<dyn FocusMeasure> {
+        match self {
+            Measure::Tenengrad => Box::new(Tenengrad),
+            Measure::Laplacian => Box::new(VarianceOfLaplacian),
+            Measure::NormalizedVariance => Box::new(NormalizedVariance),
+        }
+    }
+}
+
+impl std::fmt::Display for Measure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Measure {
+    type Err = crate::AfError;
+
+    fn from_str(name: &str) -> Result<Self> {
+        match name {
+            "tenengrad" => Ok(Measure::Tenengrad),
+            "laplacian" | "variance-of-laplacian" => Ok(Measure::Laplacian),
+            "normalized-variance" | "normalised-variance" => Ok(Measure::NormalizedVariance),
+            _ => Err(out_of_range(
+                "focus measure",
+                format!("one of {}", NAMES.join(", ")),
+                name,
+            )),
+        }
+    }
+}
+
+impl serde::Serialize for Measure {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Measure {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
+}
 
 /// The measure called `name` (see [`NAMES`]).
 ///
 /// Errors: [`crate::AfError::OutOfRange`] naming the accepted values.
 pub fn by_name(name: &str) -> Result<Box<dyn FocusMeasure>> {
-    match name {
-        "tenengrad" => Ok(Box::new(Tenengrad)),
-        "laplacian" | "variance-of-laplacian" => Ok(Box::new(VarianceOfLaplacian)),
-        "normalized-variance" | "normalised-variance" => Ok(Box::new(NormalizedVariance)),
-        _ => Err(out_of_range(
-            "focus measure",
-            format!("one of {}", NAMES.join(", ")),
-            name,
-        )),
-    }
+    name.parse::<Measure>().map(Measure::build)
 }
 
 /// Clamped pixel read.
@@ -215,5 +286,38 @@ mod tests {
     fn unknown_name_is_an_error() {
         let e = by_name("sharpness").err().expect("error");
         assert!(e.to_string().contains("tenengrad"), "{e}");
+    }
+
+    #[test]
+    fn measure_names_parse_serialise_and_reject_unknown_values() {
+        for (m, name) in Measure::ALL.iter().zip(NAMES) {
+            assert_eq!(m.name(), name);
+            assert_eq!(m.to_string(), name);
+            assert_eq!(name.parse::<Measure>().unwrap(), *m);
+            assert_eq!(m.build().name(), name);
+            let json = serde_json::to_string(m).unwrap();
+            assert_eq!(json, format!("\"{name}\""));
+            assert_eq!(serde_json::from_str::<Measure>(&json).unwrap(), *m);
+        }
+        for (alias, m) in [
+            ("variance-of-laplacian", Measure::Laplacian),
+            ("normalised-variance", Measure::NormalizedVariance),
+        ] {
+            assert_eq!(alias.parse::<Measure>().unwrap(), m);
+            let json = format!("\"{alias}\"");
+            assert_eq!(serde_json::from_str::<Measure>(&json).unwrap(), m);
+        }
+        let e = "sharpness".parse::<Measure>().unwrap_err().to_string();
+        assert!(
+            e.contains("focus measure") && e.contains(&NAMES.join(", ")),
+            "{e}"
+        );
+        let e = serde_json::from_str::<Measure>("\"sharpness\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("focus measure") && e.contains(&NAMES.join(", ")),
+            "{e}"
+        );
     }
 }

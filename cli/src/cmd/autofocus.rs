@@ -124,12 +124,11 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         },
         iterations: a.iterations,
         n_segments: a.segments,
-        measure: a.measure.clone(),
+        // A bad measure name fails here, before any capture.
+        measure: a.measure.parse()?,
         normalise_brightness: a.normalise_brightness,
         ..CdafParams::default()
     };
-    // Fail on a bad measure name before any capture.
-    svaf_autofocus::focus::by_name(&a.measure)?;
     let mut summary = serde_json::json!({
         "variant": format!("{:?}", params.variant),
         "measure": a.measure,

@@ -13,7 +13,7 @@ use super::methods::{cdaf_curve, cdaf_params, pdaf_curve, pdaf_params, Curve};
 use super::{f, Ctx, SectionOut, Table};
 use anyhow::Result;
 use std::collections::BTreeMap;
-use svaf_autofocus::cdaf::Variant;
+use svaf_autofocus::cdaf::{Measure, Variant};
 use svaf_autofocus::{metrics, scenes};
 
 pub fn run(ctx: &Ctx) -> Result<SectionOut> {
@@ -42,9 +42,9 @@ pub fn run(ctx: &Ctx) -> Result<SectionOut> {
             Box::new(move || cdaf_curve(&st, &p)),
         ));
     }
-    for m in ["laplacian", "normalized-variance"] {
+    for m in [Measure::Laplacian, Measure::NormalizedVariance] {
         let mut p = base.clone();
-        p.measure = m.into();
+        p.measure = m;
         let st = s.clone();
         runs.push((
             "CDAF 3-capture: focus measure".into(),
