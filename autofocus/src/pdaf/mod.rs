@@ -64,7 +64,7 @@
 //! disparity. A region within that band sees two shifts, and the estimator often picks the
 //! foreground's, so on a 0.8 | 3.1 D step edge the band on the far side of the edge settles
 //! between the two depths (`docs/notes/pdaf-depth-edges.md`, "the halo").
-//! `examples/pdaf_study.rs` reports the RMSE over all pixels and away from depth edges.
+//! `svaf-calib evaluate --sections pdaf-study` reports the RMSE over all pixels and away from depth edges.
 //!
 //! The converse also happens: a near region focused far too far is blurred past its own width,
 //! its blurred alpha lets the background through, and that background, sharp at this focus,

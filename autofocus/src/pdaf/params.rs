@@ -153,7 +153,7 @@ pub struct PdafParams {
 /// difference between its halves. While tracking (and on the coarse
 /// first segmentation) the extra estimate is skipped and the neighbours' plane is used, so
 /// the real-time step costs the same. `--surface planar` and `--surface constant` give the
-/// alternatives; their comparison (`examples/pdaf_study.rs`, the step-edge sweep) is in
+/// alternatives; their comparison (`svaf-calib evaluate --sections pdaf-study`, the step-edge sweep) is in
 /// `docs/notes/pdaf-focal-surface.md`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocalSurface {

@@ -14,7 +14,7 @@ use super::{f, Ctx, SectionOut, Table};
 use anyhow::Result;
 use std::collections::BTreeMap;
 use svaf_autofocus::baselines::Setup;
-use svaf_autofocus::cdaf::{CdafParams, Variant};
+use svaf_autofocus::cdaf::{CdafParams, Measure, Variant};
 use svaf_autofocus::pdaf::{Estimator, PdafParams};
 use svaf_autofocus::{metrics, scenes};
 
@@ -134,9 +134,9 @@ fn settings(
             Box::new(move || cdaf_curve(&st, &p)),
         ));
     }
-    for m in ["laplacian", "normalized-variance"] {
+    for m in [Measure::Laplacian, Measure::NormalizedVariance] {
         let mut p = base.clone();
-        p.measure = m.into();
+        p.measure = m;
         let st = s.clone();
         runs.push((
             "CDAF 3-capture: focus measure".into(),
