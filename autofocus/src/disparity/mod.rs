@@ -10,8 +10,8 @@
 //!
 //! # Cost
 //! Both estimators minimise the same per-region cost over integer shifts `d`:
-//! `C_r(d) = mean over pixels p of region r with x + d inside the image of (L(p) - R(p + d))^2
-//! + prior(d)`. The prior `16 * 2 sigma^2 * (d / max_disparity)^2 / sqrt(n)` (sigma: noise of
+//! `C_r(d) = mean over pixels p of region r with x + d inside the image of (L(p) - R(p + d))^2 +
+//! prior(d)`. The prior `16 * 2 sigma^2 * (d / max_disparity)^2 / sqrt(n)` (sigma: noise of
 //! one view) is, at the search limit, about 11 times the noise fluctuation `2 sqrt(2) sigma^2 /
 //! sqrt(n)` of a mean cost over `n` pixels: it pulls a
 //! region without texture towards zero instead of letting the noise pick a random shift, and is

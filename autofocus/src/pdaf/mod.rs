@@ -54,6 +54,7 @@
 //! 6. Write the SLM pattern from the new focus map (optional [`svaf_calib::pattern::Generator`]).
 //! 7. Repeat until the RMS update over confident pixels is below `tolerance_d`, or
 //!    `max_captures`.
+//!
 //! The depth estimate after a capture is the new focus map. The all-in-focus image is the last
 //! capture (taken at the previous estimate).
 //!

@@ -115,6 +115,7 @@ fn parents_map_on_small_labels_matches_per_pixel_overlap_counts() {
 }
 
 #[test]
+#[allow(clippy::manual_clamp)] // the two-clamp form is what this test compares against
 fn one_clamp_to_the_clamped_span_is_the_two_clamps() {
     // The focus write's identity: clamp(clamp(f, a, b), lo, hi) = clamp(f, c(a), c(b)) with
     // c the clamp to [lo, hi], for spans inside, across and outside the range.
@@ -313,8 +314,8 @@ fn region_contrast_matches_a_per_block_loop() {
             s / (f * f) as f64
         };
         let label = |bx: usize, by: usize| seg.labels[by * f * w + bx * f];
-        let mut sum = vec![0.0f64; 7];
-        let mut cnt = vec![0usize; 7];
+        let mut sum = [0.0f64; 7];
+        let mut cnt = [0usize; 7];
         for by in 2..bh - 2 {
             for bx in 2..bw - 2 {
                 let r = label(bx, by);

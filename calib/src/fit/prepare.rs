@@ -144,7 +144,6 @@ fn source_ids(manifest: &Manifest) -> (Vec<usize>, usize) {
             let n = ids.len();
             *ids.entry(key).or_insert(n)
         } else {
-            
             ids.len() + i + 1_000_000
         };
         src_of.push(idx);

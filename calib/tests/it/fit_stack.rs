@@ -709,7 +709,9 @@ fn off_nominal_truth(seed: u64) -> String {
     let t = seed as f64;
     let objective = 40.0 * (1.03 + 0.02 * ((t * 0.37).fract()));
     let c0 = 0.019337
-        * (1.0 + if seed.is_multiple_of(2) { 1.0 } else { -1.0 } * (0.03 + 0.07 * ((t * 0.61).fract())));
+        * (1.0
+            + if seed.is_multiple_of(2) { 1.0 } else { -1.0 }
+                * (0.03 + 0.07 * ((t * 0.61).fract())));
     let cp1 = 6.25e-3 * if seed.is_multiple_of(3) { 1.05 } else { 0.95 };
     TRUTH
         .replace("c0_m2 = 0.0201", &format!("c0_m2 = {c0:.6}"))

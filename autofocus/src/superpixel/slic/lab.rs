@@ -228,7 +228,7 @@ pub(super) unsafe fn grey_chunk_avx2(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
 #[inline(always)]
 pub(super) fn grey_chunk_generic(y: &[f32], out: &mut [f32], cbrt: &[f32]) {
     // The table has CBRT_N + 2 entries and `i <= CBRT_N - 1`, so `i + 1` is in it.
-    assert!(cbrt.len() >= CBRT_N + 1);
+    assert!(cbrt.len() > CBRT_N);
     for (o, &v) in out.iter_mut().zip(y) {
         // `lab_f(clamp(v, 0, 1.1))`, both branches computed and one selected.
         let t = v.clamp(0.0, 1.1);

@@ -211,10 +211,7 @@ fn failure_map(
         0.0,
         1.0,
     )?;
-    let file = format!(
-        "failure_{}.png",
-        m.to_lowercase().replace([' ', '-'], "_")
-    );
+    let file = format!("failure_{}.png", m.to_lowercase().replace([' ', '-'], "_"));
     let chart = (file, png, format!("{m} failure map"));
     let cells = ranges.len() * wells.len() * contrasts.len();
     let failed: usize = vals
