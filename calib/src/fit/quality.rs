@@ -11,7 +11,7 @@
 //!    Poisson-plus-read-noise data gives `chi2/dof` near 1 (the shipped sample fits at about
 //!    1.05); a missing physical unknown leaves a systematic misfit well above that.
 //!
-//! Every failed check is kept with its numbers and a hint; [`QualityReport::to_json`] writes
+//! Every failed check is kept with its numbers and a hint; [`QualityReport::write_into`] writes
 //! them beside the verdict. The sigma of a fit are always inflated by `sqrt(max(1, chi2/dof))`
 //! (a fit that does not reach its noise floor is less certain than the Fisher information says);
 //! the report records that factor.

@@ -48,7 +48,7 @@
 //! | `runs.rs` | the delta-coded nearest-neighbour runs and segments (`Runs`), filled per frame |
 //! | `render.rs` | stage 2: [`render`], [`render_phase`] (AVX-512 / AVX2 row jobs) and [`render_naive_phase`] |
 //! | `generator.rs` | [`Generator`]: the validated inputs and the per-frame entry point |
-//! | [`bench`] | benchmark fixtures and the median-time harness |
+//! | [`mod@bench`] | benchmark fixtures and the median-time harness |
 
 pub mod bench;
 mod generator;

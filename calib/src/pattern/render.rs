@@ -253,7 +253,7 @@ pub fn render_phase(
 }
 
 /// The slow, obviously-correct twin: per SLM pixel, the nearest camera pixel in f64
-/// ([`Warp::nearest_camera`]), the ramp of its focus (clipped like [`focus_to_increments`]), then
+/// ([`Warp::nearest_camera`]), the ramp of its focus (clipped like [`super::focus_to_increments`]), then
 /// `svaf_model::slm::accumulate_phase_cycles`. Returns unwrapped phases in cycles.
 pub fn render_naive_phase(
     geom: &SlmGeometry,

@@ -377,7 +377,7 @@ impl PupilPsf {
     }
 
     /// The slow twin of [`PupilPsf::psf_jacobian`]: the same forward-mode columns, each through
-    /// the general pruned DFT ([`PrunedDft::forward`]) on the full pupil grid and the general
+    /// the general pruned DFT ([`crate::fft2::PrunedDft::forward`]) on the full pupil grid and the general
     /// pixel integration. Kept for the tests.
     ///
     /// Errors: as [`PsfModel::forward`].
