@@ -2,7 +2,7 @@
 //!
 //! Each entry is `(kernel, size, median_ms)` over several runs, release build expected:
 //! * `sim capture (geometric)`: one 1024x1024 capture of the robot scene (synthetic step edge
-//!   if `../shared/data/scenes/robot` is not found), uniform focus 2 D, noise on;
+//!   if `measurements/scenes/robot` is not found), uniform focus 2 D, noise on;
 //! * `slic (K=1000, m=10, 10 iter)` and `(.., 3 iter)`: SLIC on 1224x1024 RGB (robot texture
 //!   mirrored to 1224 px), boundary recall against the depth map's jumps > 0.1 D (2 px tolerance);
 //! * `skimage slic (K=1000, m=10, 10 iter)`: scikit-image's `slic` on the same image in the same
@@ -50,7 +50,7 @@ fn camera(scene: Scene) -> SimulatedCamera<GeometricKernel> {
 /// Run the autofocus benchmarks: `(kernel, size, median_ms)`.
 pub fn bench_autofocus() -> Vec<(String, String, f64)> {
     let mut out = Vec::new();
-    let robot = robot_dir().and_then(|d| Scene::load(d).ok());
+    let robot = robot_dir().and_then(|d| Scene::load(&d).ok());
     let scene = robot
         .clone()
         .unwrap_or_else(|| scenes::step_edge(1024, 1024, 0.5, 3.0, 1));

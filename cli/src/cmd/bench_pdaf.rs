@@ -6,7 +6,7 @@
 //! dual-pixel pair, writing a 4000x2464 SLM pattern (the prototype generator of
 //! `svaf_calib::pattern::bench`: nominal calibration, prototype homography, linear grey
 //! response). The pair is rendered once by [`DualPixelCamera`] (noise on, seed 1) at a uniform
-//! 2 D from the robot scene (`../shared/data/scenes/robot`, 1024x1024, mirrored to 1224 columns)
+//! 2 D from the robot scene (`measurements/scenes/robot`, 1024x1024, mirrored to 1224 columns)
 //! or, without it, a synthetic 1224x1024 step edge (0.8 | 3.1 D). The loop runs with
 //! [`PdafParams::default`], so the rows follow the loop's defaults.
 //!
@@ -74,7 +74,7 @@ fn mirror_to(img: &GreyImage, w: usize, h: usize) -> GreyImage {
 /// The scene (and its name), 1224x1024.
 pub fn scene() -> (Scene, &'static str) {
     let (w, h) = (1224, 1024);
-    if let Some(s) = robot_dir().and_then(|d| Scene::load(d).ok()) {
+    if let Some(s) = robot_dir().and_then(|d| Scene::load(&d).ok()) {
         let tex = mirror_to(&s.texture, w, h);
         let dep = mirror_to(&s.depth_d, w, h);
         if let Ok(s) = Scene::new(tex, dep) {

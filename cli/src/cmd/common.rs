@@ -122,13 +122,14 @@ pub fn run_peer_script<T>(
     res
 }
 
-/// The robot scene folder (`../shared/data/scenes/robot`, from the repo root or one below).
-pub fn robot_dir() -> Option<&'static std::path::Path> {
+/// The robot scene folder: `measurements/scenes/robot` of the repository this binary was built
+/// from, else of the current folder.
+pub fn robot_dir() -> Option<std::path::PathBuf> {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     [
-        "../shared/data/scenes/robot",
-        "../../shared/data/scenes/robot",
+        repo.join("measurements/scenes/robot"),
+        std::path::PathBuf::from("measurements/scenes/robot"),
     ]
     .into_iter()
-    .map(std::path::Path::new)
     .find(|p| p.join("texture.png").exists())
 }

@@ -17,7 +17,7 @@ fn run(out: &Path, force: bool) -> std::process::Output {
         .arg("--out")
         .arg(out)
         .arg("--robot")
-        .arg(root().join("../shared/data/scenes/robot"))
+        .arg(root().join("measurements/scenes/robot"))
         .arg("--truth")
         .arg(root().join("measurements/psf_stack_truth.toml"));
     if force {

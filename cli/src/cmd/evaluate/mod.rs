@@ -61,9 +61,10 @@ pub struct EvaluateArgs {
     /// Tiny images and few seeds: under a minute (for tests).
     #[arg(long)]
     pub quick: bool,
-    /// Scene folder of the robot scene (texture.png + diopter.png).
-    #[arg(long, default_value = "../shared/data/scenes/robot")]
-    pub robot: PathBuf,
+    /// Scene folder of the robot scene (texture.png + diopter.png) [default: the repository's
+    /// measurements/scenes/robot].
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
     /// Truth file of the calibration study (section 2).
     #[arg(long, default_value = "measurements/psf_stack_truth.toml")]
     pub truth: PathBuf,
@@ -223,7 +224,11 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
     );
     let mut ctx = Ctx {
         quick: a.quick,
-        robot: a.robot.clone(),
+        robot: a
+            .robot
+            .clone()
+            .or_else(super::common::robot_dir)
+            .unwrap_or_else(|| PathBuf::from("measurements/scenes/robot")),
         truth: a.truth.clone(),
         studies: a.studies.clone(),
         bar,
