@@ -34,7 +34,28 @@ pub fn line_chart(
     svaf_calib::io::check_writable(path, force)?;
     let tmp = temp_beside(path)?;
     let drawn = (|| -> Result<()> {
-        let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
+        let (w, h) = (900u32, 560u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        draw_lines(&mut buf, (w, h), title, x_label, y_label, series)?;
+        let img = image::RgbImage::from_raw(w, h, buf).context("chart buffer size")?;
+        img.save_with_format(&tmp, image::ImageFormat::Png)
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        Ok(())
+    })();
+    publish(drawn, &tmp, path)
+}
+
+/// Draw the line chart into an RGB buffer of `size` pixels.
+fn draw_lines(
+    buf: &mut [u8],
+    size: (u32, u32),
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
+    {
+        let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
         root.fill(&WHITE)?;
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for s in series {
@@ -88,9 +109,8 @@ pub fn line_chart(
                 .draw()?;
         }
         root.present()?;
-        Ok(())
-    })();
-    publish(drawn, &tmp, path)
+    }
+    Ok(())
 }
 
 /// A temporary PNG name beside `path`, unique to this process (`.NAME.tmp-PID.png`), in a

@@ -1,4 +1,4 @@
-//! Benchmark fixtures and the median-time harness shared by `svaf-calib bench` and criterion.
+//! Benchmark fixtures and the median-time harness of `svaf-calib bench-slm` and `svaf-calib bench`.
 
 use super::*;
 use nalgebra::Matrix3;
