@@ -235,29 +235,7 @@ impl Manifest {
                 });
             }
         }
-        if let Some(a) = &self.camera.alignment {
-            if crate::frames::Alignment::from_name(a).is_none() {
-                return Err(ManifestError::Value {
-                    path: path.to_path_buf(),
-                    key: "camera.alignment".into(),
-                    got: format!("\"{a}\""),
-                    expected: "\"lsb\" or \"msb\"".into(),
-                });
-            }
-        }
-        if let Some(v) = self.camera.saturation_adu {
-            let max = ((1u64 << self.camera.bit_depth) - 1) as f64;
-            if !(v.is_finite() && v > 0.0 && v <= max) {
-                return Err(bad(
-                    "camera.saturation_adu",
-                    v,
-                    &format!(
-                        "a level in (0, {max}] ADU (camera.bit_depth = {})",
-                        self.camera.bit_depth
-                    ),
-                ));
-            }
-        }
+        self.validate_camera(path)?;
         if self.frames.is_empty() {
             return Err(ManifestError::Value {
                 path: path.to_path_buf(),
@@ -293,6 +271,40 @@ impl Manifest {
                         });
                     }
                 }
+            }
+        }
+        Ok(())
+    }
+
+    /// The optional `[camera]` keys: `alignment` and `saturation_adu`.
+    fn validate_camera(&self, path: &Path) -> Result<(), ManifestError> {
+        let bad = |key: &str, got: f64, expected: &str| ManifestError::Value {
+            path: path.to_path_buf(),
+            key: key.into(),
+            got: got.to_string(),
+            expected: expected.into(),
+        };
+        if let Some(a) = &self.camera.alignment {
+            if crate::frames::Alignment::from_name(a).is_none() {
+                return Err(ManifestError::Value {
+                    path: path.to_path_buf(),
+                    key: "camera.alignment".into(),
+                    got: format!("\"{a}\""),
+                    expected: "\"lsb\" or \"msb\"".into(),
+                });
+            }
+        }
+        if let Some(v) = self.camera.saturation_adu {
+            let max = ((1u64 << self.camera.bit_depth) - 1) as f64;
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(bad(
+                    "camera.saturation_adu",
+                    v,
+                    &format!(
+                        "a level in (0, {max}] ADU (camera.bit_depth = {})",
+                        self.camera.bit_depth
+                    ),
+                ));
             }
         }
         Ok(())
