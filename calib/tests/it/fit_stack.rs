@@ -722,6 +722,7 @@ fn off_nominal_truth(seed: u64) -> String {
 }
 
 #[test]
+#[ignore = "slow: 24 seeded fits for the coverage statistic; .ci/run runs it"]
 fn a_bench_off_its_nominal_objective_c0_and_cp1_is_recovered_within_two_sigma() {
     let opts = small_opts(vec![5, 6, 7, 8]);
     let seeds: Vec<u64> = (101..125).collect();

@@ -73,6 +73,7 @@ fn is_number(s: &str) -> bool {
 }
 
 #[test]
+#[ignore = "slow: the whole quick evaluation end to end; .ci/run runs it"]
 fn quick_report_matches_its_csvs_and_is_finite() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("eval");
