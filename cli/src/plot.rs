@@ -8,7 +8,7 @@ use std::sync::Once;
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 
-fn register_font() {
+pub fn register_font() {
     REGISTER.call_once(|| {
         // ab_glyph needs the font registered once; failure only loses text.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);

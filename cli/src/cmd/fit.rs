@@ -224,8 +224,17 @@ pub fn run(args: FitArgs) -> Result<()> {
         crb.as_deref(),
         truth_scale,
     );
-    // Residual figure: measured | model | residual for up to three frames.
-    crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
+    // Residual contact sheet: measured | model | residual (σ) for every frame used.
+    let tiles = crate::figures::stack_tiles(&stack, &res, &opts)?;
+    let title = format!(
+        "{}: {} of {} frames, χ²/dof {:.3}",
+        args.dir.display(),
+        tiles.len(),
+        stack.frames.len(),
+        res.chi2_dof
+    );
+    let pages = crate::figures::sheet::render(&title, &tiles)?;
+    let fig_paths = crate::figures::write_pages(&fig_path, &pages, args.force)?;
     let mut cal = res.calibration.clone();
     if !selection.is_null() {
         cal.fit["model_selection"] = selection;
@@ -234,7 +243,9 @@ pub fn run(args: FitArgs) -> Result<()> {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
     }
     svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
-    println!("wrote {} and {}", calib_path.display(), fig_path.display());
+    let mut written = vec![calib_path.clone()];
+    written.extend(fig_paths);
+    println!("wrote {}", crate::figures::describe_pages(&written));
     judge(&res.quality, &calib_path, args.accept_poor_fit)
 }
 

@@ -5,10 +5,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::Arc;
 use svaf_calib::calibration::Estimate;
-use svaf_calib::fit::dotgrid::{
-    cramer_rao_grid, fit_dot_grid, prepare_dot_grid, DotGridOptions, DotGridResult, GridProblem,
-    PreparedGrid,
-};
+use svaf_calib::fit::dotgrid::{cramer_rao_grid, fit_dot_grid, prepare_dot_grid, DotGridOptions};
 use svaf_calib::fit::field::{FieldModel, Seidel};
 use svaf_calib::simulate::Truth;
 use svaf_model::SystemParams;
@@ -45,8 +42,12 @@ pub fn run(args: &FitArgs) -> Result<()> {
     let calib_path = args.out.join("calib.json");
     let fig_path = args.out.join("residuals.png");
     svaf_calib::io::check_writable(&calib_path, args.force)?;
+    let map_path = args.out.join("field_map.png");
     svaf_calib::io::check_writable(&fig_path, args.force)?;
     let opts = options(args)?;
+    if opts.field {
+        svaf_calib::io::check_writable(&map_path, args.force)?;
+    }
     let grid = prepare_dot_grid(&args.dir, &opts)
         .with_context(|| format!("preparing {}", args.dir.display()))?;
     println!(
@@ -150,77 +151,25 @@ pub fn run(args: &FitArgs) -> Result<()> {
     ) {
         println!("ramp-to-dioptre map at the field centre: D = {o:.4} + {g:.4} * nu");
     }
-    residual_figure(&fig_path, &res.grid, &opts, &res, args.force)?;
+    let tiles = crate::figures::grid_tiles(&res.grid, &opts, &res)?;
+    let title = format!(
+        "{}: the centre and edge dots, sharpest, middle and most blurred",
+        args.dir.display()
+    );
+    let pages = crate::figures::sheet::render(&title, &tiles)?;
+    let mut fig_paths = crate::figures::write_pages(&fig_path, &pages, args.force)?;
+    if opts.field {
+        let map = crate::figures::field_map::render(&res.grid, &opts, &res)?;
+        svaf_calib::io::write_atomic(&map_path, &map, args.force)?;
+        fig_paths.push(map_path);
+    }
     let mut cal = res.calibration.clone();
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c[..n_show].to_vec());
     }
     svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
-    println!("wrote {} and {}", calib_path.display(), fig_path.display());
+    let mut written = vec![calib_path.clone()];
+    written.extend(fig_paths);
+    println!("wrote {}", crate::figures::describe_pages(&written));
     super::fit::judge(&res.quality, &calib_path, args.accept_poor_fit)
-}
-
-/// measured | model | residual for the sharpest, a middle and the most blurred observation of
-/// the dot nearest the field centre and of the dot farthest from it.
-fn residual_figure(
-    path: &std::path::Path,
-    grid: &PreparedGrid,
-    opts: &DotGridOptions,
-    res: &DotGridResult,
-    force: bool,
-) -> Result<()> {
-    let problem = GridProblem::new(
-        grid.clone(),
-        opts,
-        res.unpacked.sys.clone(),
-        res.unpacked.field.clone(),
-        Vec::new(),
-        Vec::new(),
-    )?;
-    let mut u = res.unpacked.clone();
-    u.field = res.unpacked.field.clone();
-    let ff = grid.field_frame;
-    let r2 = |d: usize| {
-        let h = ff.h(res.unpacked.dots[d]);
-        h[0] * h[0] + h[1] * h[1]
-    };
-    let nd = grid.dots.len();
-    let centre = (0..nd).min_by(|a, b| r2(*a).total_cmp(&r2(*b))).unwrap();
-    let edge = (0..nd).max_by(|a, b| r2(*a).total_cmp(&r2(*b))).unwrap();
-    let mut picks = Vec::new();
-    for d in [centre, edge] {
-        let mut os: Vec<usize> = (0..grid.obs.len())
-            .filter(|&o| grid.obs[o].dot == d)
-            .collect();
-        os.sort_by(|a, b| grid.obs[*b].sharpness.total_cmp(&grid.obs[*a].sharpness));
-        for k in [0, os.len() / 2, os.len() - 1] {
-            picks.push(os[k]);
-        }
-    }
-    let n = grid.crop;
-    let gap = 4;
-    let w = 3 * n + 2 * gap;
-    let h = picks.len() * n + (picks.len() - 1) * gap;
-    let mut img = image::GrayImage::from_pixel(w as u32, h as u32, image::Luma([255]));
-    for (row, &o) in picks.iter().enumerate() {
-        let ob = &grid.obs[o];
-        let m = problem.model_obs(&u, o)?;
-        let peak = ob.counts.iter().cloned().fold(1e-9, f64::max);
-        for r in 0..n {
-            for c in 0..n {
-                let i = r * n + c;
-                let y = (row * (n + gap) + r) as u32;
-                let v = |x: f64| (x / peak * 255.0).clamp(0.0, 255.0) as u8;
-                img.put_pixel(c as u32, y, image::Luma([v(ob.counts[i])]));
-                img.put_pixel((n + gap + c) as u32, y, image::Luma([v(m[i])]));
-                let resid =
-                    ((ob.counts[i] - m[i]) / (0.2 * peak) * 127.5 + 127.5).clamp(0.0, 255.0) as u8;
-                img.put_pixel((2 * (n + gap) + c) as u32, y, image::Luma([resid]));
-            }
-        }
-    }
-    let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, image::ImageFormat::Png)?;
-    svaf_calib::io::write_atomic(path, &buf.into_inner(), force)?;
-    Ok(())
 }

@@ -139,7 +139,11 @@ fn fit_of_the_sample_writes_calib_json_and_refuses_to_overwrite() {
     );
     assert!(cal["parameters"]["zernike"]["5"]["value"].is_number());
     assert_eq!(cal["fit"]["quality"], "ok");
-    assert!(d.join("residuals.png").exists());
+    // The residual contact sheet: every frame, pages at least 800 px wide.
+    let sheet = image::open(d.join("residuals.png")).unwrap();
+    assert!(sheet.width() >= 800, "sheet {} px wide", sheet.width());
+    let wrote = String::from_utf8_lossy(&out.stdout);
+    assert!(wrote.contains("residuals.png"), "{wrote}");
     let again = run(false);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));

@@ -106,7 +106,9 @@ fn simulate_and_fit_a_dot_grid_end_to_end() {
         cal["fit"]["quality_checks"]
     );
     assert!(cal["fit"]["cramer_rao_sigma"].is_array());
-    assert!(res.join("residuals.png").exists());
+    assert!(image::open(res.join("residuals.png")).unwrap().width() >= 800);
+    // The field map of the fitted field terms.
+    assert!(image::open(res.join("field_map.png")).unwrap().width() >= 800);
     // A second run refuses to overwrite without --force.
     let out = fit(false);
     assert!(!out.status.success());
