@@ -50,6 +50,14 @@ pub enum AfError {
     /// A replay folder holds no captures.
     #[error("replay folder {path} is empty: expected a manifest.json naming at least one capture, got {got}")]
     EmptyReplay { path: PathBuf, got: String },
+    /// A frame named by a manifest cannot be read (format, page, size), `field` the key naming it.
+    #[error("manifest {manifest}: `{field}`: {source}")]
+    Frame {
+        manifest: PathBuf,
+        field: String,
+        #[source]
+        source: svaf_calib::io::IoError,
+    },
     /// A file named by a manifest does not exist.
     #[error("manifest {manifest} names {path}, which does not exist")]
     MissingFile { manifest: PathBuf, path: PathBuf },

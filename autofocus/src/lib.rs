@@ -83,6 +83,7 @@ pub mod pdaf;
 pub mod regions;
 pub mod replay;
 pub mod replay_dual_pixel;
+pub mod replay_frames;
 mod replay_manifest;
 pub mod scenes;
 pub mod sequence;

@@ -6,12 +6,17 @@
 //! ```json
 //! { "schema": "svaf-replay", "schema_version": 1,
 //!   "working_range_d": [0.0, 4.0],
-//!   "captures": [ {"file": "f0.50.png", "focus_d": 0.5}, {"file": "f1.00.jpg", "focus_d": 1.0} ] }
+//!   "captures": [ {"file": "f0.50.png", "focus_d": 0.5}, {"file": "stack.tif", "focus_d": 1.0, "page": 3} ] }
 //! ```
 //! Each capture is one image taken with one uniform focus `focus_d` (dioptres) over the whole
-//! field: a focal stack. Images may be 8/16-bit grey or RGB PNG/TIFF/JPEG (sRGB, linearised to
-//! grey luma); vignetting and colour casts are left in (the normalised-variance measure is the
-//! one insensitive to brightness scale). `working_range_d` defaults to the span of the foci.
+//! field: a focal stack. Images are read by [`svaf_calib::frames`] (PNG, JPEG, TIFF 8/16/32-bit
+//! or float, `.npy`; grey or RGB, reduced to Rec. 709 luma after linearisation); `page` (0-based)
+//! picks a page of a multi-page TIFF, which is refused without one. The optional keys
+//! `bit_depth` (1..=32; default the file's container), `alignment` (`"lsb"` | `"msb"`),
+//! `black_level` (ADU after alignment; needs `"linear"`) and `encoding` (`"srgb"`, the default,
+//! | `"linear"`) say how samples become intensity ([`crate::replay_frames`]); a sample above
+//! `2^bit_depth - 1` is refused. Vignetting and colour casts are left in. `working_range_d`
+//! defaults to the span of the foci. Unknown keys are refused.
 //!
 //! # Behaviour
 //! A request for a focus map returns, per pixel, that pixel of the capture whose focus is
@@ -19,14 +24,15 @@
 //! spatially-varying focus. Every request counts as one capture.
 //!
 //! # Errors
-//! A missing or empty manifest ([`AfError::EmptyReplay`]), a malformed one
-//! ([`AfError::Manifest`]), a named file that does not exist ([`AfError::MissingFile`]) and
+//! A missing or empty manifest ([`AfError::EmptyReplay`]), a malformed one or a bad key
+//! ([`AfError::Manifest`], naming the key), an unreadable frame ([`AfError::Frame`]), a named file that does not exist ([`AfError::MissingFile`]) and
 //! images of different sizes ([`AfError::SizeMismatch`]) are reported at [`ReplayCamera::open`],
 //! before anything is captured.
 
 use crate::camera::{Camera, Capture};
 use crate::error::{out_of_range, AfError, Result};
-use crate::image::{load_linear_grey, GreyImage};
+use crate::image::GreyImage;
+use crate::replay_frames::{self as rf, FrameFormat};
 use crate::replay_manifest::{self as manifest, manifest_err};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -38,6 +44,9 @@ pub struct ReplayEntry {
     pub file: String,
     /// Uniform focus of this capture, dioptres.
     pub focus_d: f64,
+    /// Page of a multi-page TIFF (0-based).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub page: Option<u32>,
 }
 
 /// The manifest file.
@@ -52,9 +61,33 @@ pub struct ReplayManifest {
     /// Search range; defaults to the span of the foci.
     #[serde(default)]
     pub working_range_d: Option<(f64, f64)>,
+    /// Significant bits of integer samples (default: the file's container).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bit_depth: Option<u32>,
+    /// `"lsb"` (default) or `"msb"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<String>,
+    /// Value of no light, ADU after alignment (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub black_level: Option<f64>,
+    /// `"srgb"` (default) or `"linear"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoding: Option<String>,
     /// The captures.
     pub captures: Vec<ReplayEntry>,
 }
+
+/// The focal-stack manifest's top-level keys.
+const KEYS: [&str; 8] = [
+    "schema",
+    "schema_version",
+    "working_range_d",
+    "captures",
+    "bit_depth",
+    "alignment",
+    "black_level",
+    "encoding",
+];
 
 fn default_schema() -> String {
     "svaf-replay".into()
@@ -73,7 +106,28 @@ impl ReplayCamera {
     /// Open `dir/manifest.json` and load every capture.
     pub fn open(dir: &Path) -> Result<Self> {
         let (mpath, text) = manifest::read_manifest(dir)?;
-        let m: ReplayManifest = serde_json::from_str(&text).map_err(|e| {
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| manifest_err(&mpath, "(document)", "a JSON object", e))?;
+        rf::check_keys(&mpath, &value, "", &KEYS)?;
+        match value.get("schema") {
+            None => {}
+            Some(serde_json::Value::String(s)) if s == "svaf-replay" => {}
+            Some(other) => return Err(manifest_err(&mpath, "schema", "\"svaf-replay\"", other)),
+        }
+        if let Some(serde_json::Value::Array(caps)) = value.get("captures") {
+            for (i, c) in caps.iter().enumerate() {
+                rf::check_keys(&mpath, c, &format!("captures[{i}]."), &["file", "focus_d", "page"])?;
+                if let serde_json::Value::Object(o) = c {
+                    let f = format!("captures[{i}].page");
+                    rf::uint_key(&mpath, o, "page", &f, 0, 99_999)?;
+                }
+            }
+        }
+        let fmt = match &value {
+            serde_json::Value::Object(o) => FrameFormat::from_manifest(&mpath, o)?,
+            _ => FrameFormat::default(),
+        };
+        let m: ReplayManifest = serde_json::from_value(value).map_err(|e| {
             manifest_err(
                 &mpath,
                 "(document)",
@@ -81,10 +135,18 @@ impl ReplayCamera {
                 e,
             )
         })?;
-        Self::from_manifest(dir, &mpath, &m)
+        if m.schema_version != 1 {
+            return Err(manifest_err(&mpath, "schema_version", "1", m.schema_version));
+        }
+        Self::from_manifest(dir, &mpath, &m, &fmt)
     }
 
-    fn from_manifest(dir: &Path, mpath: &Path, m: &ReplayManifest) -> Result<Self> {
+    fn from_manifest(
+        dir: &Path,
+        mpath: &Path,
+        m: &ReplayManifest,
+        fmt: &FrameFormat,
+    ) -> Result<Self> {
         if m.captures.is_empty() {
             return Err(AfError::EmptyReplay {
                 path: dir.to_path_buf(),
@@ -97,7 +159,8 @@ impl ReplayCamera {
         let mut stack = Vec::with_capacity(paths.len());
         for (i, (c, p)) in m.captures.iter().zip(&paths).enumerate() {
             manifest::check_focus(mpath, &format!("captures[{i}].focus_d"), c.focus_d)?;
-            let img = load_linear_grey(p)?;
+            let field = format!("captures[{i}].file");
+            let img = rf::read_linear(mpath, &field, p, c.page, fmt)?.luma();
             if let Some((_, first)) = stack.first() {
                 let first: &GreyImage = first;
                 if first.size() != img.size() {
@@ -199,12 +262,17 @@ pub fn write_replay(
         entries.push(ReplayEntry {
             file: name,
             focus_d: *f,
+            page: None,
         });
     }
     let m = ReplayManifest {
         schema: default_schema(),
         schema_version: 1,
         working_range_d: range,
+        bit_depth: None,
+        alignment: None,
+        black_level: None,
+        encoding: None,
         captures: entries,
     };
     let text = serde_json::to_string_pretty(&m).expect("manifest json");

@@ -114,6 +114,29 @@ struct Decoded {
 /// (with the supported formats), [`IoError::Invalid`] for a page out of range, a multi-page TIFF
 /// without a page, a frame over [`MAX_FRAME_PIXELS`] or a 3-D array.
 pub fn read_frame(path: &Path, how: &FrameRead) -> Result<GreyImage, IoError> {
+    Ok(to_grey(read_frame_raw(path, how)?, how.channel))
+}
+
+/// A frame as decoded, before the reduction to grey: interleaved samples, integer ones after the
+/// alignment shift of [`FrameRead`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawFrame {
+    pub rows: usize,
+    pub cols: usize,
+    /// Samples per pixel: 1 grey, 2 grey + alpha, 3 RGB, 4 RGBA.
+    pub channels: usize,
+    /// `rows * cols * channels` samples, row by row, pixel by pixel.
+    pub samples: Vec<f64>,
+    /// The integer container's width in bits (8, 16, 32), `None` for float samples.
+    pub container_bits: Option<u32>,
+}
+
+/// Read one frame's samples, channels kept ([`read_frame`] reduces them to grey). Page, bit
+/// depth and alignment as in [`FrameRead`]; its channel is unused.
+///
+/// # Errors
+/// As [`read_frame`].
+pub fn read_frame_raw(path: &Path, how: &FrameRead) -> Result<RawFrame, IoError> {
     let mut head = [0u8; 8];
     {
         let mut f = std::fs::File::open(path).map_err(|source| IoError::Io {
@@ -150,7 +173,29 @@ pub fn read_frame(path: &Path, how: &FrameRead) -> Result<GreyImage, IoError> {
             read_with_image_crate(path)?
         }
     };
-    Ok(to_grey(decoded, how))
+    let shift = |container: u32| match how.alignment {
+        Alignment::Msb if container > how.bit_depth => {
+            1.0 / (1u64 << (container - how.bit_depth)) as f64
+        }
+        _ => 1.0,
+    };
+    let (samples, container_bits) = match decoded.samples {
+        Samples::Int(mut v, container) => {
+            let scale = shift(container);
+            if scale != 1.0 {
+                v.iter_mut().for_each(|x| *x *= scale);
+            }
+            (v, Some(container))
+        }
+        Samples::Float(v) => (v, None),
+    };
+    Ok(RawFrame {
+        rows: decoded.rows,
+        cols: decoded.cols,
+        channels: decoded.channels,
+        samples,
+        container_bits,
+    })
 }
 
 fn decode_error(path: &Path, message: impl Into<String>) -> IoError {
@@ -173,26 +218,17 @@ fn check_size(path: &Path, rows: u64, cols: u64) -> Result<(), IoError> {
     Ok(())
 }
 
-fn to_grey(d: Decoded, how: &FrameRead) -> GreyImage {
-    let shift = |container: u32| match how.alignment {
-        Alignment::Msb if container > how.bit_depth => {
-            1.0 / (1u64 << (container - how.bit_depth)) as f64
-        }
-        _ => 1.0,
-    };
-    let (values, scale) = match d.samples {
-        Samples::Int(v, container) => (v, shift(container)),
-        Samples::Float(v) => (v, 1.0),
-    };
+fn to_grey(d: RawFrame, channel: Channel) -> GreyImage {
     let n = d.rows * d.cols;
+    let values = &d.samples;
     let data: Vec<f64> = match d.channels {
-        1 | 2 => (0..n).map(|i| values[i * d.channels] * scale).collect(),
+        1 | 2 => (0..n).map(|i| values[i * d.channels]).collect(),
         c => {
-            let w = how.channel.weights();
+            let w = channel.weights();
             (0..n)
                 .map(|i| {
                     let p = &values[i * c..i * c + 3];
-                    (w[0] * p[0] + w[1] * p[1] + w[2] * p[2]) * scale
+                    w[0] * p[0] + w[1] * p[1] + w[2] * p[2]
                 })
                 .collect()
         }

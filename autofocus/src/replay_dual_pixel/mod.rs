@@ -8,15 +8,26 @@
 //!   "working_range_d": [0.0, 4.0],
 //!   "view_gain": 0.5,
 //!   "truth_depth": {"file": "truth_depth.png", "offset_d": 0.0, "scale_d_per_count": 6.1e-5},
-//!   "pairs": [ {"focus_d": 0.5, "left": "f0.50_left.png", "right": "f0.50_right.png"} ] }
+//!   "pairs": [ {"focus_d": 0.5, "left": "f0.50_left.png", "right": "f0.50_right.png"},
+//!              {"focus_d": 1.0, "polarisation": "f1.00_raw.tif", "page": 0} ] }
 //! ```
 //! * `pairs` (required, at least one): each pair is one dual-pixel exposure taken with one
 //!   uniform focus `focus_d` (dioptres) over the whole field; `left` sees the half pupil
 //!   `x < 0`, `right` the half `x > 0` (the sign convention of [`crate::pdaf`]: the right view
 //!   moves by `+g (D - F)` px relative to the left one). File names are relative to `DIR`.
-//! * Images: 8/16-bit grey or RGB PNG/TIFF/JPEG, sRGB-encoded, linearised to grey luma by
-//!   [`load_linear_grey`]. Each file holds its view at the photodiode's own full scale (1 = a
-//!   saturated sub-pixel). All views must have one size.
+//!   Instead of `left` and `right`, a pair may name one split-polarisation frame
+//!   `polarisation` holding both views (see [`polarisation`]). `page` (0-based) picks the page
+//!   of multi-page TIFFs, for every file of the pair.
+//! * Images: read by [`svaf_calib::frames`] (PNG, JPEG, TIFF 8/16/32-bit or float, `.npy`; grey
+//!   or RGB, reduced to Rec. 709 luma after linearisation). Each file holds its view at the
+//!   photodiode's own full scale (1 = a saturated sub-pixel). All views must have one size.
+//! * `bit_depth` (1..=32; default the file's container), `alignment` (`"lsb"` default |
+//!   `"msb"`, needs `bit_depth`), `black_level` (ADU after alignment, below full scale; needs
+//!   `"linear"`), `encoding` (`"srgb"` default | `"linear"`): how samples become intensity
+//!   ([`crate::replay_frames`]). A sample above `2^bit_depth - 1` is refused, never masked.
+//! * `polarisation` (optional): the layout of the `polarisation` frames and which angles are
+//!   the views ([`polarisation::Polarisation`]; default a 2 x 2 mosaic `[[90, 45], [135, 0]]`,
+//!   90 degrees the left view, 0 the right).
 //! * `view_gain` (default 0.5, must be in (0, 1]): the share of the whole pixel's full scale
 //!   that one view's full scale represents. The capture's views are `view_gain * file` and its
 //!   image is `left + right`, so a full-scale image value is 1 as for the other cameras (and the
@@ -29,6 +40,7 @@
 //!   integer pixel value (0..255 or 0..65535). Only used to report an error; never by the loop.
 //! * `schema` (default "svaf-replay-dual-pixel"): any other value is an error, in particular
 //!   "svaf-replay", a focal stack (single images) that the CDAF replay ([`crate::replay`]) reads.
+//! * Unknown keys are refused, naming the key (e.g. `pairs[3].pgae`).
 //!
 //! # Behaviour
 //! A request for a focus map returns, per pixel, that pixel of the pair whose focus is nearest
@@ -38,16 +50,22 @@
 //! # Errors
 //! Reported at [`DualPixelReplay::open`], before anything is captured: a missing folder
 //! ([`AfError::Io`]); no manifest or no pairs ([`AfError::EmptyReplay`]); malformed JSON, a
-//! wrong schema, a non-finite focus, a bad range, gain or truth scale ([`AfError::Manifest`],
-//! naming the field, e.g. `pairs[2].focus_d`); a named file that does not exist
-//! ([`AfError::MissingFile`]); an undecodable image ([`AfError::Image`]); views of different
+//! wrong schema, an unknown key, a non-finite focus, a bad range, gain, frame key or truth scale,
+//! a sample above the declared bit depth ([`AfError::Manifest`], naming the field, e.g.
+//! `pairs[2].focus_d`); a named file that does not exist ([`AfError::MissingFile`]); an
+//! undecodable image or a page out of range ([`AfError::Frame`], [`AfError::Image`]); views of
+//! different
 //! sizes, left against right or a pair against the first, or a truth of another size
 //! ([`AfError::SizeMismatch`], naming both files and fields).
 
 use crate::camera::{Camera, Capture};
 use crate::error::{out_of_range, AfError, Result};
-use crate::image::{linear_to_srgb, load_linear_grey, GreyImage};
+use crate::image::{linear_to_srgb, GreyImage};
+use crate::replay_frames::{self as rf, FrameFormat};
 use crate::replay_manifest::{self as manifest, manifest_err};
+use polarisation::Polarisation;
+
+pub mod polarisation;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -60,9 +78,17 @@ pub struct DualPixelEntry {
     /// Uniform focus of this exposure, dioptres.
     pub focus_d: f64,
     /// Left view (half pupil x < 0), file name relative to the folder.
-    pub left: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left: Option<String>,
     /// Right view (half pupil x > 0), file name relative to the folder.
-    pub right: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right: Option<String>,
+    /// A split-polarisation frame holding both views, instead of `left` and `right`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polarisation: Option<String>,
+    /// Page of multi-page TIFFs (0-based).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub page: Option<u32>,
 }
 
 /// Where the true depth is and how its counts map to dioptres.
@@ -94,6 +120,21 @@ pub struct DualPixelManifest {
     /// Optional true depth.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth_depth: Option<TruthDepth>,
+    /// Significant bits of integer samples (default: the file's container).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bit_depth: Option<u32>,
+    /// `"lsb"` (default) or `"msb"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<String>,
+    /// Value of no light, ADU after alignment (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub black_level: Option<f64>,
+    /// `"srgb"` (default) or `"linear"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoding: Option<String>,
+    /// Layout of split-polarisation frames (checked by [`Polarisation`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polarisation: Option<serde_json::Value>,
     /// The exposures.
     pub pairs: Vec<DualPixelEntry>,
 }
@@ -157,6 +198,7 @@ impl DualPixelReplay {
                 ))
             }
         }
+        let (fmt, pol) = check_keys(&mpath, &value)?;
         let m: DualPixelManifest = serde_json::from_value(value).map_err(|e| {
             manifest_err(
                 &mpath,
@@ -165,10 +207,16 @@ impl DualPixelReplay {
                 e.to_string(),
             )
         })?;
-        Self::from_manifest(dir, &mpath, &m)
+        Self::from_manifest(dir, &mpath, &m, &fmt, &pol)
     }
 
-    fn from_manifest(dir: &Path, mpath: &Path, m: &DualPixelManifest) -> Result<Self> {
+    fn from_manifest(
+        dir: &Path,
+        mpath: &Path,
+        m: &DualPixelManifest,
+        fmt: &FrameFormat,
+        pol: &Polarisation,
+    ) -> Result<Self> {
         if m.pairs.is_empty() {
             return Err(AfError::EmptyReplay {
                 path: dir.to_path_buf(),
@@ -190,38 +238,46 @@ impl DualPixelReplay {
             manifest::check_focus(mpath, &format!("pairs[{i}].focus_d"), e.focus_d)?;
         }
         // Check every file before decoding any.
-        let mut files: Vec<(String, PathBuf)> = Vec::new();
+        let mut files: Vec<PathBuf> = Vec::new();
         for (i, e) in m.pairs.iter().enumerate() {
-            files.push((format!("pairs[{i}].left"), dir.join(&e.left)));
-            files.push((format!("pairs[{i}].right"), dir.join(&e.right)));
+            match (&e.left, &e.right, &e.polarisation) {
+                (Some(l), Some(r), None) => files.extend([dir.join(l), dir.join(r)]),
+                (None, None, Some(p)) => files.push(dir.join(p)),
+                _ => {
+                    return Err(manifest_err(
+                        mpath,
+                        &format!("pairs[{i}]"),
+                        "either `left` and `right`, or `polarisation`",
+                        format!(
+                            "left {}, right {}, polarisation {}",
+                            given(&e.left),
+                            given(&e.right),
+                            given(&e.polarisation)
+                        ),
+                    ))
+                }
+            }
         }
         if let Some(t) = &m.truth_depth {
-            files.push(("truth_depth.file".into(), dir.join(&t.file)));
+            files.push(dir.join(&t.file));
         }
-        manifest::check_files(mpath, files.iter().map(|(_, p)| p))?;
+        manifest::check_files(mpath, &files)?;
         let gain = m.view_gain as f32;
         let mut pairs: Vec<DualPixelPair> = Vec::with_capacity(m.pairs.len());
         for (i, e) in m.pairs.iter().enumerate() {
-            let (lp, rp) = (dir.join(&e.left), dir.join(&e.right));
-            let mut left = load_linear_grey(&lp)?;
-            let mut right = load_linear_grey(&rp)?;
+            let (mut left, mut right, lp, rp) = read_views(dir, mpath, i, e, fmt, pol)?;
             if left.size() != right.size() {
                 return Err(AfError::SizeMismatch {
-                    what: format!("pairs[{i}].right {} vs pairs[{i}].left", rp.display()),
-                    expected: format!("{}x{} (as {})", left.width, left.height, lp.display()),
+                    what: format!("pairs[{i}].right {rp} vs pairs[{i}].left"),
+                    expected: format!("{}x{} (as {lp})", left.width, left.height),
                     got: format!("{}x{}", right.width, right.height),
                 });
             }
             if let Some(first) = pairs.first() {
                 if first.left.size() != left.size() {
                     return Err(AfError::SizeMismatch {
-                        what: format!("pairs[{i}].left {} vs pairs[0].left", lp.display()),
-                        expected: format!(
-                            "{}x{} (as {})",
-                            first.left.width,
-                            first.left.height,
-                            dir.join(&m.pairs[0].left).display()
-                        ),
+                        what: format!("pairs[{i}].left {lp} vs pairs[0].left"),
+                        expected: format!("{}x{}", first.left.width, first.left.height),
                         got: format!("{}x{}", left.width, left.height),
                     });
                 }
@@ -270,6 +326,77 @@ impl DualPixelReplay {
     pub fn nearest(&self, focus_d: f64) -> usize {
         manifest::nearest(self.pairs.len(), |i| self.pairs[i].focus_d, focus_d)
     }
+}
+
+/// `"given"` or `"absent"`, for an error message.
+fn given(v: &Option<String>) -> &'static str {
+    if v.is_some() {
+        "given"
+    } else {
+        "absent"
+    }
+}
+
+/// The manifest's keys: unknown ones refused (top level, `pairs[i]`, `truth_depth`), the frame
+/// keys and the polarisation section checked.
+fn check_keys(mpath: &Path, value: &serde_json::Value) -> Result<(FrameFormat, Polarisation)> {
+    let top = [
+        "schema",
+        "schema_version",
+        "working_range_d",
+        "view_gain",
+        "truth_depth",
+        "pairs",
+        "polarisation",
+    ];
+    let allowed: Vec<&str> = top.iter().chain(&rf::FORMAT_KEYS).copied().collect();
+    rf::check_keys(mpath, value, "", &allowed)?;
+    if let Some(t) = value.get("truth_depth") {
+        let keys = ["file", "offset_d", "scale_d_per_count"];
+        rf::check_keys(mpath, t, "truth_depth.", &keys)?;
+    }
+    if let Some(serde_json::Value::Array(pairs)) = value.get("pairs") {
+        let keys = ["focus_d", "left", "right", "polarisation", "page"];
+        for (i, p) in pairs.iter().enumerate() {
+            rf::check_keys(mpath, p, &format!("pairs[{i}]."), &keys)?;
+            if let serde_json::Value::Object(o) = p {
+                rf::uint_key(mpath, o, "page", &format!("pairs[{i}].page"), 0, 99_999)?;
+            }
+        }
+    }
+    let fmt = match value {
+        serde_json::Value::Object(o) => FrameFormat::from_manifest(mpath, o)?,
+        _ => FrameFormat::default(),
+    };
+    let pol = match value.get("polarisation") {
+        Some(v) => Polarisation::from_value(mpath, v)?,
+        None => Polarisation::default(),
+    };
+    Ok((fmt, pol))
+}
+
+/// Pair `i`'s left and right views (file units) and the paths they came from, for messages.
+fn read_views(
+    dir: &Path,
+    mpath: &Path,
+    i: usize,
+    e: &DualPixelEntry,
+    fmt: &FrameFormat,
+    pol: &Polarisation,
+) -> Result<(GreyImage, GreyImage, String, String)> {
+    if let Some(f) = &e.polarisation {
+        let p = dir.join(f);
+        let field = format!("pairs[{i}].polarisation");
+        let frame = rf::read_linear(mpath, &field, &p, e.page, fmt)?;
+        let (l, r) = pol.split(mpath, &field, &p, &frame)?;
+        let name = p.display().to_string();
+        return Ok((l, r, name.clone(), name));
+    }
+    let (l, r) = (e.left.as_deref(), e.right.as_deref());
+    let (lp, rp) = (dir.join(l.unwrap_or("")), dir.join(r.unwrap_or("")));
+    let left = rf::read_linear(mpath, &format!("pairs[{i}].left"), &lp, e.page, fmt)?.luma();
+    let right = rf::read_linear(mpath, &format!("pairs[{i}].right"), &rp, e.page, fmt)?.luma();
+    Ok((left, right, lp.display().to_string(), rp.display().to_string()))
 }
 
 fn load_truth(dir: &Path, mpath: &Path, t: &TruthDepth, size: (usize, usize)) -> Result<GreyImage> {
@@ -420,8 +547,10 @@ pub fn write_replay_dual_pixel(
             save(&p.right, &r)?;
             entries.push(DualPixelEntry {
                 focus_d: p.focus_d,
-                left: l,
-                right: r,
+                left: Some(l),
+                right: Some(r),
+                polarisation: None,
+                page: None,
             });
         }
         let truth = match truth_depth_d {
@@ -455,6 +584,11 @@ pub fn write_replay_dual_pixel(
             working_range_d: range,
             view_gain: view_gain as f64,
             truth_depth: truth,
+            bit_depth: None,
+            alignment: None,
+            black_level: None,
+            encoding: None,
+            polarisation: None,
             pairs: entries,
         };
         let mut text = serde_json::to_string_pretty(&m).expect("manifest json");
@@ -468,306 +602,4 @@ pub fn write_replay_dual_pixel(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::dual_pixel::DualPixelCamera;
-    use crate::geometric_kernel::GeometricKernel;
-    use crate::simulator::SimConfig;
-    use svaf_calib::calibration::Calibration;
-    use svaf_model::OpticsConfig;
-
-    /// Three flat pairs with distinct left/right levels per focus (0, 1, 2 D).
-    fn flat_pairs(w: usize, h: usize) -> Vec<DualPixelPair> {
-        (0..3)
-            .map(|i| DualPixelPair {
-                focus_d: i as f64,
-                left: GreyImage::filled(w, h, 0.05 + 0.1 * i as f32),
-                right: GreyImage::filled(w, h, 0.08 + 0.1 * i as f32),
-            })
-            .collect()
-    }
-
-    fn write(dir: &Path, m: &str) {
-        std::fs::write(dir.join("manifest.json"), m).unwrap();
-    }
-
-    #[test]
-    fn round_trip_of_simulated_pairs_and_nearest_focus() {
-        let (w, h) = (48, 32);
-        let optics = OpticsConfig::prototype();
-        let scene = crate::scenes::step_edge(w, h, 1.0, 3.0, 4);
-        let truth = scene.depth_d.clone();
-        let mut cam = DualPixelCamera::new(
-            scene,
-            GeometricKernel::new(optics),
-            &Calibration::nominal(optics, 2.0),
-            SimConfig {
-                noise: None,
-                ..SimConfig::default()
-            },
-        )
-        .unwrap();
-        let pairs: Vec<DualPixelPair> = [0.0, 1.5, 3.0]
-            .iter()
-            .map(|&f| {
-                let c = cam.capture(&GreyImage::filled(w, h, f as f32)).unwrap();
-                DualPixelPair {
-                    focus_d: f,
-                    left: c.left.unwrap(),
-                    right: c.right.unwrap(),
-                }
-            })
-            .collect();
-        let t = tempfile::tempdir().unwrap();
-        for bits in [BitDepth::Sixteen, BitDepth::Eight] {
-            let d = t.path().join(format!("dp{bits:?}"));
-            write_replay_dual_pixel(&d, &pairs, Some((0.0, 4.0)), Some(&truth), bits).unwrap();
-            let mut rep = DualPixelReplay::open(&d).unwrap();
-            assert_eq!(rep.size(), (w, h));
-            assert_eq!(rep.working_range_d(), (0.0, 4.0));
-            // Views come back at half scale within the quantisation of the sRGB code.
-            let tol = if bits == BitDepth::Eight { 4e-3 } else { 1e-4 };
-            for (a, b) in rep.pairs.iter().zip(&pairs) {
-                assert_eq!(a.focus_d, b.focus_d);
-                for (x, y) in a.left.data.iter().zip(&b.left.data) {
-                    assert!((x - y).abs() <= tol, "{bits:?}: {x} vs {y}");
-                }
-                for (x, y) in a.right.data.iter().zip(&b.right.data) {
-                    assert!((x - y).abs() <= tol, "{bits:?}: {x} vs {y}");
-                }
-            }
-            let td = rep.truth_depth_d.as_ref().unwrap();
-            assert!(crate::metrics::rmse(td, &truth) < 1e-4);
-            // Columns < 16 ask for 0.6 D (nearest 0), 16..32 for 2.4 D (nearest 3, not 1.5),
-            // the rest for 2.25 D (tie between 1.5 and 3: the lower).
-            let map = GreyImage::from_fn(w, h, |x, _| match x {
-                0..=15 => 0.6,
-                16..=31 => 2.4,
-                _ => 2.25,
-            });
-            let c = rep.capture(&map).unwrap();
-            let (l, r) = (c.left.unwrap(), c.right.unwrap());
-            for (x, want) in [(3usize, 0usize), (20, 2), (40, 1)] {
-                let p = &rep.pairs[want];
-                assert_eq!(l.get(x, 5), p.left.get(x, 5));
-                assert_eq!(r.get(x, 5), p.right.get(x, 5));
-                assert_eq!(c.image.get(x, 5), p.left.get(x, 5) + p.right.get(x, 5));
-            }
-            assert_eq!(rep.captures(), 1);
-            rep.capture(&map).unwrap();
-            assert_eq!(rep.captures(), 2);
-            // Wrong-size and non-finite maps are refused.
-            assert!(matches!(
-                rep.capture(&GreyImage::filled(w + 1, h, 1.0)),
-                Err(AfError::SizeMismatch { .. })
-            ));
-            assert!(matches!(
-                rep.capture(&GreyImage::filled(w, h, f32::NAN)),
-                Err(AfError::OutOfRange { .. })
-            ));
-        }
-    }
-
-    #[test]
-    fn committed_sample_opens_with_its_truth() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../measurements/replay_dual_pixel");
-        let rep = DualPixelReplay::open(&dir).unwrap();
-        assert_eq!(rep.size(), (256, 192));
-        assert_eq!(rep.working_range_d(), (0.0, 4.0));
-        let foci: Vec<f64> = rep.pairs.iter().map(|p| p.focus_d).collect();
-        assert_eq!(foci, (0..=8).map(|i| 0.5 * i as f64).collect::<Vec<_>>());
-        // The generator's scene: step edge, 0.8 D left of column 128, 3.1 D right of it.
-        let want = crate::scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
-        let truth = rep.truth_depth_d.as_ref().unwrap();
-        assert!(crate::metrics::rmse(truth, &want) < 1e-4);
-        // Views hold half the light: within [0, 0.5], image mean near the texture's.
-        for p in &rep.pairs {
-            for v in p.left.data.iter().chain(&p.right.data) {
-                assert!((0.0..=0.5).contains(v), "{v}");
-            }
-            let mean = (p.left.mean() + p.right.mean()) as f32;
-            let tex = crate::scenes::step_edge(256, 192, 0.8, 3.1, 5)
-                .texture
-                .mean() as f32;
-            assert!((mean - tex).abs() < 0.05, "{mean} vs {tex}");
-        }
-    }
-
-    #[test]
-    fn writing_is_byte_identical() {
-        let t = tempfile::tempdir().unwrap();
-        let p = flat_pairs(8, 6);
-        let truth = GreyImage::filled(8, 6, 1.25);
-        for n in ["a", "b"] {
-            write_replay_dual_pixel(&t.path().join(n), &p, None, Some(&truth), BitDepth::Eight)
-                .unwrap();
-        }
-        for f in ["manifest.json", "pair_01_f1.00_left.png", "truth_depth.png"] {
-            assert_eq!(
-                std::fs::read(t.path().join("a").join(f)).unwrap(),
-                std::fs::read(t.path().join("b").join(f)).unwrap(),
-                "{f}"
-            );
-        }
-        // The existing folder is not overwritten.
-        assert!(matches!(
-            write_replay_dual_pixel(&t.path().join("a"), &p, None, None, BitDepth::Eight),
-            Err(AfError::Io { .. })
-        ));
-        // Default range is the span of the foci; RGB views are read as their luma.
-        let d = t.path().join("a");
-        let rgb = image::RgbImage::from_pixel(8, 6, image::Rgb([200, 100, 50]));
-        rgb.save(d.join("pair_00_f0.00_left.png")).unwrap();
-        let rep = DualPixelReplay::open(&d).unwrap();
-        assert_eq!(rep.working_range_d(), (0.0, 2.0));
-        let want = 0.5 * crate::image::rgb_to_linear_grey(&rgb).get(0, 0);
-        assert!((rep.pairs[0].left.get(3, 3) - want).abs() < 1e-6);
-    }
-
-    #[test]
-    fn bad_folders_are_clear_errors() {
-        let t = tempfile::tempdir().unwrap();
-        let root = t.path();
-        // Not a folder.
-        let e = DualPixelReplay::open(&root.join("nope")).unwrap_err();
-        assert!(matches!(e, AfError::Io { .. }), "{e}");
-        // No manifest.
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(matches!(e, AfError::EmptyReplay { .. }), "{e}");
-        // Malformed JSON, no pairs, zero pairs.
-        write(root, "{");
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(matches!(e, AfError::Manifest { .. }), "{e}");
-        write(root, r#"{"working_range_d": [0, 4]}"#);
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(
-            matches!(e, AfError::Manifest { .. }) && e.to_string().contains("pairs"),
-            "{e}"
-        );
-        write(root, r#"{"pairs": []}"#);
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(matches!(e, AfError::EmptyReplay { .. }), "{e}");
-        // A focal-stack manifest is named as such.
-        write(
-            root,
-            r#"{"schema": "svaf-replay", "captures": [{"file": "a.png", "focus_d": 1}]}"#,
-        );
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(
-            matches!(&e, AfError::Manifest { field, .. } if field == "schema")
-                && e.to_string().contains("focal stack"),
-            "{e}"
-        );
-        write(root, r#"{"schema": "other", "pairs": []}"#);
-        let e = DualPixelReplay::open(root).unwrap_err();
-        assert!(
-            matches!(&e, AfError::Manifest { field, .. } if field == "schema"),
-            "{e}"
-        );
-        // Missing files name the file.
-        let d = root.join("ok");
-        write_replay_dual_pixel(&d, &flat_pairs(8, 6), None, None, BitDepth::Eight).unwrap();
-        let good = std::fs::read_to_string(d.join("manifest.json")).unwrap();
-        let m: DualPixelManifest = serde_json::from_str(&good).unwrap();
-        let edit = |f: &dyn Fn(&mut DualPixelManifest)| {
-            let mut m = m.clone();
-            f(&mut m);
-            write(&d, &serde_json::to_string(&m).unwrap());
-            DualPixelReplay::open(&d).unwrap_err()
-        };
-        let e = edit(&|m| m.pairs[1].right = "gone.png".into());
-        assert!(
-            matches!(e, AfError::MissingFile { .. }) && e.to_string().contains("gone.png"),
-            "{e}"
-        );
-        let e = edit(&|m| {
-            m.truth_depth = Some(TruthDepth {
-                file: "no_truth.png".into(),
-                offset_d: 0.0,
-                scale_d_per_count: 1e-3,
-            })
-        });
-        assert!(e.to_string().contains("no_truth.png"), "{e}");
-        // Bad fields name the field.
-        let field_of = |e: AfError| match e {
-            AfError::Manifest { field, .. } => field,
-            other => panic!("expected a manifest error, got {other}"),
-        };
-        assert_eq!(
-            field_of(edit(&|m| m.working_range_d = Some((3.0, 1.0)))),
-            "working_range_d"
-        );
-        assert_eq!(field_of(edit(&|m| m.view_gain = 0.0)), "view_gain");
-        assert_eq!(field_of(edit(&|m| m.schema_version = 2)), "schema_version");
-        write(
-            &d,
-            &good.replacen("\"focus_d\": 1.0", "\"focus_d\": \"near\"", 1),
-        );
-        assert!(matches!(
-            DualPixelReplay::open(&d).unwrap_err(),
-            AfError::Manifest { .. }
-        ));
-        // One focus and no range: the range is needed.
-        assert_eq!(
-            field_of(edit(&|m| {
-                m.pairs.truncate(1);
-                m.working_range_d = None;
-            })),
-            "working_range_d"
-        );
-        // Size mismatch: right vs left of one pair, and a pair vs the first.
-        write(&d, &good);
-        let small = image::GrayImage::from_pixel(7, 6, image::Luma([90]));
-        small.save(d.join("pair_01_f1.00_right.png")).unwrap();
-        let e = DualPixelReplay::open(&d).unwrap_err();
-        assert!(
-            matches!(&e, AfError::SizeMismatch { what, .. }
-                if what.contains("pairs[1].right") && what.contains("pair_01_f1.00_right.png")),
-            "{e}"
-        );
-        small.save(d.join("pair_01_f1.00_left.png")).unwrap();
-        let e = DualPixelReplay::open(&d).unwrap_err();
-        assert!(
-            matches!(&e, AfError::SizeMismatch { what, .. }
-                if what.contains("pairs[1].left") && what.contains("pairs[0].left")),
-            "{e}"
-        );
-        // Undecodable image.
-        std::fs::write(d.join("pair_01_f1.00_left.png"), b"not a png").unwrap();
-        let e = DualPixelReplay::open(&d).unwrap_err();
-        assert!(
-            matches!(&e, AfError::Image { path, .. } if path.ends_with("pair_01_f1.00_left.png")),
-            "{e}"
-        );
-        // Truth: wrong size, wrong type, bad scale.
-        let d2 = root.join("ok2");
-        let truth = GreyImage::filled(8, 6, 1.0);
-        write_replay_dual_pixel(&d2, &flat_pairs(8, 6), None, Some(&truth), BitDepth::Eight)
-            .unwrap();
-        image::GrayImage::from_pixel(8, 5, image::Luma([9]))
-            .save(d2.join("truth_depth.png"))
-            .unwrap();
-        let e = DualPixelReplay::open(&d2).unwrap_err();
-        assert!(
-            matches!(&e, AfError::SizeMismatch { what, .. } if what.contains("truth_depth")),
-            "{e}"
-        );
-        image::RgbImage::from_pixel(8, 6, image::Rgb([9, 9, 9]))
-            .save(d2.join("truth_depth.png"))
-            .unwrap();
-        let e = DualPixelReplay::open(&d2).unwrap_err();
-        assert!(
-            matches!(&e, AfError::Manifest { field, .. } if field == "truth_depth.file"),
-            "{e}"
-        );
-        let text = std::fs::read_to_string(d2.join("manifest.json")).unwrap();
-        let mut m2: DualPixelManifest = serde_json::from_str(&text).unwrap();
-        m2.truth_depth.as_mut().unwrap().scale_d_per_count = -1.0;
-        write(&d2, &serde_json::to_string(&m2).unwrap());
-        let e = DualPixelReplay::open(&d2).unwrap_err();
-        assert!(
-            matches!(&e, AfError::Manifest { field, .. } if field == "truth_depth.scale_d_per_count"),
-            "{e}"
-        );
-    }
-}
+mod tests;
