@@ -116,7 +116,12 @@ impl ReplayCamera {
         }
         if let Some(serde_json::Value::Array(caps)) = value.get("captures") {
             for (i, c) in caps.iter().enumerate() {
-                rf::check_keys(&mpath, c, &format!("captures[{i}]."), &["file", "focus_d", "page"])?;
+                rf::check_keys(
+                    &mpath,
+                    c,
+                    &format!("captures[{i}]."),
+                    &["file", "focus_d", "page"],
+                )?;
                 if let serde_json::Value::Object(o) = c {
                     let f = format!("captures[{i}].page");
                     rf::uint_key(&mpath, o, "page", &f, 0, 99_999)?;
@@ -136,7 +141,12 @@ impl ReplayCamera {
             )
         })?;
         if m.schema_version != 1 {
-            return Err(manifest_err(&mpath, "schema_version", "1", m.schema_version));
+            return Err(manifest_err(
+                &mpath,
+                "schema_version",
+                "1",
+                m.schema_version,
+            ));
         }
         Self::from_manifest(dir, &mpath, &m, &fmt)
     }
@@ -159,8 +169,8 @@ impl ReplayCamera {
         let mut stack = Vec::with_capacity(paths.len());
         for (i, (c, p)) in m.captures.iter().zip(&paths).enumerate() {
             manifest::check_focus(mpath, &format!("captures[{i}].focus_d"), c.focus_d)?;
-            let field = format!("captures[{i}].file");
-            let img = rf::read_linear(mpath, &field, p, c.page, fmt)?.luma();
+            let prefix = format!("captures[{i}].");
+            let img = rf::read_linear(mpath, (&prefix, "file"), p, c.page, fmt)?.luma();
             if let Some((_, first)) = stack.first() {
                 let first: &GreyImage = first;
                 if first.size() != img.size() {

@@ -14,6 +14,7 @@ use crate::replay_manifest::manifest_err;
 use serde_json::{Map, Value};
 use std::path::Path;
 use svaf_calib::frames::{self, Alignment, FrameRead};
+use svaf_calib::io::IoError;
 
 /// How a file's values encode intensity.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -137,9 +138,9 @@ impl FrameFormat {
             None | Some(Value::Null) => 0.0,
             Some(v) => {
                 let full = bit_depth.map(|b| ((1u64 << b) - 1) as f64);
-                let b = v.as_f64().filter(|b| {
-                    b.is_finite() && *b >= 0.0 && full.is_none_or(|f| *b < f)
-                });
+                let b = v
+                    .as_f64()
+                    .filter(|b| b.is_finite() && *b >= 0.0 && full.is_none_or(|f| *b < f));
                 let Some(b) = b else {
                     let range = match full {
                         Some(f) => format!("[0, {f}) ADU (bit_depth = {})", bit_depth.unwrap_or(0)),
@@ -197,28 +198,38 @@ impl LinearFrame {
     }
 }
 
-/// Read `path` (named by the manifest `mpath` at key `field`; TIFF `page`) as linear samples.
+/// Read `path` (named by the manifest `mpath` at key `prefix` + `key`, e.g. `captures[2].` +
+/// `file`; TIFF `page`) as linear samples.
 ///
 /// Errors: [`AfError::Frame`] from the reader (format, page out of range, a multi-page TIFF
-/// without a page); [`AfError::Manifest`] at `field` for a value above the declared full scale
+/// without a page, then named at `prefix` + `page`); [`AfError::Manifest`] at the key for a value above the declared full scale
 /// or a non-finite one, and at `bit_depth` for `"msb"` data in a narrower container.
 pub(crate) fn read_linear(
     mpath: &Path,
-    field: &str,
+    (prefix, key): (&str, &str),
     path: &Path,
     page: Option<u32>,
     fmt: &FrameFormat,
 ) -> Result<LinearFrame> {
+    let field = &format!("{prefix}{key}");
     let how = FrameRead {
         page,
         bit_depth: fmt.bit_depth.unwrap_or(32),
         alignment: fmt.alignment,
         ..FrameRead::default()
     };
-    let raw = frames::read_frame_raw(path, &how).map_err(|source| AfError::Frame {
-        manifest: mpath.to_path_buf(),
-        field: field.into(),
-        source,
+    let raw = frames::read_frame_raw(path, &how).map_err(|source| {
+        // A page out of range or missing is the capture's `page` key's fault.
+        let is_page = matches!(&source, IoError::Invalid { what, .. } if what == "page");
+        AfError::Frame {
+            manifest: mpath.to_path_buf(),
+            field: if is_page {
+                format!("{prefix}page")
+            } else {
+                field.clone()
+            },
+            source,
+        }
     })?;
     let full = match (raw.container_bits, fmt.bit_depth) {
         (None, _) => 1.0,
@@ -226,7 +237,10 @@ pub(crate) fn read_linear(
             return Err(manifest_err(
                 mpath,
                 "bit_depth",
-                &format!("at most the {c}-bit container of {} for `alignment = \"msb\"`", path.display()),
+                &format!(
+                    "at most the {c}-bit container of {} for `alignment = \"msb\"`",
+                    path.display()
+                ),
                 b,
             ))
         }
@@ -291,7 +305,11 @@ fn check_values(
     let declared = match fmt.bit_depth {
         Some(b) => format!(
             "bit_depth = {b}, alignment = \"{}\"",
-            if fmt.alignment == Alignment::Msb { "msb" } else { "lsb" }
+            if fmt.alignment == Alignment::Msb {
+                "msb"
+            } else {
+                "lsb"
+            }
         ),
         None if full == 1.0 => "float samples, 1 = full scale".into(),
         None => "no bit_depth: the file's container".into(),

@@ -386,17 +386,24 @@ fn read_views(
 ) -> Result<(GreyImage, GreyImage, String, String)> {
     if let Some(f) = &e.polarisation {
         let p = dir.join(f);
-        let field = format!("pairs[{i}].polarisation");
-        let frame = rf::read_linear(mpath, &field, &p, e.page, fmt)?;
+        let prefix = format!("pairs[{i}].");
+        let field = format!("{prefix}polarisation");
+        let frame = rf::read_linear(mpath, (&prefix, "polarisation"), &p, e.page, fmt)?;
         let (l, r) = pol.split(mpath, &field, &p, &frame)?;
         let name = p.display().to_string();
         return Ok((l, r, name.clone(), name));
     }
     let (l, r) = (e.left.as_deref(), e.right.as_deref());
     let (lp, rp) = (dir.join(l.unwrap_or("")), dir.join(r.unwrap_or("")));
-    let left = rf::read_linear(mpath, &format!("pairs[{i}].left"), &lp, e.page, fmt)?.luma();
-    let right = rf::read_linear(mpath, &format!("pairs[{i}].right"), &rp, e.page, fmt)?.luma();
-    Ok((left, right, lp.display().to_string(), rp.display().to_string()))
+    let prefix = format!("pairs[{i}].");
+    let left = rf::read_linear(mpath, (&prefix, "left"), &lp, e.page, fmt)?.luma();
+    let right = rf::read_linear(mpath, (&prefix, "right"), &rp, e.page, fmt)?.luma();
+    Ok((
+        left,
+        right,
+        lp.display().to_string(),
+        rp.display().to_string(),
+    ))
 }
 
 fn load_truth(dir: &Path, mpath: &Path, t: &TruthDepth, size: (usize, usize)) -> Result<GreyImage> {

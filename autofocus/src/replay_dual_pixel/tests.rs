@@ -272,8 +272,7 @@ fn bad_folders_are_clear_errors() {
     // Truth: wrong size, wrong type, bad scale.
     let d2 = root.join("ok2");
     let truth = GreyImage::filled(8, 6, 1.0);
-    write_replay_dual_pixel(&d2, &flat_pairs(8, 6), None, Some(&truth), BitDepth::Eight)
-        .unwrap();
+    write_replay_dual_pixel(&d2, &flat_pairs(8, 6), None, Some(&truth), BitDepth::Eight).unwrap();
     image::GrayImage::from_pixel(8, 5, image::Luma([9]))
         .save(d2.join("truth_depth.png"))
         .unwrap();

@@ -4,6 +4,7 @@
 mod convergence;
 mod depth_edges;
 mod disparity;
+mod replays;
 mod tracking;
 
 use svaf_autofocus::dual_pixel::DualPixelCamera;
