@@ -10,9 +10,15 @@
 //!
 //! [`image_optimal_focus`] (file `metrics/image_optimal.rs`) finds the focus that serves the
 //! image best at every pixel, to report beside the depth error against the truth.
+//!
+//! [`quality`] holds the measures a depth edge cannot dominate: the gross-error share on
+//! textured pixels and the RMSE away from depth edges ([`AfQuality`]).
 
 mod image_optimal;
+pub mod quality;
+use image_optimal::box_mean;
 pub use image_optimal::{depth_on_layers, image_optimal_focus, ImageOptimalFocus};
+pub use quality::{gross_error_share, textured_mask, AfQuality};
 
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;

@@ -8,6 +8,9 @@
 //! | [`FocalSweep`] | `focal_sweep.rs` | 1 | one exposure while the focus sweeps the working range (the mean of the swept images, noise added once), then Wiener deconvolution with the sweep's mean kernel |
 //! | [`SmallAperture`] | `small_aperture.rs` | 1 | the stop closed down to f/N: blur shrinks with the stop radius, the photon budget with its area, and diffraction grows with N |
 //!
+//! The depth baseline [`SuperpixelArgmax`] (`superpixel_argmax.rs`) is the naive per-superpixel
+//! argmax of the brightness-normalised Tenengrad over uniform captures, which CDAF must beat.
+//!
 //! Every method runs on a [`Setup`]: the scene, the optical figures, the calibration (its
 //! ramp-to-focus map) and the simulator settings (noise model and seed), so that all methods
 //! see the same scene through the same simulated camera ([`Setup::camera`], geometric kernel).
@@ -22,10 +25,12 @@
 pub mod focal_stack;
 pub mod focal_sweep;
 pub mod small_aperture;
+pub mod superpixel_argmax;
 
 pub use focal_stack::FocalStack;
 pub use focal_sweep::FocalSweep;
 pub use small_aperture::SmallAperture;
+pub use superpixel_argmax::SuperpixelArgmax;
 
 use crate::error::Result;
 use crate::geometric_kernel::GeometricKernel;

@@ -42,7 +42,7 @@ pub struct ImageOptimalFocus {
 }
 
 /// Mean of `v` over the `(2r + 1)^2` window around each pixel, clipped to the image.
-fn box_mean(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+pub(crate) fn box_mean(v: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
     let mut rows = vec![0.0; w * h];
     for y in 0..h {
         for x in 0..w {

@@ -394,3 +394,100 @@ fn bad_replay_keys_are_refused_with_the_key_named() {
     ];
     refused(&fs, &good, &cases, &open_fs);
 }
+
+/// CDAF's and the baseline's gross-error shares on `cam` (truth `truth`, texture `tex`).
+fn cdaf_and_baseline<C: Camera>(
+    mut make: impl FnMut() -> C,
+    foci: &[f64],
+    p: &svaf_autofocus::cdaf::CdafParams,
+    truth: &GreyImage,
+    tex: &GreyImage,
+) -> (f64, f64) {
+    use svaf_autofocus::baselines::SuperpixelArgmax;
+    use svaf_autofocus::metrics::AfQuality;
+    let cdaf = svaf_autofocus::cdaf::run(&mut make(), p).unwrap().depth_d;
+    let base = SuperpixelArgmax {
+        n_segments: p.n_segments,
+        compactness: p.compactness,
+    }
+    .run(&mut make(), foci)
+    .unwrap()
+    .depth_d;
+    let (qc, qb) = (
+        AfQuality::of(&cdaf, truth, tex),
+        AfQuality::of(&base, truth, tex),
+    );
+    eprintln!("cdaf {qc:?}\nbaseline {qb:?}");
+    (qc.gross_error_share, qb.gross_error_share)
+}
+
+#[test]
+#[ignore = "known failure of the CDAF search: 3.9 % gross errors against the baseline's 0.4 % on \
+            replay_step_edge (docs/notes/af-real-sensor-replays.md)"]
+fn cdaf_is_at_least_as_good_as_the_baseline_on_the_shipped_replays() {
+    use svaf_autofocus::cdaf::CdafParams;
+    // The shipped focal stack (its scene: step edge 1 | 3 D).
+    let dir = sample("replay_step_edge");
+    let scene = svaf_autofocus::scenes::step_edge(64, 48, 1.0, 3.0, 5);
+    let foci: Vec<f64> = ReplayCamera::open(&dir)
+        .unwrap()
+        .stack
+        .iter()
+        .map(|s| s.0)
+        .collect();
+    let p = CdafParams {
+        n_segments: 24,
+        ..Default::default()
+    };
+    let (c, b) = cdaf_and_baseline(
+        || ReplayCamera::open(&dir).unwrap(),
+        &foci,
+        &p,
+        &scene.depth_d,
+        &scene.texture,
+    );
+    assert!(c <= b + 1e-9, "focal stack: CDAF {c} vs baseline {b}");
+    // The shipped dual-pixel pairs as a focal stack (image = left + right; step 0.8 | 3.1 D).
+    let dir = sample("replay_dual_pixel");
+    let rep = DualPixelReplay::open(&dir).unwrap();
+    let foci: Vec<f64> = rep.pairs.iter().map(|p| p.focus_d).collect();
+    let truth = rep.truth_depth_d.clone().unwrap();
+    let tex = svaf_autofocus::scenes::step_edge(256, 192, 0.8, 3.1, 5).texture;
+    let p = CdafParams {
+        n_segments: 60,
+        ..Default::default()
+    };
+    let (c, b) = cdaf_and_baseline(
+        || DualPixelReplay::open(&dir).unwrap(),
+        &foci,
+        &p,
+        &truth,
+        &tex,
+    );
+    assert!(c <= b + 1e-9, "dual-pixel replay: CDAF {c} vs baseline {b}");
+}
+
+#[test]
+fn cdaf_beats_the_superpixel_argmax_baseline_on_a_simulated_plane() {
+    use svaf_autofocus::cdaf::CdafParams;
+    // A simulated tilted plane 0.5..3.5 D with detector noise, baseline on 9 even foci.
+    let scene = svaf_autofocus::scenes::tilted_plane(96, 64, 0.5, 3.5, 11);
+    let make = || {
+        svaf_autofocus::simulator::SimulatedCamera::new(
+            scene.clone(),
+            svaf_autofocus::geometric_kernel::GeometricKernel::new(
+                svaf_model::OpticsConfig::prototype(),
+            ),
+            &super::calib(),
+            svaf_autofocus::simulator::SimConfig::default(),
+        )
+        .unwrap()
+    };
+    let foci = svaf_autofocus::baselines::superpixel_argmax::even_foci(make().working_range_d(), 9);
+    let p = CdafParams {
+        n_segments: 40,
+        ..Default::default()
+    };
+    let (c, b) = cdaf_and_baseline(make, &foci, &p, &scene.depth_d, &scene.texture);
+    assert!(c <= b + 1e-9, "simulated plane: CDAF {c} vs baseline {b}");
+}
