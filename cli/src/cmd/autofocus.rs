@@ -156,36 +156,87 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         let truth = scene.depth_d.clone();
         let mut cam =
             SimulatedCamera::new(scene, GeometricKernel::new(calib.optics), &calib, config)?;
+        let texture = cam.scene.texture.clone();
         let out = cdaf::run(&mut cam, &params)?;
         let oracle = cam.render(&truth, PupilPart::Full)?;
-        summary["accuracy"] = serde_json::json!({
-            "depth_rmse_d": metrics::rmse(&out.depth_d, &truth),
-            "aif_psnr_db_vs_oracle": metrics::psnr(&out.all_in_focus, &oracle, 1.0),
-            "aif_ssim_vs_oracle": metrics::ssim(&out.all_in_focus, &oracle, 1.0),
-        });
+        let mut acc = metrics::AfQuality::of(&out.depth_d, &truth, &texture).to_json();
+        acc["depth_rmse_d"] = metrics::rmse(&out.depth_d, &truth).into();
+        acc["aif_psnr_db_vs_oracle"] = metrics::psnr(&out.all_in_focus, &oracle, 1.0).into();
+        acc["aif_ssim_vs_oracle"] = metrics::ssim(&out.all_in_focus, &oracle, 1.0).into();
+        summary["accuracy"] = acc;
         summary["source"] = serde_json::json!({"scene": dir});
+        print_iterations(&out.history, Some((&truth, &texture)));
         (out, cam.working_range_d())
     } else {
         let dir = a.replay.as_ref().expect("clap: --scene or --replay");
         let mut cam = ReplayCamera::open(dir)
             .with_context(|| format!("opening replay folder {}", dir.display()))?;
         let out = cdaf::run(&mut cam, &params)?;
-        summary["source"] = serde_json::json!({"replay": dir});
+        summary["source"] = serde_json::json!({"replay": dir, "captures": cam.stack.len()});
+        print_iterations(&out.history, None);
         (out, cam.working_range_d())
     };
     summary["captures"] = out.captures.into();
+    let n = out.confidence.data.len().max(1) as f64;
+    let confident = out
+        .confidence
+        .data
+        .iter()
+        .filter(|&&c| c as f64 >= params.confidence_threshold)
+        .count() as f64
+        / n;
+    summary["confident_share"] = confident.into();
     let maps = DepthMaps {
         depth_d: &out.depth_d,
         confidence: &out.confidence,
         all_in_focus: &out.all_in_focus,
     };
-    write_outputs(&a.out, a.force, &maps, range, summary, &[], &[])?;
+    write_outputs(&a.out, a.force, &maps, range, summary.clone(), &[], &[])?;
     println!(
-        "cdaf: {} captures, outputs in {}",
+        "cdaf: {} captures{}, confident {:.1} % of pixels, outputs in {}",
         out.captures,
+        accuracy_text(&summary["accuracy"]),
+        100.0 * confident,
         a.out.display()
     );
     Ok(())
+}
+
+/// `", depth RMSE .. D, gross errors .. % of textured pixels"` from a summary's `accuracy`
+/// object, empty without a truth.
+pub(crate) fn accuracy_text(acc: &serde_json::Value) -> String {
+    let mut s = String::new();
+    if let Some(v) = acc["depth_rmse_d"].as_f64() {
+        s += &format!(", depth RMSE {v:.3} D");
+    }
+    if let Some(v) = acc["rmse_away_from_edges_d"].as_f64() {
+        s += &format!(" ({v:.3} D away from depth edges)");
+    }
+    if let Some(v) = acc["gross_error_share"].as_f64() {
+        s += &format!(
+            ", gross errors (> 0.25 D) {:.1} % of textured pixels",
+            100.0 * v
+        );
+    }
+    s
+}
+
+/// One line per CDAF iteration on stdout: captures so far, and with a truth (depth, texture)
+/// the depth RMSE and gross-error share of that iteration's estimate.
+fn print_iterations(history: &[cdaf::IterationRecord], truth: Option<(&GreyImage, &GreyImage)>) {
+    for (i, r) in history.iter().enumerate() {
+        let acc = truth
+            .map(|(t, tex)| metrics::AfQuality::of(&r.depth_d, t, tex))
+            .map(|q| {
+                format!(
+                    ", depth RMSE {:.3} D, gross errors {:.1} %",
+                    q.rmse_d,
+                    100.0 * q.gross_error_share
+                )
+            })
+            .unwrap_or_default();
+        println!("cdaf iteration {}: {} captures{acc}", i + 1, r.captures);
+    }
 }
 
 /// The per-pixel results every autofocus command writes.

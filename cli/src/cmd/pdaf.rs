@@ -313,10 +313,12 @@ pub fn run(a: PdafArgs) -> Result<()> {
             .iter()
             .map(|&f| f & flags::LOW_TEXTURE == 0)
             .collect();
-        summary["accuracy"] = serde_json::json!({
-            "depth_rmse_d": metrics::rmse(&out.depth_d, t),
-            "depth_rmse_confident_d": finite_or_null(metrics::rmse_masked(&out.depth_d, t, Some(&mask))),
-        });
+        // Textured pixels judged on the all-in-focus capture (a replay has no texture map).
+        let mut acc = metrics::AfQuality::of(&out.depth_d, t, &out.all_in_focus).to_json();
+        acc["depth_rmse_d"] = metrics::rmse(&out.depth_d, t).into();
+        acc["depth_rmse_confident_d"] =
+            finite_or_null(metrics::rmse_masked(&out.depth_d, t, Some(&mask)));
+        summary["accuracy"] = acc;
     }
     let mut extra = Vec::new();
     if let (Some(p), Some((w, h))) = (&out.pattern, slm_size) {
@@ -342,10 +344,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         &extra,
         &["pattern.png"],
     )?;
-    let rmse = summary["accuracy"]["depth_rmse_d"]
-        .as_f64()
-        .map(|v| format!(", depth RMSE {v:.3} D"))
-        .unwrap_or_default();
+    let rmse = super::autofocus::accuracy_text(&summary["accuracy"]);
     println!(
         "pdaf: {} captures, {:?}{rmse}, outputs in {}",
         out.captures,

@@ -36,6 +36,7 @@ mod sample_data;
 mod studies;
 mod study_cdaf;
 mod study_cdaf_chart;
+mod study_cdaf_quality;
 mod study_cdaf_robot;
 mod study_cdaf_stack;
 mod study_dotgrid;

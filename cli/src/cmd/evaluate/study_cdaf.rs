@@ -68,6 +68,8 @@ pub(super) struct Run {
     rmse_measurable: Vec<f64>,
     measurable_share: f64,
     rmse_confident: f64,
+    /// CDAF against the baseline by the edge-robust measures.
+    quality: super::study_cdaf_quality::Quality,
 }
 
 fn variant_name(v: Variant) -> &'static str {
@@ -95,6 +97,7 @@ fn study(
     };
     let run = cdaf::run(&mut cam, &p)?;
     let acc = cdaf::accuracy(&run, &truth, &oracle);
+    let quality = super::study_cdaf_quality::measure(&cam.scene, &run, &p)?;
     let mask: Vec<bool> = run.confidence.data.iter().map(|&c| c >= 0.1).collect();
     let px_per_d = cam.kernel.blur_radius_px(1.0);
     let meas = cdaf::measurable_mask(&cam.scene.texture, &truth, px_per_d, MIN_TEXTURE_STD);
@@ -110,6 +113,7 @@ fn study(
         rmse_measurable,
         measurable_share: meas.iter().filter(|&&m| m).count() as f64 / meas.len() as f64,
         rmse_confident: metrics::rmse_masked(&run.depth_d, &truth, Some(&mask)),
+        quality,
     })
 }
 
@@ -185,6 +189,20 @@ fn accuracy_tables(o: &mut String, runs: &[Run], list: &[(String, Scene, usize)]
             100.0 * r.measurable_share
         );
     }
+    let rows: Vec<_> = runs
+        .iter()
+        .map(|r| {
+            let captures = r.acc.last().map_or(0, |a| a.captures);
+            (
+                r.scene.clone(),
+                variant_name(r.variant),
+                captures,
+                &r.quality,
+            )
+        })
+        .collect();
+    super::study_cdaf_quality::table(o, &rows);
+    out!(o);
     // Oracle noise floor: a noisy capture at the true depth against the noiseless one.
     for (name, scene, _) in list {
         let truth = scene.depth_d.clone();
