@@ -6,7 +6,8 @@
 //!   truth is known);
 //! * `depth.npy`, `confidence.npy`: `f32` arrays `[rows, cols]`, dioptres and [0, 1];
 //! * `confidence.png` (8-bit), `all_in_focus.png` (8-bit sRGB), `depth_color.png` (turbo map,
-//!   near = red).
+//!   near = red, with a colour bar labelled in dioptres on the right; its range in
+//!   `depth.json` `depth_color_png.range_d`).
 //!
 //! `pdaf --scene DIR | --replay DIR --out DIR` (phase detection on dual-pixel captures, see
 //! `pdaf.rs`) writes the same set through [`write_outputs`], plus its per-capture table.
@@ -380,9 +381,15 @@ pub(crate) fn write_outputs(
         aif.to_luma8()
             .save(stage.join("all_in_focus.png"))
             .with_context(|| save_err("all_in_focus.png"))?;
-        let color = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-            let t = (res.depth_d.get(x as usize, y as usize) as f64 - lo) / (hi - lo);
-            image::Rgb(turbo(t))
+        let color = super::depth_color::render(res.depth_d, range, turbo);
+        summary["depth_color_png"] = serde_json::json!({
+            "range_d": [lo, hi],
+            "colour_map": "turbo, near (range_d[1]) red, far (range_d[0]) blue",
+            "colour_bar": format!(
+                "the {} px at the right: the range in dioptres, near end at the top",
+                super::depth_color::margin_px(h, range)
+            ),
+            "map_width": w,
         });
         color
             .save(stage.join("depth_color.png"))

@@ -7,6 +7,7 @@ pub mod bench_pdaf;
 pub mod bench_slm;
 pub mod bench_stages;
 pub mod common;
+pub mod depth_color;
 pub mod evaluate;
 pub mod fit;
 pub mod fit_dotgrid;

@@ -62,6 +62,14 @@ fn cdaf_on_a_scene_writes_all_outputs_and_respects_force() {
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("depth.json")).unwrap()).unwrap();
     assert_eq!(meta["captures"], 7);
+    // The colour map's range is recorded and its bar sits right of the 96-px map.
+    let r = &meta["depth_color_png"]["range_d"];
+    assert!(r[0].as_f64().unwrap() < r[1].as_f64().unwrap(), "{r}");
+    let color = image::open(out.join("depth_color.png")).unwrap();
+    assert!(color.width() > 96 && color.height() == 64);
+    // With a truth the summary names the gross-error share, and prints a line per iteration.
+    assert!(meta["accuracy"]["gross_error_share"].as_f64().is_some());
+    assert!(stdout.contains("gross errors") && stdout.contains("cdaf iteration 3"), "{stdout}");
     let scale = meta["depth_png"]["scale_d_per_count"].as_f64().unwrap();
     let offset = meta["depth_png"]["offset_d"].as_f64().unwrap();
     // The 16-bit PNG and the .npy agree through the recorded scale.
