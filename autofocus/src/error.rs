@@ -56,7 +56,7 @@ pub enum AfError {
         manifest: PathBuf,
         field: String,
         #[source]
-        source: svaf_calib::io::IoError,
+        source: Box<svaf_calib::io::IoError>,
     },
     /// A file named by a manifest does not exist.
     #[error("manifest {manifest} names {path}, which does not exist")]

@@ -228,7 +228,7 @@ pub(crate) fn read_linear(
             } else {
                 field.clone()
             },
-            source,
+            source: Box::new(source),
         }
     })?;
     let full = match (raw.container_bits, fmt.bit_depth) {

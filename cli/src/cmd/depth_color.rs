@@ -100,7 +100,9 @@ pub(crate) fn render(
     let tx = bx0 + bw + 3;
     let mid = (top + bottom) / 2;
     for (y, d) in [(top, hi), (mid, 0.5 * (lo + hi)), (bottom, lo)] {
-        let y0 = y.saturating_sub(5 * s / 2).min((h as u32).saturating_sub(5 * s));
+        let y0 = y
+            .saturating_sub(5 * s / 2)
+            .min((h as u32).saturating_sub(5 * s));
         draw_text(&mut img, &label(d), tx, y0, s, [0; 3]);
     }
     img

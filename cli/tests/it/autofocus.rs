@@ -69,7 +69,10 @@ fn cdaf_on_a_scene_writes_all_outputs_and_respects_force() {
     assert!(color.width() > 96 && color.height() == 64);
     // With a truth the summary names the gross-error share, and prints a line per iteration.
     assert!(meta["accuracy"]["gross_error_share"].as_f64().is_some());
-    assert!(stdout.contains("gross errors") && stdout.contains("cdaf iteration 3"), "{stdout}");
+    assert!(
+        stdout.contains("gross errors") && stdout.contains("cdaf iteration 3"),
+        "{stdout}"
+    );
     let scale = meta["depth_png"]["scale_d_per_count"].as_f64().unwrap();
     let offset = meta["depth_png"]["offset_d"].as_f64().unwrap();
     // The 16-bit PNG and the .npy agree through the recorded scale.
