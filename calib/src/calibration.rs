@@ -198,7 +198,7 @@ impl Calibration {
             }),
             None => Err(PoorFit {
                 quality: "missing".into(),
-                details: "the fit block has no `quality` (written before fits were judged):                           refit with this svaf-calib"
+                details: "the fit block has no `quality` (written before fits were judged): refit with this svaf-calib"
                     .into(),
             }),
         }

@@ -1,3 +1,4 @@
+pub mod calibrated_model;
 pub mod calibration;
 pub mod fit;
 pub mod frames;

@@ -629,6 +629,48 @@ fn the_verdict_flags_an_objective_off_its_nominal_focal_length_when_the_scale_is
     assert!((k - k_true).abs() < 3.0 * k_s, "{k} +- {k_s} vs {k_true}");
     let f_fit = r.calibration.optics.objective_focal_m;
     assert!((f_fit - 0.04 * k.sqrt()).abs() < 1e-12, "{f_fit}");
+    // The calibration file alone reproduces the fit's own model of every frame: its optics and
+    // object-space parameters against the fit's nominal model at (k D, k offset, k gain).
+    let stack = prepare(&bent.dir, &opts).unwrap();
+    let (optics, sys, noll) =
+        svaf_calib::calibrated_model::calibrated_system(&r.calibration, None).unwrap();
+    assert_eq!(noll, opts.noll);
+    let spectrum = svaf_model::Spectrum::mono(optics.wavelength_m);
+    let sampling = opts.sampling(stack.crop);
+    let from_file = svaf_model::PupilPsf::new(optics, sampling, spectrum.clone(), &noll).unwrap();
+    let nominal_optics = stack.manifest.optics_config();
+    let fitted = svaf_model::PupilPsf::new(nominal_optics, sampling, spectrum, &noll).unwrap();
+    use svaf_model::PsfModel;
+    for f in &stack.frames {
+        let s = r.unpacked.sources[f.source];
+        let centre = [s[0] - f.origin[0] as f64, s[1] - f.origin[1] as f64];
+        let scaled = svaf_model::Frame {
+            object_d: f.frame.object_d * r.unpacked.object_defocus_scale,
+            ..f.frame
+        };
+        let a = fitted
+            .forward(
+                &r.unpacked.model_sys,
+                &scaled,
+                centre,
+                &mut Default::default(),
+            )
+            .unwrap();
+        let b = from_file
+            .forward(&sys, &f.frame, centre, &mut Default::default())
+            .unwrap();
+        let peak = a.iter().cloned().fold(0.0, f64::max);
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-9 * peak,
+            "{}: {worst:e} of peak {peak:e}",
+            f.file
+        );
+    }
 }
 
 #[test]

@@ -6,7 +6,9 @@ use clap::{Args, ValueEnum};
 use std::path::{Path, PathBuf};
 use svaf_model::psf::geometric::GeometricPsf;
 use svaf_model::psf::relay::RelayChain;
-use svaf_model::{Frame, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View};
+use svaf_model::{
+    Frame, OpticsConfig, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View,
+};
 
 /// PSF model level.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -77,6 +79,35 @@ pub struct PsfArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// Render the calibrated model of this `calib.json`: its optics (the fitted objective), C0,
+    /// focus map, plate rotation, CP1 radius and Zernikes replace the optics and system flags;
+    /// the default depth is in focus on its map.
+    #[arg(long, conflicts_with_all = ["zernike", "focus_gain", "plate_rotation_rad", "focus_offset_d"])]
+    pub calib: Option<PathBuf>,
+    /// With --calib: the source's sensor position `X,Y` (pixels, x = column), where the
+    /// calibration's field terms apply (default: the field centre).
+    #[arg(long, requires = "calib")]
+    pub source_xy: Option<String>,
+    /// With --calib: use a calibration whose fit failed its quality checks.
+    #[arg(long, requires = "calib")]
+    pub accept_poor_fit: bool,
+}
+
+/// The optics, system parameters and Noll list of `--calib` at `--source-xy`.
+fn calibrated(args: &PsfArgs, path: &Path) -> Result<(OpticsConfig, SystemParams, Vec<usize>)> {
+    let (cal, _) = super::slm_io::load_calibration(Some(path), 0.0, None, args.accept_poor_fit)?;
+    let xy = match &args.source_xy {
+        None => None,
+        Some(s) => {
+            let v = parse_list(s, "--source-xy")?;
+            if v.len() != 2 || !v.iter().all(|x| x.is_finite()) {
+                bail!("--source-xy: expected X,Y in sensor pixels, got `{s}`");
+            }
+            Some([v[0], v[1]])
+        }
+    };
+    svaf_calib::calibrated_model::calibrated_system(&cal, xy)
+        .with_context(|| format!("{}: the calibrated model", path.display()))
 }
 
 fn parse_list(s: &str, what: &str) -> Result<Vec<f64>> {
@@ -113,8 +144,19 @@ pub fn parse_zernike(s: &str) -> Result<(Vec<usize>, Vec<f64>)> {
 }
 
 pub fn run(args: PsfArgs) -> Result<()> {
-    let o = args.optics.optics()?;
-    let (noll, zvals) = parse_zernike(&args.zernike)?;
+    let from_calib = args
+        .calib
+        .as_deref()
+        .map(|p| calibrated(&args, p))
+        .transpose()?;
+    let o = match &from_calib {
+        Some((o, _, _)) => *o,
+        None => args.optics.optics()?,
+    };
+    let (noll, zvals) = match &from_calib {
+        Some((_, sys, noll)) => (noll.clone(), sys.zernike_waves.clone()),
+        None => parse_zernike(&args.zernike)?,
+    };
     let spectrum = match &args.wavelengths_nm {
         None => Spectrum::mono(o.wavelength_m),
         Some(w) => {
@@ -135,12 +177,18 @@ pub fn run(args: PsfArgs) -> Result<()> {
         crop_rows: args.crop,
         crop_cols: args.crop,
     };
-    let mut sys = SystemParams::nominal(&o, args.focus_offset_d, noll.len());
-    if let Some(g) = args.focus_gain {
-        sys.focus_gain_d_per_cpx = g;
-    }
-    sys.plate_rotation_rad = args.plate_rotation_rad;
-    sys.zernike_waves = zvals;
+    let sys = match from_calib {
+        Some((_, sys, _)) => sys,
+        None => {
+            let mut sys = SystemParams::nominal(&o, args.focus_offset_d, noll.len());
+            if let Some(g) = args.focus_gain {
+                sys.focus_gain_d_per_cpx = g;
+            }
+            sys.plate_rotation_rad = args.plate_rotation_rad;
+            sys.zernike_waves = zvals;
+            sys
+        }
+    };
     let view = match args.view {
         ViewArg::Full => View::Full,
         ViewArg::Left => View::Left,

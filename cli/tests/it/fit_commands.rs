@@ -144,9 +144,100 @@ fn fit_of_the_sample_writes_calib_json_and_refuses_to_overwrite() {
     assert!(sheet.width() >= 800, "sheet {} px wide", sheet.width());
     let wrote = String::from_utf8_lossy(&out.stdout);
     assert!(wrote.contains("residuals.png"), "{wrote}");
+    psf_of_the_calibration_equals_psf_of_its_values(&d, &cal);
     let again = run(false);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
+}
+
+/// `psf --calib calib.json` renders what `psf` renders with the file's values given as flags.
+fn psf_of_the_calibration_equals_psf_of_its_values(d: &Path, cal: &serde_json::Value) {
+    let common = [
+        "--ramp",
+        "0.05",
+        "--object-d",
+        "2.3",
+        "--pupil-n",
+        "64",
+        "--crop",
+        "32",
+    ];
+    let a = d.join("psf_calib.npy");
+    let out = bin()
+        .arg("psf")
+        .arg("--calib")
+        .arg(d.join("calib.json"))
+        .args(common)
+        .arg("--out")
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let p = &cal["parameters"];
+    let v = |x: &serde_json::Value| x["value"].as_f64().unwrap();
+    let o = &cal["optics"];
+    let zernike: Vec<String> = p["zernike"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, e)| format!("{k}={}", v(e)))
+        .collect();
+    let b = d.join("psf_flags.npy");
+    let flags = [
+        ("--wavelength-nm", o["wavelength_m"].as_f64().unwrap() * 1e9),
+        (
+            "--relay-focal-mm",
+            o["relay_focal_m"].as_f64().unwrap() * 1e3,
+        ),
+        (
+            "--objective-focal-mm",
+            o["objective_focal_m"].as_f64().unwrap() * 1e3,
+        ),
+        (
+            "--stop-radius-mm",
+            o["stop_radius_m"].as_f64().unwrap() * 1e3,
+        ),
+        ("--plate-aperture-radius-mm", v(&p["cp1_radius_m"]) * 1e3),
+        (
+            "--pixel-pitch-um",
+            o["camera_pitch_m"].as_f64().unwrap() * 1e6,
+        ),
+        ("--slm-pitch-um", o["slm_pitch_m"].as_f64().unwrap() * 1e6),
+        ("--c0-m2", v(&p["c0_m2"])),
+        ("--focus-offset-d", v(&p["focus_offset_d"])),
+        ("--focus-gain", v(&p["focus_gain_d_per_cpx"])),
+        ("--plate-rotation-rad", v(&p["plate_rotation_rad"])),
+    ];
+    let mut c = bin();
+    c.arg("psf")
+        .args(common)
+        .arg("--zernike")
+        .arg(zernike.join(","));
+    for (k, x) in flags {
+        c.arg(k).arg(format!("{x:e}"));
+    }
+    let out = c.arg("--out").arg(&b).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let a: ndarray::Array2<f64> = ndarray_npy::read_npy(&a).unwrap();
+    let b: ndarray::Array2<f64> = ndarray_npy::read_npy(&b).unwrap();
+    let peak = a.iter().cloned().fold(0.0, f64::max);
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        peak > 0.0 && worst <= 1e-9 * peak,
+        "{worst:e} of peak {peak:e}"
+    );
 }
 
 #[test]
