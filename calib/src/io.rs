@@ -1,12 +1,10 @@
 //! File output that loses nothing: atomic writes, no overwrite without `force`, and the image and
 //! array formats the toolkit writes (16-bit PNG, 16-bit TIFF, `.npy`, JSON).
 //!
-//! Every write goes to a temporary file in the destination folder and is renamed into place, so a
-//! failure never leaves a partial file and a reader never sees one. An existing destination is an
-//! error ([`IoError::Exists`]) unless `force` is set.
+//! Every write goes through [`crate::publish`]: staged beside the destination and renamed into
+//! place, so a failure never leaves a partial file and a reader never sees one. An existing
+//! destination is an error unless `force` is set.
 
-use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Errors of file output and input; each names the path.
@@ -25,6 +23,14 @@ pub enum IoError {
         path: PathBuf,
         message: String,
         supported: String,
+    },
+    #[error(transparent)]
+    Publish(#[from] crate::publish::PublishError),
+    #[error("{path}: cannot decode image: {source}")]
+    ImageDecode {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
     },
     #[error("{path}: cannot encode image: {source}")]
     Image {
@@ -47,13 +53,6 @@ pub enum IoError {
     },
 }
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> IoError + '_ {
-    move |source| IoError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
 /// Refuse to overwrite `path` unless `force`.
 pub fn check_writable(path: &Path, force: bool) -> Result<(), IoError> {
     if !force && path.exists() {
@@ -64,33 +63,10 @@ pub fn check_writable(path: &Path, force: bool) -> Result<(), IoError> {
     Ok(())
 }
 
-/// Write `bytes` to `path` atomically (temp file in the same folder, then rename).
+/// Write `bytes` to `path` all or nothing ([`crate::publish::write_one`]); a missing folder is
+/// created.
 pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), IoError> {
-    check_writable(path, force)?;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let name = path
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(IoError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        });
-    }
-    Ok(())
+    Ok(crate::publish::write_one(path, bytes.to_vec(), force)?)
 }
 
 /// Serialise `value` as pretty JSON and write it atomically.
@@ -188,6 +164,7 @@ pub fn write_array(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     #[test]
     fn atomic_write_refuses_overwrite_and_leaves_no_temp() {
@@ -197,7 +174,9 @@ mod tests {
         write_atomic(&p, b"1", false).unwrap();
         assert!(matches!(
             write_atomic(&p, b"2", false),
-            Err(IoError::Exists { .. })
+            Err(IoError::Publish(
+                crate::publish::PublishError::Exists { .. }
+            ))
         ));
         assert_eq!(fs::read(&p).unwrap(), b"1");
         write_atomic(&p, b"2", true).unwrap();

@@ -7,6 +7,7 @@ pub mod lut;
 pub mod manifest;
 pub mod manifest_table;
 pub mod pattern;
+pub mod publish;
 pub mod register;
 pub mod simulate;
 pub mod simulate_dotgrid;

@@ -443,7 +443,7 @@ pub fn read_grey(path: &Path, channel: Option<&str>) -> Result<GreyImage, IoErro
             source,
         })?
         .decode()
-        .map_err(|source| IoError::Image {
+        .map_err(|source| IoError::ImageDecode {
             path: path.to_path_buf(),
             source,
         })?;

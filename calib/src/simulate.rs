@@ -16,7 +16,8 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal, Poisson};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::Path;
+use crate::publish::Outputs;
+use std::path::{Path, PathBuf};
 use svaf_model::{Frame, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View};
 
 /// True system parameters.
@@ -214,7 +215,8 @@ impl Truth {
 }
 
 /// Simulate the measurement folder `out` from `truth` (read from `truth_path`, copied verbatim).
-/// Refuses to write into an existing non-empty folder unless `force`.
+/// Every file is checked before the rendering and the folder is published as one set
+/// ([`crate::publish`]); an existing file of the set is replaced only with `force`.
 pub fn simulate(
     truth: &Truth,
     truth_text: &str,
@@ -224,12 +226,7 @@ pub fn simulate(
     if truth.kind == Kind::DotGrid {
         return crate::simulate_dotgrid::simulate_dot_grid(truth, truth_text, out, force);
     }
-    if out.join("manifest.toml").exists() && !force {
-        return Err(IoError::Exists {
-            path: out.join("manifest.toml"),
-        }
-        .into());
-    }
+    let outputs = prepare_outputs(truth, out, "truth_source.json", force)?;
     let m = truth.manifest();
     let optics = truth.render_optics()?;
     let (sys, noll) = truth.system()?;
@@ -292,31 +289,66 @@ pub fn simulate(
             idx += 1;
         }
     }
-    std::fs::create_dir_all(out).map_err(|source| IoError::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
-    for (name, bytes) in &files {
-        io::write_atomic(&out.join(name), bytes, force)?;
-    }
     let mut truth_out = truth_text.to_string();
     truth_out.push_str(&format!(
         "\n# written by svaf-calib simulate: the source position actually used\n# source_xy_px = [{:.6}, {:.6}]\n",
         src[0], src[1]
     ));
-    io::write_atomic(&out.join("truth.toml"), truth_out.as_bytes(), force)?;
-    io::write_json(
-        &out.join("truth_source.json"),
-        &serde_json::json!({"source_xy_px": src}),
-        force,
-    )?;
-    let text = toml::to_string_pretty(&manifest).map_err(|e| SimulateError::Truth {
+    files.push(("truth.toml".into(), truth_out.into_bytes()));
+    files.push((
+        "truth_source.json".into(),
+        json_bytes(&serde_json::json!({"source_xy_px": src})),
+    ));
+    publish_folder(outputs, out, files, &manifest)?;
+    Ok(idx)
+}
+
+/// Check the files a simulation writes into `out` (frames, dark, truth copy, `extra`, manifest)
+/// before any rendering ([`crate::publish`]).
+pub(crate) fn prepare_outputs(
+    truth: &Truth,
+    out: &Path,
+    extra: &str,
+    force: bool,
+) -> Result<Outputs, SimulateError> {
+    let n_frames = truth.stack.ramps_cpx.len() * truth.stack.depths_d.len();
+    let mut names: Vec<String> = (0..n_frames).map(|i| format!("f{i:03}.png")).collect();
+    names.extend(["dark.png", "truth.toml", extra, "manifest.toml"].map(String::from));
+    let dests: Vec<PathBuf> = names.iter().map(|n| out.join(n)).collect();
+    if out.is_file() {
+        return Err(IoError::Invalid {
+            path: out.to_path_buf(),
+            what: "output".into(),
+            expected: "a folder (new, or an earlier simulation with --force)".into(),
+            got: "a file".into(),
+        }
+        .into());
+    }
+    Ok(Outputs::prepare(&dests, force).map_err(IoError::from)?)
+}
+
+/// Publish a simulation's `files` (name, bytes) and its `manifest` into `out` as one set.
+pub(crate) fn publish_folder(
+    outputs: Outputs,
+    out: &Path,
+    mut files: Vec<(String, Vec<u8>)>,
+    manifest: &Manifest,
+) -> Result<(), SimulateError> {
+    let text = toml::to_string_pretty(manifest).map_err(|e| SimulateError::Truth {
         path: out.join("manifest.toml").display().to_string(),
         message: e.to_string(),
     })?;
-    // The manifest goes last: a folder without it is visibly incomplete.
-    io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
-    Ok(idx)
+    files.push(("manifest.toml".into(), text.into_bytes()));
+    let files = files.into_iter().map(|(n, b)| (out.join(n), b)).collect();
+    outputs.publish(files, &[]).map_err(IoError::from)?;
+    Ok(())
+}
+
+/// Pretty JSON with a final newline.
+pub(crate) fn json_bytes(v: &serde_json::Value) -> Vec<u8> {
+    let mut s = serde_json::to_string_pretty(v).unwrap_or_default();
+    s.push('\n');
+    s.into_bytes()
 }
 
 /// The detector of both simulators: Poisson photon noise, Gaussian read noise, gain, dark offset,

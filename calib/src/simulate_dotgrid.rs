@@ -14,7 +14,7 @@
 //! `manifest.toml`.
 
 use crate::fit::field::{dot_zernike, FieldFrame, FieldModel, Seidel};
-use crate::io::{self, IoError};
+use crate::io;
 use crate::manifest::FrameEntry;
 use crate::simulate::{SimulateError, Truth};
 use rand::{Rng, SeedableRng};
@@ -143,12 +143,7 @@ pub fn simulate_dot_grid(
             g.spacing_px
         )));
     }
-    if out.join("manifest.toml").exists() && !force {
-        return Err(IoError::Exists {
-            path: out.join("manifest.toml"),
-        }
-        .into());
-    }
+    let outputs = crate::simulate::prepare_outputs(truth, out, "truth_dots.json", force)?;
     let m = truth.manifest();
     let optics = truth.render_optics()?;
     let (sys, static_noll) = truth.system()?;
@@ -241,19 +236,8 @@ pub fn simulate_dot_grid(
             idx += 1;
         }
     }
-    std::fs::create_dir_all(out).map_err(|source| IoError::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
-    for (name, bytes) in &files {
-        io::write_atomic(&out.join(name), bytes, force)?;
-    }
-    write_truth_dots(out, truth_text, &dots, &ff, force)?;
-    let text = toml::to_string_pretty(&manifest).map_err(|e| SimulateError::Truth {
-        path: out.join("manifest.toml").display().to_string(),
-        message: e.to_string(),
-    })?;
-    io::write_atomic(&out.join("manifest.toml"), text.as_bytes(), force)?;
+    files.extend(truth_dots_files(truth_text, &dots, &ff));
+    crate::simulate::publish_folder(outputs, out, files, &manifest)?;
     Ok(idx)
 }
 
@@ -287,15 +271,9 @@ fn add_dots(
     Ok(())
 }
 
-/// Write `truth.toml` (the input plus the dot positions as comments) and `truth_dots.json`
-/// (positions and field coordinates) into `out`.
-fn write_truth_dots(
-    out: &Path,
-    truth_text: &str,
-    dots: &[[f64; 2]],
-    ff: &FieldFrame,
-    force: bool,
-) -> Result<(), SimulateError> {
+/// `truth.toml` (the input plus the dot positions as comments) and `truth_dots.json`
+/// (positions and field coordinates), as (name, bytes).
+fn truth_dots_files(truth_text: &str, dots: &[[f64; 2]], ff: &FieldFrame) -> Vec<(String, Vec<u8>)> {
     let mut truth_out = truth_text.to_string();
     truth_out.push_str(
         "\n# written by svaf-calib simulate: the dot positions actually used (x, y) px\n",
@@ -303,16 +281,14 @@ fn write_truth_dots(
     for (i, p) in dots.iter().enumerate() {
         truth_out.push_str(&format!("# dot {i}: [{:.6}, {:.6}]\n", p[0], p[1]));
     }
-    io::write_atomic(&out.join("truth.toml"), truth_out.as_bytes(), force)?;
-    io::write_json(
-        &out.join("truth_dots.json"),
-        &serde_json::json!({
-            "dots_xy_px": dots,
-            "field_h": dots.iter().map(|&p| ff.h(p)).collect::<Vec<_>>(),
-            "field_centre_px": ff.centre_px,
-            "field_h_max_px": ff.h_max_px,
-        }),
-        force,
-    )?;
-    Ok(())
+    let json = crate::simulate::json_bytes(&serde_json::json!({
+        "dots_xy_px": dots,
+        "field_h": dots.iter().map(|&p| ff.h(p)).collect::<Vec<_>>(),
+        "field_centre_px": ff.centre_px,
+        "field_h_max_px": ff.h_max_px,
+    }));
+    vec![
+        ("truth.toml".into(), truth_out.into_bytes()),
+        ("truth_dots.json".into(), json),
+    ]
 }
