@@ -136,8 +136,30 @@ pub fn extension(path: &Path) -> String {
         .unwrap_or_default()
 }
 
-/// Write a real array as an image or `.npy` by extension: `.npy` keeps f64 values; `.png`/`.tif`
-/// store `round(value / scale)` as 16-bit (clipped to 0..65535). Returns the scale used.
+/// Encode a real array as an image or `.npy` by `path`'s extension: `.npy` keeps f64 values;
+/// `.png`/`.tif` store `round(value / scale)` as 16-bit (clipped to 0..65535), `scale` by
+/// default the peak over 65535. Returns the bytes and the scale used.
+pub fn array_bytes(
+    path: &Path,
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+    scale: Option<f64>,
+) -> Result<(Vec<u8>, f64), IoError> {
+    if extension(path) == "npy" {
+        return Ok((npy_bytes(&[rows, cols], data), 1.0));
+    }
+    let max = data.iter().cloned().fold(0.0f64, f64::max);
+    let scale = scale.unwrap_or(if max > 0.0 { max / 65535.0 } else { 1.0 });
+    let q: Vec<u16> = data
+        .iter()
+        .map(|v| (v / scale).round().clamp(0.0, 65535.0) as u16)
+        .collect();
+    Ok((gray16_bytes(path, rows, cols, &q)?, scale))
+}
+
+/// Write a real array as an image or `.npy` by extension ([`array_bytes`]) all or nothing.
+/// Returns the scale used.
 pub fn write_array(
     path: &Path,
     rows: usize,
@@ -146,17 +168,7 @@ pub fn write_array(
     scale: Option<f64>,
     force: bool,
 ) -> Result<f64, IoError> {
-    if extension(path) == "npy" {
-        write_atomic(path, &npy_bytes(&[rows, cols], data), force)?;
-        return Ok(1.0);
-    }
-    let max = data.iter().cloned().fold(0.0f64, f64::max);
-    let scale = scale.unwrap_or(if max > 0.0 { max / 65535.0 } else { 1.0 });
-    let q: Vec<u16> = data
-        .iter()
-        .map(|v| (v / scale).round().clamp(0.0, 65535.0) as u16)
-        .collect();
-    let bytes = gray16_bytes(path, rows, cols, &q)?;
+    let (bytes, scale) = array_bytes(path, rows, cols, data, scale)?;
     write_atomic(path, &bytes, force)?;
     Ok(scale)
 }

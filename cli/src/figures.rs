@@ -1,20 +1,13 @@
 //! Image figures (no text): montages of measured, model and residual frames.
 
-use anyhow::Result;
-use std::path::Path;
+use anyhow::{Context, Result};
 use svaf_calib::fit::{FitOptions, FitResult, PreparedStack};
 use svaf_model::{PsfModel, PupilPsf, Spectrum};
 
 /// `measured | model | residual` rows for up to three frames (the sharpest, the median and the
 /// most defocused), each scaled to its measured peak; residuals mid-grey at zero, +-20 % of the
-/// peak at full scale. 8-bit grey PNG.
-pub fn residuals(
-    path: &Path,
-    stack: &PreparedStack,
-    res: &FitResult,
-    opts: &FitOptions,
-    force: bool,
-) -> Result<()> {
+/// peak at full scale. 8-bit grey PNG bytes.
+pub fn residuals(stack: &PreparedStack, res: &FitResult, opts: &FitOptions) -> Result<Vec<u8>> {
     let optics = stack.manifest.optics_config();
     let model = PupilPsf::new(
         optics,
@@ -76,7 +69,7 @@ pub fn residuals(
         }
     }
     let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, image::ImageFormat::Png)?;
-    svaf_calib::io::write_atomic(path, &buf.into_inner(), force)?;
-    Ok(())
+    img.write_to(&mut buf, image::ImageFormat::Png)
+        .context("encoding the residual figure")?;
+    Ok(buf.into_inner())
 }

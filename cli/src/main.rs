@@ -82,8 +82,30 @@ fn tune_allocator() {
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 fn tune_allocator() {}
 
+/// On SIGINT or SIGTERM: remove every staging and scratch folder (an output set being moved
+/// into place is finished or rolled back first), leave earlier outputs as they were, and exit
+/// 128 + the signal number (130, 143).
+fn handle_interrupts() {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGINT, SIGTERM]) else {
+        return;
+    };
+    std::thread::spawn(move || {
+        if let Some(sig) = signals.forever().next() {
+            let removed = svaf_calib::publish::cleanup::abandon();
+            let name = if sig == SIGINT { "SIGINT" } else { "SIGTERM" };
+            eprintln!(
+                "\ninterrupted ({name}): removed {removed} temporary folder(s); earlier outputs are \
+                 as they were"
+            );
+            std::process::exit(128 + sig);
+        }
+    });
+}
+
 fn main() {
     tune_allocator();
+    handle_interrupts();
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Aperture(a) => cmd::aperture::run(a),

@@ -1,8 +1,7 @@
-//! PNG charts (plotters, bitmap backend) with an embedded DejaVu Sans font, written atomically.
+//! PNG charts (plotters, bitmap backend) with an embedded DejaVu Sans font.
 
 use anyhow::{Context, Result};
 use plotters::prelude::*;
-use std::path::Path;
 use std::sync::Once;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -21,28 +20,23 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
-/// A line chart; `log_x` uses a log10 x-axis. Written to a temporary file, then renamed.
-pub fn line_chart(
-    path: &Path,
+/// A line chart as PNG bytes.
+pub fn line_chart_png(
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[Series],
-    force: bool,
-) -> Result<()> {
+) -> Result<Vec<u8>> {
     register_font();
-    svaf_calib::io::check_writable(path, force)?;
-    let tmp = temp_beside(path)?;
-    let drawn = (|| -> Result<()> {
-        let (w, h) = (900u32, 560u32);
-        let mut buf = vec![255u8; (w * h * 3) as usize];
-        draw_lines(&mut buf, (w, h), title, x_label, y_label, series)?;
-        let img = image::RgbImage::from_raw(w, h, buf).context("chart buffer size")?;
-        img.save_with_format(&tmp, image::ImageFormat::Png)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        Ok(())
-    })();
-    publish(drawn, &tmp, path)
+    let (w, h) = (900u32, 560u32);
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    draw_lines(&mut buf, (w, h), title, x_label, y_label, series)
+        .map_err(|e| anyhow::anyhow!("drawing the chart `{title}`: {e}"))?;
+    let img = image::RgbImage::from_raw(w, h, buf).context("chart buffer size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .with_context(|| format!("encoding the chart `{title}` as PNG"))?;
+    Ok(png)
 }
 
 /// Draw the line chart into an RGB buffer of `size` pixels.
@@ -111,35 +105,4 @@ fn draw_lines(
         root.present()?;
     }
     Ok(())
-}
-
-/// A temporary PNG name beside `path`, unique to this process (`.NAME.tmp-PID.png`), in a
-/// folder that exists.
-pub fn temp_beside(path: &Path) -> Result<std::path::PathBuf> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    if !dir.is_dir() {
-        anyhow::bail!(
-            "{}: expected an existing folder for the figure, found none at {}",
-            path.display(),
-            dir.display()
-        );
-    }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "figure".into());
-    Ok(dir.join(format!(".{name}.tmp-{}.png", std::process::id())))
-}
-
-/// Rename a drawn temporary file onto `path`, or remove it when drawing failed.
-pub fn publish(drawn: Result<()>, tmp: &Path, path: &Path) -> Result<()> {
-    if let Err(e) = drawn {
-        let _ = std::fs::remove_file(tmp);
-        return Err(e.context(format!("drawing {}", path.display())));
-    }
-    std::fs::rename(tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }

@@ -187,6 +187,37 @@ impl Outputs {
         Ok(out)
     }
 
+    /// [`Outputs::prepare`] after refusing any destination that is one of `inputs`.
+    pub fn prepare_apart(
+        dests: &[PathBuf],
+        force: bool,
+        inputs: &[&Path],
+    ) -> Result<Self, PublishError> {
+        for d in dests {
+            refuse_inputs(d, inputs)?;
+        }
+        Self::prepare(dests, force)
+    }
+
+    /// [`Outputs::prepare`] for the files `names` in the output folder `out`, which must not be
+    /// a file, nor be or contain one of `inputs`.
+    pub fn prepare_folder(
+        out: &Path,
+        names: &[&str],
+        force: bool,
+        inputs: &[&Path],
+    ) -> Result<Self, PublishError> {
+        if out.is_file() {
+            return Err(PublishError::NotAFolder {
+                path: out.to_path_buf(),
+                blocker: out.to_path_buf(),
+            });
+        }
+        refuse_inputs(out, inputs)?;
+        let dests: Vec<PathBuf> = names.iter().map(|n| out.join(n)).collect();
+        Self::prepare(&dests, force)
+    }
+
     /// The staging folders (for tests and messages).
     pub fn staging_folders(&self) -> Vec<&Path> {
         self.stages.iter().map(|s| s.dir.as_path()).collect()

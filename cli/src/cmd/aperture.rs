@@ -1,10 +1,11 @@
 //! `svaf-calib aperture`: throughput, effective f-number and aperture shape over the working range.
 
 use super::common::OpticsArgs;
-use crate::plot::{line_chart, Series};
+use crate::plot::{line_chart_png, Series};
 use anyhow::Result;
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use svaf_calib::publish::Outputs;
 use svaf_model::aperture::{aperture_at, aperture_mask, ramp_for_throughput, slm_efficiency};
 
 #[derive(Args, Debug)]
@@ -81,6 +82,15 @@ pub fn run(args: ApertureArgs) -> Result<()> {
         "--ramp-max must be in (0, 0.5] cycles per SLM pixel, got {}",
         args.ramp_max
     );
+    let ramps: Vec<f64> = (0..args.steps)
+        .map(|i| -args.ramp_max + 2.0 * args.ramp_max * i as f64 / (args.steps - 1) as f64)
+        .collect();
+    let mut dests = vec![args.plot.clone()];
+    if let Some(dir) = &args.mask_dir {
+        dests.extend(ramps.iter().map(|&nu| mask_path(dir, nu)));
+    }
+    let inputs: Vec<&Path> = args.calib.iter().map(PathBuf::as_path).collect();
+    let staged = Outputs::prepare_apart(&dests, args.force, &inputs)?;
     println!(
         "optics: f0 {:.1} mm, R2 {:.3} mm, R1 {:.3} mm, C0 {:.5e} m^2, lambda {:.0} nm; rest f/{:.2}; gain {:.3} D per cycle/px",
         o.relay_focal_m * 1e3,
@@ -103,8 +113,7 @@ pub fn run(args: ApertureArgs) -> Result<()> {
         "height_mm"
     );
     let mut rows = Vec::new();
-    for i in 0..args.steps {
-        let nu = -args.ramp_max + 2.0 * args.ramp_max * i as f64 / (args.steps - 1) as f64;
+    for &nu in &ramps {
         let a = aperture_at(&o, r1, nu);
         println!(
             "{:>10.4} {:>9.3} {:>9.3} {:>11.4} {:>8.2} {:>9.4} {:>9.3} {:>9.3}",
@@ -149,8 +158,7 @@ pub fn run(args: ApertureArgs) -> Result<()> {
             )
         })
         .collect();
-    line_chart(
-        &args.plot,
+    let plot = line_chart_png(
         "Split-Lohmann throughput versus focus",
         "focus (dioptres)",
         "throughput relative to rest",
@@ -164,23 +172,31 @@ pub fn run(args: ApertureArgs) -> Result<()> {
                 points: eff,
             },
         ],
-        args.force,
     )?;
-    println!("wrote {}", args.plot.display());
+    let mut files = vec![(args.plot.clone(), plot)];
     if let Some(dir) = &args.mask_dir {
         for a in &rows {
             let m = aperture_mask(&o, r1, a.ramp_cycles_per_px, args.mask_size)?;
-            let path = dir.join(format!("mask_ramp{:+.4}.png", a.ramp_cycles_per_px));
-            svaf_calib::io::write_array(
+            let path = mask_path(dir, a.ramp_cycles_per_px);
+            let (png, _) = svaf_calib::io::array_bytes(
                 &path,
                 args.mask_size,
                 args.mask_size,
                 &m,
                 Some(1.0 / 65535.0),
-                args.force,
             )?;
+            files.push((path, png));
         }
+    }
+    staged.publish(files, &[])?;
+    println!("wrote {}", args.plot.display());
+    if let Some(dir) = &args.mask_dir {
         println!("wrote {} masks to {}", rows.len(), dir.display());
     }
     Ok(())
+}
+
+/// The aperture-mask PNG of ramp `nu` in `dir`.
+fn mask_path(dir: &Path, nu: f64) -> PathBuf {
+    dir.join(format!("mask_ramp{nu:+.4}.png"))
 }

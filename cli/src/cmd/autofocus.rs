@@ -11,13 +11,14 @@
 //! `pdaf --scene DIR | --replay DIR --out DIR` (phase detection on dual-pixel captures, see
 //! `pdaf.rs`) writes the same set through [`write_outputs`], plus its per-capture table.
 //!
-//! All outputs are written to a staging folder next to `--out` and renamed into place only when
-//! complete: a failed run leaves nothing behind. An existing `--out` is replaced only with
-//! `--force`.
+//! Every output file is checked before the run and the set is published all or nothing
+//! ([`svaf_calib::publish`]): a failed or interrupted run leaves nothing behind. An existing
+//! `--out` is written into only with `--force`, which replaces only these files.
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
+use svaf_calib::publish::Outputs;
 use svaf_autofocus::cdaf::{self, CdafParams, Variant};
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::kernel::PupilPart;
@@ -115,7 +116,7 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         .flatten()
         .map(|p| p.as_path())
         .collect();
-    check_out_folder(&a.out, a.force, &inputs)?;
+    let staged = check_out_folder(&a.out, a.force, &inputs, &[])?;
     let params = CdafParams {
         variant: if a.captures_per_iteration == 2 {
             Variant::TwoCapture
@@ -179,7 +180,7 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         confidence: &out.confidence,
         all_in_focus: &out.all_in_focus,
     };
-    write_outputs(&a.out, a.force, &maps, range, summary, &[], &[])?;
+    write_outputs(staged, &a.out, &maps, range, summary, &[], &[])?;
     println!(
         "cdaf: {} captures, outputs in {}",
         out.captures,
@@ -198,219 +199,123 @@ pub(crate) struct DepthMaps<'a> {
     pub all_in_focus: &'a GreyImage,
 }
 
-/// Check an autofocus `--out` folder before any work: it must be new, or (with `force`) an
-/// existing folder that is not, and does not contain, any of `inputs`. `--force` replaces only
-/// the files the command writes ([`write_outputs`]); the folder's other contents stay.
-pub(crate) fn check_out_folder(out: &Path, force: bool, inputs: &[&Path]) -> Result<()> {
-    if out.exists() {
-        if !out.is_dir() {
-            bail!(
-                "--out {}: expected a folder (new, or an earlier output folder with --force), \
-                 found a file",
-                out.display()
-            );
-        }
-        if !force {
-            bail!(
-                "output folder {} exists: expected a new path, or --force to replace the files \
-                 this command writes there",
-                out.display()
-            );
-        }
-    }
-    let abs = |p: &Path| -> std::path::PathBuf {
-        // Canonicalise the deepest existing ancestor, then re-append the rest.
-        let mut head = p.to_path_buf();
-        let mut tail = Vec::new();
-        while !head.exists() {
-            match (head.file_name().map(|n| n.to_owned()), head.parent()) {
-                (Some(n), Some(parent)) => {
-                    tail.push(n);
-                    head = if parent.as_os_str().is_empty() {
-                        Path::new(".").to_path_buf()
-                    } else {
-                        parent.to_path_buf()
-                    };
-                }
-                _ => break,
-            }
-        }
-        let mut c = std::fs::canonicalize(&head).unwrap_or(head);
-        for n in tail.into_iter().rev() {
-            c.push(n);
-        }
-        c
-    };
-    let out_abs = abs(out);
-    for input in inputs {
-        let in_abs = abs(input);
-        if in_abs.starts_with(&out_abs) {
-            bail!(
-                "--out {}: expected a folder apart from the inputs, but it is or contains the \
-                 input {}",
-                out.display(),
-                input.display()
-            );
-        }
-    }
-    Ok(())
-}
+/// The files every autofocus command writes into `--out`.
+pub(crate) const MAP_FILES: [&str; 7] = [
+    "depth.png",
+    "depth.npy",
+    "confidence.npy",
+    "confidence.png",
+    "all_in_focus.png",
+    "depth_color.png",
+    "depth.json",
+];
 
-/// Write every output (plus `extra` files: name, bytes) into a staging folder beside `out`, then
-/// publish it: a new `out` is the staging folder renamed; into an existing one (`force`) each
-/// file is moved over its old version, the old versions kept aside until every move succeeded
-/// and put back if one fails. `optional` names the files the command writes only in some runs
-/// (the PDAF pattern): an old one this run did not write is removed with the rest, so the folder
-/// never mixes two runs. Files in `out` that the command never writes are not touched.
-pub(crate) fn write_outputs(
+/// Check an autofocus `--out` folder before any work: it must be new, or (with `force`) an
+/// existing folder that is not, and does not contain, any of `inputs`; each file it will write
+/// ([`MAP_FILES`] and `extra`) is checked and a staging folder made ([`Outputs`]). `--force`
+/// replaces only those files; the folder's other contents stay.
+pub(crate) fn check_out_folder(
     out: &Path,
     force: bool,
+    inputs: &[&Path],
+    extra: &[&str],
+) -> Result<Outputs> {
+    if out.exists() && out.is_dir() && !force {
+        bail!(
+            "output folder {} exists: expected a new path, or --force to replace the files \
+             this command writes there",
+            out.display()
+        );
+    }
+    let names: Vec<&str> = MAP_FILES.iter().chain(extra).copied().collect();
+    Ok(Outputs::prepare_folder(out, &names, force, inputs)?)
+}
+
+/// Encode every output (plus `extra` files: name, bytes) and publish the set into `out`
+/// ([`Outputs::publish`]). `optional` names the files the command writes only in some runs
+/// (the PDAF pattern): an old one this run did not write is removed with the rest, so the
+/// folder never mixes two runs. Files in `out` that the command never writes are not touched.
+pub(crate) fn write_outputs(
+    staged: Outputs,
+    out: &Path,
     res: &DepthMaps,
     range: (f64, f64),
     mut summary: serde_json::Value,
     extra: &[(String, Vec<u8>)],
     optional: &[&str],
 ) -> Result<()> {
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    let name = out
-        .file_name()
-        .with_context(|| format!("--out {} has no folder name", out.display()))?;
-    let stage = parent.join(format!(
-        ".{}.partial-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| -> Result<()> {
-        std::fs::create_dir_all(&stage)
-            .with_context(|| format!("creating staging folder {}", stage.display()))?;
-        let (w, h) = res.depth_d.size();
-        let (lo, hi) = range;
-        let scale = (hi - lo) / 65535.0;
-        let depth16 = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(
-            w as u32,
-            h as u32,
-            |x, y| {
-                let d = res.depth_d.get(x as usize, y as usize) as f64;
-                image::Luma([((d - lo) / scale).round().clamp(0.0, 65535.0) as u16])
-            },
-        );
-        let save_err = |f: &str| format!("writing {}", stage.join(f).display());
-        depth16
-            .save(stage.join("depth.png"))
-            .with_context(|| save_err("depth.png"))?;
-        summary["depth_png"] = serde_json::json!({
-            "units": "dioptres",
-            "offset_d": lo,
-            "scale_d_per_count": scale,
-            "formula": "depth_d = offset_d + value * scale_d_per_count",
-            "width": w,
-            "height": h,
+    let (w, h) = res.depth_d.size();
+    let (lo, hi) = range;
+    let scale = (hi - lo) / 65535.0;
+    let depth16 =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(w as u32, h as u32, |x, y| {
+            let d = res.depth_d.get(x as usize, y as usize) as f64;
+            image::Luma([((d - lo) / scale).round().clamp(0.0, 65535.0) as u16])
         });
-        write_npy(&stage.join("depth.npy"), res.depth_d)?;
-        write_npy(&stage.join("confidence.npy"), res.confidence)?;
-        res.confidence
-            .to_luma8()
-            .save(stage.join("confidence.png"))
-            .with_context(|| save_err("confidence.png"))?;
-        let aif = GreyImage {
-            width: w,
-            height: h,
-            data: res
-                .all_in_focus
-                .data
-                .iter()
-                .map(|&v| svaf_autofocus::image::linear_to_srgb(v))
-                .collect(),
-        };
-        aif.to_luma8()
-            .save(stage.join("all_in_focus.png"))
-            .with_context(|| save_err("all_in_focus.png"))?;
-        let color = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-            let t = (res.depth_d.get(x as usize, y as usize) as f64 - lo) / (hi - lo);
-            image::Rgb(turbo(t))
-        });
-        color
-            .save(stage.join("depth_color.png"))
-            .with_context(|| save_err("depth_color.png"))?;
-        for (name, bytes) in extra {
-            std::fs::write(stage.join(name), bytes).with_context(|| save_err(name))?;
-        }
-        std::fs::write(
-            stage.join("depth.json"),
-            serde_json::to_string_pretty(&summary)?,
-        )
-        .with_context(|| save_err("depth.json"))?;
-        if !out.exists() {
-            return std::fs::rename(&stage, out)
-                .with_context(|| format!("moving outputs to {}", out.display()));
-        }
-        if !force {
-            bail!("output folder {} appeared during the run", out.display());
-        }
-        publish_into(&stage, out, optional)
-    })();
-    if stage.exists() {
-        let _ = std::fs::remove_dir_all(&stage);
-    }
-    result
+    summary["depth_png"] = serde_json::json!({
+        "units": "dioptres",
+        "offset_d": lo,
+        "scale_d_per_count": scale,
+        "formula": "depth_d = offset_d + value * scale_d_per_count",
+        "width": w,
+        "height": h,
+    });
+    let aif = GreyImage {
+        width: w,
+        height: h,
+        data: res
+            .all_in_focus
+            .data
+            .iter()
+            .map(|&v| svaf_autofocus::image::linear_to_srgb(v))
+            .collect(),
+    };
+    let color = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        let t = (res.depth_d.get(x as usize, y as usize) as f64 - lo) / (hi - lo);
+        image::Rgb(turbo(t))
+    });
+    let mut json = serde_json::to_string_pretty(&summary)?;
+    json.push('\n');
+    let bytes = [
+        png(&depth16, "depth.png")?,
+        npy(res.depth_d)?,
+        npy(res.confidence)?,
+        png(&res.confidence.to_luma8(), "confidence.png")?,
+        png(&aif.to_luma8(), "all_in_focus.png")?,
+        png(&color, "depth_color.png")?,
+        json.into_bytes(),
+    ];
+    let mut files: Vec<(PathBuf, Vec<u8>)> = MAP_FILES
+        .iter()
+        .zip(bytes)
+        .map(|(n, b)| (out.join(n), b))
+        .collect();
+    files.extend(extra.iter().map(|(n, b)| (out.join(n), b.clone())));
+    let retire: Vec<PathBuf> = optional.iter().map(|n| out.join(n)).collect();
+    staged.publish(files, &retire)?;
+    Ok(())
 }
 
-/// Move every file of `stage` into the existing folder `out`, all or nothing: old versions (and
-/// old `optional` files this run did not write) go to `stage/.old` first and come back if any
-/// move fails.
-fn publish_into(stage: &Path, out: &Path, optional: &[&str]) -> Result<()> {
-    let old = stage.join(".old");
-    std::fs::create_dir_all(&old).with_context(|| format!("creating {}", old.display()))?;
-    let mut names: Vec<std::ffi::OsString> = std::fs::read_dir(stage)
-        .with_context(|| format!("listing {}", stage.display()))?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().is_file())
-        .map(|e| e.file_name())
-        .collect();
-    names.sort();
-    let mut saved = Vec::new();
-    let mut placed = Vec::new();
-    let moved = (|| -> Result<()> {
-        for n in optional.iter().map(std::ffi::OsString::from) {
-            let dest = out.join(&n);
-            if !names.contains(&n) && dest.is_file() {
-                std::fs::rename(&dest, old.join(&n))
-                    .with_context(|| format!("setting aside {}", dest.display()))?;
-                saved.push(n);
-            }
-        }
-        for n in &names {
-            let dest = out.join(n);
-            if dest.is_dir() {
-                bail!(
-                    "{}: expected a file this command writes, found a folder",
-                    dest.display()
-                );
-            }
-            if dest.exists() {
-                std::fs::rename(&dest, old.join(n))
-                    .with_context(|| format!("setting aside {}", dest.display()))?;
-                saved.push(n.clone());
-            }
-            std::fs::rename(stage.join(n), &dest)
-                .with_context(|| format!("moving {} into place", dest.display()))?;
-            placed.push(n.clone());
-        }
-        Ok(())
-    })();
-    if moved.is_err() {
-        for n in &placed {
-            let _ = std::fs::remove_file(out.join(n));
-        }
-        for n in &saved {
-            let _ = std::fs::rename(old.join(n), out.join(n));
-        }
-    }
-    moved
+/// PNG bytes of an image (`name` for the message).
+fn png<P, C>(img: &image::ImageBuffer<P, C>, name: &str) -> Result<Vec<u8>>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+    C: std::ops::Deref<Target = [P::Subpixel]>,
+{
+    let mut v = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut v), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {name}"))?;
+    Ok(v)
+}
+
+/// `.npy` bytes (`f32`, `[rows, cols]`) of an image.
+fn npy(img: &GreyImage) -> Result<Vec<u8>> {
+    use ndarray_npy::WriteNpyExt;
+    let arr = ndarray::Array2::from_shape_vec((img.height, img.width), img.data.clone())?;
+    let mut v = Vec::new();
+    arr.write_npy(&mut v).context("encoding .npy")?;
+    Ok(v)
 }
 
 pub(crate) fn write_npy(path: &Path, img: &GreyImage) -> Result<()> {

@@ -334,7 +334,8 @@ pupil_n = 128
 "#,
         depths.join(", ")
     );
-    let dir = std::env::temp_dir().join(format!("svaf-bench-fit-{}", std::process::id()));
+    let scratch = svaf_calib::publish::cleanup::ScratchDir::new("svaf-bench-fit")?;
+    let dir = scratch.path().join("stack");
     let t: svaf_calib::simulate::Truth = toml::from_str(&truth)?;
     svaf_calib::simulate::simulate(&t, &truth, &dir, true)?;
     // The default sampling (3x, unbiased against an 8x render) and the Nyquist-rate 2x; the
@@ -387,6 +388,6 @@ pupil_n = 128
             &format!(", \"threads\": {}", rayon::current_num_threads()),
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(scratch);
     Ok(())
 }

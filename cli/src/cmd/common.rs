@@ -86,7 +86,7 @@ pub fn find_python(
     anyhow::bail!("no Python that imports {modules} among {cands:?}: set {env_var} to one ({hint})")
 }
 
-/// Run `py script DIR` on a fresh temporary folder `DIR` (`svaf_bench_{tag}_{pid}`): `prepare`
+/// Run `py script DIR` on a fresh scratch folder `DIR` (`svaf_bench_{tag}-PID-N`): `prepare`
 /// writes the inputs there, `read` reads the script's outputs; the folder is removed
 /// afterwards, whatever happened.
 ///
@@ -100,8 +100,8 @@ pub fn run_peer_script<T>(
     read: impl FnOnce(&std::path::Path) -> anyhow::Result<T>,
 ) -> anyhow::Result<T> {
     use anyhow::Context;
-    let dir = std::env::temp_dir().join(format!("svaf_bench_{tag}_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let scratch = svaf_calib::publish::cleanup::ScratchDir::new(&format!("svaf_bench_{tag}"))?;
+    let dir = scratch.path().to_path_buf();
     let res = (|| {
         prepare(&dir)?;
         let o = std::process::Command::new(py)
@@ -118,7 +118,7 @@ pub fn run_peer_script<T>(
         }
         read(&dir)
     })();
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(scratch);
     res
 }
 

@@ -135,10 +135,42 @@ pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
     Ok(out)
 }
 
+/// The files `fit` writes into `--out`.
+pub const OUTPUTS: [&str; 2] = ["calib.json", "residuals.png"];
+
+/// Check `--out` before the fit: new files, or `--force`; a folder apart from the inputs.
+pub fn prepare_outputs(args: &FitArgs) -> Result<svaf_calib::publish::Outputs> {
+    let mut inputs = vec![args.dir.as_path()];
+    inputs.extend(args.truth.as_deref());
+    Ok(svaf_calib::publish::Outputs::prepare_folder(
+        &args.out, &OUTPUTS, args.force, &inputs,
+    )?)
+}
+
+/// `calib.json` and `residuals.png` as one set.
+pub fn publish(
+    staged: svaf_calib::publish::Outputs,
+    args: &FitArgs,
+    cal: &svaf_calib::calibration::Calibration,
+    figure: Vec<u8>,
+) -> Result<()> {
+    let mut json = serde_json::to_string_pretty(cal).context("serialising the calibration")?;
+    json.push('\n');
+    staged.publish(
+        vec![
+            (args.out.join(OUTPUTS[0]), json.into_bytes()),
+            (args.out.join(OUTPUTS[1]), figure),
+        ],
+        &[],
+    )?;
+    Ok(())
+}
+
 pub fn run(args: FitArgs) -> Result<()> {
+    let staged = prepare_outputs(&args)?;
     if let Ok(m) = svaf_calib::manifest::Manifest::load(&args.dir) {
         if m.kind == svaf_calib::manifest::Kind::DotGrid {
-            return super::fit_dotgrid::run(&args);
+            return super::fit_dotgrid::run(&args, staged);
         }
     }
     let solver = match args.solver.as_str() {
@@ -158,10 +190,8 @@ pub fn run(args: FitArgs) -> Result<()> {
             "--start: `{other}` is not available; expected `coarse`, `nominal` or `global`"
         ),
     };
-    let calib_path = args.out.join("calib.json");
-    let fig_path = args.out.join("residuals.png");
-    svaf_calib::io::check_writable(&calib_path, args.force)?;
-    svaf_calib::io::check_writable(&fig_path, args.force)?;
+    let calib_path = args.out.join(OUTPUTS[0]);
+    let fig_path = args.out.join(OUTPUTS[1]);
     let auto = args.model.zernike.trim() == "auto";
     let mut opts = if auto {
         FitOptions {
@@ -225,7 +255,7 @@ pub fn run(args: FitArgs) -> Result<()> {
         truth_scale,
     );
     // Residual figure: measured | model | residual for up to three frames.
-    crate::figures::residuals(&fig_path, &stack, &res, &opts, args.force)?;
+    let figure = crate::figures::residuals(&stack, &res, &opts)?;
     let mut cal = res.calibration.clone();
     if !selection.is_null() {
         cal.fit["model_selection"] = selection;
@@ -233,7 +263,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
     }
-    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
+    publish(staged, &args, &cal, figure)?;
     println!("wrote {} and {}", calib_path.display(), fig_path.display());
     judge(&res.quality, &calib_path, args.accept_poor_fit)
 }

@@ -35,17 +35,15 @@ pub fn options(args: &FitArgs) -> Result<DotGridOptions> {
     })
 }
 
-pub fn run(args: &FitArgs) -> Result<()> {
+pub fn run(args: &FitArgs, staged: svaf_calib::publish::Outputs) -> Result<()> {
     if args.solver != "lm" {
         anyhow::bail!(
             "--solver {}: dot grids are fitted with `lm` only (Levenberg-Marquardt)",
             args.solver
         );
     }
-    let calib_path = args.out.join("calib.json");
-    let fig_path = args.out.join("residuals.png");
-    svaf_calib::io::check_writable(&calib_path, args.force)?;
-    svaf_calib::io::check_writable(&fig_path, args.force)?;
+    let calib_path = args.out.join(super::fit::OUTPUTS[0]);
+    let fig_path = args.out.join(super::fit::OUTPUTS[1]);
     let opts = options(args)?;
     let grid = prepare_dot_grid(&args.dir, &opts)
         .with_context(|| format!("preparing {}", args.dir.display()))?;
@@ -150,25 +148,19 @@ pub fn run(args: &FitArgs) -> Result<()> {
     ) {
         println!("ramp-to-dioptre map at the field centre: D = {o:.4} + {g:.4} * nu");
     }
-    residual_figure(&fig_path, &res.grid, &opts, &res, args.force)?;
+    let figure = residual_figure(&res.grid, &opts, &res)?;
     let mut cal = res.calibration.clone();
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c[..n_show].to_vec());
     }
-    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
+    super::fit::publish(staged, args, &cal, figure)?;
     println!("wrote {} and {}", calib_path.display(), fig_path.display());
     super::fit::judge(&res.quality, &calib_path, args.accept_poor_fit)
 }
 
 /// measured | model | residual for the sharpest, a middle and the most blurred observation of
-/// the dot nearest the field centre and of the dot farthest from it.
-fn residual_figure(
-    path: &std::path::Path,
-    grid: &PreparedGrid,
-    opts: &DotGridOptions,
-    res: &DotGridResult,
-    force: bool,
-) -> Result<()> {
+/// the dot nearest the field centre and of the dot farthest from it, as PNG bytes.
+fn residual_figure(grid: &PreparedGrid, opts: &DotGridOptions, res: &DotGridResult) -> Result<Vec<u8>> {
     let problem = GridProblem::new(
         grid.clone(),
         opts,
@@ -220,7 +212,7 @@ fn residual_figure(
         }
     }
     let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, image::ImageFormat::Png)?;
-    svaf_calib::io::write_atomic(path, &buf.into_inner(), force)?;
-    Ok(())
+    img.write_to(&mut buf, image::ImageFormat::Png)
+        .context("encoding the residual figure")?;
+    Ok(buf.into_inner())
 }

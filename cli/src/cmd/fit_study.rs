@@ -28,18 +28,23 @@ pub struct FitStudyArgs {
 pub fn run(args: FitStudyArgs) -> Result<()> {
     let text = std::fs::read_to_string(&args.truth)
         .with_context(|| format!("reading {}", args.truth.display()))?;
-    svaf_calib::io::check_writable(&args.csv, args.force)?;
+    let staged = svaf_calib::publish::Outputs::prepare_apart(
+        std::slice::from_ref(&args.csv),
+        args.force,
+        &[&args.truth],
+    )?;
     anyhow::ensure!(
         args.model.zernike.trim() != "auto",
         "--zernike auto is not supported by fit-study: name the terms, e.g. --zernike 5-11"
     );
     let opts = args.model.options(60)?;
-    let work = std::env::temp_dir().join(format!("svaf-fit-study-{}", std::process::id()));
+    let scratch = svaf_calib::publish::cleanup::ScratchDir::new("svaf-fit-study")?;
+    let work = scratch.path().join("work");
     let seeds: Vec<u64> = (1..=args.seeds).collect();
     let bar = ProgressBar::new(args.seeds);
     let res = run_study(&text, &seeds, &opts, &work, &|k| bar.set_position(k as u64))?;
     bar.finish_and_clear();
-    let _ = std::fs::remove_dir_all(&work);
+    drop(scratch);
     let mut csv = String::from("seed,parameter,value,sigma,truth,crb,chi2_dof,seconds\n");
     for o in &res {
         for i in 0..o.names.len() {
@@ -56,7 +61,7 @@ pub fn run(args: FitStudyArgs) -> Result<()> {
             ));
         }
     }
-    svaf_calib::io::write_atomic(&args.csv, csv.as_bytes(), args.force)?;
+    staged.publish(vec![(args.csv.clone(), csv.into_bytes())], &[])?;
     let names = res[0].names.clone();
     println!(
         "{} seeds; median chi2/dof {:.3}; median fit time {:.2} s",

@@ -1,9 +1,10 @@
 //! `svaf-calib lut`: dioptre <-> ramp and grey <-> phase tables with provenance.
 
-use super::slm_io::{load_calibration, npy_bytes, write_all_atomic};
+use super::slm_io::{load_calibration, npy_bytes};
 use anyhow::{Context, Result};
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use svaf_calib::publish::Outputs;
 use svaf_calib::lut::{DioptreLut, GreyLut, PhaseResponse};
 
 #[derive(Args, Debug)]
@@ -47,7 +48,27 @@ pub struct LutArgs {
     pub accept_poor_fit: bool,
 }
 
+/// The files `lut` writes into `--out-dir`.
+const FILES: [&str; 8] = [
+    "dioptre_lut.csv",
+    "dioptre_lut.json",
+    "dioptre_lut.npy",
+    "dioptre_lut.npy.json",
+    "grey_lut.csv",
+    "grey_lut.json",
+    "grey_lut.npy",
+    "grey_lut.npy.json",
+];
+
 pub fn run(args: LutArgs) -> Result<()> {
+    let d = &args.out_dir;
+    let inputs: Vec<&Path> = [&args.calib, &args.grey_response]
+        .into_iter()
+        .flatten()
+        .map(PathBuf::as_path)
+        .collect();
+    let dests: Vec<PathBuf> = FILES.iter().map(|f| d.join(f)).collect();
+    let staged = Outputs::prepare_apart(&dests, args.force, &inputs)?;
     let (cal, prov) = load_calibration(
         args.calib.as_deref(),
         args.focus_offset_d,
@@ -74,7 +95,6 @@ pub fn run(args: LutArgs) -> Result<()> {
         None => PhaseResponse::linear(args.two_pi_grey, cal.optics.wavelength_m)?,
     };
     let gl = GreyLut::build(&resp, prov.clone()).context("building the grey table")?;
-    let d = &args.out_dir;
     let grey_arr =
         ndarray::Array2::from_shape_fn(
             (256, 2),
@@ -92,20 +112,19 @@ pub fn run(args: LutArgs) -> Result<()> {
             "columns": what,
         }))?)
     };
-    let outputs = vec![
-        (d.join("dioptre_lut.csv"), dl.to_csv().into_bytes()),
-        (d.join("dioptre_lut.json"), serde_json::to_vec_pretty(&dl)?),
-        (d.join("dioptre_lut.npy"), npy_bytes(&dl.to_array())?),
-        (
-            d.join("dioptre_lut.npy.json"),
-            sidecar("dioptre_d, ramp_cycles_per_px, period_px, throughput")?,
-        ),
-        (d.join("grey_lut.csv"), gl.to_csv().into_bytes()),
-        (d.join("grey_lut.json"), serde_json::to_vec_pretty(&gl)?),
-        (d.join("grey_lut.npy"), npy_bytes(&grey_arr)?),
-        (d.join("grey_lut.npy.json"), sidecar("grey, phase_rad")?),
+    let bytes = [
+        dl.to_csv().into_bytes(),
+        serde_json::to_vec_pretty(&dl)?,
+        npy_bytes(&dl.to_array())?,
+        sidecar("dioptre_d, ramp_cycles_per_px, period_px, throughput")?,
+        gl.to_csv().into_bytes(),
+        serde_json::to_vec_pretty(&gl)?,
+        npy_bytes(&grey_arr)?,
+        sidecar("grey, phase_rad")?,
     ];
-    write_all_atomic(&outputs, args.force)?;
+    let outputs: Vec<(PathBuf, Vec<u8>)> = dests.into_iter().zip(bytes).collect();
+    let n = outputs.len();
+    staged.publish(outputs, &[])?;
     println!(
         "usable range {:.3} .. {:.3} D (ramps {:.4} .. {:.4} cycles/px, throughput >= {}) at {:e} m; calibration {}",
         dl.usable_range_d.0,
@@ -116,6 +135,6 @@ pub fn run(args: LutArgs) -> Result<()> {
         prov.wavelength_m,
         prov.calibration_sha256
     );
-    println!("wrote {} files to {}", outputs.len(), d.display());
+    println!("wrote {n} files to {}", d.display());
     Ok(())
 }

@@ -24,14 +24,18 @@ pub struct ManifestArgs {
 
 pub fn run(args: ManifestArgs) -> Result<()> {
     let out = args.dir.join("manifest.toml");
-    svaf_calib::io::check_writable(&out, args.force)?;
+    let staged = svaf_calib::publish::Outputs::prepare_apart(
+        std::slice::from_ref(&out),
+        args.force,
+        &[&args.header, &args.frames],
+    )?;
     let header = std::fs::read_to_string(&args.header)
         .with_context(|| format!("{}: cannot read the header", args.header.display()))?;
     let table = std::fs::read_to_string(&args.frames)
         .with_context(|| format!("{}: cannot read the frame table", args.frames.display()))?;
     let manifest = manifest_from_table(&args.dir, &args.header, &header, &args.frames, &table)?;
     let text = toml::to_string_pretty(&manifest).context("serialising the manifest")?;
-    svaf_calib::io::write_atomic(&out, text.as_bytes(), args.force)?;
+    staged.publish(vec![(out.clone(), text.into_bytes())], &[])?;
     println!("wrote {} ({} frames)", out.display(), manifest.frames.len());
     Ok(())
 }

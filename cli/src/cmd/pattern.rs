@@ -1,9 +1,10 @@
 //! `svaf-calib pattern`: the 8-bit SLM pattern for a camera-space focus map.
 
-use super::slm_io::{load_calibration, load_focus_map, write_all_atomic};
+use super::slm_io::{load_calibration, load_focus_map};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use svaf_calib::publish::Outputs;
 use svaf_calib::freeform;
 use svaf_calib::lut::{DioptreLut, GreyLut};
 use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
@@ -76,6 +77,19 @@ pub struct PatternArgs {
 }
 
 pub fn run(args: PatternArgs) -> Result<()> {
+    let mut inputs: Vec<&Path> = [
+        &args.focus,
+        &args.sharp_mask,
+        &args.thin_mask,
+        &args.calib,
+        &args.grey_lut,
+    ]
+    .into_iter()
+    .flatten()
+    .map(PathBuf::as_path)
+    .collect();
+    inputs.push(&args.homography);
+    let staged = Outputs::prepare_apart(std::slice::from_ref(&args.out), args.force, &inputs)?;
     let (cal, prov) = load_calibration(
         args.calib.as_deref(),
         args.focus_offset_d,
@@ -198,7 +212,7 @@ pub fn run(args: PatternArgs) -> Result<()> {
         .context("pattern buffer size")?;
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    write_all_atomic(&[(args.out.clone(), png)], args.force)?;
+    staged.publish(vec![(args.out.clone(), png)], &[])?;
     println!(
         "wrote {} ({} x {}, range {:.3}..{:.3} D, {}); clipped: {} NaN, {} below, {} above; calibration {}",
         args.out.display(),

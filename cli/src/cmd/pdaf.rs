@@ -230,7 +230,8 @@ pub fn run(a: PdafArgs) -> Result<()> {
         .flatten()
         .map(|p| p.as_path())
         .collect();
-    super::autofocus::check_out_folder(&a.out, a.force, &inputs)?;
+    let extra: &[&str] = if a.pattern { &["pattern.png"] } else { &[] };
+    let staged = super::autofocus::check_out_folder(&a.out, a.force, &inputs, extra)?;
     let (params, sequence) = loop_params(&a)?;
     let (cal, prov) = load_calibration(
         a.calib.as_deref(),
@@ -334,8 +335,8 @@ pub fn run(a: PdafArgs) -> Result<()> {
         all_in_focus: &out.all_in_focus,
     };
     write_outputs(
+        staged,
         &a.out,
-        a.force,
         &maps,
         range,
         summary.clone(),

@@ -168,6 +168,8 @@ pub fn run(args: PsfArgs) -> Result<()> {
         }
         None => vec![args.object_d.unwrap_or(in_focus)],
     };
+    let paths = stack_paths(&args.out, depths.len());
+    let staged = svaf_calib::publish::Outputs::prepare(&paths, args.force)?;
     let centre = [(args.crop as f64 - 1.0) / 2.0; 2];
     let mut stack = Vec::new();
     let pupil = PupilPsf::new(o, sampling, spectrum.clone(), &noll)?;
@@ -204,40 +206,55 @@ pub fn run(args: PsfArgs) -> Result<()> {
         );
         stack.push(psf);
     }
-    write_stack(&args.out, args.crop, &stack, args.force)?;
-    Ok(())
+    write_stack(staged, &paths, args.crop, &stack)
 }
 
-fn write_stack(out: &Path, crop: usize, stack: &[Vec<f64>], force: bool) -> Result<()> {
+/// The files of a stack of `n` PSFs: `out` itself for one PSF or a `.npy`, else
+/// `STEM_000.EXT`, `STEM_001.EXT`, ... beside it.
+fn stack_paths(out: &Path, n: usize) -> Vec<PathBuf> {
     use svaf_calib::io;
-    if io::extension(out) == "npy" {
+    if n == 1 || io::extension(out) == "npy" {
+        return vec![out.to_path_buf()];
+    }
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = io::extension(out);
+    (0..n)
+        .map(|i| out.with_file_name(format!("{stem}_{i:03}.{ext}")))
+        .collect()
+}
+
+/// Encode the stack (one `.npy`, or one 16-bit image per PSF scaled to its peak) and publish
+/// every file at once.
+fn write_stack(
+    staged: svaf_calib::publish::Outputs,
+    paths: &[PathBuf],
+    crop: usize,
+    stack: &[Vec<f64>],
+) -> Result<()> {
+    use svaf_calib::io;
+    if paths.len() == 1 && io::extension(&paths[0]) == "npy" {
         let flat: Vec<f64> = stack.iter().flatten().copied().collect();
         let shape = if stack.len() == 1 {
             vec![crop, crop]
         } else {
             vec![stack.len(), crop, crop]
         };
-        io::write_atomic(out, &io::npy_bytes(&shape, &flat), force)?;
-        println!("wrote {}", out.display());
+        staged.publish(vec![(paths[0].clone(), io::npy_bytes(&shape, &flat))], &[])?;
+        println!("wrote {}", paths[0].display());
         return Ok(());
     }
-    let paths: Vec<PathBuf> = if stack.len() == 1 {
-        vec![out.to_path_buf()]
-    } else {
-        let stem = out
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let ext = io::extension(out);
-        (0..stack.len())
-            .map(|i| out.with_file_name(format!("{stem}_{i:03}.{ext}")))
-            .collect()
-    };
-    for p in &paths {
-        io::check_writable(p, force)?;
-    }
+    let mut files = Vec::new();
+    let mut scales = Vec::new();
     for (p, psf) in paths.iter().zip(stack) {
-        let scale = io::write_array(p, crop, crop, psf, None, force)?;
+        let (bytes, scale) = io::array_bytes(p, crop, crop, psf, None)?;
+        files.push((p.clone(), bytes));
+        scales.push(scale);
+    }
+    staged.publish(files, &[])?;
+    for (p, scale) in paths.iter().zip(scales) {
         println!("wrote {} (value = pixel * {scale:.4e})", p.display());
     }
     Ok(())

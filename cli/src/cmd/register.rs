@@ -1,9 +1,9 @@
 //! `svaf-calib register`: camera-to-SLM homography from a photographed checkerboard.
 
-use super::slm_io::write_all_atomic;
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
+use svaf_calib::publish::Outputs;
 use svaf_calib::lut::sha256_hex;
 use svaf_calib::register::{self, gray::GrayF32, HomographyFile, RegisterConfig};
 
@@ -33,6 +33,24 @@ pub struct RegisterArgs {
 }
 
 pub fn run(args: RegisterArgs) -> Result<()> {
+    let points = args.points.clone().unwrap_or_else(|| {
+        let stem = args
+            .out
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_else(|| "homography".into());
+        args.out.with_file_name(format!("{stem}_points.csv"))
+    });
+    anyhow::ensure!(
+        points != args.out,
+        "--points {}: expected a file apart from --out",
+        points.display()
+    );
+    let staged = Outputs::prepare_apart(
+        &[args.out.clone(), points.clone()],
+        args.force,
+        &[&args.pattern, &args.capture],
+    )?;
     let read = |p: &PathBuf| -> Result<(image::DynamicImage, String)> {
         let bytes = std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?;
         let img = image::load_from_memory(&bytes)
@@ -64,24 +82,16 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         "capture_corners": reg.capture_corners,
         "tool": format!("svaf-calib {}", env!("CARGO_PKG_VERSION")),
     });
-    let points = args.points.clone().unwrap_or_else(|| {
-        let stem = args
-            .out
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_else(|| "homography".into());
-        args.out.with_file_name(format!("{stem}_points.csv"))
-    });
     let json = serde_json::to_vec_pretty(&doc)?;
-    write_all_atomic(
-        &[
+    staged.publish(
+        vec![
             (args.out.clone(), json),
             (
                 points.clone(),
                 register::correspondences_csv(&reg).into_bytes(),
             ),
         ],
-        args.force,
+        &[],
     )?;
     println!(
         "registered {} of {} pattern corners ({} found in the capture), rms {:.3} SLM px, {}",

@@ -1,96 +1,12 @@
-//! File helpers shared by the registration, LUT and pattern subcommands: all-or-nothing writes
-//! that never overwrite without `--force`, calibration and focus-map loading.
+//! File helpers shared by the registration, LUT and pattern subcommands: calibration and
+//! focus-map loading.
 
 use anyhow::{bail, Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use svaf_calib::calibration::Calibration;
 use svaf_calib::lut::{sha256_hex, Provenance};
 use svaf_calib::pattern::FocusMap;
 use svaf_model::OpticsConfig;
-
-/// Write every `(path, bytes)` or none: refuse existing outputs unless `force`, create a missing
-/// output folder, write each file to a temporary beside it, then move them into place. An old
-/// output is set aside before its replacement moves in; if any step fails, the new files are
-/// removed, the old ones put back and a folder this call created removed, so the destination
-/// is as it was.
-pub fn write_all_atomic(outputs: &[(PathBuf, Vec<u8>)], force: bool) -> Result<()> {
-    for (p, _) in outputs {
-        if p.exists() && !force {
-            bail!(
-                "output `{}` exists: expected a new path, or pass --force to overwrite",
-                p.display()
-            );
-        }
-        if p.is_dir() {
-            bail!("output `{}`: expected a file, found a folder", p.display());
-        }
-    }
-    let mut temps: Vec<PathBuf> = Vec::new();
-    let mut created: Vec<PathBuf> = Vec::new();
-    let mut set_aside: Vec<(PathBuf, PathBuf)> = Vec::new();
-    let mut placed: Vec<PathBuf> = Vec::new();
-    let result = (|| -> Result<()> {
-        for (p, bytes) in outputs {
-            let dir = p
-                .parent()
-                .filter(|d| !d.as_os_str().is_empty())
-                .unwrap_or(Path::new("."));
-            if !dir.is_dir() {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating output folder `{}`", dir.display()))?;
-                created.push(dir.to_path_buf());
-            }
-            let name = p.file_name().context("output path has no file name")?;
-            let tmp = dir.join(format!(
-                ".{}.tmp-{}",
-                name.to_string_lossy(),
-                std::process::id()
-            ));
-            temps.push(tmp.clone());
-            std::fs::write(&tmp, bytes)
-                .with_context(|| format!("writing temporary file `{}`", tmp.display()))?;
-        }
-        for ((p, _), tmp) in outputs.iter().zip(&temps) {
-            if p.exists() {
-                let name = p.file_name().context("output path has no file name")?;
-                let old = p.with_file_name(format!(
-                    ".{}.old-{}",
-                    name.to_string_lossy(),
-                    std::process::id()
-                ));
-                std::fs::rename(p, &old)
-                    .with_context(|| format!("setting aside `{}`", p.display()))?;
-                set_aside.push((p.clone(), old));
-            }
-            std::fs::rename(tmp, p)
-                .with_context(|| format!("renaming `{}` to `{}`", tmp.display(), p.display()))?;
-            placed.push(p.clone());
-        }
-        Ok(())
-    })();
-    for t in &temps {
-        let _ = std::fs::remove_file(t);
-    }
-    match &result {
-        Ok(()) => {
-            for (_, old) in &set_aside {
-                let _ = std::fs::remove_file(old);
-            }
-        }
-        Err(_) => {
-            for p in &placed {
-                let _ = std::fs::remove_file(p);
-            }
-            for (p, old) in &set_aside {
-                let _ = std::fs::rename(old, p);
-            }
-            for d in created.iter().rev() {
-                let _ = std::fs::remove_dir(d);
-            }
-        }
-    }
-    result
-}
 
 /// The calibration from `path`, or the nominal one (prototype optics, `offset_d`) with
 /// provenance `"nominal"`.

@@ -103,7 +103,7 @@ fn cdaf_on_a_scene_writes_all_outputs_and_respects_force() {
     let leftovers: Vec<_> = std::fs::read_dir(t.path())
         .unwrap()
         .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().contains("partial"))
+        .filter(|e| e.file_name().to_string_lossy().contains("svaf-staging"))
         .collect();
     assert!(leftovers.is_empty());
 }

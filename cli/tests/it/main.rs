@@ -6,6 +6,7 @@ mod evaluate;
 mod fit_commands;
 mod fit_dotgrid_cli;
 mod formats;
+mod interrupts;
 mod model_commands;
 mod pdaf_cli;
 mod slm_cli;

@@ -50,12 +50,8 @@ pub fn study_stack(ctx: &Ctx, seed: u64) -> Result<StudyStack> {
         truth.stack.pupil_n = 96;
     }
     truth.detector.seed = seed;
-    let dir = std::env::temp_dir().join(format!(
-        "svaf-evaluate-{}-{seed}-{}",
-        std::process::id(),
-        if ctx.quick { "q" } else { "f" }
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
+    let scratch = svaf_calib::publish::cleanup::ScratchDir::new("svaf-evaluate")?;
+    let dir = scratch.path().join(format!("seed{seed}"));
     simulate(&truth, &text, &dir, true).context("simulating the study stack")?;
     let opts = FitOptions {
         pupil_n: truth.stack.pupil_n,
@@ -63,7 +59,7 @@ pub fn study_stack(ctx: &Ctx, seed: u64) -> Result<StudyStack> {
         ..FitOptions::default()
     };
     let stack = prepare(&dir, &opts);
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(scratch);
     let (sys, noll) = truth.system()?;
     Ok(StudyStack {
         stack: stack?,

@@ -17,9 +17,9 @@
 //!
 //! # Outputs and failure behaviour
 //! Every chart (PNG), table (CSV) and `report.md` is built in memory; only when the whole suite
-//! has succeeded are the files written, each atomically ([`svaf_calib::io::write_atomic`]). An
-//! existing file is never replaced without `--force` (checked for every file before the first
-//! write), so a failed run leaves nothing. Other files in `--out` are left alone.
+//! has succeeded are the files published, as one set ([`svaf_calib::publish`]). An existing file
+//! is never replaced without `--force`, so a failed or interrupted run leaves nothing. Other
+//! files in `--out` are left alone. Scratch folders are removed on every exit.
 //!
 //! Every table in `report.md` is the CSV file of the same name, cell for cell (the test checks
 //! this), and every finding is generated from those numbers.
@@ -214,8 +214,19 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         .filter(|(n, _)| a.sections.is_empty() || numbers.contains(n))
         .cloned()
         .collect();
-    // Fail before the work if the report would be refused at the end.
-    svaf_calib::io::check_writable(&a.out.join("report.md"), a.force)?;
+    // Fail before the work if the report would be refused at the end; the other files are
+    // known only once their sections have run, and are checked again when published.
+    let robot = a
+        .robot
+        .clone()
+        .or_else(super::common::robot_dir)
+        .unwrap_or_else(|| PathBuf::from("measurements/scenes/robot"));
+    let staged = svaf_calib::publish::Outputs::prepare_folder(
+        &a.out,
+        &["report.md"],
+        a.force,
+        &[&robot, &a.truth],
+    )?;
     let bar = ProgressBar::new(1000 * (chosen.len() + named.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] section {msg}")
@@ -224,11 +235,7 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
     );
     let mut ctx = Ctx {
         quick: a.quick,
-        robot: a
-            .robot
-            .clone()
-            .or_else(super::common::robot_dir)
-            .unwrap_or_else(|| PathBuf::from("measurements/scenes/robot")),
+        robot,
         truth: a.truth.clone(),
         studies: a.studies.clone(),
         bar,
@@ -298,17 +305,16 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         files.extend(o.files);
     }
     files.push(("report.md".into(), md.into_bytes()));
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    for (name, _) in &files {
-        svaf_calib::io::check_writable(&a.out.join(name), a.force)?;
-    }
-    for (name, bytes) in &files {
-        svaf_calib::io::write_atomic(&a.out.join(name), bytes, a.force)?;
-    }
+    let n_files = files.len();
+    let files = files
+        .into_iter()
+        .map(|(name, bytes)| (a.out.join(name), bytes))
+        .collect();
+    staged.publish(files, &[])?;
     println!(
         "evaluate: {} sections, {} files in {} ({total:.1} s)",
         outs.len() + named.len(),
-        files.len(),
+        n_files,
         a.out.display()
     );
     Ok(())

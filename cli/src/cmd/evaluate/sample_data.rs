@@ -104,9 +104,8 @@ fn read_tree(base: &Path, dir: &Path, files: &mut Vec<(String, Vec<u8>)>) -> Res
 
 /// Write the three samples (see the module notes).
 pub fn run(ctx: &Ctx) -> Result<StudyOut> {
-    let tmp = std::env::temp_dir().join(format!("svaf-sample-data-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let scratch = svaf_calib::publish::cleanup::ScratchDir::new("svaf-sample-data")?;
+    let tmp = scratch.path();
     let result = (|| -> Result<Vec<(String, Vec<u8>)>> {
         let samples: [(&str, fn(&Path) -> Result<()>); 3] = [
             ("replay_step_edge", replay_step_edge),
@@ -118,10 +117,10 @@ pub fn run(ctx: &Ctx) -> Result<StudyOut> {
             make(&tmp.join(name)).with_context(|| format!("writing {name}"))?;
         }
         let mut files = Vec::new();
-        read_tree(&tmp, &tmp, &mut files)?;
+        read_tree(tmp, tmp, &mut files)?;
         Ok(files)
     })();
-    let _ = std::fs::remove_dir_all(&tmp);
+    drop(scratch);
     Ok(StudyOut {
         title: "Sample data".into(),
         intro: "The shipped samples `measurements/replay_step_edge`, \

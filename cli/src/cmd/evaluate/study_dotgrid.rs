@@ -209,8 +209,8 @@ pub fn run(ctx: &Ctx) -> Result<StudyOut> {
             .replace("SEED", &seed.to_string())
             .replace("RENDER", &a.dotgrid_render_fft.to_string())
             .replace("PHOTONS", &format!("{:?}", a.dotgrid_photons));
-        let dir = std::env::temp_dir().join(format!("svaf-dgstudy-{seed}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let scratch = svaf_calib::publish::cleanup::ScratchDir::new("svaf-dgstudy")?;
+        let dir = scratch.path().join(format!("seed{seed}"));
         let truth: Truth = toml::from_str(&text)?;
         let result = (|| -> Result<()> {
             simulate(&truth, &text, &dir, false)?;
@@ -219,7 +219,7 @@ pub fn run(ctx: &Ctx) -> Result<StudyOut> {
             }
             Ok(())
         })();
-        let _ = std::fs::remove_dir_all(&dir);
+        drop(scratch);
         result.with_context(|| format!("dot grid seed {seed}"))?;
     }
     let mut o = String::new();
