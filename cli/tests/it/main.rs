@@ -8,5 +8,6 @@ mod fit_dotgrid_cli;
 mod formats;
 mod interrupts;
 mod model_commands;
+mod outputs;
 mod pdaf_cli;
 mod slm_cli;
