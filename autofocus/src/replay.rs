@@ -172,14 +172,15 @@ impl Camera for ReplayCamera {
 }
 
 /// Write a focal stack of `images` (linear grey, saved as 16-bit sRGB-encoded PNGs) with their
-/// foci as a replay folder at `dir` (must not exist yet; written to a temporary sibling and
+/// foci as a replay folder at `dir` (must not exist yet; written to a staging folder and
 /// renamed).
 pub fn write_replay(
     dir: &Path,
     images: &[(f64, GreyImage)],
     range: Option<(f64, f64)>,
 ) -> Result<()> {
-    let tmp = manifest::begin_write(dir)?;
+    let staged = manifest::begin_write(dir)?;
+    let tmp = staged.path();
     let mut entries = Vec::new();
     for (i, (f, img)) in images.iter().enumerate() {
         let name = format!("capture_{i:03}.png");
@@ -208,7 +209,7 @@ pub fn write_replay(
         captures: entries,
     };
     let text = serde_json::to_string_pretty(&m).expect("manifest json");
-    manifest::finish_write(&tmp, dir, &text)
+    manifest::finish_write(staged, dir, &text)
 }
 
 #[cfg(test)]

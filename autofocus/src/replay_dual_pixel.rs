@@ -382,7 +382,7 @@ pub enum BitDepth {
 /// scale, as [`crate::dual_pixel::DualPixelCamera`] returns them) as a replay folder at `dir`,
 /// sRGB-encoded grey PNGs at `bits`, with the optional true depth (16-bit PNG, 4 D / 65535 per
 /// count from `offset_d = 0`; depths outside 0..4 D are clamped). `dir` must not exist yet; the
-/// folder is written to a temporary sibling and renamed. Output is byte-identical for equal
+/// folder is written to a staging folder and renamed. Output is byte-identical for equal
 /// input. Errors: [`AfError::Io`] / [`AfError::Image`] naming the path.
 pub fn write_replay_dual_pixel(
     dir: &Path,
@@ -392,8 +392,9 @@ pub fn write_replay_dual_pixel(
     bits: BitDepth,
 ) -> Result<()> {
     let view_gain = 0.5f32;
-    let tmp = manifest::begin_write(dir)?;
-    let res = (|| -> Result<()> {
+    let staged = manifest::begin_write(dir)?;
+    let tmp = staged.path();
+    (|| -> Result<()> {
         let save = |img: &GreyImage, name: &str| -> Result<()> {
             let p = tmp.join(name);
             let code = |x: u32, y: u32| linear_to_srgb(img.get(x as usize, y as usize) / view_gain);
@@ -459,12 +460,8 @@ pub fn write_replay_dual_pixel(
         };
         let mut text = serde_json::to_string_pretty(&m).expect("manifest json");
         text.push('\n');
-        manifest::finish_write(&tmp, dir, &text)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    res
+        manifest::finish_write(staged, dir, &text)
+    })()
 }
 
 #[cfg(test)]

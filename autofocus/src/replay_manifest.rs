@@ -1,10 +1,11 @@
 //! What the replay cameras ([`crate::replay`], [`crate::replay_dual_pixel`]) share of their
 //! folder format: reading `DIR/manifest.json`, the checks of its fields and named files (all
 //! before any image is decoded), the nearest recorded focus, and writing a folder through a
-//! temporary sibling renamed into place.
+//! staging folder renamed into place.
 
 use crate::error::{AfError, Result};
 use std::path::{Path, PathBuf};
+use svaf_calib::publish::NewFolder;
 
 /// The default format version (1).
 pub(crate) fn one() -> u32 {
@@ -119,25 +120,23 @@ pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> AfError {
     move |source| AfError::Io { path, source }
 }
 
-/// Start writing the replay folder `dir`, which must not exist ([`AfError::Io`] otherwise): its
-/// temporary sibling (`dir.partial`), created empty.
-pub(crate) fn begin_write(dir: &Path) -> Result<PathBuf> {
-    if dir.exists() {
-        return Err(AfError::Io {
-            path: dir.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "replay folder exists"),
-        });
-    }
-    let tmp = dir.with_extension("partial");
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    Ok(tmp)
+/// Start writing the replay folder `dir`, which must not exist ([`AfError::Io`] otherwise):
+/// a staging folder beside it ([`svaf_calib::publish::NewFolder`]).
+pub(crate) fn begin_write(dir: &Path) -> Result<NewFolder> {
+    NewFolder::begin(dir).map_err(|e| publish_err(dir, e))
 }
 
-/// Write the manifest `text` into the temporary folder `tmp` and rename it to `dir`.
-pub(crate) fn finish_write(tmp: &Path, dir: &Path, text: &str) -> Result<()> {
-    let mp = tmp.join("manifest.json");
+/// Write the manifest `text` into the staged folder and move it to `dir`.
+pub(crate) fn finish_write(tmp: NewFolder, dir: &Path, text: &str) -> Result<()> {
+    let mp = tmp.path().join("manifest.json");
     std::fs::write(&mp, text).map_err(io_err(&mp))?;
-    std::fs::rename(tmp, dir).map_err(io_err(dir))?;
-    Ok(())
+    tmp.finish().map_err(|e| publish_err(dir, e))
+}
+
+/// A publication error as [`AfError::Io`] on `path` (its message names the cause).
+pub(crate) fn publish_err(path: &Path, e: svaf_calib::publish::PublishError) -> AfError {
+    AfError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e.to_string()),
+    }
 }

@@ -137,8 +137,8 @@ impl SceneSequence {
 }
 
 /// Write `frames` as a sequence folder `dir` (frame folders `000`, `001`, ...): `texture.png`
-/// 8-bit sRGB grey, `diopter.png` 16-bit (value / 65535 x 4 D). Written into `dir.partial` and
-/// renamed into place when complete.
+/// 8-bit sRGB grey, `diopter.png` 16-bit (value / 65535 x 4 D). Written into a staging folder
+/// and renamed into place when complete.
 ///
 /// # Errors
 /// `dir` exists ([`AfError::Io`], `AlreadyExists`), fewer than two frames or frames of different
@@ -178,13 +178,13 @@ pub fn write_sequence(dir: &Path, frames: &[Scene]) -> Result<()> {
             });
         }
     }
-    let tmp = dir.with_extension("partial");
+    let staged = crate::replay_manifest::begin_write(dir)?;
+    let tmp = staged.path();
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| AfError::Io { path, source }
     };
-    let _ = std::fs::remove_dir_all(&tmp);
-    let res = (|| -> Result<()> {
+    (|| -> Result<()> {
         for (i, f) in frames.iter().enumerate() {
             let fd = tmp.join(format!("{i:03}"));
             std::fs::create_dir_all(&fd).map_err(io(&fd))?;
@@ -204,12 +204,10 @@ pub fn write_sequence(dir: &Path, frames: &[Scene]) -> Result<()> {
             .save(&p)
             .map_err(|source| AfError::Image { path: p, source })?;
         }
-        std::fs::rename(&tmp, dir).map_err(io(dir))
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    res
+        staged
+            .finish()
+            .map_err(|e| crate::replay_manifest::publish_err(dir, e))
+    })()
 }
 
 #[cfg(test)]
@@ -228,9 +226,11 @@ mod tests {
         let frames: Vec<Scene> = (0..3)
             .map(|t| crate::pdaf::moving_square(40, 24, t, 10, 4.0, 5.0, 1.0, 3.0, 2))
             .collect();
-        let dir = tmp("roundtrip");
+        let parent = tmp("roundtrip");
+        let dir = parent.join("seq");
         write_sequence(&dir, &frames).unwrap();
-        assert!(!dir.with_extension("partial").exists());
+        // Only the sequence folder: no staging folder left beside it.
+        assert_eq!(std::fs::read_dir(&parent).unwrap().count(), 1);
         let seq = SceneSequence::open(&dir).unwrap();
         assert_eq!((seq.len(), seq.size), (3, (40, 24)));
         for (t, f) in frames.iter().enumerate() {
@@ -247,7 +247,7 @@ mod tests {
             write_sequence(&dir, &frames),
             Err(AfError::Io { .. })
         ));
-        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&parent);
     }
 
     #[test]

@@ -166,6 +166,8 @@ impl Drop for Stage {
 pub struct Outputs {
     force: bool,
     stages: Vec<Stage>,
+    /// The destinations checked by `prepare`.
+    checked: Vec<PathBuf>,
 }
 
 impl Outputs {
@@ -178,6 +180,7 @@ impl Outputs {
         let mut out = Self {
             force,
             stages: Vec::new(),
+            checked: dests.to_vec(),
         };
         for d in dests {
             out.check(d)?;
@@ -271,7 +274,9 @@ impl Outputs {
         let mut plan = commit::Plan::default();
         for (dest, bytes) in &files {
             self.check(dest).map_err(|e| match e {
-                PublishError::Exists { path } => PublishError::Appeared { path },
+                PublishError::Exists { path } if self.checked.contains(&path) => {
+                    PublishError::Appeared { path }
+                }
                 e => e,
             })?;
             let (anchor, rel) = anchor_of(dest)?;
@@ -298,6 +303,68 @@ impl Outputs {
         }
         let listed = cleanup::lock();
         let result = plan.run(rename);
+        drop(listed);
+        result
+    }
+}
+
+/// A new folder written in place by a library writer: the files go into [`NewFolder::path`]
+/// (inside a staging folder), and [`NewFolder::finish`] makes the folder appear at its
+/// destination with one rename. Dropped unfinished, the staging folder is removed.
+#[derive(Debug)]
+pub struct NewFolder {
+    stage: Stage,
+    rel: PathBuf,
+    dest: PathBuf,
+}
+
+impl NewFolder {
+    /// Start writing the folder `dest`, which must not exist.
+    ///
+    /// Errors: [`PublishError::Exists`], [`PublishError::NotAFolder`], [`PublishError::Io`].
+    pub fn begin(dest: &Path) -> Result<Self, PublishError> {
+        if dest.exists() {
+            return Err(PublishError::Exists {
+                path: dest.to_path_buf(),
+            });
+        }
+        let (anchor, rel) = anchor_of(dest)?;
+        let stage = Stage::create(&anchor)?;
+        let staged = stage.dir.join(&rel);
+        std::fs::create_dir_all(&staged).map_err(|source| PublishError::Io {
+            path: staged.clone(),
+            action: "creating a staging folder",
+            source,
+        })?;
+        Ok(Self {
+            stage,
+            rel,
+            dest: dest.to_path_buf(),
+        })
+    }
+
+    /// Where to write the folder's files.
+    pub fn path(&self) -> PathBuf {
+        self.stage.dir.join(&self.rel)
+    }
+
+    /// Move the written folder to its destination.
+    ///
+    /// Errors: the destination appeared meanwhile ([`PublishError::Appeared`]), the rename.
+    pub fn finish(self) -> Result<(), PublishError> {
+        let mut plan = commit::Plan::default();
+        let top = self.rel.components().next().map(|c| c.as_os_str().to_owned());
+        let top = top.unwrap_or_default();
+        plan.add_tree(self.stage.dir.join(&top), self.stage.anchor.join(&top));
+        let listed = cleanup::lock();
+        let result = plan
+            .run(&mut |from, to| std::fs::rename(from, to))
+            .map_err(|e| match e {
+                PublishError::Appeared { .. } => PublishError::Appeared {
+                    path: self.dest.clone(),
+                },
+                e => e,
+            });
         drop(listed);
         result
     }

@@ -165,3 +165,23 @@ fn interrupt_cleanup_lists_staging_and_scratch_folders_while_they_live() {
     drop(s);
     assert!(!listed(&p) && !p.exists());
 }
+
+#[test]
+fn a_new_folder_appears_whole_or_not_at_all() {
+    let s = scratch();
+    let dest = s.path().join("a/b/replay");
+    let nf = NewFolder::begin(&dest).unwrap();
+    fs::write(nf.path().join("x.png"), b"x").unwrap();
+    assert!(!s.path().join("a").exists());
+    drop(nf);
+    assert_eq!(fs::read_dir(s.path()).unwrap().count(), 0);
+    let nf = NewFolder::begin(&dest).unwrap();
+    fs::write(nf.path().join("x.png"), b"x").unwrap();
+    nf.finish().unwrap();
+    assert_eq!(fs::read(dest.join("x.png")).unwrap(), b"x");
+    assert_eq!(fs::read_dir(s.path()).unwrap().count(), 1);
+    assert!(matches!(
+        NewFolder::begin(&dest),
+        Err(PublishError::Exists { .. })
+    ));
+}
