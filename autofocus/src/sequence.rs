@@ -187,7 +187,7 @@ pub fn write_sequence(dir: &Path, frames: &[Scene]) -> Result<()> {
     (|| -> Result<()> {
         for (i, f) in frames.iter().enumerate() {
             let fd = tmp.join(format!("{i:03}"));
-            std::fs::create_dir_all(&fd).map_err(io(&fd))?;
+            std::fs::create_dir(&fd).map_err(io(&fd))?;
             let (w, h) = (size.0 as u32, size.1 as u32);
             let p = fd.join("texture.png");
             image::GrayImage::from_fn(w, h, |x, y| {

@@ -94,9 +94,12 @@ fn handle_interrupts() {
         if let Some(sig) = signals.forever().next() {
             let removed = svaf_calib::publish::cleanup::abandon();
             let name = if sig == SIGINT { "SIGINT" } else { "SIGTERM" };
-            eprintln!(
-                "\ninterrupted ({name}): removed {removed} temporary folder(s); earlier outputs are \
-                 as they were"
+            // Not eprintln!: a closed stderr must not stop the exit.
+            use std::io::Write as _;
+            let _ = writeln!(
+                std::io::stderr(),
+                "\ninterrupted ({name}): removed {removed} temporary folder(s); earlier outputs \
+                 are as they were"
             );
             std::process::exit(128 + sig);
         }

@@ -35,6 +35,16 @@ pub fn register(path: &Path) -> Registration {
     Registration(id)
 }
 
+/// Create the folder `path` and list it, both under the lock: after [`abandon`] no folder can
+/// be created this way (the call blocks until the process exits).
+pub(crate) fn create_listed(path: &Path) -> std::io::Result<Registration> {
+    let mut listed = lock();
+    std::fs::create_dir(path)?;
+    let id = unique();
+    listed.push((id, path.to_path_buf()));
+    Ok(Registration(id))
+}
+
 impl Drop for Registration {
     fn drop(&mut self) {
         lock().retain(|(id, _)| *id != self.0);
@@ -48,13 +58,20 @@ pub fn abandon() -> usize {
     let guard = lock();
     let mut removed = 0;
     for (_, p) in guard.iter() {
-        let gone = if p.is_dir() {
-            std::fs::remove_dir_all(p)
-        } else {
-            std::fs::remove_file(p)
-        };
-        if gone.is_ok() {
-            removed += 1;
+        // Other threads may still be writing a file into the folder while it is removed (the
+        // removal then fails as not empty); nothing can create a new folder any more, so a
+        // few retries finish the job.
+        for _ in 0..50 {
+            let gone = if p.is_dir() {
+                std::fs::remove_dir_all(p)
+            } else {
+                std::fs::remove_file(p)
+            };
+            if gone.is_ok() || !p.exists() {
+                removed += gone.is_ok() as usize;
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
         }
     }
     std::mem::forget(guard);
@@ -77,9 +94,8 @@ impl ScratchDir {
         let base = std::env::temp_dir();
         loop {
             let path = base.join(format!("{prefix}-{}-{}", std::process::id(), unique()));
-            let listed = register(&path);
-            match std::fs::create_dir(&path) {
-                Ok(()) => {
+            match create_listed(&path) {
+                Ok(listed) => {
                     return Ok(Self {
                         path,
                         _listed: listed,

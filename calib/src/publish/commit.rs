@@ -130,19 +130,41 @@ impl Plan {
     }
 }
 
-/// Write `bytes` to the staged path `path` (its folders created), flushed to disk.
-pub(super) fn write_staged(path: &Path, bytes: &[u8]) -> Result<(), PublishError> {
+/// Create the folders of `rel` below the existing staging folder `stage`, one by one: a
+/// staging folder removed meanwhile (an interrupt) is not recreated.
+pub(super) fn create_below(stage: &Path, rel: &Path) -> Result<(), PublishError> {
+    let mut p = stage.to_path_buf();
+    for c in rel.components() {
+        p.push(c);
+        match std::fs::create_dir(&p) {
+            Err(e) if e.kind() != std::io::ErrorKind::AlreadyExists => {
+                return Err(PublishError::Io {
+                    path: p,
+                    action: "creating a staging folder",
+                    source: e,
+                })
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Write `bytes` to `stage/rel` (its folders created below `stage`), flushed to disk.
+pub(super) fn write_staged(stage: &Path, rel: &Path, bytes: &[u8]) -> Result<(), PublishError> {
+    let path = stage.join(rel);
+    if let Some(dir) = rel.parent() {
+        create_below(stage, dir)?;
+    }
     let io = |action: &'static str| {
+        let path = path.clone();
         move |source| PublishError::Io {
-            path: path.to_path_buf(),
+            path,
             action,
             source,
         }
     };
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(io("creating a staging folder"))?;
-    }
-    let mut f = std::fs::File::create(path).map_err(io("creating a staged file"))?;
+    let mut f = std::fs::File::create(&path).map_err(io("creating a staged file"))?;
     f.write_all(bytes).map_err(io("writing a staged file"))?;
     f.sync_all().map_err(io("flushing a staged file"))
 }

@@ -133,9 +133,8 @@ impl Stage {
                 std::process::id(),
                 cleanup::unique()
             ));
-            let listed = cleanup::register(&dir);
-            match std::fs::create_dir(&dir) {
-                Ok(()) => {
+            match cleanup::create_listed(&dir) {
+                Ok(listed) => {
                     return Ok(Self {
                         anchor: anchor.to_path_buf(),
                         dir,
@@ -283,7 +282,7 @@ impl Outputs {
             let i = self.stage_for(&anchor)?;
             let stage = &self.stages[i];
             let staged = stage.dir.join(&rel);
-            commit::write_staged(&staged, bytes)?;
+            commit::write_staged(&stage.dir, &rel, bytes)?;
             let top = rel.components().next().map(|c| c.as_os_str().to_owned());
             match top {
                 Some(top) if rel.components().count() > 1 => {
@@ -330,12 +329,7 @@ impl NewFolder {
         }
         let (anchor, rel) = anchor_of(dest)?;
         let stage = Stage::create(&anchor)?;
-        let staged = stage.dir.join(&rel);
-        std::fs::create_dir_all(&staged).map_err(|source| PublishError::Io {
-            path: staged.clone(),
-            action: "creating a staging folder",
-            source,
-        })?;
+        commit::create_below(&stage.dir, &rel)?;
         Ok(Self {
             stage,
             rel,

@@ -55,13 +55,13 @@ fn scratch_of(pid: u32) -> Vec<String> {
         .collect()
 }
 
-/// Run `svaf-calib args`, send `signal` (`INT` or `TERM`) as soon as a staging folder appears
-/// in `watch`, and return the exit code, stderr and the process id.
+/// Run `svaf-calib args`, send `signal` (`INT` or `TERM`) shortly after a staging folder
+/// appears in `watch`, and return the exit code, stderr and the process id.
 fn interrupt(args: &[&str], watch: &Path, signal: &str) -> (Option<i32>, String, u32) {
     interrupt_when(args, signal, &|_| !staging_in(watch).is_empty())
 }
 
-/// Run `svaf-calib args` and send `signal` once `ready(pid)` holds.
+/// Run `svaf-calib args` and send `signal` 150 ms after `ready(pid)` holds.
 fn interrupt_when(
     args: &[&str],
     signal: &str,
@@ -82,6 +82,9 @@ fn interrupt_when(
         assert!(t0.elapsed() < Duration::from_secs(60), "never ready");
         std::thread::sleep(Duration::from_millis(2));
     }
+    // Into the work (every command here runs for a second or more after its check).
+    std::thread::sleep(Duration::from_millis(150));
+    assert!(child.try_wait().unwrap().is_none(), "{args:?} ended too soon");
     let sent = std::process::Command::new("kill")
         .args([format!("-{signal}"), pid.to_string()])
         .status()
