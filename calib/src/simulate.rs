@@ -12,11 +12,11 @@
 
 use crate::io::{self, IoError};
 use crate::manifest::{CameraSection, FrameEntry, Kind, Manifest, OpticsSection, SlmSection};
+use crate::publish::Outputs;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal, Poisson};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use crate::publish::Outputs;
 use std::path::{Path, PathBuf};
 use svaf_model::{Frame, PsfModel, PupilPsf, SamplingSpec, Spectrum, SystemParams, View};
 

@@ -273,7 +273,11 @@ fn add_dots(
 
 /// `truth.toml` (the input plus the dot positions as comments) and `truth_dots.json`
 /// (positions and field coordinates), as (name, bytes).
-fn truth_dots_files(truth_text: &str, dots: &[[f64; 2]], ff: &FieldFrame) -> Vec<(String, Vec<u8>)> {
+fn truth_dots_files(
+    truth_text: &str,
+    dots: &[[f64; 2]],
+    ff: &FieldFrame,
+) -> Vec<(String, Vec<u8>)> {
     let mut truth_out = truth_text.to_string();
     truth_out.push_str(
         "\n# written by svaf-calib simulate: the dot positions actually used (x, y) px\n",

@@ -4,7 +4,7 @@
 //! A path is listed while its [`Registration`] lives. [`abandon`] (called by the binary's
 //! SIGINT/SIGTERM handler just before it exits) removes every listed path and keeps the list
 //! locked, so no publication starts afterwards. A publication holds the same lock while it
-//! moves files into place ([`lock`]), so an interrupt waits until the set is either fully in
+//! moves files into place, so an interrupt waits until the set is either fully in
 //! place or fully rolled back: the outputs never mix two runs.
 
 use std::path::{Path, PathBuf};

@@ -11,7 +11,11 @@ use std::path::{Path, PathBuf};
 #[derive(Debug)]
 enum Op {
     /// Replace or create a file in an existing folder.
-    File { staged: PathBuf, dest: PathBuf, old: PathBuf },
+    File {
+        staged: PathBuf,
+        dest: PathBuf,
+        old: PathBuf,
+    },
     /// Create a missing folder (with the files staged under it) by one rename.
     Tree { staged: PathBuf, dest: PathBuf },
     /// Remove an existing file of an earlier run.

@@ -33,7 +33,9 @@ pub enum PublishError {
     IsFolder { path: PathBuf },
     #[error("{path}: cannot be created: {blocker} is a file, expected a folder")]
     NotAFolder { path: PathBuf, blocker: PathBuf },
-    #[error("{out}: expected an output apart from the inputs, but it is or contains the input {input}")]
+    #[error(
+        "{out}: expected an output apart from the inputs, but it is or contains the input {input}"
+    )]
     IsInput { out: PathBuf, input: PathBuf },
     #[error("{path}: {action}: {source}")]
     Io {
@@ -347,7 +349,11 @@ impl NewFolder {
     /// Errors: the destination appeared meanwhile ([`PublishError::Appeared`]), the rename.
     pub fn finish(self) -> Result<(), PublishError> {
         let mut plan = commit::Plan::default();
-        let top = self.rel.components().next().map(|c| c.as_os_str().to_owned());
+        let top = self
+            .rel
+            .components()
+            .next()
+            .map(|c| c.as_os_str().to_owned());
         let top = top.unwrap_or_default();
         plan.add_tree(self.stage.dir.join(&top), self.stage.anchor.join(&top));
         let listed = cleanup::lock();

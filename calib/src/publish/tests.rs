@@ -78,11 +78,17 @@ fn a_failed_rename_at_any_step_leaves_the_previous_set() {
             .unwrap_err();
         assert!(err.to_string().contains("injected failure"), "{err}");
         assert_eq!(snapshot(d), before, "rename {fail_at} failed");
-        let left: Vec<_> = fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let left: Vec<_> = fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(left.len(), 4, "staging left behind: {left:?}");
     }
     let (dests, files, retire) = new_set(d);
-    Outputs::prepare(&dests, true).unwrap().publish(files, &retire).unwrap();
+    Outputs::prepare(&dests, true)
+        .unwrap()
+        .publish(files, &retire)
+        .unwrap();
     let after = snapshot(d);
     assert_eq!(after["a.json"], b"new a");
     assert_eq!(after["sub/deeper/d.csv"], b"new d");
@@ -125,7 +131,10 @@ fn publish_refuses_a_file_that_appeared_during_the_work() {
     let out = Outputs::prepare(&[d.join("a"), d.join("b")], false).unwrap();
     fs::write(d.join("b"), b"someone else's").unwrap();
     let e = out
-        .publish(vec![(d.join("a"), b"1".to_vec()), (d.join("b"), b"2".to_vec())], &[])
+        .publish(
+            vec![(d.join("a"), b"1".to_vec()), (d.join("b"), b"2".to_vec())],
+            &[],
+        )
         .unwrap_err();
     assert!(matches!(e, PublishError::Appeared { .. }), "{e}");
     assert_eq!(snapshot(d).len(), 1);
@@ -139,7 +148,11 @@ fn an_output_that_is_or_contains_an_input_is_refused() {
     fs::create_dir(d.join("scene")).unwrap();
     fs::write(d.join("scene/texture.png"), b"x").unwrap();
     let input = d.join("scene/texture.png");
-    for out in [d.to_path_buf(), d.join("scene"), d.join("scene/texture.png")] {
+    for out in [
+        d.to_path_buf(),
+        d.join("scene"),
+        d.join("scene/texture.png"),
+    ] {
         let e = refuse_inputs(&out, &[&input]).unwrap_err();
         assert!(matches!(e, PublishError::IsInput { .. }), "{e}");
     }

@@ -18,13 +18,13 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
-use svaf_calib::publish::Outputs;
 use svaf_autofocus::cdaf::{self, CdafParams, Variant};
 use svaf_autofocus::geometric_kernel::GeometricKernel;
 use svaf_autofocus::kernel::PupilPart;
 use svaf_autofocus::replay::ReplayCamera;
 use svaf_autofocus::simulator::{NoiseModel, Scene, SimConfig, SimulatedCamera};
 use svaf_autofocus::{metrics, Camera, GreyImage};
+use svaf_calib::publish::Outputs;
 
 /// `svaf-calib autofocus ...`
 #[derive(Debug, Args)]

@@ -160,7 +160,11 @@ pub fn run(args: &FitArgs, staged: svaf_calib::publish::Outputs) -> Result<()> {
 
 /// measured | model | residual for the sharpest, a middle and the most blurred observation of
 /// the dot nearest the field centre and of the dot farthest from it, as PNG bytes.
-fn residual_figure(grid: &PreparedGrid, opts: &DotGridOptions, res: &DotGridResult) -> Result<Vec<u8>> {
+fn residual_figure(
+    grid: &PreparedGrid,
+    opts: &DotGridOptions,
+    res: &DotGridResult,
+) -> Result<Vec<u8>> {
     let problem = GridProblem::new(
         grid.clone(),
         opts,

@@ -4,8 +4,8 @@ use super::slm_io::{load_calibration, npy_bytes};
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
-use svaf_calib::publish::Outputs;
 use svaf_calib::lut::{DioptreLut, GreyLut, PhaseResponse};
+use svaf_calib::publish::Outputs;
 
 #[derive(Args, Debug)]
 pub struct LutArgs {

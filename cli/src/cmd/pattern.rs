@@ -4,10 +4,10 @@ use super::slm_io::{load_calibration, load_focus_map};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
-use svaf_calib::publish::Outputs;
 use svaf_calib::freeform;
 use svaf_calib::lut::{DioptreLut, GreyLut};
 use svaf_calib::pattern::{Generator, RampMap, RampMode, SlmGeometry};
+use svaf_calib::publish::Outputs;
 use svaf_calib::register::HomographyFile;
 use svaf_model::slm::{PhaseLut, RampAxis};
 

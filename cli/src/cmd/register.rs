@@ -3,8 +3,8 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
-use svaf_calib::publish::Outputs;
 use svaf_calib::lut::sha256_hex;
+use svaf_calib::publish::Outputs;
 use svaf_calib::register::{self, gray::GrayF32, HomographyFile, RegisterConfig};
 
 #[derive(Args, Debug)]

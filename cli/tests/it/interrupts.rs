@@ -84,7 +84,10 @@ fn interrupt_when(
     }
     // Into the work (every command here runs for a second or more after its check).
     std::thread::sleep(Duration::from_millis(150));
-    assert!(child.try_wait().unwrap().is_none(), "{args:?} ended too soon");
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "{args:?} ended too soon"
+    );
     let sent = std::process::Command::new("kill")
         .args([format!("-{signal}"), pid.to_string()])
         .status()
@@ -143,7 +146,11 @@ fn interrupted_simulate_leaves_earlier_outputs_and_no_new_folder() {
     // Into a new folder: nothing appears.
     let fresh = t.path().join("fresh");
     let f = fresh.to_str().unwrap();
-    let r = interrupt(&["simulate", "--truth", truth, "--out", f], t.path(), "TERM");
+    let r = interrupt(
+        &["simulate", "--truth", truth, "--out", f],
+        t.path(),
+        "TERM",
+    );
     check_clean(r, 143, &fresh, &BTreeMap::new());
     assert!(!fresh.exists());
 }

@@ -42,7 +42,10 @@ fn a_dot_grid_fit_refuses_an_uncreatable_out_before_the_work() {
     ]);
     // The fit itself takes seconds; the refusal comes before it.
     assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
-    assert!(e.contains("plain") && e.contains("expected a folder"), "{e}");
+    assert!(
+        e.contains("plain") && e.contains("expected a folder"),
+        "{e}"
+    );
     assert_eq!(names(t.path()), ["plain"]);
 }
 
@@ -70,7 +73,15 @@ fn a_psf_stack_with_one_existing_frame_writes_no_frame() {
     let t = tempfile::tempdir().unwrap();
     std::fs::write(t.path().join("s_002.png"), b"earlier").unwrap();
     let out = t.path().join("s.png");
-    let args = ["psf", "--through-focus", "1.8:2.2:5", "--pupil-n", "32", "--crop", "16"];
+    let args = [
+        "psf",
+        "--through-focus",
+        "1.8:2.2:5",
+        "--pupil-n",
+        "32",
+        "--crop",
+        "16",
+    ];
     let mut a = args.to_vec();
     a.extend(["--out", out.to_str().unwrap()]);
     let e = run_err(&a);
@@ -80,7 +91,10 @@ fn a_psf_stack_with_one_existing_frame_writes_no_frame() {
     run_ok(&a);
     let expected: Vec<String> = (0..5).map(|i| format!("s_{i:03}.png")).collect();
     assert_eq!(names(t.path()), expected);
-    assert_ne!(std::fs::read(t.path().join("s_002.png")).unwrap(), b"earlier");
+    assert_ne!(
+        std::fs::read(t.path().join("s_002.png")).unwrap(),
+        b"earlier"
+    );
 }
 
 #[test]
@@ -97,7 +111,10 @@ fn lut_with_a_folder_in_place_of_an_output_replaces_nothing() {
     std::fs::remove_file(t.path().join("grey_lut.npy")).unwrap();
     std::fs::create_dir(t.path().join("grey_lut.npy")).unwrap();
     let e = run_err(&["lut", "--out-dir", d, "--samples", "21", "--force"]);
-    assert!(e.contains("grey_lut.npy") && e.contains("found a folder"), "{e}");
+    assert!(
+        e.contains("grey_lut.npy") && e.contains("found a folder"),
+        "{e}"
+    );
     for (f, b) in files.iter().zip(&before) {
         if f != "grey_lut.npy" {
             assert_eq!(&std::fs::read(t.path().join(f)).unwrap(), b, "{f} changed");
