@@ -1,12 +1,10 @@
 //! File output that loses nothing: atomic writes, no overwrite without `force`, and the image and
 //! array formats the toolkit writes (16-bit PNG, 16-bit TIFF, `.npy`, JSON).
 //!
-//! Every write goes to a temporary file in the destination folder and is renamed into place, so a
-//! failure never leaves a partial file and a reader never sees one. An existing destination is an
-//! error ([`IoError::Exists`]) unless `force` is set.
+//! Every write goes through [`crate::publish`]: staged beside the destination and renamed into
+//! place, so a failure never leaves a partial file and a reader never sees one. An existing
+//! destination is an error unless `force` is set.
 
-use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Errors of file output and input; each names the path.
@@ -25,6 +23,14 @@ pub enum IoError {
         path: PathBuf,
         message: String,
         supported: String,
+    },
+    #[error(transparent)]
+    Publish(#[from] crate::publish::PublishError),
+    #[error("{path}: cannot decode image: {source}")]
+    ImageDecode {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
     },
     #[error("{path}: cannot encode image: {source}")]
     Image {
@@ -47,13 +53,6 @@ pub enum IoError {
     },
 }
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> IoError + '_ {
-    move |source| IoError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
 /// Refuse to overwrite `path` unless `force`.
 pub fn check_writable(path: &Path, force: bool) -> Result<(), IoError> {
     if !force && path.exists() {
@@ -64,33 +63,10 @@ pub fn check_writable(path: &Path, force: bool) -> Result<(), IoError> {
     Ok(())
 }
 
-/// Write `bytes` to `path` atomically (temp file in the same folder, then rename).
+/// Write `bytes` to `path` all or nothing ([`crate::publish::write_one`]); a missing folder is
+/// created.
 pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), IoError> {
-    check_writable(path, force)?;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let name = path
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(IoError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        });
-    }
-    Ok(())
+    Ok(crate::publish::write_one(path, bytes.to_vec(), force)?)
 }
 
 /// Serialise `value` as pretty JSON and write it atomically.
@@ -160,8 +136,30 @@ pub fn extension(path: &Path) -> String {
         .unwrap_or_default()
 }
 
-/// Write a real array as an image or `.npy` by extension: `.npy` keeps f64 values; `.png`/`.tif`
-/// store `round(value / scale)` as 16-bit (clipped to 0..65535). Returns the scale used.
+/// Encode a real array as an image or `.npy` by `path`'s extension: `.npy` keeps f64 values;
+/// `.png`/`.tif` store `round(value / scale)` as 16-bit (clipped to 0..65535), `scale` by
+/// default the peak over 65535. Returns the bytes and the scale used.
+pub fn array_bytes(
+    path: &Path,
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+    scale: Option<f64>,
+) -> Result<(Vec<u8>, f64), IoError> {
+    if extension(path) == "npy" {
+        return Ok((npy_bytes(&[rows, cols], data), 1.0));
+    }
+    let max = data.iter().cloned().fold(0.0f64, f64::max);
+    let scale = scale.unwrap_or(if max > 0.0 { max / 65535.0 } else { 1.0 });
+    let q: Vec<u16> = data
+        .iter()
+        .map(|v| (v / scale).round().clamp(0.0, 65535.0) as u16)
+        .collect();
+    Ok((gray16_bytes(path, rows, cols, &q)?, scale))
+}
+
+/// Write a real array as an image or `.npy` by extension ([`array_bytes`]) all or nothing.
+/// Returns the scale used.
 pub fn write_array(
     path: &Path,
     rows: usize,
@@ -170,17 +168,7 @@ pub fn write_array(
     scale: Option<f64>,
     force: bool,
 ) -> Result<f64, IoError> {
-    if extension(path) == "npy" {
-        write_atomic(path, &npy_bytes(&[rows, cols], data), force)?;
-        return Ok(1.0);
-    }
-    let max = data.iter().cloned().fold(0.0f64, f64::max);
-    let scale = scale.unwrap_or(if max > 0.0 { max / 65535.0 } else { 1.0 });
-    let q: Vec<u16> = data
-        .iter()
-        .map(|v| (v / scale).round().clamp(0.0, 65535.0) as u16)
-        .collect();
-    let bytes = gray16_bytes(path, rows, cols, &q)?;
+    let (bytes, scale) = array_bytes(path, rows, cols, data, scale)?;
     write_atomic(path, &bytes, force)?;
     Ok(scale)
 }
@@ -188,6 +176,7 @@ pub fn write_array(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     #[test]
     fn atomic_write_refuses_overwrite_and_leaves_no_temp() {
@@ -197,7 +186,9 @@ mod tests {
         write_atomic(&p, b"1", false).unwrap();
         assert!(matches!(
             write_atomic(&p, b"2", false),
-            Err(IoError::Exists { .. })
+            Err(IoError::Publish(
+                crate::publish::PublishError::Exists { .. }
+            ))
         ));
         assert_eq!(fs::read(&p).unwrap(), b"1");
         write_atomic(&p, b"2", true).unwrap();

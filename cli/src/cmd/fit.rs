@@ -135,10 +135,54 @@ pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
     Ok(out)
 }
 
+/// The files `fit` writes into `--out`.
+pub const OUTPUTS: [&str; 2] = ["calib.json", "residuals.png"];
+
+/// Check `--out` before the fit: new files, or `--force`; a folder apart from the inputs.
+pub fn prepare_outputs(args: &FitArgs) -> Result<svaf_calib::publish::Outputs> {
+    let mut inputs = vec![args.dir.as_path()];
+    inputs.extend(args.truth.as_deref());
+    Ok(svaf_calib::publish::Outputs::prepare_folder(
+        &args.out, &OUTPUTS, args.force, &inputs,
+    )?)
+}
+
+/// `calib.json`, the pages of the residual sheet (`residuals.png`, `residuals-2.png`, ...) and
+/// `extra` files as one set; pages of an earlier run beyond this run's last are retired.
+/// Returns the paths written.
+pub fn publish(
+    staged: svaf_calib::publish::Outputs,
+    args: &FitArgs,
+    cal: &svaf_calib::calibration::Calibration,
+    pages: Vec<Vec<u8>>,
+    extra: Vec<(PathBuf, Vec<u8>)>,
+) -> Result<Vec<PathBuf>> {
+    let mut json = serde_json::to_string_pretty(cal).context("serialising the calibration")?;
+    json.push('\n');
+    let sheet = args.out.join(OUTPUTS[1]);
+    let n_pages = pages.len();
+    let mut files = vec![(args.out.join(OUTPUTS[0]), json.into_bytes())];
+    files.extend(
+        pages
+            .into_iter()
+            .enumerate()
+            .map(|(k, png)| (crate::figures::page_path(&sheet, k), png)),
+    );
+    files.extend(extra);
+    let retire: Vec<PathBuf> = (n_pages..)
+        .map(|k| crate::figures::page_path(&sheet, k))
+        .take_while(|p| p.is_file())
+        .collect();
+    let written = files.iter().map(|(p, _)| p.clone()).collect();
+    staged.publish(files, &retire)?;
+    Ok(written)
+}
+
 pub fn run(args: FitArgs) -> Result<()> {
+    let staged = prepare_outputs(&args)?;
     if let Ok(m) = svaf_calib::manifest::Manifest::load(&args.dir) {
         if m.kind == svaf_calib::manifest::Kind::DotGrid {
-            return super::fit_dotgrid::run(&args);
+            return super::fit_dotgrid::run(&args, staged);
         }
     }
     let solver = match args.solver.as_str() {
@@ -158,10 +202,7 @@ pub fn run(args: FitArgs) -> Result<()> {
             "--start: `{other}` is not available; expected `coarse`, `nominal` or `global`"
         ),
     };
-    let calib_path = args.out.join("calib.json");
-    let fig_path = args.out.join("residuals.png");
-    svaf_calib::io::check_writable(&calib_path, args.force)?;
-    svaf_calib::io::check_writable(&fig_path, args.force)?;
+    let calib_path = args.out.join(OUTPUTS[0]);
     let auto = args.model.zernike.trim() == "auto";
     let mut opts = if auto {
         FitOptions {
@@ -234,7 +275,6 @@ pub fn run(args: FitArgs) -> Result<()> {
         res.chi2_dof
     );
     let pages = crate::figures::sheet::render(&title, &tiles)?;
-    let fig_paths = crate::figures::write_pages(&fig_path, &pages, args.force)?;
     let mut cal = res.calibration.clone();
     if !selection.is_null() {
         cal.fit["model_selection"] = selection;
@@ -242,9 +282,7 @@ pub fn run(args: FitArgs) -> Result<()> {
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c);
     }
-    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
-    let mut written = vec![calib_path.clone()];
-    written.extend(fig_paths);
+    let written = publish(staged, &args, &cal, pages, Vec::new())?;
     println!("wrote {}", crate::figures::describe_pages(&written));
     judge(&res.quality, &calib_path, args.accept_poor_fit)
 }

@@ -32,21 +32,24 @@ pub fn options(args: &FitArgs) -> Result<DotGridOptions> {
     })
 }
 
-pub fn run(args: &FitArgs) -> Result<()> {
+/// The dot-grid fit's field map, beside `calib.json` and the residual sheet.
+pub const FIELD_MAP: &str = "field_map.png";
+
+pub fn run(args: &FitArgs, staged: svaf_calib::publish::Outputs) -> Result<()> {
     if args.solver != "lm" {
         anyhow::bail!(
             "--solver {}: dot grids are fitted with `lm` only (Levenberg-Marquardt)",
             args.solver
         );
     }
-    let calib_path = args.out.join("calib.json");
-    let fig_path = args.out.join("residuals.png");
-    svaf_calib::io::check_writable(&calib_path, args.force)?;
-    let map_path = args.out.join("field_map.png");
-    svaf_calib::io::check_writable(&fig_path, args.force)?;
+    let calib_path = args.out.join(super::fit::OUTPUTS[0]);
+    let map_path = args.out.join(FIELD_MAP);
     let opts = options(args)?;
-    if opts.field {
-        svaf_calib::io::check_writable(&map_path, args.force)?;
+    if opts.field && map_path.exists() && !args.force {
+        anyhow::bail!(
+            "{}: already exists (pass --force to replace the files this command writes)",
+            map_path.display()
+        );
     }
     let grid = prepare_dot_grid(&args.dir, &opts)
         .with_context(|| format!("preparing {}", args.dir.display()))?;
@@ -157,19 +160,16 @@ pub fn run(args: &FitArgs) -> Result<()> {
         args.dir.display()
     );
     let pages = crate::figures::sheet::render(&title, &tiles)?;
-    let mut fig_paths = crate::figures::write_pages(&fig_path, &pages, args.force)?;
+    let mut extra = Vec::new();
     if opts.field {
         let map = crate::figures::field_map::render(&res.grid, &opts, &res)?;
-        svaf_calib::io::write_atomic(&map_path, &map, args.force)?;
-        fig_paths.push(map_path);
+        extra.push((map_path, map));
     }
     let mut cal = res.calibration.clone();
     if let Some(c) = &crb {
         cal.fit["cramer_rao_sigma"] = serde_json::json!(c[..n_show].to_vec());
     }
-    svaf_calib::io::write_json(&calib_path, &cal, args.force)?;
-    let mut written = vec![calib_path.clone()];
-    written.extend(fig_paths);
+    let written = super::fit::publish(staged, args, &cal, pages, extra)?;
     println!("wrote {}", crate::figures::describe_pages(&written));
     super::fit::judge(&res.quality, &calib_path, args.accept_poor_fit)
 }

@@ -131,18 +131,6 @@ pub fn page_path(first: &Path, k: usize) -> PathBuf {
     first.with_file_name(format!("{stem}-{}.png", k + 1))
 }
 
-/// Write the pages of a figure (`page_path` names), each atomically; returns the paths.
-pub fn write_pages(first: &Path, pages: &[Vec<u8>], force: bool) -> Result<Vec<PathBuf>> {
-    let paths: Vec<PathBuf> = (0..pages.len()).map(|k| page_path(first, k)).collect();
-    for p in &paths {
-        svaf_calib::io::check_writable(p, force)?;
-    }
-    for (p, bytes) in paths.iter().zip(pages) {
-        svaf_calib::io::write_atomic(p, bytes, force)?;
-    }
-    Ok(paths)
-}
-
 /// `a, b and c` of the paths.
 pub fn describe_pages(paths: &[PathBuf]) -> String {
     let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();

@@ -6,6 +6,8 @@ mod evaluate;
 mod fit_commands;
 mod fit_dotgrid_cli;
 mod formats;
+mod interrupts;
 mod model_commands;
+mod outputs;
 mod pdaf_cli;
 mod slm_cli;
