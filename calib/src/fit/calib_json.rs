@@ -101,6 +101,7 @@ pub(super) fn stack_calibration(r: &StackRecord) -> Calibration {
                 .join(",")
         ),
         fit: serde_json::json!({
+            "kind": "psf_stack",
             "solver": match opts.solver { SolverKind::LevenbergMarquardt => "levenberg-marquardt", SolverKind::Lbfgs => "lbfgs", SolverKind::NloptLbfgs => "nlopt-lbfgs", SolverKind::NloptBobyqa => "nlopt-bobyqa" },
             "start": match opts.start { StartKind::Coarse => "coarse", StartKind::Nominal => "nominal", StartKind::Global => "global" },
             "global_start_evaluations": global_evals,

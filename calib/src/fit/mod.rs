@@ -68,6 +68,34 @@ mod start;
 pub mod study;
 
 pub use driver::{fit_stack, fit_stack_reference, FitResult};
+
+/// The keys every `calib.json` `fit` block carries, PSF stack and dot grid alike: `kind`
+/// (`psf_stack` | `dot_grid`), the solver and start, the iteration record, χ²/dof and its
+/// degrees of freedom, the verdict (`quality`, `quality_checks`, `sigma_inflation`), the
+/// parameters held as not identifiable, and `correlation`, the correlation matrix of the
+/// fitted parameters named by `parameter_names` (a stack: every fitted parameter; a dot grid:
+/// the system and field terms). Each kind adds its own keys (`frames_excluded`, `sources_px`;
+/// `observations_excluded`, `dots_px`, ...).
+pub const COMMON_FIT_KEYS: [&str; 18] = [
+    "kind",
+    "solver",
+    "start",
+    "iterations",
+    "max_iterations",
+    "converged",
+    "termination",
+    "seconds",
+    "chi2_per_dof",
+    "dof",
+    "quality",
+    "quality_checks",
+    "sigma_inflation",
+    "not_identifiable",
+    "parameter_names",
+    "correlation",
+    "read_noise_adu",
+    "frames_used",
+];
 pub use fisher::{cramer_rao, cramer_rao_scaled};
 pub use options::{FitError, FitOptions, Progress, SolverKind, StartKind};
 pub use packing::{fit_parameter_names, OBJECT_DEFOCUS_SCALE};

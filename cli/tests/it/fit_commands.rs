@@ -139,6 +139,7 @@ fn fit_of_the_sample_writes_calib_json_and_refuses_to_overwrite() {
     );
     assert!(cal["parameters"]["zernike"]["5"]["value"].is_number());
     assert_eq!(cal["fit"]["quality"], "ok");
+    super::common::assert_common_fit_block(&cal, "psf_stack");
     // The residual contact sheet: every frame, pages at least 800 px wide.
     let sheet = image::open(d.join("residuals.png")).unwrap();
     assert!(sheet.width() >= 800, "sheet {} px wide", sheet.width());

@@ -106,6 +106,7 @@ fn simulate_and_fit_a_dot_grid_end_to_end() {
         cal["fit"]["quality_checks"]
     );
     assert!(cal["fit"]["cramer_rao_sigma"].is_array());
+    super::common::assert_common_fit_block(&cal, "dot_grid");
     assert!(image::open(res.join("residuals.png")).unwrap().width() >= 800);
     // The field map of the fitted field terms.
     assert!(image::open(res.join("field_map.png")).unwrap().width() >= 800);

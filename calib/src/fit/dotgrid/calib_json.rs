@@ -31,6 +31,8 @@ pub(super) struct GridRecord<'a> {
     pub not_identifiable: &'a [(String, String)],
     /// Fitted system parameters and field terms (the first entries of `names`).
     pub n_free: usize,
+    /// Correlation matrix of those `n_free` parameters, row-major rows.
+    pub correlation: Vec<Vec<f64>>,
 }
 
 /// The calibration of a dot-grid fit (before its verdict is written into `fit`).
@@ -52,6 +54,7 @@ pub(super) fn grid_calibration(r: &GridRecord) -> Calibration {
         excluded,
         not_identifiable,
         n_free,
+        ..
     } = *r;
     let fnames = Seidel.names();
     let est = |name: &str| -> Estimate {
@@ -133,7 +136,9 @@ pub(super) fn grid_calibration(r: &GridRecord) -> Calibration {
             "read_noise_adu": grid.read_noise_adu,
             "dots_px": u.dots,
             "field_h": u.dots.iter().map(|&d| grid.field_frame.h(d)).collect::<Vec<_>>(),
-            "system_parameter_names": names.iter().take(n_free).collect::<Vec<_>>(),
+            "start": "coarse",
+            "parameter_names": names.iter().take(n_free).collect::<Vec<_>>(),
+            "correlation": r.correlation,
         }),
     }
 }

@@ -145,6 +145,14 @@ pub fn fit_dot_grid(
         .collect();
     let names = problem.names();
     let u = problem.unpack(&p);
+    let n_free = free_sys.len() + free_field.len();
+    let correlation: Vec<Vec<f64>> = (0..n_free)
+        .map(|i| {
+            (0..n_free)
+                .map(|j| cov[(i, j)] / (cov[(i, i)] * cov[(j, j)]).sqrt())
+                .collect()
+        })
+        .collect();
     let calibration = grid_calibration(&GridRecord {
         grid: &grid,
         opts,
@@ -161,7 +169,8 @@ pub fn fit_dot_grid(
         seconds: t0.elapsed().as_secs_f64(),
         excluded: &excluded,
         not_identifiable: &not_identifiable,
-        n_free: free_sys.len() + free_field.len(),
+        n_free,
+        correlation,
     });
     let quality = crate::fit::quality::assess(
         &crate::fit::quality::FitSummary {
