@@ -237,6 +237,12 @@ fn open(path: &Path) -> Result<image::DynamicImage> {
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "file not found"),
         });
     }
+    if path.is_dir() {
+        return Err(AfError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other("is a directory, not an image file"),
+        });
+    }
     image::open(path).map_err(|source| AfError::Image {
         path: path.to_path_buf(),
         source,

@@ -27,12 +27,13 @@
 use crate::camera::{Camera, Capture};
 use crate::error::{out_of_range, AfError, Result};
 use crate::image::{load_linear_grey, GreyImage};
-use crate::replay_manifest::{self as manifest, manifest_err};
+use crate::replay_manifest::{self as manifest};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// One manifest entry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplayEntry {
     /// File name relative to the folder.
     pub file: String,
@@ -42,6 +43,7 @@ pub struct ReplayEntry {
 
 /// The manifest file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplayManifest {
     /// Always "svaf-replay".
     #[serde(default = "default_schema")]
@@ -73,14 +75,12 @@ impl ReplayCamera {
     /// Open `dir/manifest.json` and load every capture.
     pub fn open(dir: &Path) -> Result<Self> {
         let (mpath, text) = manifest::read_manifest(dir)?;
-        let m: ReplayManifest = serde_json::from_str(&text).map_err(|e| {
-            manifest_err(
-                &mpath,
-                "(document)",
-                "JSON with a `captures` list of {file, focus_d}",
-                e,
-            )
-        })?;
+        let m: ReplayManifest = manifest::parse_manifest(
+            &mpath,
+            &text,
+            "svaf-replay",
+            "JSON with a `captures` list of {file, focus_d}",
+        )?;
         Self::from_manifest(dir, &mpath, &m)
     }
 

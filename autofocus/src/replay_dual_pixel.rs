@@ -56,6 +56,7 @@ pub const SCHEMA: &str = "svaf-replay-dual-pixel";
 
 /// One manifest pair.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DualPixelEntry {
     /// Uniform focus of this exposure, dioptres.
     pub focus_d: f64,
@@ -67,6 +68,7 @@ pub struct DualPixelEntry {
 
 /// Where the true depth is and how its counts map to dioptres.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TruthDepth {
     /// Single-channel 8/16-bit image, relative to the folder.
     pub file: String,
@@ -78,6 +80,7 @@ pub struct TruthDepth {
 
 /// The manifest file (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DualPixelManifest {
     /// Always [`SCHEMA`].
     #[serde(default = "default_schema")]
@@ -155,6 +158,11 @@ impl DualPixelReplay {
                     &format!("\"{SCHEMA}\""),
                     other,
                 ))
+            }
+        }
+        if let Some(v) = value.get("schema_version") {
+            if v.as_u64() != Some(1) {
+                return Err(manifest_err(&mpath, "schema_version", "1", v));
             }
         }
         let m: DualPixelManifest = serde_json::from_value(value).map_err(|e| {

@@ -26,15 +26,40 @@ pub(crate) fn manifest_err(
     }
 }
 
+/// Parse the manifest `mpath` (text `text`) strictly: a JSON object whose `schema` (when
+/// present) is `schema` and whose `schema_version` (when present) is 1, checked first; then the
+/// fields of `T`, unknown keys refused. `expected` describes the document for a field error.
+pub(crate) fn parse_manifest<T: serde::de::DeserializeOwned>(
+    mpath: &Path,
+    text: &str,
+    schema: &str,
+    expected: &str,
+) -> Result<T> {
+    let value: serde_json::Value = serde_json::from_str(text)
+        .map_err(|e| manifest_err(mpath, "(document)", "a JSON object", e))?;
+    svaf_calib::json::check_header(mpath, &value, schema, &[1], false).map_err(|e| match e {
+        svaf_calib::json::JsonError::Key {
+            key, expected, got, ..
+        } => manifest_err(mpath, &key, &expected, got),
+        other => manifest_err(mpath, "(document)", expected, other),
+    })?;
+    serde_json::from_value(value).map_err(|e| manifest_err(mpath, "(document)", expected, e))
+}
+
 /// The path and text of `dir/manifest.json`.
 ///
 /// Errors: `dir` is not a folder ([`AfError::Io`]), it has no manifest
 /// ([`AfError::EmptyReplay`]), the manifest cannot be read ([`AfError::Io`]).
 pub(crate) fn read_manifest(dir: &Path) -> Result<(PathBuf, String)> {
     if !dir.is_dir() {
+        let why = if dir.exists() {
+            "is a file, not a replay folder"
+        } else {
+            "no such folder"
+        };
         return Err(AfError::Io {
             path: dir.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a directory"),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, why),
         });
     }
     let mpath = dir.join("manifest.json");
@@ -59,6 +84,15 @@ pub(crate) fn check_files<'a>(
     paths: impl IntoIterator<Item = &'a PathBuf>,
 ) -> Result<()> {
     for p in paths {
+        if p.is_dir() {
+            return Err(AfError::Io {
+                path: p.clone(),
+                source: std::io::Error::other(format!(
+                    "is a directory, not an image file (named by {})",
+                    mpath.display()
+                )),
+            });
+        }
         if !p.is_file() {
             return Err(AfError::MissingFile {
                 manifest: mpath.to_path_buf(),

@@ -79,6 +79,7 @@ impl Estimate {
 
 /// The parameters block of `calib.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CalibratedParameters {
     pub c0_m2: Estimate,
     pub focus_offset_d: Estimate,
@@ -103,6 +104,7 @@ fn nominal_scale() -> Estimate {
 /// Field dependence of focus (from dot grids): focus_offset_d(x, y) = offset + a*x + b*y +
 /// c*(x^2 + y^2), with (x, y) = (col, row) in sensor pixels relative to the image centre.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FieldTerms {
     /// Dioptres per pixel along x (columns).
     #[serde(default)]
@@ -129,6 +131,7 @@ pub struct FieldTerms {
 
 /// The whole calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Calibration {
     pub schema: String,
     pub schema_version: u32,
@@ -144,6 +147,19 @@ pub struct Calibration {
 }
 
 impl Calibration {
+    /// Read `path` strictly ([`crate::json`]: `schema` "svaf-calibration" and `schema_version`
+    /// [`SCHEMA_VERSION`] first, unknown keys refused) and check its optics figures; returns the
+    /// document and its bytes (for provenance hashes).
+    pub fn load(path: &std::path::Path) -> Result<(Self, Vec<u8>), crate::json::JsonError> {
+        let bytes = crate::json::read_bytes(path)?;
+        let cal: Calibration =
+            crate::json::parse(path, &bytes, "svaf-calibration", &[SCHEMA_VERSION])?;
+        cal.optics
+            .validate()
+            .map_err(|e| crate::json::key_error(path, "optics", "valid optics figures", e))?;
+        Ok((cal, bytes))
+    }
+
     /// A calibration from the nominal optics figures alone: the map from the nominal gain and an
     /// offset of `focus_offset_d`, no aberrations, every sigma zero.
     pub fn nominal(optics: OpticsConfig, focus_offset_d: f64) -> Self {

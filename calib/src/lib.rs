@@ -1,12 +1,15 @@
+pub mod budget;
 pub mod calibration;
 pub mod fit;
 pub mod frames;
 pub mod freeform;
 pub mod io;
+pub mod json;
 pub mod lut;
 pub mod manifest;
 pub mod manifest_table;
 pub mod pattern;
 pub mod register;
 pub mod simulate;
+mod simulate_checks;
 pub mod simulate_dotgrid;

@@ -236,6 +236,7 @@ pub fn usable_ramp_max(
 
 /// Provenance carried by every LUT output.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Provenance {
     /// SHA-256 of the calibration file, or `"nominal"`.
     pub calibration_sha256: String,
@@ -550,6 +551,7 @@ impl PhaseResponse {
 
 /// The grey <-> phase table document (JSON) and its CSV form.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GreyLut {
     pub schema: String,
     pub provenance: Provenance,
@@ -562,6 +564,21 @@ pub struct GreyLut {
 }
 
 impl GreyLut {
+    /// Read `path` strictly ([`crate::json`]: `schema` "svaf-grey-lut" first, unknown keys
+    /// refused) and check the table's length (`2^12` entries).
+    pub fn load(path: &std::path::Path) -> Result<Self, crate::json::JsonError> {
+        let g: GreyLut = crate::json::read(path, "svaf-grey-lut", &[])?;
+        if g.phase_to_grey.len() != 1 << 12 {
+            return Err(crate::json::key_error(
+                path,
+                "phase_to_grey",
+                "4096 entries",
+                format!("{} entries", g.phase_to_grey.len()),
+            ));
+        }
+        Ok(g)
+    }
+
     pub fn build(resp: &PhaseResponse, provenance: Provenance) -> Result<Self, LutError> {
         let wl = provenance.wavelength_m;
         let lut = resp.to_phase_lut(wl)?;

@@ -262,11 +262,17 @@ impl Manifest {
             }
             for (key, file) in [("file", Some(&f.file)), ("dark", f.dark.as_ref())] {
                 if let Some(file) = file {
-                    if !dir.join(file).is_file() {
+                    let p = dir.join(file);
+                    if !p.is_file() {
+                        let why = if p.is_dir() {
+                            "is a directory, not a file"
+                        } else {
+                            "no such file"
+                        };
                         return Err(ManifestError::Value {
                             path: path.to_path_buf(),
                             key: format!("frame[{i}].{key}"),
-                            got: format!("\"{file}\" (no such file in {})", dir.display()),
+                            got: format!("\"{file}\" ({why} in {})", dir.display()),
                             expected: "an image file in the measurement folder".into(),
                         });
                     }
@@ -443,9 +449,10 @@ pub fn read_grey(path: &Path, channel: Option<&str>) -> Result<GreyImage, IoErro
             source,
         })?
         .decode()
-        .map_err(|source| IoError::Image {
+        .map_err(|e| IoError::Decode {
             path: path.to_path_buf(),
-            source,
+            message: e.to_string(),
+            supported: crate::frames::SUPPORTED_FORMATS.into(),
         })?;
     let (cols, rows) = (img.width() as usize, img.height() as usize);
     let data: Vec<f64> = match img.color().channel_count() {

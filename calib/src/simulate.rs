@@ -126,9 +126,27 @@ impl Truth {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
-        toml::from_str(&text).map_err(|e| SimulateError::Truth {
+        let t: Truth = toml::from_str(&text).map_err(|e| SimulateError::Truth {
             path: path.display().to_string(),
             message: e.to_string(),
+        })?;
+        t.validate().map_err(|e| match e {
+            SimulateError::Truth { message, .. } => SimulateError::Truth {
+                path: path.display().to_string(),
+                message,
+            },
+            other => other,
+        })?;
+        Ok(t)
+    }
+
+    /// Check every number of the truth against its physical or practical limit, and the
+    /// rendering's sizes against the memory budget ([`crate::budget`]), before any work; an
+    /// error names the key, the range and the value.
+    pub fn validate(&self) -> Result<(), SimulateError> {
+        crate::simulate_checks::validate(self).map_err(|message| SimulateError::Truth {
+            path: "truth.toml".into(),
+            message,
         })
     }
 
@@ -221,6 +239,7 @@ pub fn simulate(
     out: &Path,
     force: bool,
 ) -> Result<usize, SimulateError> {
+    truth.validate()?;
     if truth.kind == Kind::DotGrid {
         return crate::simulate_dotgrid::simulate_dot_grid(truth, truth_text, out, force);
     }

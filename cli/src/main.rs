@@ -105,6 +105,11 @@ fn main() {
         for cause in err.chain().skip(1) {
             eprintln!("  caused by: {cause}");
         }
-        std::process::exit(1);
+        let code = if err.downcast_ref::<cmd::MeasuredNothing>().is_some() {
+            cmd::MeasuredNothing::EXIT_CODE
+        } else {
+            1
+        };
+        std::process::exit(code);
     }
 }

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 /// The fixed figures of a Split-Lohmann camera (see `docs/physics.md#prototype-figures`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct OpticsConfig {
     /// Design wavelength in metres (Zernike coefficients are in waves at this wavelength).
     pub wavelength_m: f64,

@@ -34,6 +34,9 @@ pub enum FitError {
          (build with `--features {feature}`)"
     )]
     MissingFeature { feature: &'static str, what: String },
+    /// A model size out of range or over the memory budget ([`crate::budget`]).
+    #[error(transparent)]
+    Size(#[from] crate::budget::SizeError),
 }
 
 impl FitError {
@@ -91,6 +94,19 @@ impl FitOptions {
             _ => return Ok(()),
         };
         Err(FitError::missing_nlopt(what))
+    }
+
+    /// Check `pupil_n`, `fft_factor` and `crop` against their limits and the memory budget
+    /// ([`crate::budget::check_pupil_model`]), before any frame is read.
+    pub fn check_sizes(&self) -> Result<(), FitError> {
+        crate::budget::check_count("fft_factor", self.fft_factor, 2, crate::budget::MAX_FFT_FACTOR)?;
+        crate::budget::check_pupil_model(
+            ["pupil_n", "fft_factor", "crop"],
+            self.pupil_n,
+            self.fft_factor * self.pupil_n,
+            self.crop,
+        )?;
+        Ok(())
     }
 
     /// The model's sampling for a square crop.

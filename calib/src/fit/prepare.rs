@@ -76,6 +76,7 @@ pub fn distinct_depths(stack: &PreparedStack, active: &[usize]) -> usize {
 
 /// Read, dark-subtract, mask, crop and weight every frame of a PSF stack.
 pub fn prepare(dir: &Path, opts: &FitOptions) -> Result<PreparedStack, FitError> {
+    opts.check_sizes()?;
     let manifest = Manifest::load(dir)?;
     if manifest.kind != Kind::PsfStack {
         return Err(FitError::Data {

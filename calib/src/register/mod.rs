@@ -398,6 +398,7 @@ pub fn register_views(
 
 /// The `homography.json` document.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct HomographyFile {
     pub schema: String,
     pub schema_version: u32,
@@ -415,7 +416,45 @@ pub struct HomographyFile {
     pub provenance: serde_json::Value,
 }
 
+/// Largest SLM or camera side accepted from a `homography.json`, pixels (SLMs and sensors are a
+/// few thousand pixels wide).
+pub const MAX_SIDE_PX: usize = 16384;
+
 impl HomographyFile {
+    /// Read `path` strictly ([`crate::json`]: `schema` "svaf-homography" and `schema_version` 1
+    /// first, unknown keys refused), then check its matrix (finite, invertible scale) and sizes
+    /// (each side in `1..=`[`MAX_SIDE_PX`], the SLM pattern within the memory budget).
+    pub fn load(path: &std::path::Path) -> Result<Self, crate::json::JsonError> {
+        let h: HomographyFile = crate::json::read(path, "svaf-homography", &[1])?;
+        let key = |k: &str, e: &str, g: String| crate::json::key_error(path, k, e, g);
+        if !h.homography.iter().flatten().all(|v| v.is_finite()) {
+            return Err(key(
+                "homography",
+                "a 3x3 matrix of finite numbers",
+                format!("{:?}", h.homography),
+            ));
+        }
+        for (k, (w, hh)) in [("slm_size_px", h.slm_size_px), ("camera_size_px", h.camera_size_px)]
+        {
+            if !(1..=MAX_SIDE_PX).contains(&w) || !(1..=MAX_SIDE_PX).contains(&hh) {
+                return Err(key(
+                    k,
+                    &format!("[width, height], each in 1..={MAX_SIDE_PX} pixels"),
+                    format!("[{w}, {hh}]"),
+                ));
+            }
+        }
+        // The generator keeps a pattern byte and a warped coordinate pair (f32) per SLM pixel.
+        let (w, hh) = h.slm_size_px;
+        crate::budget::check(
+            format!("the {w}x{hh} SLM pattern of {}", path.display()),
+            &[w as u64, hh as u64],
+            9,
+        )
+        .map_err(|e| key("slm_size_px", "a size within the memory budget", e.to_string()))?;
+        Ok(h)
+    }
+
     /// Document for `reg` with the given image sizes.
     pub fn new(
         reg: &Registration,

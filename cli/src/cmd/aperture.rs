@@ -7,6 +7,9 @@ use clap::Args;
 use std::path::PathBuf;
 use svaf_model::aperture::{aperture_at, aperture_mask, ramp_for_throughput, slm_efficiency};
 
+/// Most rows of the table (`--steps`).
+pub const MAX_STEPS: usize = 10001;
+
 #[derive(Args, Debug)]
 pub struct ApertureArgs {
     #[command(flatten)]
@@ -14,13 +17,13 @@ pub struct ApertureArgs {
     /// Largest |ramp| shown, cycles per SLM pixel (the prototype uses down to 4 px periods).
     #[arg(long, default_value_t = 0.25)]
     pub ramp_max: f64,
-    /// Number of ramp settings in the table (odd, symmetric about 0).
+    /// Number of ramp settings in the table (odd, symmetric about 0), 2 to 10001.
     #[arg(long, default_value_t = 11)]
     pub steps: usize,
     /// Focus at zero ramp, dioptres (sets the dioptre axis with the nominal gain).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
     pub focus_offset_d: f64,
-    /// Throughput level to solve for.
+    /// Throughput level to solve for, a share in (0, 1).
     #[arg(long, default_value_t = 0.76)]
     pub level: f64,
     /// PNG plot of throughput versus focus dioptre.
@@ -29,7 +32,7 @@ pub struct ApertureArgs {
     /// Folder for aperture-mask PNGs (one per table row).
     #[arg(long)]
     pub mask_dir: Option<PathBuf>,
-    /// Mask size in pixels.
+    /// Mask size in pixels, 8 to 4096.
     #[arg(long, default_value_t = 256)]
     pub mask_size: usize,
     /// Overwrite existing outputs.
@@ -45,6 +48,11 @@ pub struct ApertureArgs {
 }
 
 pub fn run(args: ApertureArgs) -> Result<()> {
+    use super::bounds;
+    bounds::count_in("--steps", args.steps, 2, MAX_STEPS)?;
+    bounds::finite_open("--level", args.level, 0.0, 1.0, " (a throughput share)")?;
+    bounds::dioptres("--focus-offset-d", args.focus_offset_d)?;
+    bounds::count_in("--mask-size", args.mask_size, 8, 4096)?;
     let (o, r1, gain, offset_d) = match &args.calib {
         None => {
             let o = args.optics.optics()?;

@@ -116,6 +116,9 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         .map(|p| p.as_path())
         .collect();
     check_out_folder(&a.out, a.force, &inputs)?;
+    super::bounds::count_in("--iterations", a.iterations, 1, 1000)?;
+    super::bounds::count_in("--segments", a.segments, 1, 1_000_000)?;
+    super::bounds::dioptres("--focus-offset-d", a.focus_offset_d)?;
     let params = CdafParams {
         variant: if a.captures_per_iteration == 2 {
             Variant::TwoCapture
@@ -174,6 +177,17 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         (out, cam.working_range_d())
     };
     summary["captures"] = out.captures.into();
+    // Captures without contrast anywhere (a black or uniform scene) give no focus measure: the
+    // depth map would be the search's tie-breaking, not a measurement.
+    let (lo, hi) = out
+        .all_in_focus
+        .data
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    let nothing = !(hi > lo) || out.confidence.data.iter().all(|&c| !(c > 0.0));
+    summary["status"] = if nothing { "no_contrast" } else { "ok" }.into();
     let maps = DepthMaps {
         depth_d: &out.depth_d,
         confidence: &out.confidence,
@@ -185,6 +199,14 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         out.captures,
         a.out.display()
     );
+    if nothing {
+        return Err(super::MeasuredNothing(format!(
+            "cdaf measured nothing: status no_contrast (the captures have no contrast, \
+             values {lo}..{hi}, so no focus measure); the maps in {} are not a measurement",
+            a.out.display()
+        ))
+        .into());
+    }
     Ok(())
 }
 

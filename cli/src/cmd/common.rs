@@ -3,7 +3,8 @@
 use clap::Args;
 use svaf_model::OpticsConfig;
 
-/// Optical figures: the prototype's by default, each overridable.
+/// Optical figures: the prototype's by default, each overridable (ranges: wavelength 100-20000
+/// nm, focal lengths 1-10000 mm, C0 1e-6-1e3 m^2, radii 0.01-1000 mm, pitches 0.1-1000 um).
 #[derive(Args, Debug, Clone)]
 pub struct OpticsArgs {
     /// Design wavelength, nm.
@@ -35,6 +36,21 @@ pub struct OpticsArgs {
 impl OpticsArgs {
     /// The optics figures in SI units, validated.
     pub fn optics(&self) -> anyhow::Result<OpticsConfig> {
+        use super::bounds::finite_in;
+        finite_in("--wavelength-nm", self.wavelength_nm, 100.0, 20000.0, " nm")?;
+        finite_in("--relay-focal-mm", self.relay_focal_mm, 1.0, 10000.0, " mm")?;
+        finite_in("--objective-focal-mm", self.objective_focal_mm, 1.0, 10000.0, " mm")?;
+        finite_in("--c0-m2", self.c0_m2, 1e-6, 1e3, " m^2")?;
+        finite_in("--stop-radius-mm", self.stop_radius_mm, 0.01, 1000.0, " mm")?;
+        finite_in(
+            "--plate-aperture-radius-mm",
+            self.plate_aperture_radius_mm,
+            0.01,
+            1000.0,
+            " mm",
+        )?;
+        finite_in("--pixel-pitch-um", self.pixel_pitch_um, 0.1, 1000.0, " um")?;
+        finite_in("--slm-pitch-um", self.slm_pitch_um, 0.1, 1000.0, " um")?;
         let o = OpticsConfig {
             wavelength_m: self.wavelength_nm * 1e-9,
             relay_focal_m: self.relay_focal_mm * 1e-3,

@@ -84,13 +84,13 @@ pub struct FitModelArgs {
     /// lowest BIC), or Noll indices, comma-separated or a range `A-B` (`none` for none).
     #[arg(long, default_value = "auto")]
     pub zernike: String,
-    /// Pupil samples of the model (DFT twice that).
+    /// Pupil samples of the model, 8 to 4096 (within the memory budget).
     #[arg(long, default_value_t = 128)]
     pub pupil_n: usize,
     /// Crop size in pixels.
     #[arg(long, default_value_t = 64)]
     pub crop: usize,
-    /// DFT length as a multiple of the pupil samples (2 = the intensity's Nyquist rate). The
+    /// DFT length as a multiple of the pupil samples, 2 to 16 (2 = the intensity's Nyquist rate). The
     /// default 3 fits data rendered at 8x without bias (docs/calibration.md); 2 is about 1.8x
     /// faster and biases the focus gain and coma by up to 2 sigma.
     #[arg(long, default_value_t = 3)]
@@ -98,6 +98,26 @@ pub struct FitModelArgs {
 }
 
 impl FitModelArgs {
+    /// Range and memory-budget checks of the flags, before any data is read.
+    pub fn check(&self) -> Result<()> {
+        super::bounds::count_in(
+            "--fft-factor",
+            self.fft_factor,
+            2,
+            svaf_calib::budget::MAX_FFT_FACTOR,
+        )?;
+        svaf_calib::budget::check_pupil_model(
+            ["--pupil-n", "--fft-factor", "--crop"],
+            self.pupil_n,
+            self.fft_factor * self.pupil_n,
+            self.crop,
+        )?;
+        if self.zernike.trim() != "auto" {
+            parse_noll(&self.zernike)?;
+        }
+        Ok(())
+    }
+
     /// Fit options with `max_iters` iterations.
     pub fn options(&self, max_iters: u64) -> Result<FitOptions> {
         Ok(FitOptions {
@@ -111,31 +131,69 @@ impl FitModelArgs {
     }
 }
 
-/// Parse `5-11` or `5,7,11`.
+/// Parse `5-11` or `5,7,11`: Noll indices in 1..=`MAX_NOLL`, ranges ascending, no repeats.
 pub fn parse_noll(s: &str) -> Result<Vec<usize>> {
+    use svaf_model::zernike::MAX_NOLL;
     if s.trim().is_empty() || s.trim() == "none" {
         return Ok(Vec::new());
     }
+    let index = |t: &str, what: &str| -> Result<usize> {
+        let j: usize = t
+            .trim()
+            .parse()
+            .with_context(|| format!("--zernike: {what} `{t}` is not a Noll index"))?;
+        anyhow::ensure!(
+            (1..=MAX_NOLL).contains(&j),
+            "--zernike: Noll index {j}: expected 1..={MAX_NOLL}"
+        );
+        Ok(j)
+    };
     let mut out = Vec::new();
     for tok in s.split(',') {
         if let Some((a, b)) = tok.split_once('-') {
-            let (a, b): (usize, usize) = (
-                a.trim().parse().context("--zernike range start")?,
-                b.trim().parse().context("--zernike range end")?,
+            let (a, b) = (index(a, "range start")?, index(b, "range end")?);
+            anyhow::ensure!(
+                a <= b,
+                "--zernike: range `{}` is empty or reversed: expected A-B with A <= B",
+                tok.trim()
             );
             out.extend(a..=b);
         } else {
-            out.push(
-                tok.trim()
-                    .parse()
-                    .with_context(|| format!("--zernike: `{tok}` is not a Noll index"))?,
-            );
+            out.push(index(tok, "term")?);
         }
+    }
+    let mut sorted = out.clone();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        anyhow::bail!("--zernike: Noll index {} is listed twice", w[0]);
     }
     Ok(out)
 }
 
+/// Checks of the numeric flags shared by both fits, before any data is read.
+fn check_flags(args: &FitArgs) -> Result<()> {
+    use super::bounds;
+    args.model.check()?;
+    bounds::count_in(
+        "--grid-fft-factor",
+        args.grid_fft_factor,
+        2,
+        svaf_calib::budget::MAX_FFT_FACTOR,
+    )?;
+    svaf_calib::budget::check_pupil_model(
+        ["--grid-pupil-n", "--grid-fft-factor", "--grid-crop"],
+        args.grid_pupil_n,
+        args.grid_fft_factor * args.grid_pupil_n,
+        args.grid_crop,
+    )?;
+    bounds::count_in("--max-iters", args.max_iters as usize, 1, 100_000)?;
+    bounds::count_in("--max-evals", args.max_evals as usize, 1, 10_000_000)?;
+    bounds::count_in("--holdout-folds", args.holdout_folds, 0, 1000)?;
+    Ok(())
+}
+
 pub fn run(args: FitArgs) -> Result<()> {
+    check_flags(&args)?;
     if let Ok(m) = svaf_calib::manifest::Manifest::load(&args.dir) {
         if m.kind == svaf_calib::manifest::Kind::DotGrid {
             return super::fit_dotgrid::run(&args);

@@ -26,6 +26,8 @@ pub struct FitStudyArgs {
 }
 
 pub fn run(args: FitStudyArgs) -> Result<()> {
+    super::bounds::count_in("--seeds", args.seeds as usize, 1, 100_000)?;
+    args.model.check()?;
     let text = std::fs::read_to_string(&args.truth)
         .with_context(|| format!("reading {}", args.truth.display()))?;
     svaf_calib::io::check_writable(&args.csv, args.force)?;

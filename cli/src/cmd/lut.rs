@@ -14,7 +14,8 @@ pub struct LutArgs {
     /// Focus offset (dioptres at rest) for the nominal calibration.
     #[arg(long, default_value_t = 2.0)]
     pub focus_offset_d: f64,
-    /// Wavelength of the tables, metres (default: the calibration's design wavelength).
+    /// Wavelength of the tables, metres, 1e-7 to 2e-5 (default: the calibration's design
+    /// wavelength).
     #[arg(long)]
     pub wavelength_m: Option<f64>,
     /// Lowest pupil throughput (relative to rest) that counts as usable.
@@ -23,7 +24,7 @@ pub struct LutArgs {
     /// Largest ramp shown, cycles per SLM pixel (0.25 = 4-pixel periods).
     #[arg(long, default_value_t = 0.25)]
     pub max_ramp_cpx: f64,
-    /// Rows of the dioptre table.
+    /// Rows of the dioptre table, 2 to 1000000.
     #[arg(long, default_value_t = 101)]
     pub samples: usize,
     /// Measured SLM response: CSV of `grey,phase_rad`.
@@ -47,7 +48,22 @@ pub struct LutArgs {
     pub accept_poor_fit: bool,
 }
 
+/// Most rows of the dioptre table (`--samples`).
+pub const MAX_SAMPLES: usize = 1_000_000;
+
 pub fn run(args: LutArgs) -> Result<()> {
+    use super::bounds;
+    bounds::count_in("--samples", args.samples, 2, MAX_SAMPLES)?;
+    bounds::dioptres("--focus-offset-d", args.focus_offset_d)?;
+    if let Some(w) = args.wavelength_m {
+        bounds::finite_in("--wavelength-m", w, 100e-9, 20e-6, " m")?;
+    }
+    if let Some(w) = args.response_wavelength_m {
+        bounds::finite_in("--response-wavelength-m", w, 100e-9, 20e-6, " m")?;
+    }
+    bounds::finite_open("--throughput-floor", args.throughput_floor, 0.0, 1.0, "")?;
+    bounds::finite_above("--max-ramp-cpx", args.max_ramp_cpx, 0.0, 0.5, " cycles per SLM pixel")?;
+    bounds::finite_above("--two-pi-grey", args.two_pi_grey, 1.0, 256.0, " grey levels")?;
     let (cal, prov) = load_calibration(
         args.calib.as_deref(),
         args.focus_offset_d,

@@ -51,7 +51,8 @@ pub struct PatternArgs {
     pub grey_lut: Option<PathBuf>,
     #[arg(long, default_value_t = 256.0)]
     pub two_pi_grey: f64,
-    /// Working range `lo,hi` in dioptres (default: the usable range at `--throughput-floor`).
+    /// Working range `lo,hi` in dioptres, lo < hi, within the focus the SLM reaches (ramps up to
+    /// 0.5 cycles per pixel) (default: the usable range at `--throughput-floor`).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub range_d: Option<Vec<f64>>,
     #[arg(long, default_value_t = 0.76)]
@@ -82,16 +83,30 @@ pub fn run(args: PatternArgs) -> Result<()> {
         None,
         args.accept_poor_fit,
     )?;
-    let map = RampMap::from_calibration(&cal)?;
-    let hbytes = std::fs::read(&args.homography)
-        .with_context(|| format!("reading `{}`", args.homography.display()))?;
-    let hdoc: HomographyFile = serde_json::from_slice(&hbytes)
-        .with_context(|| format!("parsing `{}`", args.homography.display()))?;
-    if let Some(v) = &args.range_d {
-        if v.len() != 2 {
-            bail!("--range-d: expected 2 values `lo,hi`, got {}", v.len());
+    use super::bounds;
+    if let Some(s) = args.map_scale_d {
+        bounds::finite_in("--map-scale-d", s, -1e3, 1e3, " D per grey count")?;
+        if s == 0.0 {
+            bail!("--map-scale-d: expected a non-zero scale (D per grey count), got 0");
         }
     }
+    bounds::dioptres("--map-offset-d", args.map_offset_d)?;
+    bounds::dioptres("--defocus-d", args.defocus_d)?;
+    bounds::dioptres("--focus-offset-d", args.focus_offset_d)?;
+    bounds::count_in("--thin-radius-px", args.thin_radius_px, 0, 1000)?;
+    bounds::finite_open("--throughput-floor", args.throughput_floor, 0.0, 1.0, "")?;
+    if let Some(v) = &args.tilt_shift {
+        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+            bail!("--tilt-shift: expected finite numbers, got {x}");
+        }
+    }
+    let user_range = args
+        .range_d
+        .as_deref()
+        .map(|v| bounds::range_d("--range-d", v))
+        .transpose()?;
+    let map = RampMap::from_calibration(&cal)?;
+    let hdoc = HomographyFile::load(&args.homography)?;
     if let Some(v) = &args.tilt_shift {
         if v.len() != 9 {
             bail!(
@@ -100,11 +115,29 @@ pub fn run(args: PatternArgs) -> Result<()> {
             );
         }
     }
-    let range = match &args.range_d {
-        Some(v) => (v[0].min(v[1]), v[0].max(v[1])),
-        None => {
-            DioptreLut::build(&cal, prov.clone(), args.throughput_floor, 0.25, 2)?.usable_range_d
+    let usable =
+        DioptreLut::build(&cal, prov.clone(), args.throughput_floor, 0.25, 2)?.usable_range_d;
+    let range = match user_range {
+        Some((lo, hi)) => {
+            // The SLM reaches ramps up to its Nyquist limit, 0.5 cycles per pixel.
+            let dm = svaf_calib::lut::DioptreMap::from_calibration(&cal)?;
+            let (a, b) = (dm.focus(-0.5), dm.focus(0.5));
+            let reach = (a.min(b), a.max(b));
+            if lo < reach.0 || hi > reach.1 {
+                bail!(
+                    "--range-d {lo},{hi}: expected a range the SLM can reach with this \
+                     calibration, within {:.3}..{:.3} D (ramps up to 0.5 cycles per pixel; \
+                     usable at throughput >= {}: {:.3}..{:.3} D)",
+                    reach.0,
+                    reach.1,
+                    args.throughput_floor,
+                    usable.0,
+                    usable.1
+                );
+            }
+            (lo, hi)
         }
+        None => usable,
     };
     let (cw, ch) = hdoc.camera_size_px;
     let focus_name = args
@@ -159,11 +192,7 @@ pub fn run(args: PatternArgs) -> Result<()> {
     }
     let lut = match &args.grey_lut {
         Some(p) => {
-            let g: GreyLut = serde_json::from_slice(
-                &std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?,
-            )
-            .with_context(|| format!("parsing `{}`", p.display()))?;
-            g.phase_lut()?
+            GreyLut::load(p)?.phase_lut()?
         }
         None => PhaseLut::linear(12, args.two_pi_grey)?,
     };

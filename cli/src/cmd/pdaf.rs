@@ -179,9 +179,7 @@ fn generator(
     let map = RampMap::from_calibration(cal).context("ramp map of the calibration")?;
     let (geom, h) = match &a.homography {
         Some(p) => {
-            let bytes = std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?;
-            let hdoc: HomographyFile = serde_json::from_slice(&bytes)
-                .with_context(|| format!("parsing `{}`", p.display()))?;
+            let hdoc = HomographyFile::load(p)?;
             if hdoc.camera_size_px != size {
                 bail!(
                     "{}: field `camera_size_px`: expected the image size {:?}, got {:?}",
@@ -224,6 +222,36 @@ fn estimator_parser() -> impl clap::builder::TypedValueParser<Value = Estimator>
 }
 
 /// Run `autofocus pdaf`.
+/// Range checks of the numeric flags the loop parameters do not check themselves.
+fn check_flags(a: &PdafArgs) -> Result<()> {
+    use super::bounds;
+    bounds::dioptres("--focus-offset-d", a.focus_offset_d)?;
+    bounds::count_in("--frames", a.frames, 0, 100_000)?;
+    bounds::count_in("--latency-frames", a.latency_frames, 0, 1000)?;
+    bounds::count_in("--edge-probe-after", a.edge_probe_after, 0, 100_000)?;
+    if a.shift_px_per_frame.unsigned_abs() > 100_000 {
+        bail!(
+            "--shift-px-per-frame: expected a whole number within +-100000, got {}",
+            a.shift_px_per_frame
+        );
+    }
+    bounds::finite_in("--approach-d-per-frame", a.approach_d_per_frame, -100.0, 100.0, " D")?;
+    bounds::finite_in("--motion-prediction-gain", a.motion_prediction_gain, -10.0, 10.0, "")?;
+    if let Some(n) = a.max_captures {
+        bounds::count_in("--max-captures", n, 1, 100_000)?;
+    }
+    if let Some(n) = a.segments {
+        bounds::count_in("--segments", n, 1, 1_000_000)?;
+    }
+    if let Some(d) = a.start_focus_d {
+        bounds::dioptres("--start-focus-d", d)?;
+    }
+    if let Some(t) = a.tolerance_d {
+        bounds::finite_above("--tolerance-d", t, 0.0, 100.0, " D")?;
+    }
+    Ok(())
+}
+
 pub fn run(a: PdafArgs) -> Result<()> {
     let inputs: Vec<&std::path::Path> = [&a.scene, &a.sequence, &a.replay, &a.homography, &a.calib]
         .into_iter()
@@ -231,6 +259,7 @@ pub fn run(a: PdafArgs) -> Result<()> {
         .map(|p| p.as_path())
         .collect();
     super::autofocus::check_out_folder(&a.out, a.force, &inputs)?;
+    check_flags(&a)?;
     let (params, sequence) = loop_params(&a)?;
     let (cal, prov) = load_calibration(
         a.calib.as_deref(),
@@ -352,6 +381,15 @@ pub fn run(a: PdafArgs) -> Result<()> {
         out.status,
         a.out.display()
     );
+    if out.status == Status::NoTexture {
+        return Err(super::MeasuredNothing(format!(
+            "pdaf measured nothing: status NoTexture (no region had enough texture to estimate \
+             a depth in {} captures); the maps in {} hold the start focus, not a measurement",
+            out.captures,
+            a.out.display()
+        ))
+        .into());
+    }
     Ok(())
 }
 

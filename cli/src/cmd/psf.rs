@@ -34,7 +34,8 @@ pub struct PsfArgs {
     /// Object depth, dioptres (default: in focus for the ramp).
     #[arg(long)]
     pub object_d: Option<f64>,
-    /// Through-focus stack of object depths `FROM:TO:N` in dioptres (overrides --object-d).
+    /// Through-focus stack of object depths `FROM:TO:N` in dioptres (overrides --object-d); N
+    /// at most 1000.
     #[arg(long)]
     pub through_focus: Option<String>,
     /// SLM ramp, cycles per SLM pixel.
@@ -61,10 +62,11 @@ pub struct PsfArgs {
     /// Relative weights of the wavelengths, comma-separated.
     #[arg(long)]
     pub weights: Option<String>,
-    /// Pupil samples across the stop.
+    /// Pupil samples across the stop, 8 to 4096 (the model must fit the memory budget, 4 GiB
+    /// unless `SVAF_MEMORY_BUDGET_BYTES` says otherwise).
     #[arg(long, default_value_t = 128)]
     pub pupil_n: usize,
-    /// DFT length (default 2 * pupil_n).
+    /// DFT length, 2 to 16 times --pupil-n (default 2 * pupil_n).
     #[arg(long)]
     pub fft_n: Option<usize>,
     /// Crop size, sensor pixels.
@@ -109,11 +111,42 @@ pub fn parse_zernike(s: &str) -> Result<(Vec<usize>, Vec<f64>)> {
                 .with_context(|| format!("--zernike: value `{v}`"))?,
         );
     }
+    for (&j, &v) in noll.iter().zip(&vals) {
+        if j == 0 || j > svaf_model::zernike::MAX_NOLL {
+            bail!(
+                "--zernike: Noll index {j}: expected 1..={}",
+                svaf_model::zernike::MAX_NOLL
+            );
+        }
+        if !(v.is_finite() && v.abs() <= 100.0) {
+            bail!("--zernike: {j}={v}: expected a finite coefficient within +-100 waves");
+        }
+    }
     Ok((noll, vals))
 }
 
+/// Most planes of a through-focus stack (`--through-focus FROM:TO:N`).
+pub const MAX_PLANES: usize = 1000;
+
 pub fn run(args: PsfArgs) -> Result<()> {
+    use super::bounds;
     let o = args.optics.optics()?;
+    let fft_n = args.fft_n.unwrap_or(2 * args.pupil_n);
+    svaf_calib::budget::check_pupil_model(
+        ["--pupil-n", "--fft-n", "--crop"],
+        args.pupil_n,
+        fft_n,
+        args.crop,
+    )?;
+    bounds::finite_in("--ramp", args.ramp, -0.5, 0.5, " cycles per SLM pixel")?;
+    bounds::dioptres("--focus-offset-d", args.focus_offset_d)?;
+    if let Some(d) = args.object_d {
+        bounds::dioptres("--object-d", d)?;
+    }
+    if let Some(g) = args.focus_gain {
+        bounds::finite_in("--focus-gain", g, -1e4, 1e4, " D per cycle/px")?;
+    }
+    bounds::finite_in("--plate-rotation-rad", args.plate_rotation_rad, -3.2, 3.2, " rad")?;
     let (noll, zvals) = parse_zernike(&args.zernike)?;
     let spectrum = match &args.wavelengths_nm {
         None => Spectrum::mono(o.wavelength_m),
@@ -131,7 +164,7 @@ pub fn run(args: PsfArgs) -> Result<()> {
     };
     let sampling = SamplingSpec {
         pupil_n: args.pupil_n,
-        fft_n: args.fft_n.unwrap_or(2 * args.pupil_n),
+        fft_n,
         crop_rows: args.crop,
         crop_cols: args.crop,
     };
@@ -155,7 +188,20 @@ pub fn run(args: PsfArgs) -> Result<()> {
                     "--through-focus: expected FROM:TO:N with N a whole number >= 1, got `{spec}`"
                 );
             }
+            if parts[2] > MAX_PLANES as f64 {
+                bail!(
+                    "--through-focus: N = {} planes, expected at most {MAX_PLANES}",
+                    parts[2]
+                );
+            }
+            bounds::dioptres("--through-focus FROM", parts[0])?;
+            bounds::dioptres("--through-focus TO", parts[1])?;
             let n = parts[2] as usize;
+            svaf_calib::budget::check(
+                format!("a stack of {n} planes of {0}x{0} pixels", args.crop),
+                &[n as u64, args.crop as u64, args.crop as u64],
+                16,
+            )?;
             (0..n)
                 .map(|i| {
                     if n == 1 {

@@ -1,7 +1,7 @@
 //! `svaf-calib register`: camera-to-SLM homography from a photographed checkerboard.
 
 use super::slm_io::write_all_atomic;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use svaf_calib::lut::sha256_hex;
@@ -35,10 +35,28 @@ pub struct RegisterArgs {
 pub fn run(args: RegisterArgs) -> Result<()> {
     let read = |p: &PathBuf| -> Result<(image::DynamicImage, String)> {
         let bytes = std::fs::read(p).with_context(|| format!("reading `{}`", p.display()))?;
+        if image::guess_format(&bytes).ok() == Some(image::ImageFormat::Jpeg) {
+            // The JPEG decoder fills a truncated scan with grey; a capture must decode whole.
+            let end = bytes
+                .iter()
+                .rposition(|&b| b != 0 && b != b' ' && b != b'\n' && b != b'\r')
+                .unwrap_or(0);
+            if end < 1 || bytes[end - 1] != 0xFF || bytes[end] != 0xD9 {
+                bail!(
+                    "decoding image `{}`: truncated JPEG (no end-of-image marker after {} bytes): \
+                     expected a complete capture",
+                    p.display(),
+                    bytes.len()
+                );
+            }
+        }
         let img = image::load_from_memory(&bytes)
             .with_context(|| format!("decoding image `{}`", p.display()))?;
         Ok((img, sha256_hex(&bytes)))
     };
+    if let Some(t) = args.threshold_px {
+        super::bounds::finite_above("--threshold-px", t, 0.0, 1e4, " SLM px")?;
+    }
     let (pat_img, pat_sha) = read(&args.pattern)?;
     let (cap_img, cap_sha) = read(&args.capture)?;
     let pat = GrayF32::from_image(&pat_img);

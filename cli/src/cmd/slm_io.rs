@@ -102,17 +102,7 @@ pub fn load_calibration(
 ) -> Result<(Calibration, Provenance)> {
     let (cal, sha, p) = match path {
         Some(p) => {
-            let bytes = std::fs::read(p)
-                .with_context(|| format!("reading calibration `{}`", p.display()))?;
-            let cal: Calibration = serde_json::from_slice(&bytes)
-                .with_context(|| format!("parsing calibration `{}`", p.display()))?;
-            if cal.schema != "svaf-calibration" {
-                bail!(
-                    "{}: field `schema`: expected \"svaf-calibration\", got {:?}",
-                    p.display(),
-                    cal.schema
-                );
-            }
+            let (cal, bytes) = Calibration::load(p)?;
             check_fit_quality(&cal, p, accept_poor_fit)?;
             (cal, sha256_hex(&bytes), Some(p.display().to_string()))
         }
@@ -152,29 +142,30 @@ pub fn load_focus_map(path: &Path, scale_d: Option<f64>, offset_d: f64) -> Resul
         .extension()
         .map(|e| e.to_string_lossy().to_lowercase())
         .unwrap_or_default();
+    if path.is_dir() {
+        bail!(
+            "focus map `{}`: is a directory, not an image or .npy file",
+            path.display()
+        );
+    }
     if ext == "npy" {
-        use ndarray_npy::ReadNpyExt;
-        let f = std::fs::File::open(path)
-            .with_context(|| format!("opening focus map `{}`", path.display()))?;
-        let a: ndarray::Array2<f64> = match ndarray::Array2::<f64>::read_npy(&f) {
-            Ok(a) => a,
-            Err(_) => {
-                let f = std::fs::File::open(path)?;
-                ndarray::Array2::<f32>::read_npy(f)
-                    .with_context(|| {
-                        format!(
-                            "{}: expected a 2-D .npy array of float32 or float64 dioptres",
-                            path.display()
-                        )
-                    })?
-                    .mapv(|v| v as f64)
-            }
+        // The frame reader checks the header against the file's length before allocating.
+        let how = svaf_calib::frames::FrameRead {
+            bit_depth: 16,
+            ..Default::default()
         };
-        let (h, w) = a.dim();
+        let g = svaf_calib::frames::read_frame(path, &how)
+            .with_context(|| format!("reading focus map `{}`", path.display()))?;
+        if let Some(v) = g.data.iter().find(|v| !v.is_finite()) {
+            bail!(
+                "focus map `{}`: expected finite dioptres, found {v}",
+                path.display()
+            );
+        }
         return Ok(FocusMap {
-            width: w,
-            height: h,
-            dioptres: a.iter().map(|&v| v as f32).collect(),
+            width: g.cols,
+            height: g.rows,
+            dioptres: g.data.iter().map(|&v| v as f32).collect(),
         });
     }
     let img =
