@@ -41,6 +41,10 @@ pub(crate) fn validate(t: &Truth) -> Result<(), String> {
             t.camera.bit_depth
         ));
     }
+    t.manifest()
+        .optics_config()
+        .validate()
+        .map_err(|e| format!("[optics], [camera] or [slm]: {e}"))?;
     let full = ((1u64 << t.camera.bit_depth) - 1) as f64;
     let d = &t.detector;
     positive("detector.photons", d.photons, MAX_PHOTONS, " electrons")?;

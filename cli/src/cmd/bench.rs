@@ -12,7 +12,7 @@ use svaf_model::{
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Repeats per kernel (the median is reported).
+    /// Repeats per kernel, 1 to 10000 (the median is reported).
     #[arg(long, default_value_t = 15)]
     pub repeats: usize,
     /// Only kernels whose name contains this.
@@ -112,6 +112,7 @@ pub fn bench_noll() -> Vec<usize> {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    super::bounds::count_in("--repeats", args.repeats, 1, 10_000)?;
     let want = |k: &str| args.filter.is_empty() || k.contains(&args.filter);
     if want("svaf_loss_grad") || args.jax_python.is_some() {
         let mut ours = Vec::new();

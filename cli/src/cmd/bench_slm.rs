@@ -12,12 +12,13 @@ pub fn bench_pattern() -> Vec<(String, String, f64)> {
 
 #[derive(Args, Debug)]
 pub struct BenchSlmArgs {
-    /// Runs per kernel.
+    /// Runs per kernel, 1 to 10000.
     #[arg(long, default_value_t = 31)]
     pub runs: usize,
 }
 
 pub fn run(args: BenchSlmArgs) -> anyhow::Result<()> {
+    super::bounds::count_in("--runs", args.runs, 1, 10_000)?;
     println!("{:<28} {:<28} {:>10}", "kernel", "size", "median_ms");
     for (k, s, ms) in svaf_calib::pattern::bench::run(args.runs) {
         println!("{k:<28} {s:<28} {ms:>10.3}");

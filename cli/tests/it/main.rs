@@ -1,6 +1,7 @@
 //! The crate's integration tests, one test executable: one module per topic.
 
 mod autofocus;
+mod bad_input;
 mod common;
 mod evaluate;
 mod fit_commands;

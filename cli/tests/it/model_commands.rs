@@ -99,7 +99,7 @@ fn psf_writes_a_through_focus_stack_and_refuses_bad_input() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("stop_radius_m"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--stop-radius-mm"));
     assert!(!d.join("b.png").exists());
     let alias = bin()
         .args([

@@ -214,6 +214,18 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         .filter(|(n, _)| a.sections.is_empty() || numbers.contains(n))
         .cloned()
         .collect();
+    if let Some(r) = &a.robot {
+        for f in ["texture.png", "diopter.png"] {
+            if !r.join(f).is_file() {
+                anyhow::bail!(
+                    "--robot {}: expected a scene folder with texture.png and diopter.png, \
+                     but {} is missing",
+                    r.display(),
+                    r.join(f).display()
+                );
+            }
+        }
+    }
     // Fail before the work if the report would be refused at the end.
     svaf_calib::io::check_writable(&a.out.join("report.md"), a.force)?;
     let bar = ProgressBar::new(1000 * (chosen.len() + named.len()) as u64);
