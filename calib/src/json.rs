@@ -82,7 +82,12 @@ pub fn read_bytes(path: &Path) -> Result<Vec<u8>, JsonError> {
 }
 
 /// A [`JsonError::Key`] on `path`.
-pub fn key_error(path: &Path, key: &str, expected: impl Into<String>, got: impl ToString) -> JsonError {
+pub fn key_error(
+    path: &Path,
+    key: &str,
+    expected: impl Into<String>,
+    got: impl ToString,
+) -> JsonError {
     JsonError::Key {
         path: path.to_path_buf(),
         key: key.into(),
@@ -166,7 +171,12 @@ pub fn check_header(
         .join(" or ");
     match obj.get("schema_version") {
         None if !schema_required => Ok(()),
-        Some(v) if v.as_u64().is_some_and(|n| versions.iter().any(|&k| k as u64 == n)) => Ok(()),
+        Some(v)
+            if v.as_u64()
+                .is_some_and(|n| versions.iter().any(|&k| k as u64 == n)) =>
+        {
+            Ok(())
+        }
         Some(v) => Err(key_err(
             "schema_version",
             format!("{want} (the versions this build reads)"),

@@ -48,10 +48,33 @@ pub(crate) fn validate(t: &Truth) -> Result<(), String> {
     let full = ((1u64 << t.camera.bit_depth) - 1) as f64;
     let d = &t.detector;
     positive("detector.photons", d.photons, MAX_PHOTONS, " electrons")?;
-    range("detector.background_photons", d.background_photons, 0.0, 1e9, " electrons per pixel")?;
-    range("detector.read_noise_e", d.read_noise_e, 0.0, 1e4, " electrons")?;
-    range("detector.dark_offset_adu", d.dark_offset_adu, 0.0, full, " ADU (the full scale)")?;
-    positive("detector.gain_e_per_adu", d.gain_e_per_adu, 1e6, " electrons per ADU")?;
+    range(
+        "detector.background_photons",
+        d.background_photons,
+        0.0,
+        1e9,
+        " electrons per pixel",
+    )?;
+    range(
+        "detector.read_noise_e",
+        d.read_noise_e,
+        0.0,
+        1e4,
+        " electrons",
+    )?;
+    range(
+        "detector.dark_offset_adu",
+        d.dark_offset_adu,
+        0.0,
+        full,
+        " ADU (the full scale)",
+    )?;
+    positive(
+        "detector.gain_e_per_adu",
+        d.gain_e_per_adu,
+        1e6,
+        " electrons per ADU",
+    )?;
     let s = &t.stack;
     budget::check_count("stack.image_size", s.image_size, 8, budget::MAX_CROP_PX).map_err(size)?;
     let pixels = s.image_size * s.image_size;
@@ -122,9 +145,27 @@ pub(crate) fn validate(t: &Truth) -> Result<(), String> {
     }
     let p = &t.truth;
     positive("truth.c0_m2", p.c0_m2, 1e3, " m^2")?;
-    range("truth.focus_offset_d", p.focus_offset_d, -1000.0, 1000.0, " D")?;
-    range("truth.focus_gain_d_per_cpx", p.focus_gain_d_per_cpx, -1e4, 1e4, " D per cycle/px")?;
-    range("truth.plate_rotation_rad", p.plate_rotation_rad, -3.2, 3.2, " rad")?;
+    range(
+        "truth.focus_offset_d",
+        p.focus_offset_d,
+        -1000.0,
+        1000.0,
+        " D",
+    )?;
+    range(
+        "truth.focus_gain_d_per_cpx",
+        p.focus_gain_d_per_cpx,
+        -1e4,
+        1e4,
+        " D per cycle/px",
+    )?;
+    range(
+        "truth.plate_rotation_rad",
+        p.plate_rotation_rad,
+        -3.2,
+        3.2,
+        " rad",
+    )?;
     positive("truth.cp1_radius_m", p.cp1_radius_m, 1.0, " m")?;
     for (k, &v) in &p.zernike {
         range(&format!("truth.zernike.{k}"), v, -100.0, 100.0, " waves")?;
@@ -153,14 +194,29 @@ mod tests {
     #[test]
     fn each_bad_number_names_its_key() {
         let cases: Vec<(&str, Box<dyn Fn(&mut Truth)>)> = vec![
-            ("detector.photons", Box::new(|t| t.detector.photons = f64::INFINITY)),
+            (
+                "detector.photons",
+                Box::new(|t| t.detector.photons = f64::INFINITY),
+            ),
             ("detector.photons", Box::new(|t| t.detector.photons = -1e5)),
             ("detector.photons", Box::new(|t| t.detector.photons = 1e300)),
-            ("detector.read_noise_e", Box::new(|t| t.detector.read_noise_e = -5.0)),
-            ("detector.hot_pixels", Box::new(|t| t.detector.hot_pixels = 1_000_000_000)),
+            (
+                "detector.read_noise_e",
+                Box::new(|t| t.detector.read_noise_e = -5.0),
+            ),
+            (
+                "detector.hot_pixels",
+                Box::new(|t| t.detector.hot_pixels = 1_000_000_000),
+            ),
             ("stack.pupil_n", Box::new(|t| t.stack.pupil_n = 100_000)),
-            ("stack.render_fft_factor", Box::new(|t| t.stack.render_fft_factor = Some(0))),
-            ("stack.depths_d[0]", Box::new(|t| t.stack.depths_d[0] = f64::NAN)),
+            (
+                "stack.render_fft_factor",
+                Box::new(|t| t.stack.render_fft_factor = Some(0)),
+            ),
+            (
+                "stack.depths_d[0]",
+                Box::new(|t| t.stack.depths_d[0] = f64::NAN),
+            ),
             ("stack.ramps_cpx", Box::new(|t| t.stack.ramps_cpx.clear())),
         ];
         for (key, edit) in cases {

@@ -99,7 +99,12 @@ impl FitOptions {
     /// Check `pupil_n`, `fft_factor` and `crop` against their limits and the memory budget
     /// ([`crate::budget::check_pupil_model`]), before any frame is read.
     pub fn check_sizes(&self) -> Result<(), FitError> {
-        crate::budget::check_count("fft_factor", self.fft_factor, 2, crate::budget::MAX_FFT_FACTOR)?;
+        crate::budget::check_count(
+            "fft_factor",
+            self.fft_factor,
+            2,
+            crate::budget::MAX_FFT_FACTOR,
+        )?;
         crate::budget::check_pupil_model(
             ["pupil_n", "fft_factor", "crop"],
             self.pupil_n,

@@ -434,8 +434,10 @@ impl HomographyFile {
                 format!("{:?}", h.homography),
             ));
         }
-        for (k, (w, hh)) in [("slm_size_px", h.slm_size_px), ("camera_size_px", h.camera_size_px)]
-        {
+        for (k, (w, hh)) in [
+            ("slm_size_px", h.slm_size_px),
+            ("camera_size_px", h.camera_size_px),
+        ] {
             if !(1..=MAX_SIDE_PX).contains(&w) || !(1..=MAX_SIDE_PX).contains(&hh) {
                 return Err(key(
                     k,
@@ -451,7 +453,13 @@ impl HomographyFile {
             &[w as u64, hh as u64],
             9,
         )
-        .map_err(|e| key("slm_size_px", "a size within the memory budget", e.to_string()))?;
+        .map_err(|e| {
+            key(
+                "slm_size_px",
+                "a size within the memory budget",
+                e.to_string(),
+            )
+        })?;
         Ok(h)
     }
 

@@ -4,3 +4,4 @@ mod fit_dotgrid;
 mod fit_dotgrid_noise;
 mod fit_shortcuts;
 mod fit_stack;
+mod fuzz_readers;

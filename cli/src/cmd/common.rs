@@ -39,7 +39,13 @@ impl OpticsArgs {
         use super::bounds::finite_in;
         finite_in("--wavelength-nm", self.wavelength_nm, 100.0, 20000.0, " nm")?;
         finite_in("--relay-focal-mm", self.relay_focal_mm, 1.0, 10000.0, " mm")?;
-        finite_in("--objective-focal-mm", self.objective_focal_mm, 1.0, 10000.0, " mm")?;
+        finite_in(
+            "--objective-focal-mm",
+            self.objective_focal_mm,
+            1.0,
+            10000.0,
+            " mm",
+        )?;
         finite_in("--c0-m2", self.c0_m2, 1e-6, 1e3, " m^2")?;
         finite_in("--stop-radius-mm", self.stop_radius_mm, 0.01, 1000.0, " mm")?;
         finite_in(

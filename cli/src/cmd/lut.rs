@@ -62,8 +62,20 @@ pub fn run(args: LutArgs) -> Result<()> {
         bounds::finite_in("--response-wavelength-m", w, 100e-9, 20e-6, " m")?;
     }
     bounds::finite_open("--throughput-floor", args.throughput_floor, 0.0, 1.0, "")?;
-    bounds::finite_above("--max-ramp-cpx", args.max_ramp_cpx, 0.0, 0.5, " cycles per SLM pixel")?;
-    bounds::finite_above("--two-pi-grey", args.two_pi_grey, 1.0, 256.0, " grey levels")?;
+    bounds::finite_above(
+        "--max-ramp-cpx",
+        args.max_ramp_cpx,
+        0.0,
+        0.5,
+        " cycles per SLM pixel",
+    )?;
+    bounds::finite_above(
+        "--two-pi-grey",
+        args.two_pi_grey,
+        1.0,
+        256.0,
+        " grey levels",
+    )?;
     let (cal, prov) = load_calibration(
         args.calib.as_deref(),
         args.focus_offset_d,

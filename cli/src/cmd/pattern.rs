@@ -191,9 +191,7 @@ pub fn run(args: PatternArgs) -> Result<()> {
         focus = freeform::defocus_thin_structures(&focus, &load_mask(p)?, args.thin_radius_px)?;
     }
     let lut = match &args.grey_lut {
-        Some(p) => {
-            GreyLut::load(p)?.phase_lut()?
-        }
+        Some(p) => GreyLut::load(p)?.phase_lut()?,
         None => PhaseLut::linear(12, args.two_pi_grey)?,
     };
     let axis = if args.axis == "cols" {

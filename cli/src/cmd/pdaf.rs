@@ -235,8 +235,20 @@ fn check_flags(a: &PdafArgs) -> Result<()> {
             a.shift_px_per_frame
         );
     }
-    bounds::finite_in("--approach-d-per-frame", a.approach_d_per_frame, -100.0, 100.0, " D")?;
-    bounds::finite_in("--motion-prediction-gain", a.motion_prediction_gain, -10.0, 10.0, "")?;
+    bounds::finite_in(
+        "--approach-d-per-frame",
+        a.approach_d_per_frame,
+        -100.0,
+        100.0,
+        " D",
+    )?;
+    bounds::finite_in(
+        "--motion-prediction-gain",
+        a.motion_prediction_gain,
+        -10.0,
+        10.0,
+        "",
+    )?;
     if let Some(n) = a.max_captures {
         bounds::count_in("--max-captures", n, 1, 100_000)?;
     }

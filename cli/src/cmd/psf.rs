@@ -146,7 +146,13 @@ pub fn run(args: PsfArgs) -> Result<()> {
     if let Some(g) = args.focus_gain {
         bounds::finite_in("--focus-gain", g, -1e4, 1e4, " D per cycle/px")?;
     }
-    bounds::finite_in("--plate-rotation-rad", args.plate_rotation_rad, -3.2, 3.2, " rad")?;
+    bounds::finite_in(
+        "--plate-rotation-rad",
+        args.plate_rotation_rad,
+        -3.2,
+        3.2,
+        " rad",
+    )?;
     let (noll, zvals) = parse_zernike(&args.zernike)?;
     let spectrum = match &args.wavelengths_nm {
         None => Spectrum::mono(o.wavelength_m),

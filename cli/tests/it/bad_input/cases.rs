@@ -22,14 +22,38 @@ const POSITIVE: &[&str] = &["NaN", "inf", "-1", "0", "1e300"];
 const SHARE: &[&str] = &["NaN", "0", "1", "1.5", "-0.5"];
 
 const OPTICS: &[Flag] = &[
-    Flag { flag: "--wavelength-nm", bad: POSITIVE },
-    Flag { flag: "--relay-focal-mm", bad: POSITIVE },
-    Flag { flag: "--objective-focal-mm", bad: POSITIVE },
-    Flag { flag: "--c0-m2", bad: POSITIVE },
-    Flag { flag: "--stop-radius-mm", bad: POSITIVE },
-    Flag { flag: "--plate-aperture-radius-mm", bad: POSITIVE },
-    Flag { flag: "--pixel-pitch-um", bad: POSITIVE },
-    Flag { flag: "--slm-pitch-um", bad: POSITIVE },
+    Flag {
+        flag: "--wavelength-nm",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--relay-focal-mm",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--objective-focal-mm",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--c0-m2",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--stop-radius-mm",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--plate-aperture-radius-mm",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--pixel-pitch-um",
+        bad: POSITIVE,
+    },
+    Flag {
+        flag: "--slm-pitch-um",
+        bad: POSITIVE,
+    },
 ];
 
 /// A command, the arguments that make the rest of its command line valid, the inputs it needs,
@@ -51,20 +75,47 @@ fn none() -> Vec<Setup> {
 fn commands() -> Vec<Command> {
     let mut aperture_floats: Vec<Flag> = OPTICS.to_vec();
     aperture_floats.extend([
-        Flag { flag: "--ramp-max", bad: &["NaN", "0", "0.6", "-1"] },
-        Flag { flag: "--level", bad: SHARE },
-        Flag { flag: "--focus-offset-d", bad: NONFINITE },
+        Flag {
+            flag: "--ramp-max",
+            bad: &["NaN", "0", "0.6", "-1"],
+        },
+        Flag {
+            flag: "--level",
+            bad: SHARE,
+        },
+        Flag {
+            flag: "--focus-offset-d",
+            bad: NONFINITE,
+        },
     ]);
     let mut psf_floats: Vec<Flag> = OPTICS
         .iter()
-        .map(|f| Flag { flag: f.flag, bad: &["NaN", "1e300"] })
+        .map(|f| Flag {
+            flag: f.flag,
+            bad: &["NaN", "1e300"],
+        })
         .collect();
     psf_floats.extend([
-        Flag { flag: "--ramp", bad: &["NaN", "0.6", "-inf"] },
-        Flag { flag: "--focus-offset-d", bad: NONFINITE },
-        Flag { flag: "--object-d", bad: &["NaN", "inf", "-1e9"] },
-        Flag { flag: "--focus-gain", bad: &["NaN", "inf"] },
-        Flag { flag: "--plate-rotation-rad", bad: &["NaN", "10"] },
+        Flag {
+            flag: "--ramp",
+            bad: &["NaN", "0.6", "-inf"],
+        },
+        Flag {
+            flag: "--focus-offset-d",
+            bad: NONFINITE,
+        },
+        Flag {
+            flag: "--object-d",
+            bad: &["NaN", "inf", "-1e9"],
+        },
+        Flag {
+            flag: "--focus-gain",
+            bad: &["NaN", "inf"],
+        },
+        Flag {
+            flag: "--plate-rotation-rad",
+            bad: &["NaN", "10"],
+        },
     ]);
     vec![
         Command {
@@ -72,7 +123,10 @@ fn commands() -> Vec<Command> {
             base: &["aperture", "--plot", "{T}/aperture.png", "--force"],
             setup: || vec![super::write("aperture.png", "an earlier plot")],
             floats: aperture_floats,
-            counts: vec![("--steps", &["0", "1", "100000001"]), ("--mask-size", &["0", "100000"])],
+            counts: vec![
+                ("--steps", &["0", "1", "100000001"]),
+                ("--mask-size", &["0", "100000"]),
+            ],
         },
         Command {
             name: "psf",
@@ -90,12 +144,30 @@ fn commands() -> Vec<Command> {
             base: &["lut", "--out-dir", "{T}/lut", "--force"],
             setup: || vec![super::write("lut/dioptre_lut.csv", "an earlier table")],
             floats: vec![
-                Flag { flag: "--wavelength-m", bad: &["NaN", "-5e-7", "0", "1"] },
-                Flag { flag: "--throughput-floor", bad: SHARE },
-                Flag { flag: "--max-ramp-cpx", bad: &["NaN", "0", "0.6"] },
-                Flag { flag: "--two-pi-grey", bad: &["NaN", "0", "1", "300"] },
-                Flag { flag: "--focus-offset-d", bad: NONFINITE },
-                Flag { flag: "--response-wavelength-m", bad: &["NaN", "-1"] },
+                Flag {
+                    flag: "--wavelength-m",
+                    bad: &["NaN", "-5e-7", "0", "1"],
+                },
+                Flag {
+                    flag: "--throughput-floor",
+                    bad: SHARE,
+                },
+                Flag {
+                    flag: "--max-ramp-cpx",
+                    bad: &["NaN", "0", "0.6"],
+                },
+                Flag {
+                    flag: "--two-pi-grey",
+                    bad: &["NaN", "0", "1", "300"],
+                },
+                Flag {
+                    flag: "--focus-offset-d",
+                    bad: NONFINITE,
+                },
+                Flag {
+                    flag: "--response-wavelength-m",
+                    bad: &["NaN", "-1"],
+                },
             ],
             counts: vec![("--samples", &["0", "1", "1000000000"])],
         },
@@ -118,11 +190,26 @@ fn commands() -> Vec<Command> {
                 ]
             },
             floats: vec![
-                Flag { flag: "--map-scale-d", bad: &["NaN", "inf", "0"] },
-                Flag { flag: "--map-offset-d", bad: NONFINITE },
-                Flag { flag: "--defocus-d", bad: &["NaN", "inf"] },
-                Flag { flag: "--focus-offset-d", bad: &["NaN", "-inf"] },
-                Flag { flag: "--throughput-floor", bad: SHARE },
+                Flag {
+                    flag: "--map-scale-d",
+                    bad: &["NaN", "inf", "0"],
+                },
+                Flag {
+                    flag: "--map-offset-d",
+                    bad: NONFINITE,
+                },
+                Flag {
+                    flag: "--defocus-d",
+                    bad: &["NaN", "inf"],
+                },
+                Flag {
+                    flag: "--focus-offset-d",
+                    bad: &["NaN", "-inf"],
+                },
+                Flag {
+                    flag: "--throughput-floor",
+                    bad: SHARE,
+                },
             ],
             counts: vec![("--thin-radius-px", &["100000"])],
         },
@@ -130,7 +217,10 @@ fn commands() -> Vec<Command> {
             name: "fit",
             base: &["fit", "{T}/stack", "--out", "{T}/out", "--force"],
             setup: || vec![super::copy("psf_stack", "stack")],
-            floats: vec![Flag { flag: "--max-chi2-dof", bad: &["NaN", "0.5", "inf"] }],
+            floats: vec![Flag {
+                flag: "--max-chi2-dof",
+                bad: &["NaN", "0.5", "inf"],
+            }],
             counts: vec![
                 ("--pupil-n", &["0", "4", "100000"]),
                 ("--crop", &["0", "100000"]),
@@ -165,21 +255,53 @@ fn commands() -> Vec<Command> {
         },
         Command {
             name: "cdaf",
-            base: &["autofocus", "cdaf", "--replay", "{T}/replay", "--out", "{T}/af"],
+            base: &[
+                "autofocus",
+                "cdaf",
+                "--replay",
+                "{T}/replay",
+                "--out",
+                "{T}/af",
+            ],
             setup: || vec![super::copy("replay_step_edge", "replay")],
-            floats: vec![Flag { flag: "--focus-offset-d", bad: NONFINITE }],
+            floats: vec![Flag {
+                flag: "--focus-offset-d",
+                bad: NONFINITE,
+            }],
             counts: vec![("--iterations", &["0", "100000"]), ("--segments", &["0"])],
         },
         Command {
             name: "pdaf",
-            base: &["autofocus", "pdaf", "--replay", "{T}/replay", "--out", "{T}/af"],
+            base: &[
+                "autofocus",
+                "pdaf",
+                "--replay",
+                "{T}/replay",
+                "--out",
+                "{T}/af",
+            ],
             setup: || vec![super::copy("replay_dual_pixel", "replay")],
             floats: vec![
-                Flag { flag: "--focus-offset-d", bad: NONFINITE },
-                Flag { flag: "--start-focus-d", bad: &["NaN", "inf"] },
-                Flag { flag: "--tolerance-d", bad: &["NaN", "0", "-1"] },
-                Flag { flag: "--approach-d-per-frame", bad: &["NaN", "1e9"] },
-                Flag { flag: "--motion-prediction-gain", bad: &["NaN", "inf"] },
+                Flag {
+                    flag: "--focus-offset-d",
+                    bad: NONFINITE,
+                },
+                Flag {
+                    flag: "--start-focus-d",
+                    bad: &["NaN", "inf"],
+                },
+                Flag {
+                    flag: "--tolerance-d",
+                    bad: &["NaN", "0", "-1"],
+                },
+                Flag {
+                    flag: "--approach-d-per-frame",
+                    bad: &["NaN", "1e9"],
+                },
+                Flag {
+                    flag: "--motion-prediction-gain",
+                    bad: &["NaN", "inf"],
+                },
             ],
             counts: vec![
                 ("--frames", &["1000000000"]),
@@ -200,7 +322,10 @@ fn commands() -> Vec<Command> {
                 "{T}/h.json",
             ],
             setup: none,
-            floats: vec![Flag { flag: "--threshold-px", bad: &["NaN", "0", "-1", "inf"] }],
+            floats: vec![Flag {
+                flag: "--threshold-px",
+                bad: &["NaN", "0", "-1", "inf"],
+            }],
             counts: vec![],
         },
         Command {

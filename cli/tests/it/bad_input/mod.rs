@@ -251,7 +251,11 @@ fn every_bad_input_is_refused_up_front_with_its_reason() {
     assert!(cases.len() >= 200, "only {} cases", cases.len());
     let mut names = std::collections::HashSet::new();
     for c in &cases {
-        assert!(names.insert(c.name.clone()), "duplicate case name {}", c.name);
+        assert!(
+            names.insert(c.name.clone()),
+            "duplicate case name {}",
+            c.name
+        );
     }
     let t0 = Instant::now();
     // Two workers: the cases are independent processes in their own folders.
