@@ -5,7 +5,9 @@
 //! must fail up front; all failing cases are reported at once.
 
 mod cases;
+mod cases_af;
 mod cases_data;
+mod cases_slm;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
