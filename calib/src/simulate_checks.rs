@@ -47,7 +47,13 @@ pub(crate) fn validate(t: &Truth) -> Result<(), String> {
         .map_err(|e| format!("[optics], [camera] or [slm]: {e}"))?;
     let full = ((1u64 << t.camera.bit_depth) - 1) as f64;
     let d = &t.detector;
-    positive("detector.photons", d.photons, MAX_PHOTONS, " electrons")?;
+    range(
+        "detector.photons",
+        d.photons,
+        0.0,
+        MAX_PHOTONS,
+        " electrons",
+    )?;
     range(
         "detector.background_photons",
         d.background_photons,

@@ -156,12 +156,8 @@ pub fn load_focus_map(path: &Path, scale_d: Option<f64>, offset_d: f64) -> Resul
         };
         let g = svaf_calib::frames::read_frame(path, &how)
             .with_context(|| format!("reading focus map `{}`", path.display()))?;
-        if let Some(v) = g.data.iter().find(|v| !v.is_finite()) {
-            bail!(
-                "focus map `{}`: expected finite dioptres, found {v}",
-                path.display()
-            );
-        }
+        // NaN (no focus wanted) is kept: the generator clips and counts it, or refuses it
+        // under --strict.
         return Ok(FocusMap {
             width: g.cols,
             height: g.rows,

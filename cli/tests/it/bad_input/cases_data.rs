@@ -66,7 +66,7 @@ pub fn all() -> Vec<Case> {
 /// `simulate`: one key of the shipped truth out of range.
 fn simulate() -> Vec<Case> {
     let keys: &[(&str, &[&str])] = &[
-        ("photons", &["inf", "nan", "-1e5", "1e300", "0"]),
+        ("photons", &["inf", "nan", "-1e5", "1e300", "-inf"]),
         ("background_photons", &["-1", "inf", "1e300"]),
         ("read_noise_e", &["-5", "inf", "nan"]),
         ("dark_offset_adu", &["-1", "1e9"]),
