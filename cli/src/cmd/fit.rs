@@ -189,6 +189,10 @@ fn check_flags(args: &FitArgs) -> Result<()> {
     bounds::count_in("--max-iters", args.max_iters as usize, 1, 100_000)?;
     bounds::count_in("--max-evals", args.max_evals as usize, 1, 10_000_000)?;
     bounds::count_in("--holdout-folds", args.holdout_folds, 0, 1000)?;
+    if let Some(t) = &args.truth {
+        // Read before the fit, not after it: a bad path costs nothing.
+        svaf_calib::simulate::Truth::load(t).with_context(|| format!("--truth {}", t.display()))?;
+    }
     Ok(())
 }
 

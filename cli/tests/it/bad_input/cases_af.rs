@@ -7,6 +7,34 @@ use serde_json::json;
 pub fn all() -> Vec<Case> {
     let mut v = replays();
     v.extend(pdaf());
+    for (cmd, flag) in [
+        ("cdaf", "--scene"),
+        ("pdaf", "--scene"),
+        ("pdaf", "--sequence"),
+    ] {
+        v.push(Case::new(
+            format!("{cmd} {flag} missing"),
+            &["autofocus", cmd, flag, "{T}/noscene", "--out", "{T}/af"],
+            1,
+            "noscene",
+        ));
+    }
+    v.push(
+        Case::new(
+            "cdaf --scene without its depth map",
+            &[
+                "autofocus",
+                "cdaf",
+                "--scene",
+                "{T}/scene",
+                "--out",
+                "{T}/af",
+            ],
+            1,
+            "diopter.png",
+        )
+        .with(copy("scenes/robot/texture.png", "scene/texture.png")),
+    );
     v
 }
 

@@ -320,6 +320,20 @@ fn fit_flags() -> Vec<Case> {
             .with(copy("psf_stack", "stack")),
         );
     }
+    for (name, path, phrase) in [
+        ("missing", "{T}/none.toml", "none.toml"),
+        ("a directory", "{T}/stack", "stack"),
+    ] {
+        out.push(
+            Case::new(
+                format!("fit --truth {name}"),
+                &["fit", "{T}/stack", "--out", "{T}/out", "--truth", path],
+                1,
+                phrase,
+            )
+            .with(copy("psf_stack", "stack")),
+        );
+    }
     for (flag, v) in [("--solver", "bogus"), ("--start", "bogus")] {
         out.push(
             Case::new(
