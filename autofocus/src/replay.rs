@@ -39,6 +39,7 @@ use std::path::{Path, PathBuf};
 
 /// One manifest entry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplayEntry {
     /// File name relative to the folder.
     pub file: String,
@@ -51,6 +52,7 @@ pub struct ReplayEntry {
 
 /// The manifest file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplayManifest {
     /// Always "svaf-replay".
     #[serde(default = "default_schema")]
@@ -108,12 +110,9 @@ impl ReplayCamera {
         let (mpath, text) = manifest::read_manifest(dir)?;
         let value: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| manifest_err(&mpath, "(document)", "a JSON object", e))?;
+        // The schema and its version first, so another document is named as such.
+        manifest::check_header(&mpath, &value, "svaf-replay")?;
         rf::check_keys(&mpath, &value, "", &KEYS)?;
-        match value.get("schema") {
-            None => {}
-            Some(serde_json::Value::String(s)) if s == "svaf-replay" => {}
-            Some(other) => return Err(manifest_err(&mpath, "schema", "\"svaf-replay\"", other)),
-        }
         if let Some(serde_json::Value::Array(caps)) = value.get("captures") {
             for (i, c) in caps.iter().enumerate() {
                 rf::check_keys(

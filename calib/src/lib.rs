@@ -1,9 +1,11 @@
+pub mod budget;
 pub mod calibrated_model;
 pub mod calibration;
 pub mod fit;
 pub mod frames;
 pub mod freeform;
 pub mod io;
+pub mod json;
 pub mod lut;
 pub mod manifest;
 pub mod manifest_table;
@@ -11,4 +13,5 @@ pub mod pattern;
 pub mod publish;
 pub mod register;
 pub mod simulate;
+mod simulate_checks;
 pub mod simulate_dotgrid;

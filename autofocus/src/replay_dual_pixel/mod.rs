@@ -74,6 +74,7 @@ pub const SCHEMA: &str = "svaf-replay-dual-pixel";
 
 /// One manifest pair.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DualPixelEntry {
     /// Uniform focus of this exposure, dioptres.
     pub focus_d: f64,
@@ -93,6 +94,7 @@ pub struct DualPixelEntry {
 
 /// Where the true depth is and how its counts map to dioptres.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TruthDepth {
     /// Single-channel 8/16-bit image, relative to the folder.
     pub file: String,
@@ -104,6 +106,7 @@ pub struct TruthDepth {
 
 /// The manifest file (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DualPixelManifest {
     /// Always [`SCHEMA`].
     #[serde(default = "default_schema")]
@@ -196,6 +199,11 @@ impl DualPixelReplay {
                     &format!("\"{SCHEMA}\""),
                     other,
                 ))
+            }
+        }
+        if let Some(v) = value.get("schema_version") {
+            if v.as_u64() != Some(1) {
+                return Err(manifest_err(&mpath, "schema_version", "1", v));
             }
         }
         let (fmt, pol) = check_keys(&mpath, &value)?;

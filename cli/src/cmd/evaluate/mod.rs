@@ -215,6 +215,18 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         .filter(|(n, _)| a.sections.is_empty() || numbers.contains(n))
         .cloned()
         .collect();
+    if let Some(r) = &a.robot {
+        for f in ["texture.png", "diopter.png"] {
+            if !r.join(f).is_file() {
+                anyhow::bail!(
+                    "--robot {}: expected a scene folder with texture.png and diopter.png, \
+                     but {} is missing",
+                    r.display(),
+                    r.join(f).display()
+                );
+            }
+        }
+    }
     // Fail before the work if the report would be refused at the end; the other files are
     // known only once their sections have run, and are checked again when published.
     let robot = a
