@@ -75,7 +75,7 @@ fn replays() -> Vec<Case> {
         cdaf(
             "unknown capture key",
             1,
-            "unknown field",
+            "`captures[0].exposure`",
             vec![edit_json(m, |v| v["captures"][0]["exposure"] = json!(1))],
         ),
         cdaf(
@@ -294,7 +294,7 @@ fn pdaf() -> Vec<Case> {
         pdaf(
             "truth extra key",
             1,
-            "unknown field",
+            "`truth_depth.units`",
             vec![edit_json(m, |v| v["truth_depth"]["units"] = json!("D"))],
         ),
         pdaf(
