@@ -44,6 +44,13 @@ pub trait Camera {
 
     /// Number of captures taken so far.
     fn captures(&self) -> usize;
+
+    /// The lens's throughput per focus from the camera's calibration, when the camera knows it
+    /// and its captures carry it; CDAF then divides every captured pixel by it
+    /// ([`crate::cdaf::CdafParams::throughput`]). Default `None`.
+    fn throughput_model(&self) -> Option<&crate::cdaf::ThroughputCorrection> {
+        None
+    }
 }
 
 /// A camera whose SLM is mis-registered: the focus it realises at pixel `(x, y)` is the one
@@ -75,5 +82,8 @@ impl<C: Camera> Camera for MisregisteredCamera<C> {
     }
     fn captures(&self) -> usize {
         self.inner.captures()
+    }
+    fn throughput_model(&self) -> Option<&crate::cdaf::ThroughputCorrection> {
+        self.inner.throughput_model()
     }
 }

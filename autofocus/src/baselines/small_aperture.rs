@@ -207,6 +207,8 @@ mod tests {
     fn stopped_down_capture_is_sharper_than_the_rest_aperture_one() {
         let mut s = setup();
         s.config.noise = None;
+        // Sharpness alone: the wide capture is dimmed by the throughput where the oracle is not.
+        s.config.apply_throughput = false;
         let sa = SmallAperture::default().run(&s).unwrap();
         let mut cam = s.camera().unwrap();
         let wide = cam.capture(&GreyImage::filled(48, 40, 2.0)).unwrap().image;

@@ -25,24 +25,31 @@
 //! won refines its depth within `+-delta` ([`CdafParams::refine`]).
 //!
 //! # Confidence and failure behaviour
-//! Confidence comes from the first iteration (foci a quarter of the range apart): the relative
-//! score spread `(max - min) / (max + min)` times its significance against noise,
-//! `1 - exp(-(max - min) / (4 s_noise))`, where `s_noise` is the same measure on a pure-noise
-//! image at the noise level estimated from the first capture (Immerkaer's method). Texture gives
-//! a confidence near 1; a textureless region, whose scores are noise and light leaked from
-//! defocused neighbours, a low one. Light leaking from defocused neighbours gives a flat region
-//! a focus-dependent contrast of its own (largest when the neighbours are *out* of focus), so
-//! the spread (per pixel, from the first iteration) is also scaled by the region's best score
-//! in the *current* iteration relative to a quarter of the median best score of all regions
-//! (`min(1, best / (0.25 median))`): leaked gradients are weak next to texture, and the current
-//! segmentation (from a sharp composite) separates flat regions better than the first one (from
-//! a blurred capture). Superpixels below [`CdafParams::confidence_threshold`] take
-//! the median depth of their confident neighbours (repeated outwards), keeping their low
-//! confidence (the search state itself is not filled: feeding the filled depth back into the
-//! search makes the tilted-plane result worse, `docs/notes/cdaf-robot.md`). The measure is
+//! A decision's confidence is the peakedness of its contrast curve over the first iteration's
+//! three uniform captures, scored on the current superpixels (`confidence.rs`: the relative
+//! score spread times its significance against a pure-noise image at the noise level estimated
+//! from the first capture, Immerkaer's method; for a decision beyond the first or last of those
+//! foci only the drop towards that end counts, and none when the samples contradict it), times
+//! the region's best score in the *current* iteration relative to a quarter of the median best
+//! score (`min(1, best / (0.25 median))`): light leaked from defocused neighbours gives a flat
+//! region weak gradients of its own. Superpixels below [`CdafParams::confidence_threshold`]
+//! are filled edge-aware ([`fill_edge_aware`]: the harmonic interpolation of the confident
+//! depths over the region graph with joint-bilateral weights from the composite), keep their
+//! low confidence and are marked in [`CdafOutput::filled`]. A filled depth is a weighted mean of
+//! confident ones, so no unconfident superpixel is left at a range end unless its confident
+//! surroundings are. The search state itself is not filled (feeding the filled depth back into
+//! the search makes the tilted-plane result worse, `docs/notes/cdaf-robot.md`). The measure is
 //! assumed unimodal in focus: a periodic texture whose contrast reverses under defocus can lock
 //! onto a side lobe (tested in `tests`, documented in `docs/cdaf.md`, "Accuracy"). If nothing
 //! is confident the raw search result is returned.
+//!
+//! # Brightness
+//! With [`CdafParams::throughput`] every captured pixel is divided by the lens's throughput at
+//! its focus ([`ThroughputCorrection`], from a calibration); with
+//! [`CdafParams::normalise_brightness`] (default) every capture is scaled to a fixed mean and
+//! every region score divided by its mean intensity to the measure's exponent, so exposure,
+//! throughput and vignetting do not decide. The all-in-focus output keeps the brightness the
+//! camera recorded (the first capture's exposure, each pixel at its capture's throughput).
 //!
 //! # What the physics cannot give
 //! With the focus taken at the destination pixel (`docs/physics.md#the-optical-layout`), a
@@ -65,22 +72,31 @@
 //! | `params.rs` | [`Variant`], [`CdafParams`], [`IterationRecord`], [`CdafOutput`] |
 //! | `search.rs` | [`run`]: one iteration after another, the per-superpixel choice |
 //! | `noise.rs` | [`estimate_noise_sigma`] (Immerkaer) and its window and pixel-loop twins |
-//! | `labels.rs` | per-superpixel state: [`focus_map`], [`split_by_state`], [`fill_low_confidence`], [`box_blur`] |
+//! | `labels.rs` | per-superpixel state: [`focus_map`], [`split_by_state`], the median fill [`fill_low_confidence`], [`box_blur`] |
+//! | `confidence.rs` | the contrast curve's peakedness over the first iteration's captures |
+//! | `fill.rs` | the edge-aware fill: [`bilateral_graph`], [`fill_harmonic`], [`fill_edge_aware`] |
+//! | `throughput.rs` | [`ThroughputCorrection`]: the lens's throughput per focus from a calibration |
 //! | `accuracy.rs` | [`edge_reach_mask`], [`textured_mask`], [`measurable_mask`], [`accuracy`] |
 
 mod accuracy;
+mod confidence;
+mod fill;
 mod labels;
 mod noise;
 mod params;
 mod search;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_fill;
+mod throughput;
 
 pub use crate::focus::Measure;
 pub use accuracy::{
     accuracy, edge_reach_mask, edge_reach_mask_naive, local_std, measurable_mask, textured_mask,
     Accuracy, REACH_RADII_PX,
 };
+pub use fill::{bilateral_graph, fill_edge_aware, fill_harmonic, RegionGraph};
 pub use labels::{
     box_blur, fill_low_confidence, fill_low_confidence_adjacent, focus_map, mode_per_label,
     split_by_state,
@@ -88,3 +104,4 @@ pub use labels::{
 pub use noise::{estimate_noise_sigma, estimate_noise_sigma_in, estimate_noise_sigma_naive};
 pub use params::{CdafOutput, CdafParams, IterationRecord, Variant};
 pub use search::run;
+pub use throughput::ThroughputCorrection;

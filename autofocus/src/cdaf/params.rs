@@ -1,5 +1,6 @@
 //! The search's parameters and results.
 
+use super::throughput::ThroughputCorrection;
 use crate::focus::Measure;
 use crate::image::GreyImage;
 use crate::superpixel::Segmentation;
@@ -28,7 +29,8 @@ pub struct CdafParams {
     pub slic_iterations: usize,
     /// Focus measure (named as in [`crate::focus::NAMES`] on the wire and on the command line).
     pub measure: Measure,
-    /// Superpixels with a lower confidence take their depth from neighbours.
+    /// Superpixels with a lower confidence take their depth from their neighbours (the
+    /// edge-aware fill, [`super::fill_edge_aware`]).
     pub confidence_threshold: f64,
     /// Parabolic refinement after the last iteration.
     pub refine: bool,
@@ -50,11 +52,16 @@ pub struct CdafParams {
     /// ([`crate::focus::FocusMeasure::brightness_exponent`]), so that captures of different
     /// brightness (the lens's throughput falls away from its rest focus; exposure and
     /// vignetting vary) are compared by contrast alone; every capture is first scaled to a
-    /// fixed mean level, so a change of exposure cancels exactly. Default `false` (raw scores):
-    /// on the simulator's textureless scene the rescaled captures segment differently and one
-    /// flat superpixel's confidence lands just above the fill threshold, leaving it at a range
-    /// end; the default waits on an edge-aware fill (`docs/cdaf.md`).
+    /// fixed mean level, so a change of exposure cancels exactly. Default `true`.
     pub normalise_brightness: bool,
+    /// Relative intensity scale of the edge-aware fill's joint-bilateral weights
+    /// ([`super::fill_edge_aware`]): neighbours whose mean composite intensities differ by this
+    /// fraction weigh `exp(-1/2)` as much as equal ones.
+    pub fill_sigma_rel: f64,
+    /// The lens's throughput per focus, from a calibration: every captured pixel is divided by
+    /// it at its focus before anything else (`None`: the camera's own model,
+    /// [`crate::Camera::throughput_model`], if it has one, else captures used as they come).
+    pub throughput: Option<ThroughputCorrection>,
 }
 
 impl Default for CdafParams {
@@ -71,7 +78,9 @@ impl Default for CdafParams {
             presmooth_px_per_d: 3.0,
             resegment: true,
             keep_minority_frac: 0.25,
-            normalise_brightness: false,
+            normalise_brightness: true,
+            fill_sigma_rel: 0.1,
+            throughput: None,
         }
     }
 }
@@ -104,4 +113,14 @@ pub struct CdafOutput {
     pub segmentation: Segmentation,
     /// Depth (dioptres) per pixel as searched, before low-confidence superpixels are filled.
     pub searched_depth_d: GreyImage,
+    /// Per pixel: its superpixel's depth was filled from the neighbours (confidence below
+    /// [`CdafParams::confidence_threshold`]).
+    pub filled: Vec<bool>,
+}
+
+impl CdafOutput {
+    /// Share of the pixels whose depth was filled from their neighbours.
+    pub fn filled_share(&self) -> f64 {
+        self.filled.iter().filter(|&&f| f).count() as f64 / self.filled.len().max(1) as f64
+    }
 }

@@ -81,6 +81,9 @@ impl<C: Camera> Camera for Dimmed<C> {
     fn captures(&self) -> usize {
         self.inner.captures()
     }
+    fn throughput_model(&self) -> Option<&ThroughputCorrection> {
+        self.inner.throughput_model()
+    }
 }
 
 #[test]

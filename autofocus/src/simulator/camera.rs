@@ -27,6 +27,8 @@ pub struct SimulatedCamera<K: BlurKernel> {
     pub(super) work: Scene,
     pub(super) margin: usize,
     pub(super) scratch: std::sync::Mutex<Option<Scratch>>,
+    /// The calibration's throughput per focus, when [`SimConfig::apply_throughput`] dims.
+    pub(super) throughput_model: Option<crate::cdaf::ThroughputCorrection>,
 }
 
 /// Reusable layer colour, layer alpha and coverage buffers.
@@ -105,6 +107,20 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 return Err(out_of_range(name, "> 0", v));
             }
         }
+        if !(config.vignetting_corner > 0.0 && config.vignetting_corner <= 1.0) {
+            return Err(out_of_range(
+                "vignetting_corner",
+                "in (0, 1]",
+                config.vignetting_corner,
+            ));
+        }
+        if !(config.exposure_jitter >= 0.0 && config.exposure_jitter < 1.0) {
+            return Err(out_of_range(
+                "exposure_jitter",
+                "in [0, 1)",
+                config.exposure_jitter,
+            ));
+        }
         let (lo, hi) = config.working_range_d;
         scene.check_depth_range(lo, hi)?;
         let margin = match config.border {
@@ -121,7 +137,13 @@ impl<K: BlurKernel> SimulatedCamera<K> {
                 depth_d: pad_reflect(&scene.depth_d, margin),
             }
         };
+        let throughput_model = if config.apply_throughput {
+            crate::cdaf::ThroughputCorrection::from_calibration(calib, (lo, hi)).ok()
+        } else {
+            None
+        };
         Ok(Self {
+            throughput_model,
             work,
             margin,
             scratch: std::sync::Mutex::new(None),
@@ -155,6 +177,34 @@ impl<K: BlurKernel> SimulatedCamera<K> {
         }
         let (w, h) = self.scene.texture.size();
         Ok(full.crop(m, m, w, h))
+    }
+
+    /// Multiply `img` by capture `index`'s exposure ([`SimConfig::exposure_jitter`]) and the
+    /// vignetting field ([`SimConfig::vignetting_corner`]).
+    fn illuminate(&self, img: &mut GreyImage, index: u64) {
+        let (v, j) = (self.config.vignetting_corner, self.config.exposure_jitter);
+        if v == 1.0 && j == 0.0 {
+            return;
+        }
+        let exposure = if j > 0.0 {
+            // splitmix64 of (seed, index) to a uniform in [-1, 1].
+            let mut z = self.config.seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+            z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            1.0 + j * (2.0 * (z >> 11) as f64 / (1u64 << 53) as f64 - 1.0)
+        } else {
+            1.0
+        };
+        let (w, h) = img.size();
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let r2c = (cx * cx + cy * cy).max(1e-12);
+        for (i, p) in img.data.iter_mut().enumerate() {
+            let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
+            let k = exposure * (1.0 - (1.0 - v) * (x * x + y * y) / r2c);
+            *p = (*p as f64 * k) as f32;
+        }
     }
 
     fn check_focus_map(&self, focus_map_d: &GreyImage) -> Result<()> {
@@ -195,6 +245,8 @@ impl<K: BlurKernel> Camera for SimulatedCamera<K> {
         let cap = if self.config.dual_pixel {
             let mut left = self.render(focus_map_d, PupilPart::Left)?;
             let mut right = self.render(focus_map_d, PupilPart::Right)?;
+            self.illuminate(&mut left, index);
+            self.illuminate(&mut right, index);
             if let Some(n) = &self.config.noise {
                 let half = NoiseModel {
                     full_well_e: n.full_well_e * 0.5,
@@ -225,6 +277,7 @@ impl<K: BlurKernel> Camera for SimulatedCamera<K> {
             }
         } else {
             let mut image = self.render(focus_map_d, PupilPart::Full)?;
+            self.illuminate(&mut image, index);
             if let Some(n) = &self.config.noise {
                 apply_noise(&mut image, n, seed, index * 4);
             }
@@ -241,5 +294,10 @@ impl<K: BlurKernel> Camera for SimulatedCamera<K> {
 
     fn captures(&self) -> usize {
         self.captures
+    }
+
+    /// The calibration's throughput model when the captures are dimmed by it.
+    fn throughput_model(&self) -> Option<&crate::cdaf::ThroughputCorrection> {
+        self.throughput_model.as_ref()
     }
 }

@@ -30,9 +30,15 @@ pub struct SimConfig {
     /// Off gives the plain layered "over" composite (and a plain convolution for one layer).
     pub normalize_coverage: bool,
     /// Dim each pixel by the kernel's throughput at its ramp (the clipped aperture passes less
-    /// light: about 0.8 at the ends of a 4 D range). Off by default: the contrast measures
-    /// compare captures at different ramps and would then favour the rest state.
+    /// light: about 0.8 at the ends of a 4 D range), as the lens does. Default on.
     pub apply_throughput: bool,
+    /// Relative illumination at the field corners, in (0, 1] (1: none): every capture (not
+    /// [`super::SimulatedCamera::render`]) is multiplied by `1 - (1 - v) (r / r_corner)^2`, `r`
+    /// the distance from the image centre, before the detector noise.
+    pub vignetting_corner: f64,
+    /// Exposure jitter `j` in [0, 1): capture `k` is multiplied by `1 + j u_k`, `u_k` uniform in
+    /// [-1, 1] and seeded by `(seed, k)`, before the detector noise. 0: none.
+    pub exposure_jitter: f64,
 }
 
 impl Default for SimConfig {
@@ -48,7 +54,9 @@ impl Default for SimConfig {
             working_range_d: (0.0, 4.0),
             border: Border::Reflect { max_margin_px: 64 },
             normalize_coverage: true,
-            apply_throughput: false,
+            apply_throughput: true,
+            vignetting_corner: 1.0,
+            exposure_jitter: 0.0,
         }
     }
 }

@@ -19,6 +19,8 @@ fn cam(scene: Scene, multires: Option<f64>) -> SimulatedCamera<GeometricKernel> 
         multires_radius_px: multires,
         border: Border::Black,
         normalize_coverage: false,
+        // The throughput's dimming is its own test's (`throughput_dims_extreme_ramps_when_applied`).
+        apply_throughput: false,
         ..SimConfig::default()
     };
     SimulatedCamera::new(
@@ -277,6 +279,7 @@ fn reflect_border_keeps_a_flat_scene_flat() {
     let scene = Scene::new(GreyImage::filled(w, h, 0.5), GreyImage::filled(w, h, 3.0)).unwrap();
     let cfg = SimConfig {
         noise: None,
+        apply_throughput: false,
         ..SimConfig::default()
     };
     let k = GeometricKernel::new(OpticsConfig::prototype());
@@ -373,6 +376,7 @@ fn dual_pixel_views_hold_half_the_light_with_coverage_normalisation() {
         &calib(),
         SimConfig {
             noise: None,
+            apply_throughput: false,
             ..SimConfig::default()
         },
     )

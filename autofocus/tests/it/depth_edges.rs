@@ -1,7 +1,7 @@
 //! Depth edges: the coarse fallback, the focus seams, the fill guard and the edge probe on
 //! the 0.8 | 3.1 D step edge.
 
-use crate::{dual_camera, gain};
+use crate::{dual_camera, dual_camera_lit, gain};
 use svaf_autofocus::pdaf::{self, flags, PdafParams};
 use svaf_autofocus::regions::RegionParams;
 use svaf_autofocus::{metrics, scenes};
@@ -9,7 +9,23 @@ use svaf_autofocus::{metrics, scenes};
 /// The 0.8 | 3.1 D step edge (256x192, 48 superpixels, noisy) run from `start_d` with the
 /// loop's defaults changed by `tweak`.
 fn run_step_edge(start_d: f64, tweak: impl FnOnce(&mut PdafParams)) -> pdaf::PdafOutput {
-    let mut cam = dual_camera(scenes::step_edge(256, 192, 0.8, 3.1, 5), true);
+    run_step_edge_lit(start_d, true, tweak)
+}
+
+/// [`run_step_edge`] with the simulator's throughput dimming on or off. The coarse-fallback
+/// and seam tests isolate their mechanism without it: the dimming steps the brightness at
+/// every focus seam, which changes which regions are confident on this scene
+/// (`docs/notes/cdaf-confidence-fill.md`).
+fn run_step_edge_lit(
+    start_d: f64,
+    apply_throughput: bool,
+    tweak: impl FnOnce(&mut PdafParams),
+) -> pdaf::PdafOutput {
+    let mut cam = dual_camera_lit(
+        scenes::step_edge(256, 192, 0.8, 3.1, 5),
+        true,
+        apply_throughput,
+    );
     let mut p = PdafParams {
         start_focus_d: Some(start_d),
         tolerance_d: 0.0,
@@ -32,7 +48,7 @@ fn the_coarse_fallback_brings_a_far_half_back_across_a_depth_edge() {
     // The fill guard is off: it alone also keeps the far half from the near half's fill, on
     // the first step, and would hide the fallback's effect.
     let run = |coarse_fallback: bool| {
-        let out = run_step_edge(4.0, |p| {
+        let out = run_step_edge_lit(4.0, false, |p| {
             p.coarse_fallback = coarse_fallback;
             p.edge_fill_guard_d = 0.0;
         });
@@ -64,7 +80,7 @@ fn focus_seams_take_a_step_edge_nearer_its_depths() {
     // default quadrant slopes: 0.418 against 0.657 D).
     let truth = scenes::step_edge(256, 192, 0.8, 3.1, 5).depth_d;
     let run = |seam_step_d: f64| {
-        let out = run_step_edge(2.0, |p| {
+        let out = run_step_edge_lit(2.0, false, |p| {
             p.seam_step_d = seam_step_d;
             p.surface = pdaf::FocalSurface::Planar;
         });

@@ -22,7 +22,17 @@ fn gain() -> DisparityGain {
 }
 
 fn dual_camera(scene: Scene, noise: bool) -> DualPixelCamera<GeometricKernel> {
+    dual_camera_lit(scene, noise, true)
+}
+
+/// [`dual_camera`] with the throughput's dimming on or off.
+fn dual_camera_lit(
+    scene: Scene,
+    noise: bool,
+    apply_throughput: bool,
+) -> DualPixelCamera<GeometricKernel> {
     let cfg = SimConfig {
+        apply_throughput,
         noise: if noise {
             Some(Default::default())
         } else {

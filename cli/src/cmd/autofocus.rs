@@ -64,7 +64,7 @@ pub struct CdafArgs {
     /// Compare captures by contrast alone: each capture scaled to a fixed mean level and each
     /// superpixel's score divided by its mean intensity to the measure's power. For captures
     /// whose brightness varies (exposure, the lens's throughput away from rest, vignetting).
-    #[arg(long)]
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub normalise_brightness: bool,
     /// Captures per iteration: 3 (the paper's) or 2 (centre capture reused).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(2..=3))]
@@ -75,7 +75,8 @@ pub struct CdafArgs {
     /// SLIC superpixels.
     #[arg(long, default_value_t = 400)]
     pub segments: usize,
-    /// Calibration file (calib.json) for the simulator's ramp-to-focus map; default: nominal.
+    /// Calibration file (calib.json): the simulator's ramp-to-focus map (default: nominal); with
+    /// `--replay`, each capture is corrected by its throughput at the capture's focus.
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Focus offset (dioptres at zero ramp) of the nominal calibration.
@@ -169,11 +170,28 @@ fn run_cdaf(a: CdafArgs) -> Result<()> {
         let dir = a.replay.as_ref().expect("clap: --scene or --replay");
         let mut cam = ReplayCamera::open(dir)
             .with_context(|| format!("opening replay folder {}", dir.display()))?;
+        let mut params = params.clone();
+        if a.calib.is_some() {
+            // The captures are corrected by the calibration's throughput at their focus.
+            let (calib, _) = super::slm_io::load_calibration(
+                a.calib.as_deref(),
+                a.focus_offset_d,
+                None,
+                a.accept_poor_fit,
+            )?;
+            params.throughput = Some(cdaf::ThroughputCorrection::from_calibration(
+                &calib,
+                cam.working_range_d(),
+            )?);
+            summary["throughput_corrected"] = true.into();
+        }
         let out = cdaf::run(&mut cam, &params)?;
         summary["source"] = serde_json::json!({"replay": dir});
         (out, cam.working_range_d())
     };
     summary["captures"] = out.captures.into();
+    summary["confidence_threshold"] = params.confidence_threshold.into();
+    summary["filled_share"] = out.filled_share().into();
     let maps = DepthMaps {
         depth_d: &out.depth_d,
         confidence: &out.confidence,

@@ -35,7 +35,11 @@ fn replay_step_edge(out: &Path) -> Result<()> {
         scenes::step_edge(w, h, 1.0, 3.0, 5),
         GeometricKernel::new(optics),
         &Calibration::nominal(optics, 2.0),
-        SimConfig::default(),
+        // The shipped folders are rendered without the throughput's dimming.
+        SimConfig {
+            apply_throughput: false,
+            ..SimConfig::default()
+        },
     )?;
     let mut stack: Vec<(f64, GreyImage)> = Vec::new();
     for i in 0..=8 {
@@ -59,6 +63,7 @@ fn replay_dual_pixel(out: &Path) -> Result<()> {
         SimConfig {
             noise: Some(NoiseModel::default()),
             seed: 7,
+            apply_throughput: false,
             ..SimConfig::default()
         },
     )?;
