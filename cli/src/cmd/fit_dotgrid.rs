@@ -45,11 +45,8 @@ pub fn run(args: &FitArgs, staged: svaf_calib::publish::Outputs) -> Result<()> {
     let calib_path = args.out.join(super::fit::OUTPUTS[0]);
     let map_path = args.out.join(FIELD_MAP);
     let opts = options(args)?;
-    if opts.field && map_path.exists() && !args.force {
-        anyhow::bail!(
-            "{}: already exists (pass --force to replace the files this command writes)",
-            map_path.display()
-        );
+    if opts.field {
+        svaf_calib::io::check_writable(&map_path, args.force)?;
     }
     let grid = prepare_dot_grid(&args.dir, &opts)
         .with_context(|| format!("preparing {}", args.dir.display()))?;
